@@ -1,0 +1,144 @@
+"""``foamsim``: command line of the foamsim toolkit.
+
+Errors in user input print one line ``foamsim: error: ...`` and exit with status 2; a solver
+that finds no verified equilibrium exits with status 3. Nothing is written on failure.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import warnings
+
+EXIT_INPUT, EXIT_CONVERGENCE = 2, 3
+
+
+def _common(p, *, schedule=False):
+    p.add_argument("--layout", default="single",
+                   help="single | hex7 | sheet:CxR | CSV file of centres (x,y in lattice units)")
+    p.add_argument("--params", default=None, help="parameter TOML (default: built-in defaults)")
+    p.add_argument("--solver", default="fast", choices=["fast", "trf"],
+                   help="fast: our Newton solver (default); trf: the paper's least_squares TRF")
+    p.add_argument("--sleeve", action="store_true", help="add the compliant sleeve")
+
+
+def cmd_solve(a) -> int:
+    from spring_model import (load_params, network_for, parse_layout, parse_setpoints,
+                              sensor_readings, solve_equilibrium)
+    from spring_model.io import atomic_write_text, to_json
+    from spring_model.report import equilibrium_record
+    params = load_params(a.params)
+    layout = parse_layout(a.layout)
+    levels = parse_setpoints(a.setpoints, layout)
+    net = network_for(layout, params, levels, sleeve=a.sleeve)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = solve_equilibrium(net, levels, params, solver=a.solver)
+    for w in caught:
+        print(f"foamsim: warning: {w.message}", file=sys.stderr)
+    rec = equilibrium_record(net, levels, res, sensor_readings(res.x, net, levels, params))
+    atomic_write_text(a.out, to_json(rec))
+    print(f"solve: {layout.n_modules} modules, {res.solver}, {res.iterations} iterations, "
+          f"{res.seconds * 1e3:.1f} ms, max|dE/dx| = {res.gradient_norm:.2e} N, "
+          f"in_regime = {res.in_regime} -> {a.out}")
+    return 0
+
+
+def cmd_simulate(a) -> int:
+    import numpy as np
+    from spring_model import load_params, network_for, parse_layout, parse_setpoints
+    from spring_model.actuation import log_csv_text, read_schedule, simulate
+    from spring_model.io import staged_dir
+    params = load_params(a.params)
+    layout = parse_layout(a.layout)
+    levels = parse_setpoints(a.initial, layout)
+    sched = read_schedule(a.schedule, layout.n_modules)
+    net = network_for(layout, params, levels, sleeve=a.sleeve)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        log = simulate(net, params, levels, sched, a.duration, solver=a.solver, progress=True)
+    with staged_dir(a.out) as tmp:
+        (tmp / "sensor_log.csv").write_text(log_csv_text(log))
+        np.savez_compressed(tmp / "sensor_log.npz", time=log.time, levels=log.levels,
+                            output=log.output, membrane_strain=log.membrane_strain)
+    print(f"simulate: {len(log.time)} steps, solves {log.solve_seconds:.2f} s -> "
+          f"{a.out}/sensor_log.csv, sensor_log.npz")
+    return 0
+
+
+def cmd_params(a) -> int:
+    from spring_model.params import default_params_text
+    sys.stdout.write(default_params_text())
+    return 0
+
+
+def cmd_bench(a) -> int:
+    from spring_model.bench import main as bench_main
+    return bench_main(a)
+
+
+def cmd_demo(a) -> int:
+    from spring_model.demo import run_demo
+    return run_demo(a.out, a.params)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="foamsim", description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("solve", help="equilibrium of a layout at given levels",
+                       description="Solve one equilibrium and write its JSON record.")
+    _common(p)
+    p.add_argument("--setpoints", default="0.5",
+                   help="LEVEL in [0, 1] | bent | file with one level per module id")
+    p.add_argument("--out", required=True, help="result JSON path")
+    p.set_defaults(func=cmd_solve)
+
+    p = sub.add_parser("simulate", help="actuation over time, sensor log",
+                       description="Run a schedule of timed level commands from the "
+                                   "equilibrium at --initial; writes sensor_log.csv/.npz.")
+    _common(p)
+    p.add_argument("--schedule", required=True,
+                   help="CSV time_s,module,target_level (module * = all)")
+    p.add_argument("--initial", default="0.0", help="initial levels: LEVEL | bent | file")
+    p.add_argument("--duration", type=float, default=None,
+                   help="seconds to simulate (default: until every command is done, + 1 s)")
+    p.add_argument("--out", required=True, help="output directory")
+    p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("demo", help="the main job: figures and an index of key numbers",
+                       description="Run the main job and write figures, data and index.md.")
+    p.add_argument("--params", default=None, help="parameter TOML (default: built-in)")
+    p.add_argument("--out", default="results", help="output directory (default: results)")
+    p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("params", help="print the documented default parameter file",
+                       description="Print the default parameters (TOML, every key documented).")
+    p.set_defaults(func=cmd_params)
+
+    p = sub.add_parser("bench", help="solver benchmark (prints a table)",
+                       description="209-module sheet: fast vs trf, cold and warm; fast solver "
+                                   "on 1e3, 1e4, 1e5 modules. Prints medians and peak memory.")
+    p.add_argument("--sizes", default="1000,10000,100000",
+                   help="comma-separated module counts for the large cold solves")
+    p.add_argument("--repeats", type=int, default=5, help="repetitions for the 209 sheet")
+    p.add_argument("--out", default=None, help="also write the table as JSON here")
+    p.set_defaults(func=cmd_bench)
+    return ap
+
+
+def main(argv=None) -> int:
+    from spring_model.errors import ConvergenceError, InputError
+    ap = build_parser()
+    a = ap.parse_args(argv)
+    try:
+        return a.func(a)
+    except InputError as e:
+        print(f"foamsim: error: {e}", file=sys.stderr)
+        return EXIT_INPUT
+    except ConvergenceError as e:
+        print(f"foamsim: no verified equilibrium: {e}", file=sys.stderr)
+        return EXIT_CONVERGENCE
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,166 @@
+"""Actuation over time (paper Sec. IV-B): each module's level moves toward its commanded
+target at the inflation / deflation rate; every time step is a warm-started equilibrium,
+and the sensors are logged (time x module x sensor)."""
+from __future__ import annotations
+
+import csv
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+from .layout import check_levels
+from .network import Network
+from .params import Params
+from .sensors import sensor_readings
+from .solvers import FastSolver, solve_equilibrium
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """Timed commands. time : (K,) [s], ascending; module : (K,) id, -1 = every module;
+    target : (K,) level in [0, 1]."""
+    time: np.ndarray
+    module: np.ndarray
+    target: np.ndarray
+
+
+def make_schedule(commands, n_modules: int) -> Schedule:
+    """From (time_s, module, target_level) triples; module may be -1 for all."""
+    rows = sorted(((float(t), int(m), float(s)) for t, m, s in commands), key=lambda r: r[0])
+    for t, m, s in rows:
+        if not math.isfinite(t) or t < 0:
+            raise InputError(f"schedule time {t!r}: expected a finite time >= 0 s")
+        if not -1 <= m < n_modules:
+            raise InputError(f"schedule module {m}: expected -1 (all) or 0..{n_modules - 1}")
+        if not (math.isfinite(s) and 0 <= s <= 1):
+            raise InputError(f"schedule target level {s!r}: expected a level in [0, 1]")
+    arr = np.array(rows, dtype=float).reshape(-1, 3)
+    return Schedule(time=arr[:, 0], module=arr[:, 1].astype(int), target=arr[:, 2])
+
+
+def read_schedule(path: str | Path, n_modules: int) -> Schedule:
+    """CSV with header ``time_s,module,target_level``; module ``*`` or -1 means all."""
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"--schedule {p}: file not found")
+    with p.open(newline="") as f:
+        rd = csv.reader(f)
+        header = [h.strip() for h in next(rd, [])]
+        if header != ["time_s", "module", "target_level"]:
+            raise InputError(f"--schedule {p}: header {','.join(header)!r}; expected "
+                             "'time_s,module,target_level'")
+        cmds = []
+        for n, line in enumerate(rd, start=2):
+            if not line or all(not c.strip() for c in line):
+                continue
+            if len(line) != 3:
+                raise InputError(f"--schedule {p} line {n}: {len(line)} fields; expected 3")
+            try:
+                m = -1 if line[1].strip() == "*" else int(line[1])
+                cmds.append((float(line[0]), m, float(line[2])))
+            except ValueError:
+                raise InputError(f"--schedule {p} line {n}: {','.join(line)!r}; expected "
+                                 "numbers (module an integer or *)") from None
+    return make_schedule(cmds, n_modules)
+
+
+def targets_at(schedule: Schedule, t: float, initial_targets: np.ndarray) -> np.ndarray:
+    """Targets in force at time t (commands with time <= t, later ones win)."""
+    tg = initial_targets.copy()
+    for tc, m, s in zip(schedule.time, schedule.module, schedule.target):
+        if tc > t + 1e-9:
+            break
+        if m < 0:
+            tg[:] = s
+        else:
+            tg[m] = s
+    return tg
+
+
+def step_levels(levels, targets, dt: float, params: Params):
+    """Move levels toward targets at the rates (radius rate / (r_max - r_min) per s)."""
+    span = params.module.r_max - params.module.r_min
+    up = params.module.inflation_rate / span * dt
+    down = params.module.deflation_rate / span * dt
+    return levels + np.clip(targets - levels, -down, up)
+
+
+def settle_time(schedule: Schedule, initial, params: Params) -> float:
+    """Time by which every command has been carried out, plus 1 s."""
+    span = params.module.r_max - params.module.r_min
+    rate = min(params.module.inflation_rate, params.module.deflation_rate) / span
+    end = schedule.time.max() if len(schedule.time) else 0.0
+    return float(end + 1.0 / rate + 1.0)
+
+
+@dataclass(frozen=True)
+class SimulationLog:
+    """time : (T,) [s]; levels : (T, M); output : (T, M, 6) sensor outputs (simulator
+    units); membrane_strain : (T, M, 6); x : (T, N, 2) positions [mm] or None."""
+    time: np.ndarray
+    levels: np.ndarray
+    output: np.ndarray
+    membrane_strain: np.ndarray
+    x: np.ndarray | None
+    solve_seconds: float
+
+
+def simulate(network: Network, params: Params, initial_levels, schedule: Schedule,
+             duration: float | None = None, *, solver: str = "fast", keep_positions=False,
+             progress: bool = False, level_hook=None) -> SimulationLog:
+    """Run the schedule from the equilibrium at ``initial_levels``.
+
+    level_hook : optional f(t, levels) -> levels applied after each rate step (e.g. a leak).
+    """
+    lv = check_levels(initial_levels, network.n_modules).copy()
+    dt = params.actuation.dt
+    if duration is None:
+        duration = settle_time(schedule, lv, params)
+    if not (math.isfinite(duration) and duration >= 0):
+        raise InputError(f"--duration {duration!r}: expected a time >= 0 s")
+    n_steps = int(round(duration / dt))
+    ws = FastSolver(network) if solver == "fast" else None
+    targets = lv.copy()
+    res = solve_equilibrium(network, lv, params, solver=solver, workspace=ws)
+    ts, L, O, S, X = [], [], [], [], []
+    solve_s = res.seconds
+    for k in range(n_steps + 1):
+        t = k * dt
+        if k > 0:
+            targets = targets_at(schedule, t - dt, targets)
+            lv = step_levels(lv, targets, dt, params)
+            if level_hook is not None:
+                lv = check_levels(level_hook(t, lv), network.n_modules)
+            res = solve_equilibrium(network, lv, params, x0=res.x, solver=solver, workspace=ws,
+                                    boundary_active=res.boundary_active)
+            solve_s += res.seconds
+        rd = sensor_readings(res.x, network, lv, params)
+        ts.append(t)
+        L.append(lv.copy())
+        O.append(rd.output)
+        S.append(rd.membrane_strain)
+        if keep_positions:
+            X.append(res.x)
+        if progress and (k % max(1, n_steps // 20) == 0 or k == n_steps):
+            print(f"\rsimulate: t = {t:7.2f} / {n_steps * dt:.2f} s", end="", file=sys.stderr)
+    if progress:
+        print(file=sys.stderr)
+    return SimulationLog(time=np.array(ts), levels=np.array(L), output=np.array(O),
+                         membrane_strain=np.array(S), x=np.array(X) if keep_positions else None,
+                         solve_seconds=solve_s)
+
+
+def log_csv_text(log: SimulationLog, trial: int = 0) -> str:
+    """The sensor log as CSV ``trial,time_s,module,sensor,value`` (simulator units)."""
+    T, M, _ = log.output.shape
+    t = np.repeat(log.time, M * 6)
+    m = np.tile(np.repeat(np.arange(M), 6), T)
+    s = np.tile(np.arange(6), T * M)
+    v = log.output.reshape(-1)
+    lines = ["trial,time_s,module,sensor,value"]
+    lines += [f"{trial},{a:.4f},{b},{c},{d:.10g}" for a, b, c, d in zip(t, m, s, v)]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,133 @@
+"""``foamsim bench``: solver benchmark (a table, not a timed test).
+
+209-module sheet (19 x 11, bent): fast and trf, cold (from the lattice at the mean free
+radius) and warm (from the bent equilibrium after every level moves by a seeded uniform
++-0.01, as one consensus step does), at the same gtol; then the fast solver cold on about
+square sheets of the requested sizes with seeded random levels in [0.2, 0.8]. Timings are
+whole ``solve_equilibrium`` calls (post-checks included); cold fast timings include building
+the solver workspace (Hessian pattern, symbolic factorisation). The large sizes each run in
+a child process so that each peak memory (ru_maxrss) is its own.
+"""
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import resource
+import time
+import warnings
+
+import numpy as np
+
+from .layout import bent_levels, sheet, square_sheet
+from .network import network_for
+from .params import default_params
+from .solvers import HAVE_CHOLMOD, FastSolver, solve_equilibrium
+
+
+def _median_time(fn, repeats):
+    ts = []
+    for i in range(repeats):
+        t = time.perf_counter()
+        fn(i)
+        ts.append(time.perf_counter() - t)
+    return float(np.median(ts)), float(np.min(ts))
+
+
+def bench_209(repeats: int = 5, params=None) -> dict:
+    params = params or default_params()
+    lay = sheet(19, 11)
+    s0 = bent_levels(lay)
+    net = network_for(lay, params, s0)
+    out = {"modules": lay.n_modules, "nodes": net.n_nodes, "springs": net.n_springs,
+           "gtol": params.solver.gtol, "backend": "cholmod" if HAVE_CHOLMOD else "superlu"}
+    out["fast_cold"], _ = _median_time(
+        lambda i: solve_equilibrium(net, s0, params, workspace=FastSolver(net)), repeats)
+    out["trf_cold"], _ = _median_time(lambda i: solve_equilibrium(net, s0, params, solver="trf"),
+                                      max(1, min(repeats, 3)))
+    ws = FastSolver(net)
+    base = solve_equilibrium(net, s0, params, workspace=ws)
+    rng = np.random.default_rng(2024)
+    steps = [np.clip(s0 + rng.uniform(-0.01, 0.01, lay.n_modules), 0, 1)
+             for _ in range(max(repeats, 20))]
+
+    ts, iters = [], []
+    for s in steps:
+        t = time.perf_counter()
+        r = solve_equilibrium(net, s, params, x0=base.x, workspace=ws)
+        ts.append(time.perf_counter() - t)
+        iters.append(r.iterations)
+        # restore the cached factor to the base state's, as before a consensus step
+        solve_equilibrium(net, s0, params, x0=base.x, workspace=ws)
+    out["fast_warm"] = float(np.median(ts))
+    out["fast_warm_iterations"] = float(np.median(iters))
+    out["trf_warm"], _ = _median_time(
+        lambda i: solve_equilibrium(net, steps[i], params, x0=base.x, solver="trf"),
+        max(1, min(repeats, 3)))
+    out["ratio_cold"] = out["trf_cold"] / out["fast_cold"]
+    out["ratio_warm"] = out["trf_warm"] / out["fast_warm"]
+    return out
+
+
+def _large_child(n, q):
+    warnings.simplefilter("ignore", RuntimeWarning)
+    params = default_params()
+    lay = square_sheet(n)
+    levels = np.random.default_rng(n).uniform(0.2, 0.8, lay.n_modules)
+    t0 = time.perf_counter()
+    net = network_for(lay, params, levels)
+    t1 = time.perf_counter()
+    try:
+        ws = FastSolver(net)
+        res = solve_equilibrium(net, levels, params, workspace=ws)
+        t2 = time.perf_counter()
+        q.put({"modules": lay.n_modules, "layout": lay.name, "dofs": 2 * net.n_nodes - 3,
+               "build_network": t1 - t0, "solve_cold": t2 - t1,
+               "iterations": res.iterations, "gradient_norm": res.gradient_norm,
+               "in_regime": res.in_regime,
+               "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024})
+    except Exception as e:  # reported in the table, never hidden
+        q.put({"modules": lay.n_modules, "layout": lay.name, "error": f"{type(e).__name__}: {e}",
+               "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024})
+
+
+def bench_large(n: int) -> dict:
+    ctx = mp.get_context("fork")
+    q = ctx.Queue()
+    p = ctx.Process(target=_large_child, args=(n, q))
+    p.start()
+    r = q.get()
+    p.join()
+    return r
+
+
+def main(args) -> int:
+    from .io import atomic_write_text, to_json
+    warnings.simplefilter("ignore", RuntimeWarning)
+    print(f"foamsim bench: linear algebra {'CHOLMOD' if HAVE_CHOLMOD else 'SuperLU'}; "
+          f"medians of whole solve calls", flush=True)
+    b = bench_209(args.repeats)
+    print(f"\n209-module sheet (19x11 bent, {b['nodes']} nodes, {b['springs']} springs), "
+          f"gtol = {b['gtol']:g} N")
+    print(f"{'':12}{'fast':>12}{'trf':>12}{'trf/fast':>10}")
+    print(f"{'cold':12}{b['fast_cold'] * 1e3:10.1f}ms{b['trf_cold'] * 1e3:10.1f}ms"
+          f"{b['ratio_cold']:10.1f}")
+    print(f"{'warm':12}{b['fast_warm'] * 1e3:10.2f}ms{b['trf_warm'] * 1e3:10.1f}ms"
+          f"{b['ratio_warm']:10.1f}   (fast: {b['fast_warm_iterations']:.0f} Newton steps)")
+    sizes = [int(s) for s in args.sizes.split(",") if s.strip()] if args.sizes else []
+    large = []
+    if sizes:
+        print(f"\nfast solver, cold, seeded random levels in [0.2, 0.8]")
+        print(f"{'modules':>9}{'layout':>16}{'dofs':>10}{'solve':>10}{'steps':>7}{'peak RSS':>11}")
+    for n in sizes:
+        r = bench_large(n)
+        large.append(r)
+        if "error" in r:
+            print(f"{r['modules']:9d}{r['layout']:>16}  FAILED: {r['error']}")
+        else:
+            print(f"{r['modules']:9d}{r['layout']:>16}{r['dofs']:10d}{r['solve_cold']:9.2f}s"
+                  f"{r['iterations']:7d}{r['peak_rss_mb']:9.0f}MB", flush=True)
+    if args.out:
+        atomic_write_text(args.out, to_json({"sheet209": b, "large": large}))
+    return 0
+
+

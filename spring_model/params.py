@@ -1,0 +1,243 @@
+"""Model parameters: one TOML file, read into frozen records (units mm, N, s).
+
+The documented defaults live in ``default_params.toml`` beside this module; every key's
+source (paper or ours) is written there.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+from .errors import InputError
+
+WEIGHTINGS = ("linear", "unweighted", "local")
+COMPRESSIONS = ("vector", "magnitude")
+ATTACHMENTS = ("shared", "link")
+
+
+@dataclass(frozen=True)
+class ModuleParams:
+    r_min: float                 # [mm]
+    r_max: float                 # [mm]
+    k_membrane: float            # [N/mm]
+    k_internal_min: float        # [N/mm] at level 0
+    k_internal_max: float        # [N/mm] at level 1
+    membrane_rest_length: float  # [mm]
+    inflation_rate: float        # [mm/s]
+    deflation_rate: float        # [mm/s]
+
+
+@dataclass(frozen=True)
+class SensorParams:
+    A: float
+    weighting: str
+    compression: str
+
+
+@dataclass(frozen=True)
+class SleeveParams:
+    stiffness: float       # [N/mm]
+    rest_perimeter: float  # [mm]; 0 = perimeter at the initial state
+
+
+@dataclass(frozen=True)
+class BoundaryParams:
+    max_perimeter: float   # [mm]; 0 = none
+    stiffness: float       # [N/mm]
+
+
+@dataclass(frozen=True)
+class AttachmentParams:
+    mode: str
+    k_link: float          # [N/mm]
+
+
+@dataclass(frozen=True)
+class SolverParams:
+    gtol: float            # [N]
+    max_iterations: int
+
+
+@dataclass(frozen=True)
+class ActuationParams:
+    dt: float              # [s]
+
+
+@dataclass(frozen=True)
+class ConsensusParams:
+    alpha: float
+
+
+@dataclass(frozen=True)
+class Params:
+    module: ModuleParams
+    sensor: SensorParams
+    sleeve: SleeveParams
+    boundary: BoundaryParams
+    attachment: AttachmentParams
+    solver: SolverParams
+    actuation: ActuationParams
+    consensus: ConsensusParams
+
+    def replace(self, **changes: dict) -> "Params":
+        """Copy with some fields of some tables changed: ``p.replace(sensor={"A": 0.5})``."""
+        tables = {}
+        for table, fields in changes.items():
+            if not hasattr(self, table):
+                raise InputError(f"unknown parameter table [{table}]")
+            tables[table] = _make(table, {**dataclasses.asdict(getattr(self, table)), **fields})
+        return dataclasses.replace(self, **tables)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+_TABLES = {
+    "module": ModuleParams, "sensor": SensorParams, "sleeve": SleeveParams,
+    "boundary": BoundaryParams, "attachment": AttachmentParams, "solver": SolverParams,
+    "actuation": ActuationParams, "consensus": ConsensusParams,
+}
+# Keys a user file may leave out (value: default, None = derived).
+_OPTIONAL = {
+    ("module", "membrane_rest_length"): None,
+    ("boundary", "max_perimeter"): 0.0,
+    ("boundary", "stiffness"): 100.0,
+    ("attachment", "mode"): "shared",
+    ("attachment", "k_link"): 20.0,
+    ("solver", "max_iterations"): 200,
+}
+_OPTIONAL_TABLES = ("boundary", "attachment")
+
+
+def _number(where: str, value, *, positive=False, nonneg=False, integer=False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise InputError(f"{where} = {value!r}: expected a number")
+    if not math.isfinite(value):
+        raise InputError(f"{where} = {value!r}: expected a finite number")
+    if integer and (not isinstance(value, int) or value < 1):
+        raise InputError(f"{where} = {value!r}: expected a positive integer")
+    if positive and value <= 0:
+        raise InputError(f"{where} = {value!r}: expected a positive number")
+    if nonneg and value < 0:
+        raise InputError(f"{where} = {value!r}: expected a number >= 0")
+    return int(value) if integer else float(value)
+
+
+def _choice(where: str, value, choices) -> str:
+    if value not in choices:
+        raise InputError(f"{where} = {value!r}: expected one of {', '.join(choices)}")
+    return value
+
+
+def _make(table: str, d: dict):
+    w = lambda k: f"[{table}] {k}"  # noqa: E731
+    if table == "module":
+        m = {k: _number(w(k), d[k], positive=True) for k in
+             ("r_min", "r_max", "k_membrane", "k_internal_min", "k_internal_max",
+              "inflation_rate", "deflation_rate")}
+        mrl = d.get("membrane_rest_length")
+        m["membrane_rest_length"] = (m["r_min"] if mrl is None
+                                     else _number(w("membrane_rest_length"), mrl, positive=True))
+        if m["r_max"] <= m["r_min"]:
+            raise InputError(f"[module] r_max = {m['r_max']}: expected > r_min = {m['r_min']}")
+        return ModuleParams(**m)
+    if table == "sensor":
+        return SensorParams(A=_number(w("A"), d["A"], nonneg=True),
+                            weighting=_choice(w("weighting"), d["weighting"], WEIGHTINGS),
+                            compression=_choice(w("compression"), d["compression"], COMPRESSIONS))
+    if table == "sleeve":
+        return SleeveParams(stiffness=_number(w("stiffness"), d["stiffness"], positive=True),
+                            rest_perimeter=_number(w("rest_perimeter"), d["rest_perimeter"],
+                                                   nonneg=True))
+    if table == "boundary":
+        return BoundaryParams(max_perimeter=_number(w("max_perimeter"), d["max_perimeter"],
+                                                    nonneg=True),
+                              stiffness=_number(w("stiffness"), d["stiffness"], positive=True))
+    if table == "attachment":
+        return AttachmentParams(mode=_choice(w("mode"), d["mode"], ATTACHMENTS),
+                                k_link=_number(w("k_link"), d["k_link"], positive=True))
+    if table == "solver":
+        return SolverParams(gtol=_number(w("gtol"), d["gtol"], positive=True),
+                            max_iterations=_number(w("max_iterations"), d["max_iterations"],
+                                                   integer=True))
+    if table == "actuation":
+        return ActuationParams(dt=_number(w("dt"), d["dt"], positive=True))
+    if table == "consensus":
+        return ConsensusParams(alpha=_number(w("alpha"), d["alpha"], nonneg=True))
+    raise InputError(f"unknown parameter table [{table}]")
+
+
+def params_from_dict(raw: dict, source: str = "parameters") -> Params:
+    """Validate a parsed TOML document; every required key must be present, none unknown."""
+    unknown = set(raw) - set(_TABLES)
+    if unknown:
+        raise InputError(f"{source}: unknown table [{sorted(unknown)[0]}]; "
+                         f"expected {', '.join(_TABLES)}")
+    tables = {}
+    for table, cls in _TABLES.items():
+        if table not in raw:
+            if table in _OPTIONAL_TABLES:
+                raw = {**raw, table: {}}
+            else:
+                raise InputError(f"{source}: missing table [{table}]")
+        d = raw[table]
+        if not isinstance(d, dict):
+            raise InputError(f"{source}: [{table}] must be a table, got {d!r}")
+        fields = {f.name for f in dataclasses.fields(cls)}
+        extra = set(d) - fields
+        if extra:
+            raise InputError(f"{source}: unknown key [{table}] {sorted(extra)[0]}; "
+                             f"expected one of {', '.join(sorted(fields))}")
+        full = dict(d)
+        for name in fields:
+            if name not in full:
+                if (table, name) in _OPTIONAL:
+                    full[name] = _OPTIONAL[(table, name)]
+                else:
+                    raise InputError(f"{source}: missing key [{table}] {name}")
+        tables[table] = _make(table, full)
+    return Params(**tables)
+
+
+def default_params_text() -> str:
+    return resources.files(__package__).joinpath("default_params.toml").read_text()
+
+
+def default_params() -> Params:
+    return params_from_dict(tomllib.loads(default_params_text()), "default_params.toml")
+
+
+def load_params(path: str | Path | None) -> Params:
+    """Read and validate a parameter file; ``None`` gives the documented defaults."""
+    if path is None:
+        return default_params()
+    p = Path(path)
+    try:
+        raw = tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise InputError(f"--params {p}: file not found") from None
+    except tomllib.TOMLDecodeError as e:
+        raise InputError(f"--params {p}: malformed TOML ({e})") from None
+    return params_from_dict(raw, str(p))
+
+
+# Level <-> physical quantities (paper Sec. IV-B: radius linear in inflation time).
+def radius_of_level(level, m: ModuleParams):
+    """Internal-spring rest length r(s) = r_min + s (r_max - r_min) [mm]."""
+    return m.r_min + level * (m.r_max - m.r_min)
+
+
+def k_internal_of_level(level, m: ModuleParams):
+    """k_i(s), linear between k_internal_min and k_internal_max [N/mm] (paper Fig. 2e)."""
+    return m.k_internal_min + level * (m.k_internal_max - m.k_internal_min)
+
+
+def free_radius(level, m: ModuleParams):
+    """A free module's equilibrium radius r* = (k_i r + k_m l0) / (k_i + k_m) [mm]."""
+    ki = k_internal_of_level(level, m)
+    return (ki * radius_of_level(level, m) + m.k_membrane * m.membrane_rest_length) / (
+        ki + m.k_membrane)

@@ -1,0 +1,226 @@
+"""Spring energy, its gradient and Hessian, and the TRF residuals: pure functions of
+(positions, network, spring constants). E = sum_e 1/2 k_e (l_e - l0_e)^2 [N mm]."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from .network import LINK, MEMBRANE, SLEEVE, Network
+from .params import Params, k_internal_of_level, radius_of_level
+
+
+@dataclass(frozen=True)
+class SpringConstants:
+    """k : (S,) stiffness [N/mm]; l0 : (S,) rest length [mm]."""
+    k: np.ndarray
+    l0: np.ndarray
+
+
+def spring_constants(network: Network, levels, params: Params,
+                     boundary_active: bool = False) -> SpringConstants:
+    """Stiffness and rest length of every spring at module levels ``levels`` (M,)."""
+    mp = params.module
+    s = np.asarray(levels, dtype=float)
+    kind = network.kind
+    k = np.zeros(network.n_springs)
+    l0 = network.rest_fixed.copy()
+    k[network.internal] = k_internal_of_level(s, mp)[:, None]
+    l0[network.internal] = radius_of_level(s, mp)[:, None]
+    k[kind == MEMBRANE] = mp.k_membrane
+    l0[kind == MEMBRANE] = mp.membrane_rest_length
+    k[kind == LINK] = params.attachment.k_link
+    k[kind == SLEEVE] = params.sleeve.stiffness
+    nb = len(network.boundary)
+    l0[network.boundary] = params.boundary.max_perimeter / max(nb, 1)
+    if boundary_active:
+        k[network.boundary] = params.boundary.stiffness
+    assert not np.isnan(l0[k > 0]).any()
+    l0[np.isnan(l0)] = 0.0
+    return SpringConstants(k=k, l0=l0)
+
+
+def spring_geometry(x: np.ndarray, network: Network):
+    """d : (S, 2) vector a -> b [mm]; l : (S,) length [mm]."""
+    d = x[network.springs[:, 1]] - x[network.springs[:, 0]]
+    return d, np.sqrt(np.einsum("ij,ij->i", d, d))
+
+
+def energy(x: np.ndarray, network: Network, sc: SpringConstants) -> float:
+    _, l = spring_geometry(x, network)
+    return float(0.5 * np.dot(sc.k, (l - sc.l0) ** 2))
+
+
+def _tension_over_length(k, l0, l):
+    """c = k (1 - l0/l) = f / l [N/mm]; exact k for zero-length springs."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        c = k * (1.0 - np.where(l0 > 0, l0 / l, 0.0))
+    return c
+
+
+def gradient(x: np.ndarray, network: Network, sc: SpringConstants) -> np.ndarray:
+    """dE/dx, (N, 2) [N]: spring e pulls a towards b with f = k (l - l0)."""
+    d, l = spring_geometry(x, network)
+    fd = _tension_over_length(sc.k, sc.l0, l)[:, None] * d
+    n = network.n_nodes
+    a, b = network.springs[:, 0], network.springs[:, 1]
+    g = np.empty((n, 2))
+    for c in range(2):
+        g[:, c] = np.bincount(b, fd[:, c], minlength=n) - np.bincount(a, fd[:, c], minlength=n)
+    return g
+
+
+def spring_hessian_blocks(x, network: Network, sc: SpringConstants, psd: bool = False):
+    """(S, 2, 2) block K_e with H_bb = H_aa = K_e, H_ab = -K_e.
+
+    K_e = k n n^T + c (I - n n^T), c = k (1 - l0/l). A compressed spring (c < 0) makes K_e
+    indefinite; ``psd=True`` clamps c at 0 (a Gauss-Newton-like model, always PSD)."""
+    d, l = spring_geometry(x, network)
+    c = _tension_over_length(sc.k, sc.l0, l)
+    if psd:
+        c = np.maximum(c, 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        w = np.where(l > 0, (sc.k - c) / (l * l), 0.0)
+    K = w[:, None, None] * d[:, :, None] * d[:, None, :]
+    K[:, 0, 0] += c
+    K[:, 1, 1] += c
+    return K
+
+
+@dataclass(frozen=True)
+class HessianPattern:
+    """Sparsity of the reduced Hessian and the scatter maps, built once per network.
+
+    free : (F,) full dof index (2 node + axis) of each unknown
+    indptr, indices : CSR (= CSC, symmetric) structure of the F x F matrix
+    scatter : (nnz, 3 S) sparse map from per-spring (Kxx, Kxy, Kyy) to the matrix data
+    incidence : (2 N, 2 S) sparse map from per-spring force vectors to dE/dx
+    """
+    free: np.ndarray
+    indptr: np.ndarray
+    indices: np.ndarray
+    scatter: sp.csr_matrix
+    incidence: sp.csr_matrix
+
+    @property
+    def size(self) -> int:
+        return len(self.free)
+
+
+def free_dofs(network: Network) -> np.ndarray:
+    """Unknown dofs: all but the anchor node and the y of the anchor-edge node (gauge)."""
+    fixed = np.zeros(2 * network.n_nodes, dtype=bool)
+    a, s = network.anchor, network.anchor_edge_node
+    fixed[[2 * a, 2 * a + 1, 2 * s + 1]] = True
+    return np.flatnonzero(~fixed)
+
+
+def hessian_pattern(network: Network, free: np.ndarray | None = None) -> HessianPattern:
+    free = free_dofs(network) if free is None else free
+    nfull = 2 * network.n_nodes
+    S = network.n_springs
+    red = -np.ones(nfull, dtype=np.int64)
+    red[free] = np.arange(len(free))
+    a, b = network.springs[:, 0], network.springs[:, 1]
+    # Per spring: blocks (aa, ab, ba, bb) with sign (+, -, -, +), each 2 x 2 row-major;
+    # entry (i, j) of K_e is Kxx, Kxy, Kxy, Kyy -> component 0, 1, 1, 2.
+    rn = np.stack([a, a, b, b], axis=1)
+    cn = np.stack([a, b, a, b], axis=1)
+    sign = np.array([1.0, -1.0, -1.0, 1.0])
+    ax, ay, comp = np.array([0, 0, 1, 1]), np.array([0, 1, 0, 1]), np.array([0, 1, 1, 2])
+    rows = (2 * rn[:, :, None] + ax).reshape(-1)
+    cols = (2 * cn[:, :, None] + ay).reshape(-1)
+    src = (comp[None, None, :] * S + np.arange(S)[:, None, None]).repeat(1, 1)
+    src = np.broadcast_to(src, (S, 4, 4)).reshape(-1)
+    val = np.broadcast_to(sign[None, :, None], (S, 4, 4)).reshape(-1)
+    rr, cc = red[rows], red[cols]
+    ok = (rr >= 0) & (cc >= 0)
+    f = len(free)
+    key = rr[ok] * f + cc[ok]
+    uniq, inv = np.unique(key, return_inverse=True)
+    urow = uniq // f
+    indptr = np.zeros(f + 1, dtype=np.int64)
+    np.add.at(indptr, urow + 1, 1)
+    indptr = np.cumsum(indptr)
+    indices = (uniq % f).astype(np.int32)
+    scatter = sp.csr_matrix((val[ok], (inv, src[ok])), shape=(len(uniq), 3 * S))
+    # dE/dx: node b gets +f n, node a gets -f n, per axis.
+    fr = np.concatenate([2 * b, 2 * b + 1, 2 * a, 2 * a + 1])
+    fc = np.concatenate([np.arange(S), S + np.arange(S), np.arange(S), S + np.arange(S)])
+    fv = np.concatenate([np.ones(2 * S), -np.ones(2 * S)])
+    incidence = sp.csr_matrix((fv, (fr, fc)), shape=(nfull, 2 * S))
+    return HessianPattern(free=free, indptr=indptr.astype(np.int32), indices=indices,
+                          scatter=scatter, incidence=incidence)
+
+
+def hessian(x, network: Network, sc: SpringConstants, pattern: HessianPattern,
+            psd: bool = False) -> sp.csc_matrix:
+    """Reduced Hessian d2E/dx2 over the free dofs, (F, F) CSC, symmetric."""
+    K = spring_hessian_blocks(x, network, sc, psd=psd)          # (S, 2, 2)
+    return _assemble(pattern, K[:, 0, 0], K[:, 0, 1], K[:, 1, 1])
+
+
+def _assemble(pattern: HessianPattern, kxx, kxy, kyy) -> sp.csc_matrix:
+    data = pattern.scatter @ np.concatenate([kxx, kxy, kyy])
+    f = pattern.size
+    return sp.csc_matrix((data, pattern.indices, pattern.indptr), shape=(f, f))
+
+
+def evaluate(x, network: Network, sc: SpringConstants, pattern: HessianPattern):
+    """Energy, reduced gradient (F,), reduced Hessian and spring lengths (S,) at x, from one
+    pass over the springs."""
+    d, l = spring_geometry(x, network)
+    dl = l - sc.l0
+    E = float(0.5 * np.dot(sc.k, dl * dl))
+    c = _tension_over_length(sc.k, sc.l0, l)
+    g = (pattern.incidence @ np.concatenate([c * d[:, 0], c * d[:, 1]]))[pattern.free]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        w = np.where(l > 0, (sc.k - c) / (l * l), 0.0)
+    H = _assemble(pattern, w * d[:, 0] ** 2 + c, w * d[:, 0] * d[:, 1], w * d[:, 1] ** 2 + c)
+    return E, g, H, l
+
+
+def residuals(x, network: Network, sc: SpringConstants) -> np.ndarray:
+    """TRF residuals sqrt(k) (l - l0), one per spring; a zero-length spring gives its two
+    components sqrt(k) d, so that 1/2 |r|^2 is its energy and r stays differentiable."""
+    d, l = spring_geometry(x, network)
+    zero = sc.l0 == 0
+    r = np.sqrt(sc.k) * (l - sc.l0)
+    return np.concatenate([r[~zero], (np.sqrt(sc.k[zero])[:, None] * d[zero]).ravel()])
+
+
+def residual_jacobian(x, network: Network, sc: SpringConstants) -> sp.csr_matrix:
+    """d residuals / d x over all 2N dofs, sparse CSR (rows as in ``residuals``)."""
+    d, l = spring_geometry(x, network)
+    zero = sc.l0 == 0
+    a, b = network.springs[:, 0], network.springs[:, 1]
+    sk = np.sqrt(sc.k)
+    nz = ~zero
+    with np.errstate(divide="ignore", invalid="ignore"):
+        n = np.where(l[:, None] > 0, d / l[:, None], 0.0)
+    m1 = int(nz.sum())
+    i1 = np.repeat(np.arange(m1), 4)
+    an, bn = a[nz], b[nz]
+    c1 = np.stack([2 * an, 2 * an + 1, 2 * bn, 2 * bn + 1], axis=1).ravel()
+    v1 = (sk[nz, None] * np.concatenate([-n[nz], n[nz]], axis=1)).ravel()
+    az, bz = a[zero], b[zero]
+    m0 = len(az)
+    i0 = m1 + np.repeat(np.arange(2 * m0), 2)
+    c0 = np.stack([2 * az, 2 * bz, 2 * az + 1, 2 * bz + 1], axis=1).ravel()
+    v0 = (sk[zero, None] * np.array([-1.0, 1.0, -1.0, 1.0])[None, :]).ravel()
+    return sp.csr_matrix((np.concatenate([v1, v0]), (np.concatenate([i1, i0]),
+                                                     np.concatenate([c1, c0]))),
+                         shape=(m1 + 2 * m0, 2 * network.n_nodes))
+
+
+def spring_forces(x, network: Network, sc: SpringConstants) -> np.ndarray:
+    """Tension f = k (l - l0) of every spring [N] (negative: compressed)."""
+    _, l = spring_geometry(x, network)
+    return sc.k * (l - sc.l0)
+
+
+def outer_perimeter(x, network: Network) -> float:
+    """Length of the outer membrane boundary [mm]."""
+    _, l = spring_geometry(x, network)
+    return float(l[network.outer_edges].sum())

@@ -1,0 +1,110 @@
+"""Strain sensor model, paper Eq. (1), vectorised over all modules and sensors.
+
+For sensor j of module alpha (node v):
+    stretch     = k_m ( sum_{e in CCW} sigma(e) (l_e - l_e^rest) u_j
+                      + sum_{f in CW}  sigma(f) (l_f - l_f^rest) v_j )
+    compression = A ( k_i^beta (l^beta - l^beta,rest) lhat^beta
+                    + k_i^alpha (l^alpha - l^alpha,rest) lhat^alpha )
+    output      = |stretch| + |compression|
+CCW half: the 3 membrane edges from v counter-clockwise to the opposite node; CW: the other
+3. u_j, v_j: unit vectors along the two membrane edges at v (towards sensor j+1, j-1).
+lhat: unit vector from a module's centre to v. beta: the module attached at v; where v is on
+the sleeve, the sleeve's pull takes beta's place (sum over the two sleeve springs at v of
+f (unit vector from the other end to v), the same sign convention as beta's term); with
+nothing attached the compression term is 0 (paper: "A ... is zero if no neighbor is present").
+
+compression = "vector" adds the two force vectors as Eq. (1) is written: at an equilibrium
+node this is minus the net membrane pull on the node, so equal squeezes cancel and it
+measures the imbalance. "magnitude" adds |k_i (l - r)| of both sides: the squeeze itself.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .network import SLEEVE, Network
+from .params import Params
+from .physics import spring_constants, spring_forces, spring_geometry
+
+# sigma(e) for the edges at distance 0, 1, 2 (in membrane edges) from the sensor.
+# linear: weight 1 at the sensor falling to 0 at the opposite node (3 edges away),
+# averaged over each edge: (1 + 2/3)/2, (2/3 + 1/3)/2, (1/3 + 0)/2.
+SIGMA = {
+    "linear": np.array([5 / 6, 1 / 2, 1 / 6]),
+    "unweighted": np.array([1.0, 1.0, 1.0]),
+    "local": np.array([1.0, 0.0, 0.0]),
+}
+
+
+@dataclass(frozen=True)
+class SensorReadings:
+    """Sensor model outputs (simulator units: N-like, from Eq. 1).
+
+    output : (M, 6) |stretch| + |compression| per sensor
+    stretch : (M, 6, 2) stretch term vector [N]
+    compression : (M, 6, 2) compression term vector [N] (vector mode; zero rows where free)
+    compression_magnitude : (M, 6) |compression term| as used in ``output``
+    membrane_strain : (M, 6) mean engineering strain of the two membrane springs at the node
+    module_strain : (M,) mean output of each module's 6 sensors (the paper's epsilon_i)
+    """
+    output: np.ndarray
+    stretch: np.ndarray
+    compression: np.ndarray
+    compression_magnitude: np.ndarray
+    membrane_strain: np.ndarray
+    module_strain: np.ndarray
+
+
+def _unit(v):
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return np.divide(v, n, out=np.zeros_like(v), where=n > 0)
+
+
+def sensor_readings(x: np.ndarray, network: Network, levels, params: Params) -> SensorReadings:
+    """Eq. (1) at every sensor of every module, at positions x (N, 2) and levels (M,)."""
+    sp = params.sensor
+    km = params.module.k_membrane
+    sc = spring_constants(network, levels, params)
+    f = spring_forces(x, network, sc)                        # tension [N]
+    _, l = spring_geometry(x, network)
+    P = x[network.perimeter]                                  # (M, 6, 2)
+    C = x[network.centre]                                     # (M, 2)
+
+    ext = l[network.membrane] - sc.l0[network.membrane]       # (M, 6) edge j: node j -> j+1
+    w = SIGMA[sp.weighting]
+    ccw = sum(w[d] * np.roll(ext, -d, axis=1) for d in range(3))       # edges j, j+1, j+2
+    cw = sum(w[d] * np.roll(ext, 1 + d, axis=1) for d in range(3))     # edges j-1, j-2, j-3
+    u = _unit(np.roll(P, -1, axis=1) - P)
+    v = _unit(np.roll(P, 1, axis=1) - P)
+    stretch = km * (ccw[..., None] * u + cw[..., None] * v)
+
+    # Internal-spring force vectors k_i (l - r) lhat at each sensor, per module.
+    lhat = _unit(P - C[:, None, :])
+    f_int = f[network.internal][..., None] * lhat             # (M, 6, 2)
+    nb = network.neighbour
+    has_nb = nb >= 0
+    jj = np.broadcast_to((np.arange(6) + 3) % 6, nb.shape)
+    f_beta = np.zeros_like(f_int)
+    f_beta[has_nb] = f_int[nb[has_nb], jj[has_nb]]
+    if network.has_sleeve:
+        s = network.springs[network.kind == SLEEVE]
+        fs = f[network.kind == SLEEVE][:, None] * _unit(x[s[:, 1]] - x[s[:, 0]])
+        node_term = np.zeros_like(x)
+        np.add.at(node_term, s[:, 1], fs)     # at b: f * unit(b - a)
+        np.add.at(node_term, s[:, 0], -fs)    # at a: f * unit(a - b)
+        f_beta[network.on_sleeve] = node_term[network.perimeter[network.on_sleeve]]
+    attached = has_nb | network.on_sleeve
+    comp_vec = sp.A * (f_int + f_beta) * attached[..., None]
+    if sp.compression == "vector":
+        comp_mag = np.linalg.norm(comp_vec, axis=-1)
+    else:
+        comp_mag = sp.A * (np.linalg.norm(f_int, axis=-1) + np.linalg.norm(f_beta, axis=-1))
+        comp_mag = comp_mag * attached
+    output = np.linalg.norm(stretch, axis=-1) + comp_mag
+
+    strain_e = l[network.membrane] / sc.l0[network.membrane] - 1.0
+    membrane_strain = 0.5 * (strain_e + np.roll(strain_e, 1, axis=1))
+    return SensorReadings(output=output, stretch=stretch, compression=comp_vec,
+                          compression_magnitude=comp_mag, membrane_strain=membrane_strain,
+                          module_strain=output.mean(axis=1))

@@ -1,0 +1,424 @@
+"""Equilibrium solvers: minimise E(x) over node positions with the anchor gauge fixed.
+
+Two solvers, one contract (``solve_equilibrium``):
+- ``trf``: the paper's method: ``scipy.optimize.least_squares`` (TRF) on residuals
+  sqrt(k) (l - l0) with an explicit sparse CSR Jacobian, the anchor node removed from the
+  unknowns and one extra residual holding the anchor edge at 0 deg.
+- ``fast`` (default): Newton on the energy with the analytic sparse Hessian, sparse Cholesky
+  (CHOLMOD when scikit-sparse is installed, else SuperLU with the pivots' signs checked),
+  a PSD model Hessian wherever compressed springs make the true one indefinite, and an
+  Armijo line search, so energy never increases along accepted steps.
+Both stop when max |dE/dx| <= gtol over the unknowns, checked on the energy gradient after
+the solve, and both accept the answer only if the reduced Hessian there is positive definite
+(a Cholesky factorisation succeeds); otherwise ``ConvergenceError``.
+"""
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+from scipy.optimize import least_squares
+
+from . import physics
+from .errors import ConvergenceError, InputError
+from .layout import check_levels
+from .network import LINK, Network, lattice_positions
+from .params import Params, free_radius
+
+try:  # CHOLMOD: several times faster than SuperLU on large sheets; optional.
+    from sksparse.cholmod import CholmodNotPositiveDefiniteError, analyze as _cholmod_analyze
+    HAVE_CHOLMOD = True
+except ImportError:  # pragma: no cover - exercised where scikit-sparse is absent
+    HAVE_CHOLMOD = False
+
+SOLVERS = ("fast", "trf")
+
+
+@dataclass(frozen=True)
+class EquilibriumResult:
+    """Result of an equilibrium solve.
+
+    x : (N, 2) node positions [mm]
+    energy : [N mm]
+    converged : always True for a returned result (failures raise ConvergenceError)
+    in_regime : every internal spring >= r_min and every centre inside its own hexagon
+    regime_messages : why not, when not
+    iterations : Newton steps (fast) or TRF iterations (trf, its nfev)
+    seconds : wall time of the solve alone [s]
+    gradient_norm : max |dE/dx| over the unknowns [N]
+    boundary_active : the strain-limiting boundary springs were on
+    perimeter : outer membrane perimeter [mm]
+    energy_history : energy after each accepted step (fast), for the monotonicity check
+    """
+    x: np.ndarray
+    energy: float
+    converged: bool
+    in_regime: bool
+    regime_messages: tuple
+    iterations: int
+    seconds: float
+    gradient_norm: float
+    solver: str
+    boundary_active: bool
+    perimeter: float
+    energy_history: tuple = field(default=(), repr=False)
+
+
+def lattice_guess(network: Network, levels, params: Params) -> np.ndarray:
+    """Cold start: the undeformed lattice at the mean free radius r*(s) of the modules."""
+    return lattice_positions(network, float(np.mean(free_radius(np.asarray(levels),
+                                                                   params.module))))
+
+
+def apply_gauge(x: np.ndarray, network: Network) -> np.ndarray:
+    """Rotate x about the anchor so that the anchor edge points along +x (energy unchanged)."""
+    return _rotate_to_axis(x, network.anchor, network.anchor_edge_node)
+
+
+def _rotate_to_axis(x: np.ndarray, a: int, s: int) -> np.ndarray:
+    d = x[s] - x[a]
+    th = math.atan2(d[1], d[0])
+    if th == 0.0:
+        return x.copy()
+    c, si = math.cos(-th), math.sin(-th)
+    rot = np.array([[c, -si], [si, c]])
+    y = (x - x[a]) @ rot.T + x[a]
+    y[s, 1] = y[a, 1]  # exact, not to round-off
+    return y
+
+
+def check_regime(x: np.ndarray, network: Network, params: Params):
+    """The paper's regime: internal springs never shorter than r_min (no rigid core is
+    modelled) and every centre inside its own hexagon."""
+    msgs = []
+    d, l = physics.spring_geometry(x, network)
+    li = l[network.internal]
+    short = li < params.module.r_min * (1 - 1e-9)
+    if short.any():
+        m, j = np.argwhere(short)[0]
+        msgs.append(f"{int(short.sum())} internal springs shorter than r_min = "
+                    f"{params.module.r_min} mm (e.g. module {m} sensor {j}: {li[m, j]:.3f} mm)")
+    c = x[network.centre][:, None, :]
+    p = x[network.perimeter]
+    q = np.roll(p, -1, axis=1)
+    cross = (p[..., 0] - c[..., 0]) * (q[..., 1] - c[..., 1]) - \
+            (p[..., 1] - c[..., 1]) * (q[..., 0] - c[..., 0])
+    outside = (cross <= 0).any(axis=1)
+    if outside.any():
+        msgs.append(f"{int(outside.sum())} module centres outside their hexagon "
+                    f"(e.g. module {int(np.flatnonzero(outside)[0])})")
+    return not msgs, tuple(msgs)
+
+
+class _Factor:
+    """Sparse SPD factorisation; ``None`` from ``factor_spd`` means not positive definite."""
+
+    def __init__(self, solve):
+        self.solve = solve
+
+
+class LinearAlgebra:
+    """Reusable sparse Cholesky for one sparsity pattern (symbolic analysis done once)."""
+
+    def __init__(self, backend: str | None = None):
+        self.backend = backend or ("cholmod" if HAVE_CHOLMOD else "superlu")
+        if self.backend == "cholmod" and not HAVE_CHOLMOD:
+            raise InputError("backend cholmod: scikit-sparse is not installed")
+        self._symbolic = None
+
+    def factor_spd(self, H: sp.csc_matrix):
+        if self.backend == "cholmod":
+            if self._symbolic is None:
+                self._symbolic = _cholmod_analyze(H)
+            try:
+                f = self._symbolic.cholesky(H)
+            except CholmodNotPositiveDefiniteError:
+                return None
+            # CHOLMOD's simplicial mode computes LDL^T and does not fail on an indefinite
+            # matrix: positive definite iff every pivot of D is > 0 (Sylvester).
+            if not (f.D() > 0).all():
+                return None
+            return _Factor(f.solve_A)
+        # SuperLU without row pivoting on a symmetric ordering: P H P^T = L U with
+        # U = D L^T, so H is positive definite iff every pivot (diag of U) is > 0.
+        try:
+            lu = spla.splu(H, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                           options={"SymmetricMode": True})
+        except RuntimeError:  # exactly singular
+            return None
+        if not np.array_equal(lu.perm_r, lu.perm_c) or not (lu.U.diagonal() > 0).all():
+            return None
+        return _Factor(lu.solve)
+
+
+class FastSolver:
+    """Newton solver workspace for one network: the Hessian pattern and the symbolic
+    factorisation are built once and reused for every solve (warm starts, time steps).
+
+    Internal gauge: the anchor node is pinned and the *far* node (the node farthest from it)
+    is held on the anchor's x axis. Locking rotation with a short edge at one corner of a
+    large sheet would make the rotation about the anchor a spurious near-null mode of the
+    reduced Hessian (eigenvalue ~ k r^2 / (N L^2)), which Newton resolves only in several
+    steps; the long chord removes it. The energy is invariant under rigid motions, so the
+    answer is then rotated into the public gauge (anchor edge at 0 deg) exactly.
+    """
+
+    def __init__(self, network: Network, backend: str | None = None, max_strain: float = 0.5):
+        self.network = network
+        self.max_strain = max_strain
+        a = network.anchor
+        ref = lattice_positions(network, 1.0)
+        self.far = int(np.argmax(np.linalg.norm(ref - ref[a], axis=1)))
+        fixed = np.zeros(2 * network.n_nodes, dtype=bool)
+        fixed[[2 * a, 2 * a + 1, 2 * self.far + 1]] = True
+        self.pattern = physics.hessian_pattern(network, np.flatnonzero(~fixed))
+        self.linalg = LinearAlgebra(backend)
+        self.factor = None  # last Cholesky factor: the preconditioner of the next solve
+        self._capped = network.kind != LINK
+
+    def _step_within_cap(self, l, p) -> bool:
+        """No spring vector changes by more than max_strain of its length l (S,)."""
+        net = self.network
+        dp = np.zeros(2 * net.n_nodes)
+        dp[self.pattern.free] = p
+        dp = dp.reshape(-1, 2)
+        capped = self._capped            # zero-length link springs have no strain to cap
+        l = l[capped]
+        if 2 * math.sqrt(2) * float(np.abs(dp).max()) <= self.max_strain * float(l.min()):
+            return True  # cheap bound: |dd| <= 2 sqrt(2) max|dp|
+        s = net.springs[capped]
+        dd = dp[s[:, 1]] - dp[s[:, 0]]
+        ratio = float((np.sqrt(np.einsum("ij,ij->i", dd, dd)) / l).max())
+        return ratio <= self.max_strain
+
+    def to_internal(self, x):
+        """Rotate x about the anchor so that the chord anchor -> far node lies along +x."""
+        return _rotate_to_axis(x, self.network.anchor, self.far)
+
+    def minimise(self, x0, sc: physics.SpringConstants, gtol: float, max_iterations: int):
+        """Damped Newton (Levenberg-Marquardt trust region on the energy).
+
+        Each step solves (H + lam D) p = -g, D = mean diag(H); lam = 0 (pure Newton) whenever
+        H is positive definite and steps are accepted. With lam = 0 the Newton system is first
+        tried by conjugate gradients preconditioned with the last Cholesky factor (kept from
+        the previous solve: warm solves rarely refactorise). lam grows when H is indefinite
+        (compressed springs), when a step would change some spring vector by more than
+        ``max_strain`` of its length (so a cold start cannot fold the network), or when the
+        energy falls short of the quadratic model. The answer is accepted only after a
+        Cholesky factorisation of the Hessian at it succeeds; that factor is kept."""
+        net, pat = self.network, self.pattern
+        free = pat.free
+        eye = sp.identity(pat.size, format="csc")
+        x = x0.copy()
+        E, g, H, l = physics.evaluate(x, net, sc, pat)
+        history = [E]
+        lam = 0.0
+        eps = np.finfo(float).eps
+        for it in range(max_iterations + 1):
+            gnorm = float(np.abs(g).max()) if len(g) else 0.0
+            if gnorm <= gtol:
+                F = self.linalg.factor_spd(H)
+                if F is None:
+                    raise ConvergenceError(
+                        f"stationary point after {it} Newton steps (max |dE/dx| = {gnorm:.2e} N) "
+                        "is not a minimum: the reduced Hessian is not positive definite (a saddle, or "
+                        "a floppy mechanism such as a module held by a single shared node)")
+                self.factor = F
+                return x, E, it, gnorm, tuple(history)
+            if it == max_iterations:
+                break
+            scale = float(np.abs(H.diagonal()).mean()) or 1.0
+            for _ in range(80):
+                p = None
+                if lam == 0.0 and self.factor is not None:
+                    p = _pcg(H, -g, self.factor.solve, rtol=min(1e-2, gnorm))
+                if p is None:
+                    F = self.linalg.factor_spd(H + (lam * scale) * eye if lam > 0 else H)
+                    if F is None:
+                        lam = max(4 * lam, 1e-8)
+                        continue
+                    if lam == 0.0:
+                        self.factor = F
+                    p = -F.solve(g)
+                if not self._step_within_cap(l, p):
+                    lam = max(4 * lam, 1e-6)
+                    continue
+                pred = -(g @ p + 0.5 * p @ (H @ p))           # model decrease, > 0
+                y = x.reshape(-1).copy()
+                y[free] += p
+                y = y.reshape(-1, 2)
+                Ey, gy, Hy, ly = physics.evaluate(y, net, sc, pat)
+                if pred <= 64 * eps * abs(E):
+                    # Round-off regime: energy differences are noise; accept if no increase
+                    # beyond round-off and the gradient shrinks.
+                    if Ey <= E + 64 * eps * abs(E) and np.abs(gy).max() < gnorm:
+                        break
+                    lam = max(4 * lam, 1e-8)
+                    continue
+                rho = (E - Ey) / pred
+                if rho > 1e-4:
+                    lam = 0.0 if rho > 0.75 and lam < 1e-6 else (lam / 4 if rho > 0.75 else lam)
+                    break
+                lam = max(4 * lam, 1e-6)
+            else:
+                raise ConvergenceError(f"no acceptable step at Newton step {it} "
+                                       f"(max |dE/dx| = {gnorm:.2e} N)")
+            x, E, g, H, l = y, Ey, gy, Hy, ly
+            history.append(E)
+        raise ConvergenceError(f"no convergence in {max_iterations} Newton steps "
+                               f"(max |dE/dx| = {gnorm:.2e} N > gtol = {gtol:g} N)")
+
+
+def _pcg(A, b, precond, rtol: float, maxiter: int = 30):
+    """Preconditioned CG for A p = b; None on negative curvature or no convergence."""
+    x = np.zeros_like(b)
+    r = b.copy()
+    z = precond(r)
+    d = z.copy()
+    rz = r @ z
+    bnorm = math.sqrt(b @ b)
+    for _ in range(maxiter):
+        Ad = A @ d
+        dAd = d @ Ad
+        if not dAd > 0:
+            return None
+        alpha = rz / dAd
+        x += alpha * d
+        r -= alpha * Ad
+        if math.sqrt(r @ r) <= rtol * bnorm:
+            return x
+        z = precond(r)
+        rz_new = r @ z
+        d = z + (rz_new / rz) * d
+        rz = rz_new
+    return None
+
+
+def _trf_minimise(network: Network, x0, sc, gtol: float, max_iterations: int, params: Params):
+    """The paper's solver: least_squares TRF with an explicit sparse Jacobian."""
+    a, s = network.anchor, network.anchor_edge_node
+    keep = np.ones(2 * network.n_nodes, dtype=bool)
+    keep[[2 * a, 2 * a + 1]] = False
+    cols = np.flatnonzero(keep)
+    base = x0.reshape(-1).copy()
+    w = math.sqrt(params.module.k_membrane) * params.module.membrane_rest_length
+
+    def embed(z):
+        y = base.copy()
+        y[cols] = z
+        return y.reshape(-1, 2)
+
+    def fun(z):
+        x = embed(z)
+        d = x[s] - x[a]
+        return np.append(physics.residuals(x, network, sc), w * math.atan2(d[1], d[0]))
+
+    def jac(z):
+        x = embed(z)
+        J = physics.residual_jacobian(x, network, sc)[:, cols]
+        d = x[s] - x[a]
+        l2 = d @ d
+        row = sp.csr_matrix(([-w * d[1] / l2, w * d[0] / l2],
+                             ([0, 0], [np.searchsorted(cols, 2 * s),
+                                       np.searchsorted(cols, 2 * s + 1)])),
+                            shape=(1, len(cols)))
+        return sp.vstack([J, row], format="csr")
+
+    # TRF with the sparse Jacobian (tr_solver lsmr, as scipy picks for sparse J). Its steps are
+    # accepted by comparing costs in float64, so it cannot certify max|dE/dx| below about
+    # sqrt(eps E lambda): tight lsmr tolerances and Jacobian scaling get it to ~1e-6 N on the
+    # 209 sheet; ftol and xtol at 1e-15 only stop it once it is at that floor.
+    res = least_squares(fun, base[cols], jac=jac, method="trf", gtol=gtol, ftol=1e-15,
+                        xtol=1e-15, x_scale="jac", max_nfev=max_iterations * 10,
+                        tr_options={"atol": 1e-12, "btol": 1e-12})
+    return embed(res.x), int(res.nfev), res.message
+
+
+def solve_equilibrium(network: Network, levels, params: Params, x0=None, *,
+                      solver: str = "fast", workspace: FastSolver | None = None,
+                      boundary_active: bool | None = None) -> EquilibriumResult:
+    """Equilibrium positions of ``network`` at module levels ``levels`` (M,) in [0, 1].
+
+    x0 : (N, 2) start [mm]; default the lattice at the mean free radius. It is rotated
+        about the anchor so that the anchor edge lies at 0 deg.
+    workspace : a ``FastSolver`` for this network, reused across calls (warm solves).
+    boundary_active : starting state of the strain-limiting boundary springs (default off);
+        the active set is then iterated to consistency.
+    Raises ConvergenceError when no verified minimum is found; warns when not in regime.
+    """
+    if solver not in SOLVERS:
+        raise InputError(f"--solver {solver}: expected one of {', '.join(SOLVERS)}")
+    levels = check_levels(levels, network.n_modules)
+    if x0 is None:
+        x0 = lattice_guess(network, levels, params)
+    x0 = np.asarray(x0, dtype=float)
+    if x0.shape != (network.n_nodes, 2) or not np.isfinite(x0).all():
+        raise InputError(f"x0 has shape {x0.shape} or non-finite values; expected finite "
+                         f"({network.n_nodes}, 2)")
+    gtol, itmax = params.solver.gtol, params.solver.max_iterations
+    P = params.boundary.max_perimeter
+    active = bool(boundary_active) and P > 0
+    if solver == "fast" and workspace is None:
+        workspace = FastSolver(network)
+    if workspace is not None and workspace.network is not network:
+        raise InputError("workspace was built for another network")
+    t0 = time.perf_counter()
+    x = apply_gauge(x0, network)
+    seen = set()
+    for _ in range(20):
+        sc = physics.spring_constants(network, levels, params, boundary_active=active)
+        if solver == "fast":
+            # The internal gauge's held dof carries a reaction ~ the sum of the residual
+            # torques; tighten until the public-gauge gradient meets gtol too.
+            tol, iters, xi = 0.5 * gtol, 0, workspace.to_internal(x)
+            while True:
+                xi, E, it, _, hist = workspace.minimise(xi, sc, tol, itmax)
+                iters += it
+                x = apply_gauge(xi, network)
+                g = physics.gradient(x, network, sc).reshape(-1)[physics.free_dofs(network)]
+                if np.abs(g).max() <= gtol or tol < 1e-14:
+                    break
+                tol *= 0.01
+        else:
+            xt, iters, msg = _trf_minimise(network, x, sc, gtol, itmax, params)
+            x = apply_gauge(xt, network)
+            E = physics.energy(x, network, sc)
+            hist = ()
+        per = physics.outer_perimeter(x, network)
+        seen.add(active)
+        # Active set: on while the boundary would exceed P, off once it goes slack.
+        want = P > 0 and (per > P if not active else
+                          physics.spring_forces(x, network, sc)[network.boundary].sum() > 0)
+        if want == active:
+            break
+        if want in seen:
+            raise ConvergenceError(f"strain-limiting boundary cycles on/off at perimeter "
+                                   f"{per:.4f} mm (max {P} mm)")
+        active = want
+    seconds = time.perf_counter() - t0
+    # The shared post-check: gradient on the energy, and a minimum (Cholesky succeeds).
+    g = physics.gradient(x, network, sc).reshape(-1)[physics.free_dofs(network)]
+    gnorm = float(np.abs(g).max()) if len(g) else 0.0
+    if gnorm > gtol:
+        raise ConvergenceError(f"{solver} stopped with max |dE/dx| = {gnorm:.2e} N > gtol = "
+                               f"{gtol:g} N" + (f" ({msg})" if solver == "trf" else ""))
+    if solver == "trf":
+        la = LinearAlgebra()
+        H = physics.hessian(x, network, sc, physics.hessian_pattern(network))
+        if la.factor_spd(H) is None:
+            raise ConvergenceError("trf stopped at a stationary point that is not a minimum: "
+                                   "the reduced Hessian is not positive definite (saddle)")
+    ok, msgs = check_regime(x, network, params)
+    if not ok:
+        warnings.warn("equilibrium outside the model's regime: " + "; ".join(msgs),
+                      RuntimeWarning, stacklevel=2)
+    x.setflags(write=False)
+    return EquilibriumResult(x=x, energy=E, converged=True, in_regime=ok, regime_messages=msgs,
+                             iterations=iters, seconds=seconds, gradient_norm=gnorm,
+                             solver=solver, boundary_active=active, perimeter=per,
+                             energy_history=hist)

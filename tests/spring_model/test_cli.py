@@ -1,0 +1,114 @@
+"""The foamsim command line: outputs, and bad input refused with status 2 and no file."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import foamsim_cli
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def run(args):
+    return foamsim_cli.main(args)
+
+
+def test_solve_writes_the_documented_json(tmp_path):
+    out = tmp_path / "r.json"
+    assert run(["solve", "--layout", "sheet:4x3", "--setpoints", "bent", "--out", str(out)]) == 0
+    r = json.loads(out.read_text())
+    for key in ("energy", "converged", "in_regime", "iterations", "seconds", "gradient_norm",
+                "modules"):
+        assert key in r
+    m = r["modules"][5]
+    assert m["id"] == 5 and m["row"] == 1 and m["level"] == pytest.approx(2 / 3)
+    assert len(m["center"]) == 2 and m["radius"] > 27
+    assert [s["index"] for s in m["sensors"]] == list(range(6))
+    assert {"output", "membrane_strain"} <= set(m["sensors"][0])
+
+
+def test_solve_trf_and_sleeve(tmp_path):
+    out = tmp_path / "r.json"
+    assert run(["solve", "--layout", "hex7", "--sleeve", "--solver", "trf", "--setpoints",
+                "0.3", "--out", str(out)]) == 0
+    assert json.loads(out.read_text())["solver"] == "trf"
+
+
+def test_simulate_writes_csv_and_npz(tmp_path):
+    sched = tmp_path / "s.csv"
+    sched.write_text("time_s,module,target_level\n0.0,1,0.6\n")
+    out = tmp_path / "sim"
+    assert run(["simulate", "--layout", "hex7", "--sleeve", "--initial", "0.5", "--schedule",
+                str(sched), "--duration", "1", "--out", str(out)]) == 0
+    assert (out / "sensor_log.csv").read_text().startswith("trial,time_s,module,sensor,value\n")
+    assert (out / "sensor_log.npz").exists()
+
+
+BAD_TOML = {
+    "missing key": ("[module]\nr_min = 27.0\n", "missing key"),
+    "negative stiffness": (None, "expected a positive number"),
+    "malformed": ("[module\n", "malformed TOML"),
+    "nan": (None, "finite"),
+    "unknown key": (None, "unknown key"),
+}
+
+
+def _toml_with(replace_from, replace_to):
+    from spring_model.params import default_params_text
+    return default_params_text().replace(replace_from, replace_to)
+
+
+@pytest.mark.parametrize("args, msg", [
+    (["--layout", "octagon"], "--layout octagon"),
+    (["--setpoints", "1.2"], "expected a level in [0, 1]"),
+    (["--setpoints", "nan"], "expected a level in [0, 1]"),
+    (["--params", "PARAMS:[module\n"], "malformed TOML"),
+    (["--params", "PARAMS:[module]\nr_min = 27.0\n"], "missing"),
+    (["--params", "PARAMS:k_membrane = 1.0:k_membrane = -1.0"], "k_membrane = -1.0: expected a positive"),
+    (["--params", "PARAMS:A = 1.3:A = nan"], "expected a finite number"),
+    (["--params", "PARAMS:dt = 0.1:dtt = 0.1"], "unknown key"),
+    (["--params", "PARAMS:weighting = \"linear\":weighting = \"cubic\""], "expected one of"),
+])
+def test_bad_input_is_refused(tmp_path, capsys, args, msg):
+    args = list(args)
+    if args[0] == "--params":
+        spec = args[1][len("PARAMS:"):]
+        f = tmp_path / "p.toml"
+        if spec.count(":") == 2 and not spec.startswith("["):
+            _, a, b = ("", *spec.split(":", 1)[0:1], spec.split(":", 1)[1])
+            frm, to = spec.split(":")[0], spec.split(":")[1]
+            f.write_text(_toml_with(frm, to))
+        elif ":" in spec and not spec.startswith("["):
+            frm, to = spec.split(":", 1)
+            f.write_text(_toml_with(frm, to))
+        else:
+            f.write_text(spec)
+        args[1] = str(f)
+    out = tmp_path / "r.json"
+    code = run(["solve", *args, "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert msg in err and err.count("\n") == 1
+    assert not out.exists() and not list(tmp_path.glob(".r.json*"))
+
+
+def test_overlapping_layout_file_refused(tmp_path, capsys):
+    f = tmp_path / "lay.csv"
+    f.write_text("x,y\n0,0\n0.3,0\n")
+    out = tmp_path / "r.json"
+    assert run(["solve", "--layout", str(f), "--out", str(out)]) == 2
+    assert "overlapping centres" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_console_script_help_for_every_subcommand():
+    exe = Path(sys.executable).with_name("foamsim")
+    cmd = [str(exe)] if exe.exists() else [sys.executable, str(ROOT / "foamsim_cli.py")]
+    out = subprocess.run(cmd + ["--help"], capture_output=True, text=True, check=True).stdout
+    subs = [s for s in ("solve", "simulate", "bench", "params", "demo") if s in out]
+    assert len(subs) == 5
+    for s in subs:
+        r = subprocess.run(cmd + [s, "--help"], capture_output=True, text=True)
+        assert r.returncode == 0 and "usage" in r.stdout

@@ -1,0 +1,101 @@
+"""Energy, gradient, Hessian and TRF Jacobian: finite differences and invariants."""
+import numpy as np
+import pytest
+
+from spring_model import layout as L
+from spring_model import physics as P
+from spring_model.network import build_network, lattice_positions
+from spring_model.params import default_params
+from spring_model.sensors import sensor_readings
+
+PARAMS = default_params()
+
+
+def _perturbed(net, seed, r=35.0, amp=2.0):
+    rng = np.random.default_rng(seed)
+    return lattice_positions(net, r) + amp * rng.standard_normal((net.n_nodes, 2))
+
+
+@pytest.mark.parametrize("attachment", ["shared", "link"])
+def test_gradient_and_hessian_match_finite_differences(attachment):
+    lay = L.sheet(3, 2)
+    net = build_network(lay, attachment=attachment, sleeve=True, sleeve_radius=33.0)
+    levels = np.random.default_rng(1).uniform(0, 1, lay.n_modules)
+    sc = P.spring_constants(net, levels, PARAMS, boundary_active=True)
+    x = _perturbed(net, 2)
+    g = P.gradient(x, net, sc).reshape(-1)
+    h = 1e-6
+    fd = np.zeros_like(g)
+    for i in range(len(g)):
+        xp, xm = x.reshape(-1).copy(), x.reshape(-1).copy()
+        xp[i] += h
+        xm[i] -= h
+        fd[i] = (P.energy(xp.reshape(-1, 2), net, sc) - P.energy(xm.reshape(-1, 2), net, sc)) / (2 * h)
+    assert np.abs(g - fd).max() < 1e-5 * (1 + np.abs(g).max())
+
+    pat = P.hessian_pattern(net)
+    H = P.hessian(x, net, sc, pat).toarray()
+    free = pat.free
+    fdH = np.zeros((len(free), len(free)))
+    for c, i in enumerate(free):
+        xp, xm = x.reshape(-1).copy(), x.reshape(-1).copy()
+        xp[i] += h
+        xm[i] -= h
+        gp = P.gradient(xp.reshape(-1, 2), net, sc).reshape(-1)[free]
+        gm = P.gradient(xm.reshape(-1, 2), net, sc).reshape(-1)[free]
+        fdH[:, c] = (gp - gm) / (2 * h)
+    assert np.abs(H - fdH).max() < 1e-5 * np.abs(H).max()
+    assert np.abs(H - H.T).max() < 1e-12 * np.abs(H).max()
+    E, g2, H2, _ = P.evaluate(x, net, sc, pat)
+    assert E == pytest.approx(P.energy(x, net, sc), rel=1e-14)
+    assert np.allclose(g2, g[free], rtol=1e-13, atol=1e-12)
+    assert np.allclose(H2.toarray(), H, rtol=1e-13, atol=1e-12)
+
+
+def test_psd_model_hessian_is_positive_semidefinite():
+    lay = L.hex7()
+    net = build_network(lay)
+    sc = P.spring_constants(net, np.full(7, 1.0), PARAMS)
+    x = lattice_positions(net, 30.0)        # internal springs strongly compressed
+    pat = P.hessian_pattern(net)
+    assert np.linalg.eigvalsh(P.hessian(x, net, sc, pat).toarray()).min() < 0
+    assert np.linalg.eigvalsh(P.hessian(x, net, sc, pat, psd=True).toarray()).min() > -1e-10
+
+
+def test_residual_jacobian_matches_finite_differences():
+    net = build_network(L.hex7(), attachment="link")
+    sc = P.spring_constants(net, np.linspace(0, 1, 7), PARAMS)
+    x = _perturbed(net, 3)
+    r = P.residuals(x, net, sc)
+    assert 0.5 * r @ r == pytest.approx(P.energy(x, net, sc), rel=1e-12)
+    J = P.residual_jacobian(x, net, sc).toarray()
+    h = 1e-6
+    for i in range(2 * net.n_nodes):
+        xp, xm = x.reshape(-1).copy(), x.reshape(-1).copy()
+        xp[i] += h
+        xm[i] -= h
+        col = (P.residuals(xp.reshape(-1, 2), net, sc) - P.residuals(xm.reshape(-1, 2), net, sc)) / (2 * h)
+        assert np.abs(J[:, i] - col).max() < 1e-6
+
+
+def test_energy_and_sensors_invariant_to_rigid_motion():
+    lay = L.hex7()
+    net = build_network(lay, sleeve=True, sleeve_radius=34.0)
+    levels = np.random.default_rng(4).uniform(0, 1, 7)
+    sc = P.spring_constants(net, levels, PARAMS)
+    x = _perturbed(net, 5, amp=1.0)
+    th = 0.7
+    R = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+    y = x @ R.T + np.array([123.0, -45.0])
+    assert P.energy(y, net, sc) == pytest.approx(P.energy(x, net, sc), rel=1e-12)
+    for mode in ("vector", "magnitude"):
+        p = PARAMS.replace(sensor={"compression": mode})
+        a = sensor_readings(x, net, levels, p).output
+        b = sensor_readings(y, net, levels, p).output
+        assert np.allclose(a, b, rtol=1e-10, atol=1e-12)
+    # the gradient rotates with the body and sums to zero force and zero torque
+    g = P.gradient(x, net, sc)
+    assert np.allclose(P.gradient(y, net, sc), g @ R.T, atol=1e-9)
+    assert np.abs(g.sum(axis=0)).max() < 1e-9
+    c = x - x.mean(axis=0)
+    assert abs(np.sum(c[:, 0] * g[:, 1] - c[:, 1] * g[:, 0])) < 1e-8

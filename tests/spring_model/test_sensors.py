@@ -1,0 +1,66 @@
+"""Eq. (1) sensor model: the sigma integrals, the rest state, the compression modes."""
+import numpy as np
+import pytest
+
+from spring_model import layout as L
+from spring_model.network import build_network, lattice_positions
+from spring_model.params import default_params, radius_of_level
+from spring_model.sensors import SIGMA, sensor_readings
+
+
+def test_sigma_integrals():
+    # linear weight 1 - d/3 along the membrane, averaged over each edge
+    for d, expect in enumerate([5 / 6, 1 / 2, 1 / 6]):
+        t = np.linspace(d, d + 1, 100001)
+        assert np.trapz(1 - t / 3, t) == pytest.approx(expect, rel=1e-9)
+        assert SIGMA["linear"][d] == pytest.approx(expect)
+    assert list(SIGMA["unweighted"]) == [1, 1, 1]
+    assert list(SIGMA["local"]) == [1, 0, 0]
+
+
+@pytest.mark.parametrize("weighting", ["linear", "unweighted", "local"])
+@pytest.mark.parametrize("compression", ["vector", "magnitude"])
+def test_sensors_zero_at_rest(weighting, compression):
+    s = 0.4
+    p = default_params()
+    r = float(radius_of_level(s, p.module))
+    p = p.replace(module={"membrane_rest_length": r},
+                  sensor={"weighting": weighting, "compression": compression})
+    net = build_network(L.hex7(), sleeve=True, sleeve_radius=r)
+    x = lattice_positions(net, r)       # hexagon side = radius: every spring at rest
+    rd = sensor_readings(x, net, np.full(7, s), p)
+    assert np.abs(rd.output).max() < 1e-12
+    assert np.abs(rd.membrane_strain).max() < 1e-12
+
+
+def test_stretch_term_of_a_uniformly_stretched_module():
+    # Regular hexagon of radius R, membrane rest l0: every edge extension R - l0, the two
+    # edge directions 120 deg apart, so |stretch| = k_m (R - l0) sum(sigma) |u + v| with
+    # |u + v| = 1. No neighbour: the compression term is zero.
+    p = default_params()
+    net = build_network(L.single())
+    R = 40.0
+    x = lattice_positions(net, R)
+    for w, total in [("linear", 1.5), ("unweighted", 3.0), ("local", 1.0)]:
+        rd = sensor_readings(x, net, [0.5], p.replace(sensor={"weighting": w}))
+        expect = p.module.k_membrane * (R - p.module.membrane_rest_length) * total
+        assert np.allclose(rd.output, expect, rtol=1e-12)
+        assert np.allclose(rd.membrane_strain, R / p.module.membrane_rest_length - 1)
+
+
+def test_vector_mode_cancels_equal_squeezes_and_magnitude_adds_them():
+    p = default_params().replace(sensor={"A": 1.0})
+    lay = L.sheet(2, 1)
+    net = build_network(lay)
+    R = 30.0
+    x = lattice_positions(net, R)
+    s = np.array([0.5, 0.5])                    # r = 38.5 > R: both internal springs squeezed
+    ki = p.module.k_internal_min + 0.5 * (p.module.k_internal_max - p.module.k_internal_min)
+    squeeze = ki * (float(radius_of_level(0.5, p.module)) - R)
+    vec = sensor_readings(x, net, s, p)
+    mag = sensor_readings(x, net, s, p.replace(sensor={"compression": "magnitude"}))
+    # module 0 sensor 0 touches module 1 sensor 3
+    assert vec.compression_magnitude[0, 0] == pytest.approx(0.0, abs=1e-12)
+    assert mag.compression_magnitude[0, 0] == pytest.approx(2 * squeeze, rel=1e-12)
+    assert mag.compression_magnitude[0, 1] == 0.0            # free sensor
+    assert np.allclose(vec.module_strain, vec.output.mean(axis=1))

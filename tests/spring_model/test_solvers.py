@@ -1,0 +1,220 @@
+"""Equilibrium solvers: closed forms, agreement of fast and trf, saddles, the boundary."""
+import warnings
+
+import numpy as np
+import pytest
+
+from spring_model import layout as L
+from spring_model import physics as P
+from spring_model.errors import ConvergenceError, InputError
+from spring_model.network import build_network, lattice_positions, network_for
+from spring_model.params import default_params, free_radius, k_internal_of_level, radius_of_level
+from spring_model.report import module_radii
+from spring_model.sensors import sensor_readings
+from spring_model.solvers import FastSolver, LinearAlgebra, HAVE_CHOLMOD, solve_equilibrium
+
+PARAMS = default_params()
+
+
+@pytest.mark.parametrize("solver", ["fast", "trf"])
+@pytest.mark.parametrize("s", [0.0, 0.3, 1.0])
+def test_free_module_radius_closed_form(solver, s):
+    m = PARAMS.module
+    ki = k_internal_of_level(s, m)
+    expect = (ki * radius_of_level(s, m) + m.k_membrane * m.membrane_rest_length) / (ki + m.k_membrane)
+    net = build_network(L.single())
+    x0 = lattice_positions(net, 30.0)       # start away from it
+    res = solve_equilibrium(net, [s], PARAMS, x0=x0, solver=solver)
+    assert module_radii(res.x, net)[0] == pytest.approx(expect, rel=1e-7)
+    assert float(free_radius(s, m)) == pytest.approx(expect)
+    assert res.gradient_norm <= PARAMS.solver.gtol
+    # the anchor edge is held at 0 deg
+    d = res.x[net.anchor_edge_node] - res.x[net.anchor]
+    assert d[1] == 0.0 and d[0] > 0
+
+
+def test_uniform_sheet_is_the_lattice_at_the_free_radius():
+    lay = L.sheet(6, 5)
+    net = build_network(lay)
+    s = np.full(lay.n_modules, 0.6)
+    x0 = lattice_positions(net, 40.0)
+    res = solve_equilibrium(net, s, PARAMS, x0=x0)
+    r = float(free_radius(0.6, PARAMS.module))
+    assert np.allclose(module_radii(res.x, net), r, rtol=1e-8)
+    d = res.x[net.centre] - res.x[net.centre[0]]
+    assert np.allclose(d, lay.centres * 2 * r, atol=1e-6)
+    assert res.in_regime
+
+
+def _agree(net, levels, params=PARAMS):
+    rf = solve_equilibrium(net, levels, params, solver="fast")
+    rt = solve_equilibrium(net, levels, params, solver="trf")
+    _, lf = P.spring_geometry(rf.x, net)
+    _, lt = P.spring_geometry(rt.x, net)
+    of = sensor_readings(rf.x, net, levels, params).output
+    ot = sensor_readings(rt.x, net, levels, params).output
+    return np.abs(lf / lt - 1).max(), np.abs(of / ot - 1).max(), rf, rt
+
+
+def test_fast_and_trf_agree_on_the_cluster():
+    lay = L.hex7()
+    levels = np.random.default_rng(7).uniform(0, 1, 7)
+    net = network_for(lay, PARAMS, levels, sleeve=True)
+    dl, do, rf, rt = _agree(net, levels)
+    assert dl < 1e-6 and do < 1e-6, (dl, do)
+    assert rf.energy == pytest.approx(rt.energy, rel=1e-9)
+
+
+def test_fast_and_trf_agree_on_the_209_sheet():
+    lay = L.sheet(19, 11)
+    levels = L.bent_levels(lay)
+    net = network_for(lay, PARAMS, levels)
+    dl, do, rf, rt = _agree(net, levels)
+    # Spring lengths agree to 1e-6. Sensor outputs (sums of extension differences) agree to
+    # ~2e-6 only: trf cannot get below max|dE/dx| ~ 1e-6 N here (its steps are accepted by
+    # comparing costs ~1e5 N mm in float64), while fast ends at ~1e-10 N. The error is
+    # trf's: fast at gtol 1e-5 and at 1e-10 agree to 1e-9.
+    assert dl < 1e-6 and do < 3e-6, (dl, do)
+    assert rf.in_regime and rt.in_regime
+    tight = solve_equilibrium(net, levels, PARAMS.replace(solver={"gtol": 1e-10}))
+    o1 = sensor_readings(rf.x, net, levels, PARAMS).output
+    o2 = sensor_readings(tight.x, net, levels, PARAMS).output
+    assert np.abs(o1 / o2 - 1).max() < 1e-9
+
+
+def test_energy_never_increases_and_warm_start_is_cheap():
+    lay = L.sheet(8, 5)
+    levels = L.bent_levels(lay)
+    net = network_for(lay, PARAMS, levels)
+    ws = FastSolver(net)
+    cold = solve_equilibrium(net, levels, PARAMS, workspace=ws)
+    h = np.array(cold.energy_history)
+    assert (np.diff(h) <= 64 * np.finfo(float).eps * h[:-1]).all()
+    s2 = np.clip(levels + np.random.default_rng(0).uniform(-0.01, 0.01, len(levels)), 0, 1)
+    warm = solve_equilibrium(net, s2, PARAMS, x0=cold.x, workspace=ws)
+    again = solve_equilibrium(net, s2, PARAMS)          # cold, fresh workspace
+    assert warm.iterations < cold.iterations
+    _, lw = P.spring_geometry(warm.x, net)
+    _, la = P.spring_geometry(again.x, net)
+    assert np.abs(lw / la - 1).max() < 1e-6
+
+
+def test_saddle_start_is_not_reported_converged():
+    # Every node on the x axis: by symmetry no step leaves the line, so a solver finds the
+    # 1-D stationary point, where the 2-D Hessian is indefinite. It must refuse it.
+    net = build_network(L.single())
+    x0 = np.zeros((7, 2))
+    x0[1:, 0] = [30, 20, -20, -30, -20, 20]
+    for solver in ("fast", "trf"):
+        with pytest.raises(ConvergenceError, match="not a minimum|saddle"):
+            solve_equilibrium(net, [0.5], PARAMS, x0=x0, solver=solver)
+
+
+def test_hub_pushed_outside_its_rim_is_never_a_silent_answer():
+    # From a hub outside its rim the solver may find the folded local minimum (a true
+    # minimum of the spring energy, outside the paper's regime) or fail; it must never
+    # return it as an in-regime answer, and must say so.
+    net = build_network(L.single())
+    x0 = lattice_positions(net, 35.0)
+    x0[0] = [60.0, 10.0]
+    for solver in ("fast", "trf"):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                res = solve_equilibrium(net, [0.5], PARAMS, x0=x0, solver=solver)
+            except ConvergenceError:
+                continue
+        if res.in_regime:
+            assert module_radii(res.x, net)[0] == pytest.approx(
+                float(free_radius(0.5, PARAMS.module)))
+        else:
+            assert any("regime" in str(w.message) for w in caught)
+            sc = P.spring_constants(net, [0.5], PARAMS)
+            H = P.hessian(res.x, net, sc, P.hessian_pattern(net)).toarray()
+            assert np.linalg.eigvalsh(H).min() > 0      # it is a genuine minimum
+
+
+def test_cholmod_and_superlu_agree_on_definiteness():
+    net = build_network(L.hex7())
+    sc = P.spring_constants(net, np.full(7, 1.0), PARAMS)
+    pat = P.hessian_pattern(net)
+    backends = ["superlu"] + (["cholmod"] if HAVE_CHOLMOD else [])
+    H_bad = P.hessian(lattice_positions(net, 30.0), net, sc, pat)
+    res = solve_equilibrium(net, np.full(7, 1.0), PARAMS)
+    H_good = P.hessian(res.x, net, sc, pat)
+    for b in backends:
+        la = LinearAlgebra(b)
+        assert la.factor_spd(H_bad) is None
+        F = la.factor_spd(H_good)
+        rhs = np.arange(H_good.shape[0], dtype=float)
+        assert np.allclose(H_good @ F.solve(rhs), rhs, atol=1e-8)
+
+
+def test_fast_solver_with_superlu_backend():
+    lay = L.sheet(4, 3)
+    levels = L.bent_levels(lay)
+    net = network_for(lay, PARAMS, levels)
+    a = solve_equilibrium(net, levels, PARAMS, workspace=FastSolver(net, backend="superlu"))
+    b = solve_equilibrium(net, levels, PARAMS)
+    assert np.abs(a.x - b.x).max() < 1e-6
+
+
+def test_strain_limiting_boundary_switches_on_and_off():
+    lay = L.hex7()
+    net = network_for(lay, PARAMS, np.full(7, 0.5))
+    free = solve_equilibrium(net, np.full(7, 0.5), PARAMS)
+    P_max = 0.95 * free.perimeter
+    p = PARAMS.replace(boundary={"max_perimeter": P_max})
+    on = solve_equilibrium(net, np.full(7, 0.5), p)
+    assert on.boundary_active
+    assert on.perimeter == pytest.approx(P_max, rel=2e-2)
+    assert on.perimeter < free.perimeter
+    # deflate: the boundary goes slack and is removed, warm from the constrained state
+    off = solve_equilibrium(net, np.full(7, 0.1), p, x0=on.x, boundary_active=True)
+    assert not off.boundary_active and off.perimeter < P_max
+    ref = solve_equilibrium(net, np.full(7, 0.1), PARAMS)
+    assert np.abs(P.spring_geometry(off.x, net)[1] / P.spring_geometry(ref.x, net)[1] - 1).max() < 1e-6
+    # stiffer boundary springs hold the perimeter closer to P (penalty error ~ k / K)
+    stiff = solve_equilibrium(net, np.full(7, 0.5), p.replace(boundary={"stiffness": 1e4}))
+    assert abs(stiff.perimeter - P_max) < abs(on.perimeter - P_max) / 10
+
+
+def test_link_attachment_approaches_shared_nodes():
+    lay = L.hex7()
+    levels = np.linspace(0.2, 0.8, 7)
+    shared = solve_equilibrium(network_for(lay, PARAMS, levels), levels, PARAMS)
+    p = PARAMS.replace(attachment={"mode": "link", "k_link": 1e4})
+    netl = network_for(lay, p, levels)
+    link = solve_equilibrium(netl, levels, p)
+    assert netl.attachment == "link"
+    assert np.abs(link.x[netl.centre] - shared.x[:7]).max() < 1e-2
+
+
+def test_out_of_regime_warns():
+    # a short membrane pulls a deflated module below r_min: r* = 25.25 mm < 27 mm
+    net = build_network(L.single())
+    p = PARAMS.replace(module={"membrane_rest_length": 20.0})
+    with pytest.warns(RuntimeWarning, match="regime"):
+        res = solve_equilibrium(net, [0.0], p)
+    assert not res.in_regime and "shorter than r_min" in res.regime_messages[0]
+
+
+def test_unstable_lattice_is_detected_as_a_saddle():
+    # Stiff short membranes crush two joined modules to r* = 20.4 mm; the symmetric lattice
+    # there is stationary (gradient ~1e-13) but its Hessian is indefinite: it would buckle.
+    net = build_network(L.sheet(2, 1))
+    p = PARAMS.replace(module={"k_membrane": 50.0, "membrane_rest_length": 20.0})
+    with pytest.raises(ConvergenceError, match="saddle"):
+        solve_equilibrium(net, [0.0, 0.0], p)
+
+
+def test_bad_solver_inputs():
+    net = build_network(L.single())
+    with pytest.raises(InputError, match="--solver"):
+        solve_equilibrium(net, [0.5], PARAMS, solver="newton")
+    with pytest.raises(InputError, match="expected a level"):
+        solve_equilibrium(net, [np.nan], PARAMS)
+    with pytest.raises(InputError, match="shape"):
+        solve_equilibrium(net, [0.5, 0.5], PARAMS)
+    with pytest.raises(InputError, match="x0"):
+        solve_equilibrium(net, [0.5], PARAMS, x0=np.zeros((3, 2)))
