@@ -1,0 +1,441 @@
+"""The plane-strain FEM model of a Foambot collective, gas-filled cavities, and its Newton solver.
+
+Units: mm, N, MPa (= N/mm^2). Everything is per unit depth inside the solver; forces
+reported in N are multiplied by the module depth ``DEPTH`` (84 mm, plane strain: the rigid
+core holds the membrane at top and bottom).
+
+Unknowns: the P2 displacement u and one gauge pressure p_i per cavity. Equations:
+
+    R_u = dPsi/du[v] + sum_i p_i int_{cavity i} J F^-T N . v dS = 0      (equilibrium)
+    R_i = (p_i + p_atm) A_i(u) - G_i = 0                                 (isothermal gas)
+
+with A_i the deformed cavity area (exact for the discrete boundary) and G_i = n(s_i) p_atm
+A0_i from the frozen table in ``fem_reference.gas``. Newton solves the bordered system by
+block elimination: one LU factorisation of K = dR_u/du (pressures fixed) and M + 1 solves,
+then an M x M system for the pressure increments. Inflation is gas-controlled, so the
+pressure limit point of pressure control does not arise. Rigid motions are removed by three
+statically determinate supports on module 0's cavity (u_y = 0 at 0 and 180 deg, u_x = 0 at
+90 deg), which carry no load at equilibrium because every load is internal.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from mpi4py import MPI
+from petsc4py import PETSc
+
+import ufl
+from dolfinx import fem, mesh as dmesh
+from dolfinx.fem import petsc as fpetsc
+
+from meshes.geometry import (MeshSpec, OUTER, CAVITY, ARC0, PATCH0, SECTOR0, base,
+                             contact_list)
+from spring_model.errors import ConvergenceError, InputError
+from spring_model.layout import DIRECTIONS
+
+from . import compat
+from .gas import gas_amount
+from .material import DEPTH, P_ATM, Material, energy_ufl
+
+QDEG = 4                      # quadrature degree for every form
+F_CAV, F_ARC, F_OUT = 1, 2, 3  # combined facet markers: cavity, sensor arcs, other outer
+
+
+def load_mesh(spec: MeshSpec, comm=MPI.COMM_WORLD):
+    """Build (or reuse) the cached .msh on rank 0 and distribute it: (mesh, cell_tags, facet_tags)."""
+    from dolfinx.io import gmshio
+    path, err = None, None
+    if comm.rank == 0:
+        try:
+            from meshes.builder import build_mesh, _ensure_gmsh
+            path = str(build_mesh(spec))
+        except InputError as e:
+            err = str(e)
+    path, err = comm.bcast((path, err), root=0)
+    if err:
+        raise InputError(err)
+    import gmsh
+    if comm.rank == 0:
+        _ensure_gmsh()
+        gmsh.model.add("foamsim_read")
+        gmsh.merge(path)
+    try:
+        msh, ct, ft = gmshio.model_to_mesh(gmsh.model, comm, 0, gdim=2)
+    finally:
+        if comm.rank == 0:
+            gmsh.model.remove()
+    return msh, ct, ft
+
+
+@dataclass
+class Options:
+    """Solver options (defaults are the reference settings)."""
+    dt0: float = 0.25          # first load increment (fraction of the target levels)
+    dt_max: float = 0.5
+    dt_min: float = 1.0 / 256
+    max_iterations: int = 25
+    du_tol: float = 1e-8       # [mm] converged when max|du| <= du_tol ...
+    dp_tol: float = 1e-11      # [MPa] ... and max|dp| <= dp_tol
+    linear_solver: str = "mumps"
+
+
+class Model:
+    """A meshed collective with its function spaces, fields and compiled forms.
+
+    Mutable by nature (holds dolfinx Functions); the configuration (levels, plate
+    positions) is passed to ``solve``.
+    """
+
+    def __init__(self, spec: MeshSpec, *, material: Material = Material(), params=None,
+                 comm=MPI.COMM_WORLD, plates: bool = False, options: Options = Options()):
+        t0 = time.perf_counter()
+        self.spec, self.material, self.comm, self.options = spec, material, comm, options
+        self.M = spec.n_modules
+        self.msh, self.ct, self.ft = load_mesh(spec, comm)
+        msh = self.msh
+        tdim = 2
+        msh.topology.create_connectivity(tdim - 1, tdim)
+        imap = msh.topology.index_map(tdim)
+        n_cells = imap.size_local + imap.num_ghosts
+        self.cell_tag = np.zeros(n_cells, dtype=np.int64)
+        self.cell_tag[self.ct.indices] = self.ct.values
+        mod = self.cell_tag // 1000 - 1
+        kind = self.cell_tag % 1000
+        self.cell_module, self.cell_kind = mod, kind
+        is_membrane = (mod >= 0) & (kind < PATCH0)
+        is_patch = (mod >= 0) & (kind >= PATCH0) & (kind < PATCH0 + 6)
+
+        self.V = compat.vector_space(msh, 2)
+        self.Q = compat.scalar_space(msh, 0, "DG")
+        self.Q2 = compat.vector_space(msh, 0, "DG")
+        self.u = fem.Function(self.V, name="displacement")
+        self.dofs = self.V.dofmap.index_map.size_global * self.V.dofmap.index_map_bs
+        self.qdof = compat.dofmap_array(self.Q)[:, 0]
+        self.q_owned = self.Q.dofmap.index_map.size_local
+
+        # Cell fields.
+        m = material
+        cen = spec.centres_mm()
+        if params is not None and spec.has_sleeve():
+            mu_s = sleeve_shear_modulus(spec, params, m)
+        else:
+            mu_s = m.mu
+        mu = np.where(is_membrane, m.mu, np.where(is_patch, m.mu * m.patch_factor, mu_s))
+        kf = np.where(is_membrane, m.k_f, 0.0)
+        c_cell = np.where((mod >= 0)[:, None], cen[np.maximum(mod, 0)], 0.0)
+        axis = np.zeros((n_cells, 2))
+        axis[is_patch] = DIRECTIONS[(kind[is_patch] - PATCH0) % 6]
+        self.mu_c = self._dg0(mu)
+        self.kf_c = self._dg0(kf)
+        self.chi_m = self._dg0(is_membrane.astype(float))
+        self.cen_c = self._dg0v(c_cell)
+        self.axis_c = self._dg0v(axis)
+        self.p_c = fem.Function(self.Q, name="pressure")
+
+        # Facet markers.
+        fv = self.ft.values
+        fk, fm = fv % 1000, fv // 1000 - 1
+        comb = np.zeros_like(fv)
+        comb[fk == CAVITY] = F_CAV
+        comb[(fk >= ARC0) & (fk < ARC0 + 6)] = F_ARC
+        comb[fk == OUTER] = F_OUT
+        keep = comb > 0
+        order = np.argsort(self.ft.indices[keep])
+        self.facets = dmesh.meshtags(msh, 1, self.ft.indices[keep][order].astype(np.int32),
+                                     comb[keep][order].astype(np.int32))
+        md = {"quadrature_degree": QDEG}
+        dx = ufl.Measure("dx", domain=msh, metadata=md)
+        ds = ufl.Measure("ds", domain=msh, subdomain_data=self.facets, metadata=md)
+        dS = ufl.Measure("dS", domain=msh, subdomain_data=self.facets, metadata=md)
+
+        # Cavity dofs per module (blocked, owned) for the area-derivative vectors a_i.
+        bs = self.V.dofmap.index_map_bs
+        n_owned = self.V.dofmap.index_map.size_local * bs
+        self.cav_dofs = []
+        for i in range(self.M):
+            fac = self.ft.indices[(fk == CAVITY) & (fm == i)].astype(np.int32)
+            d = fem.locate_dofs_topological(self.V, 1, fac)
+            dd = (bs * d[:, None] + np.arange(bs)[None, :]).ravel()
+            self.cav_dofs.append(dd[dd < n_owned])
+        self.n_owned = n_owned
+
+        # Kinematics and forms.
+        v, du = ufl.TestFunction(self.V), ufl.TrialFunction(self.V)
+        q = ufl.TestFunction(self.Q)
+        X = ufl.SpatialCoordinate(msh)
+        d = X - self.cen_c
+        a0 = ufl.as_vector([-d[1], d[0]]) / ufl.sqrt(ufl.dot(d, d) + 1e-30)
+        self.a0 = a0
+        Fv = ufl.variable(ufl.Identity(2) + ufl.grad(self.u))
+        lam_c = self.mu_c * 2 * m.nu / (1 - 2 * m.nu)
+        W = energy_ufl(Fv, a0, self.mu_c, lam_c, self.kf_c, m.beta)
+        P = ufl.diff(W, Fv)
+        self.F, self.P, self.W = Fv, P, W
+        J = ufl.det(Fv)
+        N = ufl.FacetNormal(msh)
+        nJ = J * ufl.inv(Fv).T * N          # deformed normal * ds/dS
+        x = X + self.u
+        Pi = W * dx
+        self.plates = plates
+        if plates:
+            self.kappa = fem.Constant(msh, compat.ScalarType(10.0))     # [N/mm^3]
+            self.x_right = fem.Constant(msh, compat.ScalarType(1e6))
+            self.x_left = fem.Constant(msh, compat.ScalarType(-1e6))
+            gR = ufl.max_value(x[0] - self.x_right, 0)
+            gL = ufl.max_value(self.x_left - x[0], 0)
+            Pi += self.kappa / 2 * (gR ** 2 + gL ** 2) * ds((F_ARC, F_OUT))
+            self.plate_force_form = compat.form(self.kappa * gR * ds((F_ARC, F_OUT)),
+                                                {"quadrature_degree": QDEG})
+        R = ufl.derivative(Pi, self.u, v) + self.p_c * ufl.inner(nJ, v) * ds(F_CAV)
+        self.R_form = compat.form(R)
+        self.J_form = compat.form(ufl.derivative(R, self.u, du))
+        self.b_form = compat.form(-ufl.inner(nJ, v) * ds(F_CAV))
+        self.area_form = compat.form(-0.5 * ufl.dot(x, nJ) * q * ds(F_CAV))
+
+        # Post-processing forms (per-cell contributions, grouped by cell tag).
+        T = ufl.as_vector([-N[1], N[0]])
+        Tp = ufl.as_vector([-N("+")[1], N("+")[0]])
+        side = self.chi_m("+") * q("+") + self.chi_m("-") * q("-")
+        self.arc_len_form = compat.form(q * ds(F_ARC) + side * dS(F_ARC))
+        self.arc_def_form = compat.form(ufl.sqrt(ufl.dot(Fv * T, Fv * T)) * q * ds(F_ARC)
+                                        + side * ufl.sqrt(ufl.dot(Fv("+") * Tp, Fv("+") * Tp))
+                                        * dS(F_ARC))
+        r_ref = ufl.sqrt(ufl.dot(d, d) + 1e-30)
+        Fa = Fv * a0
+        self.hoop_form = compat.form(ufl.dot(P * a0, Fa / ufl.sqrt(ufl.dot(Fa, Fa))) / r_ref
+                                     * q * dx)
+        Fd = Fv * self.axis_c
+        self.patch_form = compat.form(ufl.dot(P * self.axis_c, Fd / ufl.sqrt(ufl.dot(Fd, Fd)
+                                                                            + 1e-30)) * q * dx)
+        self.vol_form = compat.form(q * dx)
+
+        # Supports: module 0 cavity vertices at 0, 90, 180 deg.
+        c0, a = cen[0], spec.r_in
+        tol = 1e-6 * spec.r_out
+
+        def at(th):
+            p = c0 + a * np.array([math.cos(th), math.sin(th)])
+            return lambda xx: (np.abs(xx[0] - p[0]) < tol) & (np.abs(xx[1] - p[1]) < tol)
+        zero = compat.ScalarType(0)
+        bcs = []
+        for th, comp in ((0.0, 1), (math.pi, 1), (math.pi / 2, 0)):
+            verts = dmesh.locate_entities(msh, 0, at(th))
+            if comm.allreduce(len(verts), op=MPI.SUM) < 1:
+                raise InputError(f"mesh {spec.name}: support vertex of module 0 at "
+                                 f"{math.degrees(th):.0f} deg not found")
+            Vc = self.V.sub(comp)
+            dofs = fem.locate_dofs_topological(Vc, 0, verts)
+            bcs.append(fem.dirichletbc(zero, dofs, Vc))
+        self.bcs = bcs
+
+        # Linear algebra.
+        self.A = fpetsc.create_matrix(self.J_form)
+        self.Rvec = fpetsc.create_vector(self.R_form)
+        self.bvec = fpetsc.create_vector(self.b_form)
+        self.areavec = fpetsc.create_vector(self.area_form)
+        self.ksp = PETSc.KSP().create(comm)
+        self.ksp.setType("preonly")
+        pc = self.ksp.getPC()
+        pc.setType("lu")
+        if options.linear_solver:
+            pc.setFactorSolverType(options.linear_solver)
+        self.q_module = np.full(self.q_owned, -1, dtype=np.int64)
+        self.q_tag = np.zeros(self.q_owned, dtype=np.int64)
+        owned_cells = np.flatnonzero(self.qdof < self.q_owned)
+        self.q_module[self.qdof[owned_cells]] = mod[owned_cells]
+        self.q_tag[self.qdof[owned_cells]] = self.cell_tag[owned_cells]
+        self.p = np.zeros(self.M)
+        self.A0 = self.areas()
+        self.setup_seconds = time.perf_counter() - t0
+
+    # -- helpers ---------------------------------------------------------------------------
+    def _dg0(self, values):
+        f = fem.Function(self.Q)
+        f.x.array[self.qdof] = values
+        f.x.scatter_forward()
+        return f
+
+    def _dg0v(self, values):
+        f = fem.Function(self.Q2)
+        qd = compat.dofmap_array(self.Q2)[:, 0]
+        arr = f.x.array.reshape(-1, 2)
+        arr[qd] = values
+        f.x.scatter_forward()
+        return f
+
+    def _cell_sums(self, form_c, key):
+        """Assemble a DG0 linear form and sum its owned entries by ``key`` (global)."""
+        vec = fpetsc.create_vector(form_c)
+        with vec.localForm() as loc:
+            loc.set(0.0)
+        fpetsc.assemble_vector(vec, form_c)
+        vec.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        arr = vec.getArray(readonly=True)
+        vec.destroy()
+        return arr
+
+    def _sum_by(self, arr, keys, n):
+        out = np.zeros(n)
+        ok = keys >= 0
+        np.add.at(out, keys[ok], arr[ok])
+        tot = np.zeros(n)
+        self.comm.Allreduce(out, tot, op=MPI.SUM)
+        return tot
+
+    def areas(self) -> np.ndarray:
+        """Deformed cavity areas A_i [mm^2]."""
+        arr = self._cell_sums(self.area_form, None)
+        return self._sum_by(arr, self.q_module, self.M)
+
+    def set_pressures(self, p):
+        self.p = np.asarray(p, dtype=float).copy()
+        mod = self.cell_module
+        vals = np.where(mod >= 0, self.p[np.maximum(mod, 0)], 0.0)
+        self.p_c.x.array[self.qdof] = vals
+        self.p_c.x.scatter_forward()
+
+    # -- Newton ----------------------------------------------------------------------------
+    def _newton(self, G):
+        """Newton on (u, p) at gas amounts G (M,); returns iterations, raises on failure."""
+        opt = self.options
+        uvec = compat.petsc_vec(self.u)
+        du = uvec.duplicate()
+        x0 = uvec.duplicate()
+        Y = [uvec.duplicate() for _ in range(self.M)]
+        avecs = [uvec.duplicate() for _ in range(self.M)]
+        try:
+            for it in range(1, opt.max_iterations + 1):
+                # residual
+                with self.Rvec.localForm() as loc:
+                    loc.set(0.0)
+                fpetsc.assemble_vector(self.Rvec, self.R_form)
+                self.Rvec.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+                fpetsc.set_bc(self.Rvec, self.bcs, x0=uvec, scale=-1.0)
+                with self.bvec.localForm() as loc:
+                    loc.set(0.0)
+                fpetsc.assemble_vector(self.bvec, self.b_form)
+                self.bvec.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+                fpetsc.set_bc(self.bvec, self.bcs, scale=0.0)
+                A = self.areas()
+                c = self.p + P_ATM
+                Rp = c * A - G
+                barr = self.bvec.getArray(readonly=True)
+                for i in range(self.M):
+                    avecs[i].set(0.0)
+                    arr = avecs[i].getArray()
+                    arr[self.cav_dofs[i]] = barr[self.cav_dofs[i]]
+                    avecs[i].setArray(arr)
+                # tangent
+                self.A.zeroEntries()
+                fpetsc.assemble_matrix(self.A, self.J_form, bcs=self.bcs)
+                self.A.assemble()
+                self.ksp.setOperators(self.A)
+                self.Rvec.scale(-1.0)
+                self.ksp.solve(self.Rvec, x0)
+                for i in range(self.M):
+                    self.ksp.solve(avecs[i], Y[i])
+                S = np.diag(A).astype(float)
+                rhs = -Rp.copy()
+                for i in range(self.M):
+                    rhs[i] -= c[i] * avecs[i].dot(x0)
+                    for k in range(self.M):
+                        S[i, k] += c[i] * avecs[i].dot(Y[k])
+                dp = np.linalg.solve(S, rhs)
+                x0.copy(du)
+                for k in range(self.M):
+                    du.axpy(dp[k], Y[k])
+                dnorm = du.norm(PETSc.NormType.NORM_INFINITY)
+                if not (np.isfinite(dnorm) and np.all(np.isfinite(dp))):
+                    raise ConvergenceError("non-finite Newton increment")
+                if dnorm > 0.5 * self.spec.r_out:
+                    raise ConvergenceError(f"Newton increment {dnorm:.3g} mm too large")
+                uvec.axpy(1.0, du)
+                self.u.x.scatter_forward()
+                self.set_pressures(self.p + dp)
+                if dnorm <= opt.du_tol and np.max(np.abs(dp), initial=0) <= opt.dp_tol:
+                    return it
+            raise ConvergenceError(f"no convergence in {opt.max_iterations} Newton iterations")
+        finally:
+            for w in [du, x0] + Y + avecs:
+                w.destroy()
+
+    def solve(self, levels, *, u_start=None, p_start=None, t_start=0.0, prefix="inflation"):
+        """Inflate from level 0 (or a given state) to ``levels`` with load stepping.
+
+        The load parameter t in (0, 1] scales every level (s_i(t) = t s_i); failed steps
+        are halved down to ``dt_min``. Returns (load_steps, newton_iterations). Raises
+        ConvergenceError naming the load step and the levels reached.
+        """
+        s = np.asarray(levels, dtype=float)
+        opt = self.options
+        G = lambda t: gas_amount(t * s) * P_ATM * self.A0  # noqa: E731
+        uvec = compat.petsc_vec(self.u)
+        t, dt = t_start, opt.dt0
+        steps, its_total = 0, 0
+        prev = None   # (t, u, p) of the previous converged state, for the predictor
+        while t < 1.0 - 1e-12:
+            dt = min(dt, 1.0 - t)
+            u_save = uvec.copy()
+            p_save = self.p.copy()
+            if prev is not None:   # secant predictor
+                w = dt / (t - prev[0])
+                uvec.axpy(w, u_save - prev[1])
+                self.u.x.scatter_forward()
+                self.set_pressures(p_save + w * (p_save - prev[2]))
+            try:
+                its = self._newton(G(t + dt))
+            except ConvergenceError as e:
+                u_save.copy(uvec)
+                self.u.x.scatter_forward()
+                self.set_pressures(p_save)
+                dt /= 2
+                if dt < opt.dt_min:
+                    raise ConvergenceError(
+                        f"{prefix}: Newton failed at load step {steps + 1} (t = {t:.4g} -> "
+                        f"{t + 2 * dt:.4g}) after step cutting; levels reached "
+                        f"{_fmt(t * s)}: {e}") from None
+                continue
+            if prev is not None:
+                prev[1].destroy()
+            prev = (t, u_save, p_save)
+            t += dt
+            steps += 1
+            its_total += its
+            if its <= 6:
+                dt = min(dt * 1.5, opt.dt_max)
+        if prev is not None:
+            prev[1].destroy()
+        return steps, its_total
+
+    def solve_fixed(self, G):
+        """One Newton solve at fixed gas amounts (plate moves in the load cell)."""
+        return self._newton(np.asarray(G, dtype=float))
+
+    def reset(self):
+        compat.petsc_vec(self.u).set(0.0)
+        self.u.x.scatter_forward()
+        self.set_pressures(np.zeros(self.M))
+
+
+def _fmt(a):
+    a = np.asarray(a)
+    if len(a) <= 8:
+        return "[" + ", ".join(f"{x:.3g}" for x in a) + "]"
+    return f"[min {a.min():.3g}, max {a.max():.3g}]"
+
+
+def sleeve_shear_modulus(spec: MeshSpec, params, m: Material) -> float:
+    """Sleeve shear modulus [MPa] so that one sleeve segment between two sleeve points has the
+    spring model's sleeve-spring stiffness: E' t_s DEPTH / L = k_s, E' = 2 mu / (1 - nu)
+    (plane-strain axial modulus), L the mean distance between consecutive sleeve points."""
+    on = np.asarray(spec.on_sleeve)
+    pts = (spec.centres_mm()[:, None, :] + spec.r_out * DIRECTIONS[None])[on]
+    cen = pts.mean(axis=0)
+    ang = np.arctan2(pts[:, 1] - cen[1], pts[:, 0] - cen[0])
+    p = pts[np.argsort(ang)]
+    L = np.linalg.norm(np.roll(p, -1, axis=0) - p, axis=1).mean()
+    E = params.sleeve.stiffness * L / (spec.sleeve_thickness * DEPTH)
+    return E * (1 - m.nu) / 2

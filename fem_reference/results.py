@@ -1,0 +1,173 @@
+"""Post-processing of a solved ``Model``: sensor values, module geometry, overlap, fields.
+
+Sensor values at arc j of module i (all at the arc tagged ``arc_tag(i, j)``):
+- membrane_strain: engineering hoop strain of the outer surface, deformed arc length over
+  reference arc length minus 1 (= the stretch minus 1 averaged over the arc) [-];
+- hoop_force: hoop force through the wall, averaged over the sensor sector,
+  DEPTH / dtheta * int_sector (P E_t) . e_t / R dA, with E_t / e_t the reference / deformed
+  hoop directions [N];
+- contact_force: at a bonded sensor, the normal force the patch carries (compression > 0),
+  -DEPTH * patch_width * mean over the patch of (P d) . n, d / n the reference / deformed
+  patch axis [N]; 0 where nothing is bonded.
+Module centre and radius: centroid of the deformed outer boundary polygon, and the mean
+distance of the outer boundary from it (arc-length weighted) [mm].
+Overlap: the largest depth by which an outer-boundary node of one module lies inside the
+deformed outer boundary of another [mm]; results with max_overlap > OVERLAP_TOL are marked
+``overlap_valid: false`` (no contact between membranes beside the patches is modelled).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from mpi4py import MPI
+
+import ufl
+from dolfinx import fem
+
+from meshes.geometry import ARC0, CAVITY, OUTER, PATCH0, SECTOR0, base, contact_list
+from . import compat
+from .material import DEPTH
+
+OVERLAP_TOL = 0.05   # [mm]
+
+
+def sensor_values(model) -> dict:
+    """(M, 6) arrays: membrane_strain, hoop_force [N], contact_force [N]."""
+    M = model.M
+    tag = model.q_tag
+    key = np.where(tag > 0, tag, -1)
+    nkey = 1000 * (M + 1) + 1000
+    L = model._sum_by(model._cell_sums(model.arc_len_form, None), key, nkey)
+    D = model._sum_by(model._cell_sums(model.arc_def_form, None), key, nkey)
+    H = model._sum_by(model._cell_sums(model.hoop_form, None), key, nkey)
+    Pf = model._sum_by(model._cell_sums(model.patch_form, None), key, nkey)
+    A = model._sum_by(model._cell_sums(model.vol_form, None), key, nkey)
+    dth = math.radians(model.spec.sensor_arc_deg)
+    strain = np.zeros((M, 6))
+    hoop = np.zeros((M, 6))
+    contact = np.zeros((M, 6))
+    for i in range(M):
+        for j in range(6):
+            t = base(i) + SECTOR0 + j
+            strain[i, j] = D[t] / L[t] - 1
+            hoop[i, j] = DEPTH * H[t] / dth
+    nb = np.asarray(model.spec.neighbour)
+    for i, j, k in contact_list(model.spec):
+        t = base(i) + PATCH0 + j
+        f = -DEPTH * model.spec.patch_width * Pf[t] / A[t]
+        contact[i, j] = f
+        if k >= 0:
+            contact[k, (j + 3) % 6] = f
+    return {"membrane_strain": strain, "hoop_force": hoop, "contact_force": contact}
+
+
+def outer_polygons(model):
+    """Rank 0: list per module of (ref_points (n,2), deformed_points (n,2)) ordered by angle."""
+    msh = model.msh
+    V1 = compat.vector_space(msh, 1)
+    u1 = fem.Function(V1)
+    u1.interpolate(model.u)
+    X = V1.tabulate_dof_coordinates()[:, :2]
+    n_owned = V1.dofmap.index_map.size_local
+    fv = model.ft.values
+    fk, fm = fv % 1000, fv // 1000 - 1
+    outer = (fk == OUTER) | ((fk >= ARC0) & (fk < ARC0 + 6))
+    mine = []
+    U = u1.x.array.reshape(-1, 2)
+    for i in range(model.M):
+        fac = model.ft.indices[outer & (fm == i)].astype(np.int32)
+        d = fem.locate_dofs_topological(V1, 1, fac)
+        d = d[d < n_owned]
+        mine.append((X[d], X[d] + U[d]))
+    allp = model.comm.gather(mine, root=0)
+    if model.comm.rank != 0:
+        return None
+    cen = model.spec.centres_mm()
+    polys = []
+    for i in range(model.M):
+        ref = np.vstack([r[i][0] for r in allp])
+        cur = np.vstack([r[i][1] for r in allp])
+        o = np.argsort(np.arctan2(ref[:, 1] - cen[i, 1], ref[:, 0] - cen[i, 0]))
+        polys.append((ref[o], cur[o]))
+    return polys
+
+
+def _centre_radius(P):
+    x, y = P[:, 0], P[:, 1]
+    xn, yn = np.roll(x, -1), np.roll(y, -1)
+    cr = x * yn - xn * y
+    A = cr.sum() / 2
+    c = np.array([((x + xn) * cr).sum(), ((y + yn) * cr).sum()]) / (6 * A)
+    seg = np.linalg.norm(np.roll(P, -1, axis=0) - P, axis=1)
+    r = np.linalg.norm(P - c, axis=1)
+    rm = (r + np.roll(r, -1)) / 2
+    return c, float((rm * seg).sum() / seg.sum())
+
+
+def _inside_depth(pts, poly):
+    """Depth of points inside a closed polygon (0 outside)."""
+    from matplotlib.path import Path
+    inside = Path(poly).contains_points(pts)
+    if not inside.any():
+        return np.zeros(len(pts))
+    p = pts[inside]
+    a, b = poly, np.roll(poly, -1, axis=0)
+    ab = b - a
+    t = np.clip(np.einsum("pkd,kd->pk", p[:, None, :] - a[None], ab) / np.einsum("kd,kd->k", ab, ab),
+                0, 1)
+    dist = np.linalg.norm(p[:, None, :] - (a[None] + t[..., None] * ab[None]), axis=2).min(axis=1)
+    out = np.zeros(len(pts))
+    out[inside] = dist
+    return out
+
+
+def geometry_and_overlap(model):
+    """(centres (M,2), radii (M,), max_overlap) on every rank."""
+    polys = outer_polygons(model)
+    res = None
+    if model.comm.rank == 0:
+        cs, rs = [], []
+        for _, cur in polys:
+            c, r = _centre_radius(cur)
+            cs.append(c)
+            rs.append(r)
+        cs, rs = np.array(cs), np.array(rs)
+        worst = 0.0
+        for i in range(model.M):
+            lo_i, hi_i = polys[i][1].min(axis=0), polys[i][1].max(axis=0)
+            for k in range(model.M):
+                if k == i:
+                    continue
+                lo_k, hi_k = polys[k][1].min(axis=0), polys[k][1].max(axis=0)
+                if np.any(lo_i > hi_k) or np.any(lo_k > hi_i):
+                    continue
+                worst = max(worst, float(_inside_depth(polys[i][1], polys[k][1]).max()))
+        res = (cs, rs, worst)
+    return model.comm.bcast(res, root=0)
+
+
+def fields(model):
+    """dolfinx Functions for output: displacement (P1), Green-Lagrange strain, max principal
+    strain, Cauchy stress [MPa], pressure [MPa] (DG0), cell tag (DG0)."""
+    msh = model.msh
+    V1 = compat.vector_space(msh, 1)
+    u1 = fem.Function(V1, name="displacement")
+    u1.interpolate(model.u)
+    T0 = compat.tensor_space(msh, 0, "DG")
+    F = model.F
+    E = 0.5 * (F.T * F - ufl.Identity(2))
+    sig = model.P * F.T / ufl.det(F)
+    emax = (E[0, 0] + E[1, 1]) / 2 + ufl.sqrt(((E[0, 0] - E[1, 1]) / 2) ** 2 + E[0, 1] ** 2)
+    out = [u1]
+    for name, expr, space in (("green_lagrange_strain", E, T0), ("cauchy_stress", sig, T0),
+                              ("max_principal_strain", emax, model.Q)):
+        f = fem.Function(space, name=name)
+        f.interpolate(compat.expression(expr, space))
+        out.append(f)
+    p = fem.Function(model.Q, name="pressure")
+    p.x.array[:] = model.p_c.x.array
+    tagf = fem.Function(model.Q, name="cell_tag")
+    tagf.x.array[model.qdof] = model.cell_tag
+    out += [p, tagf]
+    return out

@@ -1,0 +1,156 @@
+"""Run one FEM configuration and write its outputs (fem.json, fem.xdmf/.h5, fem_strain.png).
+
+``run_configuration`` returns a result record (a plain dict, the content of fem.json) and
+the solved Model; ``write_outputs`` writes into a temporary directory beside ``out`` and
+moves the files into place only when everything was written, so a failure leaves no
+partial result files.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from mpi4py import MPI
+
+from meshes.geometry import spec_for_layout
+from spring_model.errors import InputError
+from spring_model.layout import Layout, check_levels, parse_layout
+
+from .material import Material
+from .problem import Model, Options
+from .results import OVERLAP_TOL, geometry_and_overlap, sensor_values
+
+DEFAULT_H = 1.0   # default mesh size [mm] (h_contact = 0.35 h)
+
+
+def _check_h(h):
+    if not (isinstance(h, (int, float)) and np.isfinite(h) and 0.05 <= h <= 2.0):
+        raise InputError(f"--mesh-size {h!r}: expected a mesh size in [0.05, 2] mm")
+    return float(h)
+
+
+def build_model(layout: Layout | str, *, sleeve=False, h=DEFAULT_H, params=None,
+                comm=MPI.COMM_WORLD, material=Material(), plates=False, options=Options(),
+                **mesh_kw) -> Model:
+    from spring_model.params import load_params
+    if isinstance(layout, str):
+        layout = parse_layout(layout)
+    params = params if params is not None else load_params(None)
+    spec = spec_for_layout(layout, sleeve=sleeve, r_out=params.module.r_min, h=_check_h(h),
+                           **mesh_kw)
+    return Model(spec, material=material, params=params, comm=comm, plates=plates,
+                 options=options)
+
+
+def record(model: Model, levels, *, steps, iterations, seconds) -> dict:
+    """The result record of a solved model (every rank gets the same dict)."""
+    sv = sensor_values(model)
+    cs, rs, ov = geometry_and_overlap(model)
+    mods = []
+    for i in range(model.M):
+        mods.append({
+            "id": i, "level": float(levels[i]), "center": [float(cs[i, 0]), float(cs[i, 1])],
+            "radius": float(rs[i]), "pressure": float(model.p[i]),
+            "sensors": [{"index": j,
+                         "membrane_strain": float(sv["membrane_strain"][i, j]),
+                         "hoop_force": float(sv["hoop_force"][i, j]),
+                         "contact_force": float(sv["contact_force"][i, j])} for j in range(6)],
+        })
+    return {
+        "converged": True, "dofs": int(model.dofs), "seconds": float(seconds),
+        "load_steps": int(steps), "newton_iterations": int(iterations),
+        "max_overlap": float(ov), "overlap_valid": bool(ov <= OVERLAP_TOL),
+        "overlap_tolerance": OVERLAP_TOL,
+        "units": {"length": "mm", "force": "N", "pressure": "MPa", "depth_mm": 84.0},
+        "layout": model.spec.name, "sleeve": model.spec.has_sleeve(),
+        "mesh": {k: v for k, v in model.spec.key().items()
+                 if k not in ("centres", "neighbour", "on_sleeve", "name")},
+        "ranks": model.comm.size,
+        "modules": mods,
+    }
+
+
+def run_configuration(layout, levels, *, sleeve=False, h=DEFAULT_H, params=None,
+                      comm=MPI.COMM_WORLD, options=Options(), material=Material()):
+    """Mesh, inflate to ``levels`` and post-process. Returns (record, model).
+
+    Raises InputError for bad input (levels outside [0, 1], a failed mesh) and
+    ConvergenceError when Newton fails after step cutting.
+    """
+    t0 = time.perf_counter()
+    if isinstance(layout, str):
+        layout = parse_layout(layout)
+    s = check_levels(levels, layout.n_modules)
+    model = build_model(layout, sleeve=sleeve, h=h, params=params, comm=comm,
+                        options=options, material=material)
+    steps, its = model.solve(s)
+    rec = record(model, s, steps=steps, iterations=its, seconds=0.0)
+    rec["seconds"] = comm.allreduce(time.perf_counter() - t0, op=MPI.MAX)
+    return rec, model
+
+
+def _png_data(model, emax):
+    from . import compat
+    from dolfinx import fem
+    V1 = compat.vector_space(model.msh, 1)
+    u1 = fem.Function(V1)
+    u1.interpolate(model.u)
+    X = V1.tabulate_dof_coordinates()[:, :2] + u1.x.array.reshape(-1, 2)
+    cells = compat.dofmap_array(V1)
+    n_own = model.msh.topology.index_map(2).size_local
+    vals = emax.x.array[model.qdof[:n_own]]
+    data = model.comm.gather((X, cells[:n_own], vals), root=0)
+    if model.comm.rank != 0:
+        return None
+    pts, tris, vv, off = [], [], [], 0
+    for X, c, v in data:
+        pts.append(X)
+        tris.append(c + off)
+        vv.append(v)
+        off += len(X)
+    return np.vstack(pts), np.vstack(tris), np.concatenate(vv)
+
+
+def write_outputs(rec: dict, model: Model, out, *, png=True):
+    """Write fem.json, fem.xdmf (+ .h5) and fem_strain.png into ``out`` (all or nothing)."""
+    from dolfinx.io import XDMFFile
+    from . import compat
+    from .results import fields
+    comm = model.comm
+    out = Path(out)
+    tmp = None
+    if comm.rank == 0:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent)
+    tmp = Path(comm.bcast(tmp, root=0))
+    ok = False
+    try:
+        fs = fields(model)
+        with XDMFFile(comm, str(tmp / "fem.xdmf"), "w") as f:
+            f.write_mesh(model.msh)
+            for fn in fs:
+                f.write_function(fn)
+        compat.fix_xdmf_namespace(tmp / "fem.xdmf", comm)
+        emax = [f for f in fs if f.name == "max_principal_strain"][0]
+        data = _png_data(model, emax) if png else None
+        if comm.rank == 0:
+            if png:
+                from .render import render_strain_png
+                render_strain_png(*data, tmp / "fem_strain.png")
+            (tmp / "fem.json").write_text(json.dumps(rec, indent=1) + "\n")
+        ok = True
+    finally:
+        ok = comm.allreduce(ok, op=MPI.LAND)
+        if comm.rank == 0:
+            if ok:
+                out.mkdir(parents=True, exist_ok=True)
+                for p in tmp.iterdir():
+                    os.replace(p, out / p.name)
+            shutil.rmtree(tmp, ignore_errors=True)
+        comm.Barrier()
+    return out
