@@ -211,6 +211,7 @@ class Model:
         self.patch_form = compat.form(ufl.dot(P * self.axis_c, Fd / ufl.sqrt(ufl.dot(Fd, Fd)
                                                                             + 1e-30)) * q * dx)
         self.vol_form = compat.form(q * dx)
+        self.hoop_stretch_form = compat.form(ufl.sqrt(ufl.dot(Fa, Fa)) * q * dx)
 
         # Supports: module 0 cavity vertices at 0, 90, 180 deg.
         c0, a = cen[0], spec.r_in

@@ -43,14 +43,17 @@ def sensor_values(model) -> dict:
     H = model._sum_by(model._cell_sums(model.hoop_form, None), key, nkey)
     Pf = model._sum_by(model._cell_sums(model.patch_form, None), key, nkey)
     A = model._sum_by(model._cell_sums(model.vol_form, None), key, nkey)
+    S = model._sum_by(model._cell_sums(model.hoop_stretch_form, None), key, nkey)
     dth = math.radians(model.spec.sensor_arc_deg)
     strain = np.zeros((M, 6))
+    surface = np.zeros((M, 6))
     hoop = np.zeros((M, 6))
     contact = np.zeros((M, 6))
     for i in range(M):
         for j in range(6):
             t = base(i) + SECTOR0 + j
-            strain[i, j] = D[t] / L[t] - 1
+            surface[i, j] = D[t] / L[t] - 1
+            strain[i, j] = S[t] / A[t] - 1
             hoop[i, j] = DEPTH * H[t] / dth
     nb = np.asarray(model.spec.neighbour)
     for i, j, k in contact_list(model.spec):
@@ -59,7 +62,8 @@ def sensor_values(model) -> dict:
         contact[i, j] = f
         if k >= 0:
             contact[k, (j + 3) % 6] = f
-    return {"membrane_strain": strain, "hoop_force": hoop, "contact_force": contact}
+    return {"membrane_strain": strain, "surface_strain": surface, "hoop_force": hoop,
+            "contact_force": contact}
 
 
 def outer_polygons(model):

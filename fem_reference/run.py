@@ -58,6 +58,7 @@ def record(model: Model, levels, *, steps, iterations, seconds) -> dict:
             "radius": float(rs[i]), "pressure": float(model.p[i]),
             "sensors": [{"index": j,
                          "membrane_strain": float(sv["membrane_strain"][i, j]),
+                         "surface_strain": float(sv["surface_strain"][i, j]),
                          "hoop_force": float(sv["hoop_force"][i, j]),
                          "contact_force": float(sv["contact_force"][i, j])} for j in range(6)],
         })
