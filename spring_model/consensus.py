@@ -1,0 +1,845 @@
+"""Strain consensus on a module sheet (paper Sec. V, Fig. 5) and past the paper.
+
+Each iteration every module i updates its own inflation level
+
+    s_i <- clip(s_i + alpha * sum_{j in N_i} g_ij, 0, 1)
+
+and the collective is re-solved warm (one ``FastSolver`` workspace for the whole run). Two
+feedback laws, with eps_i the module strain (mean of its six sensor outputs, Eq. 1):
+- ``communication`` (Eq. 2): g_ij = eps_j - eps_i, so sum_j g_ij = -(L eps)_i with L the graph
+  Laplacian of the contact graph; without clipping the sum of the levels is invariant.
+- ``proprioceptive`` (Eq. 3): g_ij = eps* - eps_i, so sum_j g_ij = deg_i (eps* - eps_i); eps*
+  is the final mean strain of the communication run (the paper's 7.8 is in its own units).
+alpha is in level per sensor unit (the state is the level). The run stops when the
+disagreement (standard deviation of eps over modules) falls below ``STOP_FRACTION`` of its
+initial value, or at ``max_iterations``.
+
+Linear stability (past the paper): near a fixed point eps(s) ~ eps0 + J (s - s0) with J the
+(M, M) Jacobian d eps / d s (central differences of warm solves), so the iteration matrix is
+T = I - alpha K J, K = L (Eq. 2) or diag(deg) (Eq. 3). K J need not be symmetric; the step
+converges iff the spectral radius of T (Eq. 2: without the trivial eigenvalue 1 of the
+invariant level sum) is < 1, i.e. alpha < alpha_crit = min_k 2 Re(nu_k) / |nu_k|^2 over the
+eigenvalues nu_k of K J (2 / nu_max when they are real). Bend measures: ``bend_metrics``.
+Random numbers (sensor noise, choice of stuck modules) come only from seeded generators.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import ConvergenceError, InputError
+from .layout import bent_levels, check_levels
+from .sensors import sensor_readings
+from .solvers import FastSolver, solve_equilibrium
+
+LAWS = ("communication", "proprioceptive")
+STOP_FRACTION = 0.01          # stop when disagreement < 1 % of its initial value
+MAX_ITERATIONS = 5000
+BEND_CLAIM_FRACTION = 0.1     # "straightens": |final bend| <= 0.1 |initial bend| ...
+DISAGREEMENT_CLAIM_FRACTION = 0.01   # ... and final disagreement <= 0.01 x initial
+BLOCK = 4                     # Fig. 5c: change in average strain every 4 iterations
+NONMONOTONIC_TOL = 0.01       # a rise and a fall, each > 1 % of max |block change|
+DIVERGE_FACTOR = 3.0          # sweep runs stop as diverged when disagreement > 3 x initial
+ALPHA_SWEEP = (0.001, 0.002, 0.004, 0.006, 0.008, 0.009, 0.0095, 0.01, 0.0105, 0.011,
+               0.0115, 0.012, 0.013, 0.015, 0.02)
+NOISE_LEVELS = (0.1, 0.3, 1.0, 3.0)    # per-sensor white noise sd [sensor units]
+STUCK_COUNTS = (1, 5, 20)
+SEED = 20240501
+
+
+# --------------------------------------------------------------------------- feedback laws
+def contact_graph(layout):
+    """nb (M, 6) neighbour ids (-1 none), mask (M, 6) bool, deg (M,) int."""
+    nb = np.asarray(layout.neighbour)
+    mask = nb >= 0
+    return nb, mask, mask.sum(axis=1)
+
+
+def laplacian(layout) -> np.ndarray:
+    """Dense graph Laplacian L = D - Adj of the contact graph (M, M)."""
+    nb, mask, deg = contact_graph(layout)
+    m = len(nb)
+    L = np.diag(deg.astype(float))
+    i, j = np.nonzero(mask)
+    L[i, nb[i, j]] -= 1.0
+    return L
+
+
+def communication_feedback(eps, nb) -> np.ndarray:
+    """Eq. (2) summed over neighbours: sum_j (eps_j - eps_i) (M,)."""
+    mask = nb >= 0
+    e_nb = eps[np.where(mask, nb, 0)]
+    return np.where(mask, e_nb - eps[:, None], 0.0).sum(axis=1)
+
+
+def proprioceptive_feedback(eps, nb, eps_star: float) -> np.ndarray:
+    """Eq. (3) summed over neighbours: deg_i (eps* - eps_i) (M,)."""
+    return (nb >= 0).sum(axis=1) * (eps_star - eps)
+
+
+def feedback(law: str, eps, nb, eps_star=None) -> np.ndarray:
+    if law == "communication":
+        return communication_feedback(eps, nb)
+    if law == "proprioceptive":
+        if eps_star is None:
+            raise InputError("proprioceptive law: eps_star missing; expected a reference strain")
+        return proprioceptive_feedback(eps, nb, eps_star)
+    raise InputError(f"law {law!r}: expected one of {', '.join(LAWS)}")
+
+
+def consensus_step(levels, g, alpha: float, *, stuck=None, clip: bool = True) -> np.ndarray:
+    """s + alpha g, clipped to [0, 1]; ``stuck`` (M,) bool modules keep their level."""
+    s = levels + alpha * g
+    if clip:
+        s = np.clip(s, 0.0, 1.0)
+    if stuck is not None:
+        s = np.where(stuck, levels, s)
+    return s
+
+
+# --------------------------------------------------------------------------- bend measures
+def row_lines(x, network):
+    """Centre lines: per row, the (n_r, 2) module centres [mm] in id order (left to right)."""
+    rows = network.layout.rows
+    if (rows < 0).any():
+        raise InputError(f"layout {network.layout.name} has no rows; expected a sheet")
+    C = x[network.centre]
+    return [C[rows == r] for r in range(int(rows.max()) + 1)]
+
+
+def _angle(a, b):
+    """Signed angle from direction a to b [rad] in (-pi, pi]."""
+    return math.atan2(a[0] * b[1] - a[1] * b[0], a[0] * b[0] + a[1] * b[1])
+
+
+def _row_triples(rows):
+    """Index arrays for the centre lines: consecutive (a, b, c) module triples in a row, the
+    row of each triple, and the first / last segment (a, b) of every row with >= 3 modules."""
+    key = ("triples", rows.tobytes())
+    if key in _ROW_CACHE:
+        return _ROW_CACHE[key]
+    tri, trow, ends = [], [], []
+    for r in range(int(rows.max()) + 1):
+        ids = np.flatnonzero(rows == r)
+        if len(ids) < 3:
+            continue
+        for k in range(len(ids) - 2):
+            tri.append(ids[k:k + 3])
+            trow.append(r)
+        ends.append((ids[0], ids[1], ids[-2], ids[-1]))
+    out = (np.array(tri, dtype=np.int64).reshape(-1, 3), np.array(trow, dtype=np.int64),
+           np.array(ends, dtype=np.int64).reshape(-1, 4))
+    _ROW_CACHE[key] = out
+    return out
+
+
+_ROW_CACHE: dict = {}
+
+
+def bend_metrics(x, network) -> dict:
+    """Bend of a sheet (docs/experiments.md):
+
+    bend_angle_deg : mean over rows of the total turning of the row's centre line (the sum of
+        the signed turning angles between consecutive segments = the angle from its first
+        segment to its last) [deg]; 0 for a straight sheet.
+    mean_curvature : mean over rows of turning / arc length between the midpoints of the first
+        and last segments [1/mm] (signed, CCW positive).
+    row_chord_angle_deg : the angle between the least-squares straight lines through the first
+        and the last row's centres [deg, 0..90]; concentric arcs have parallel chords, so this
+        stays near 0 for an in-plane bend (reported, not used for claims).
+    """
+    rows = np.asarray(network.layout.rows)
+    if (rows < 0).any():
+        raise InputError(f"layout {network.layout.name} has no rows; expected a sheet")
+    C = np.asarray(x)[network.centre]
+    tri, trow, ends = _row_triples(rows)
+    if not len(tri):
+        return {"bend_angle_deg": 0.0, "mean_curvature": 0.0, "row_chord_angle_deg": float("nan")}
+    u = C[tri[:, 1]] - C[tri[:, 0]]
+    v = C[tri[:, 2]] - C[tri[:, 1]]
+    th = np.arctan2(u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0], (u * v).sum(axis=1))
+    seglen = 0.5 * (np.linalg.norm(u, axis=1) + np.linalg.norm(v, axis=1))
+    n = int(rows.max()) + 1
+    used = np.unique(trow)
+    turn = np.bincount(trow, th, minlength=n)[used]
+    length = np.bincount(trow, seglen, minlength=n)[used]
+
+    def direction(P):
+        Q = P - P.mean(axis=0)
+        return np.linalg.svd(Q, full_matrices=False)[2][0]
+
+    first, last = C[rows == rows.min()], C[rows == rows.max()]
+    chord = float("nan")
+    if n >= 2 and len(first) >= 2 and len(last) >= 2:
+        c = abs(float(direction(first) @ direction(last)))
+        chord = math.degrees(math.acos(min(1.0, c)))
+    return {"bend_angle_deg": math.degrees(float(turn.mean())),
+            "mean_curvature": float((turn / length).mean()),
+            "row_chord_angle_deg": chord}
+
+
+# --------------------------------------------------------------------------- runs
+@dataclass(frozen=True)
+class ConsensusRun:
+    """One run. strain (K+1, M); levels (K+1, M); disagreement, bend_angle_deg,
+    mean_curvature, row_chord_angle_deg, mean_strain: (K+1,); x_initial, x_final (N, 2) [mm];
+    output_initial, output_final (M, 6)."""
+    law: str
+    alpha: float
+    eps_star: float | None
+    noise: float
+    stuck: tuple
+    seed: int
+    iterations: int
+    stop_reason: str
+    seconds: float
+    strain: np.ndarray
+    levels: np.ndarray
+    disagreement: np.ndarray
+    bend_angle_deg: np.ndarray
+    mean_curvature: np.ndarray
+    row_chord_angle_deg: np.ndarray
+    mean_strain: np.ndarray
+    x_initial: np.ndarray
+    x_final: np.ndarray
+    output_initial: np.ndarray
+    output_final: np.ndarray
+    steps_out_of_regime: int
+
+
+def _progress(label, k, n, d):
+    if label:
+        frac = k / max(n, 1)
+        bar = "#" * int(30 * frac)
+        print(f"\r{label} [{bar:<30}] {k}/{n} disagreement {d:.3g}", end="", file=sys.stderr)
+
+
+def run_consensus(network, params, levels0, law: str, *, alpha: float | None = None,
+                  eps_star: float | None = None, max_iterations: int = MAX_ITERATIONS,
+                  stop_fraction: float = STOP_FRACTION, noise: float = 0.0, stuck=(),
+                  seed: int = SEED, workspace: FastSolver | None = None, x0=None,
+                  diverge_factor: float | None = None, catch_failures: bool = False,
+                  progress: str | None = None) -> ConsensusRun:
+    """Iterate a feedback law from ``levels0`` until the stopping rule.
+
+    noise : sd of white Gaussian noise added to every sensor output each iteration before
+        the module means are taken (the true strains are logged); seeded by ``seed``.
+    stuck : module ids that never change their level.
+    diverge_factor : stop (reason ``diverged``) once disagreement > factor x initial.
+    catch_failures : a ConvergenceError ends the run (reason ``solver failed``) instead of
+        propagating.
+    """
+    if law not in LAWS:
+        raise InputError(f"law {law!r}: expected one of {', '.join(LAWS)}")
+    alpha = params.consensus.alpha if alpha is None else float(alpha)
+    if not (math.isfinite(alpha) and alpha >= 0):
+        raise InputError(f"alpha = {alpha!r}: expected a number >= 0")
+    if not (math.isfinite(noise) and noise >= 0):
+        raise InputError(f"noise = {noise!r}: expected a standard deviation >= 0")
+    m = network.n_modules
+    s = check_levels(levels0, m).copy()
+    stuck = tuple(int(i) for i in stuck)
+    if any(not 0 <= i < m for i in stuck):
+        raise InputError(f"stuck modules {stuck}: expected ids in 0..{m - 1}")
+    stuck_mask = np.zeros(m, dtype=bool)
+    stuck_mask[list(stuck)] = True
+    rng = np.random.default_rng(seed)
+    nb = np.asarray(network.neighbour)
+    ws = workspace if workspace is not None else FastSolver(network)
+    t0 = time.perf_counter()
+    n_out = 0
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", RuntimeWarning)
+        res = solve_equilibrium(network, s, params, x0=x0, workspace=ws)
+        rd = sensor_readings(res.x, network, s, params)
+        x_init, out_init = res.x, rd.output
+        eps = rd.module_strain
+        S, Lv = [eps], [s.copy()]
+        b = bend_metrics(res.x, network)
+        B, K, R = [b["bend_angle_deg"]], [b["mean_curvature"]], [b["row_chord_angle_deg"]]
+        d0 = float(eps.std())
+        D = [d0]
+        reason = "max_iterations"
+        k = 0
+        for k in range(1, max_iterations + 1):
+            meas = eps if noise == 0 else (
+                rd.output + noise * rng.standard_normal(rd.output.shape)).mean(axis=1)
+            s = consensus_step(s, feedback(law, meas, nb, eps_star), alpha, stuck=stuck_mask)
+            try:
+                res = solve_equilibrium(network, s, params, x0=res.x, workspace=ws)
+            except ConvergenceError:
+                if not catch_failures:
+                    raise
+                reason = "solver failed"
+                k -= 1
+                break
+            rd = sensor_readings(res.x, network, s, params)
+            eps = rd.module_strain
+            d = float(eps.std())
+            b = bend_metrics(res.x, network)
+            S.append(eps)
+            Lv.append(s.copy())
+            D.append(d)
+            B.append(b["bend_angle_deg"])
+            K.append(b["mean_curvature"])
+            R.append(b["row_chord_angle_deg"])
+            if progress and (k % 25 == 0):
+                _progress(progress, k, max_iterations, d)
+            if d < stop_fraction * d0:
+                reason = "disagreement below stop fraction"
+                break
+            if diverge_factor is not None and d > diverge_factor * d0:
+                reason = "diverged"
+                break
+        n_out = sum(1 for w in caught if "regime" in str(w.message))
+    if progress:
+        _progress(progress, k, max_iterations, D[-1])
+        print(f" ({reason})", file=sys.stderr)
+    S = np.array(S)
+    return ConsensusRun(
+        law=law, alpha=alpha, eps_star=eps_star, noise=float(noise), stuck=stuck, seed=seed,
+        iterations=len(D) - 1, stop_reason=reason, seconds=time.perf_counter() - t0,
+        strain=S, levels=np.array(Lv), disagreement=np.array(D),
+        bend_angle_deg=np.array(B), mean_curvature=np.array(K),
+        row_chord_angle_deg=np.array(R), mean_strain=S.mean(axis=1), x_initial=x_init,
+        x_final=res.x, output_initial=out_init, output_final=rd.output,
+        steps_out_of_regime=n_out)
+
+
+def block_changes(run: ConsensusRun, block: int = BLOCK) -> tuple[np.ndarray, np.ndarray,
+                                                                   np.ndarray]:
+    """Fig. 5c: iteration index k, mean over modules of eps(k + block) - eps(k), and of its
+    absolute value, for k = 0, block, 2 block, ..."""
+    idx = np.arange(0, len(run.strain) - block, block)
+    dlt = run.strain[idx + block] - run.strain[idx]
+    return idx, dlt.mean(axis=1), np.abs(dlt).mean(axis=1)
+
+
+def non_monotonic(series, tol_fraction: float = NONMONOTONIC_TOL) -> dict:
+    """A series is non-monotonic when it both rises and falls by more than tol x max|series|
+    between consecutive entries."""
+    y = np.asarray(series, dtype=float)
+    if len(y) < 3:
+        return {"non_monotonic": False, "largest_rise": 0.0, "largest_fall": 0.0,
+                "tolerance": 0.0, "sign_changes": 0}
+    tol = tol_fraction * float(np.abs(y).max())
+    dy = np.diff(y)
+    sgn = np.sign(y[np.abs(y) > tol])
+    return {"non_monotonic": bool((dy > tol).any() and (dy < -tol).any()),
+            "largest_rise": float(dy.max()), "largest_fall": float(dy.min()),
+            "tolerance": tol, "sign_changes": int((np.diff(sgn) != 0).sum())}
+
+
+def iterations_to_fraction(disagreement, fraction: float) -> int | None:
+    hit = np.flatnonzero(np.asarray(disagreement) <= fraction * disagreement[0])
+    return int(hit[0]) if len(hit) else None
+
+
+def run_summary(run: ConsensusRun) -> dict:
+    """The per-law record of consensus.json (claims added by ``claims_for``)."""
+    idx, dmean, dabs = block_changes(run)
+    return {
+        "alpha": run.alpha, "eps_star": run.eps_star, "iterations": run.iterations,
+        "stop_reason": run.stop_reason, "seconds": run.seconds,
+        "seconds_per_iteration": run.seconds / max(run.iterations, 1),
+        "initial_disagreement": float(run.disagreement[0]),
+        "final_disagreement": float(run.disagreement[-1]),
+        "initial_bend": float(run.bend_angle_deg[0]), "final_bend": float(run.bend_angle_deg[-1]),
+        "bend_unit": "deg (mean total turning of the row centre lines)",
+        "initial_mean_curvature": float(run.mean_curvature[0]),
+        "final_mean_curvature": float(run.mean_curvature[-1]),
+        "initial_row_chord_angle_deg": float(run.row_chord_angle_deg[0]),
+        "final_row_chord_angle_deg": float(run.row_chord_angle_deg[-1]),
+        "iterations_to_half_disagreement": iterations_to_fraction(run.disagreement, 0.5),
+        "initial_mean_strain": float(run.mean_strain[0]),
+        "final_mean_strain": float(run.mean_strain[-1]),
+        "initial_mean_level": float(run.levels[0].mean()),
+        "final_mean_level": float(run.levels[-1].mean()),
+        "final_level_range": [float(run.levels[-1].min()), float(run.levels[-1].max())],
+        "modules_at_clip_bounds": int(((run.levels[-1] <= 0) | (run.levels[-1] >= 1)).sum()),
+        "steps_out_of_regime": run.steps_out_of_regime,
+        "block_change": {"block": BLOCK, "iteration": idx.tolist(),
+                         "mean_change": dmean.tolist(), "mean_abs_change": dabs.tolist()},
+        "history": {"disagreement": run.disagreement.tolist(),
+                    "bend_angle_deg": run.bend_angle_deg.tolist(),
+                    "mean_curvature": run.mean_curvature.tolist(),
+                    "mean_strain": run.mean_strain.tolist()},
+    }
+
+
+def claims_for(summary: dict, other: dict | None = None) -> dict:
+    """The paper's claims, each a boolean with its numbers and fixed threshold."""
+    ib, fb = abs(summary["initial_bend"]), abs(summary["final_bend"])
+    idg, fdg = summary["initial_disagreement"], summary["final_disagreement"]
+    nm = non_monotonic(summary["block_change"]["mean_change"])
+    c = {
+        "straightens_bend": {"value": fb <= BEND_CLAIM_FRACTION * ib,
+                             "final_over_initial": fb / ib if ib else None,
+                             "threshold": BEND_CLAIM_FRACTION},
+        "reaches_consensus": {"value": fdg <= DISAGREEMENT_CLAIM_FRACTION * idg,
+                              "final_over_initial": fdg / idg if idg else None,
+                              "threshold": DISAGREEMENT_CLAIM_FRACTION},
+        "change_in_average_strain_non_monotonic": {"value": nm["non_monotonic"], **nm},
+    }
+    c["straightens"] = {"value": c["straightens_bend"]["value"] and
+                        c["reaches_consensus"]["value"],
+                        "meaning": "straightens_bend and reaches_consensus"}
+    if other is not None:
+        a, b = summary["iterations_to_half_disagreement"], other["iterations_to_half_disagreement"]
+        c["acts_faster_than_communication"] = {
+            "value": a is not None and (b is None or a < b),
+            "iterations_to_half": a, "communication_iterations_to_half": b}
+    return c
+
+
+# --------------------------------------------------------------------------- linear analysis
+def strain_jacobian(network, params, levels, x0, workspace, h: float = 1e-3,
+                    gtol: float = 1e-9) -> np.ndarray:
+    """J[i, k] = d eps_i / d s_k (M, M) by central differences of warm solves (one-sided at
+    the clip bounds), at a tight gradient tolerance."""
+    pt = params.replace(solver={"gtol": gtol})
+    s = np.asarray(levels, dtype=float)
+    m = len(s)
+    J = np.empty((m, m))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        base = solve_equilibrium(network, s, pt, x0=x0, workspace=workspace)
+        for k in range(m):
+            hp, hm = min(h, 1 - s[k]), min(h, s[k])
+            e = []
+            for dv in (hp, -hm):
+                sk = s.copy()
+                sk[k] += dv
+                r = solve_equilibrium(network, sk, pt, x0=base.x, workspace=workspace)
+                e.append(sensor_readings(r.x, network, sk, pt).module_strain)
+            J[:, k] = (e[0] - e[1]) / (hp + hm)
+    return J
+
+
+def iteration_spectrum(J, layout, law: str) -> dict:
+    """Eigenvalues nu of K J (K = L or diag(deg)), the critical alpha and a rho(alpha) map."""
+    nb, mask, deg = contact_graph(layout)
+    Kmat = laplacian(layout) if law == "communication" else np.diag(deg.astype(float))
+    nu = np.linalg.eigvals(Kmat @ J)
+    trivial = None
+    if law == "communication":        # 1^T L = 0: the level sum is invariant (eigenvalue 0)
+        kk = int(np.argmin(np.abs(nu)))
+        trivial = complex(nu[kk])
+        nu = np.delete(nu, kk)
+    if (nu.real <= 0).any():
+        a_crit = 0.0
+    else:
+        a_crit = float((2 * nu.real / np.abs(nu) ** 2).min())
+    return {"law": law, "alpha_crit": a_crit, "nu_min_real": float(nu.real.min()),
+            "nu_max_abs": float(np.abs(nu).max()), "nu_max_imag": float(np.abs(nu.imag).max()),
+            "trivial_eigenvalue": None if trivial is None else abs(trivial),
+            "J_asymmetry": float(np.abs(J - J.T).max() / np.abs(J).max()),
+            "J_diag_mean": float(np.diag(J).mean()),
+            "_nu": nu}
+
+
+def spectral_radius(spec: dict, alpha: float) -> float:
+    return float(np.abs(1 - alpha * spec["_nu"]).max())
+
+
+def observed_rate(disagreement, window: int = 20) -> float | None:
+    """Geometric mean ratio of disagreement per iteration over the last ``window`` steps."""
+    d = np.asarray(disagreement)
+    if len(d) < 2:
+        return None
+    w = min(window, len(d) - 1)
+    if d[-1 - w] <= 0 or d[-1] <= 0:
+        return None
+    return float((d[-1] / d[-1 - w]) ** (1.0 / w))
+
+
+# --------------------------------------------------------------------------- the experiment
+def run_experiment(params, *, cols=19, rows=11, max_iterations=MAX_ITERATIONS,
+                   alphas=ALPHA_SWEEP, noise_levels=NOISE_LEVELS, stuck_counts=STUCK_COUNTS,
+                   seed=SEED, sweep=True, robustness=True, progress=True) -> dict:
+    """Both laws on the bent sheet, the alpha sweep and the robustness runs."""
+    from .layout import sheet
+    from .network import network_for
+    lay = sheet(cols, rows)
+    s0 = bent_levels(lay)
+    net = network_for(lay, params, s0)
+    ws = FastSolver(net)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        x_bent = solve_equilibrium(net, s0, params, workspace=ws).x
+    alpha = params.consensus.alpha
+    lbl = (lambda s: s) if progress else (lambda s: None)  # noqa: E731
+    comm = run_consensus(net, params, s0, "communication", alpha=alpha, x0=x_bent,
+                         workspace=ws, max_iterations=max_iterations,
+                         progress=lbl("consensus communication "))
+    eps_star = float(comm.mean_strain[-1])
+    prop = run_consensus(net, params, s0, "proprioceptive", alpha=alpha, eps_star=eps_star,
+                         x0=x_bent, workspace=ws, max_iterations=max_iterations,
+                         progress=lbl("consensus proprioceptive"))
+    laws = {"communication": run_summary(comm), "proprioceptive": run_summary(prop)}
+    laws["communication"]["claims"] = claims_for(laws["communication"])
+    laws["proprioceptive"]["claims"] = claims_for(laws["proprioceptive"], laws["communication"])
+    runs = {"communication": comm, "proprioceptive": prop}
+    rec = {"layout": lay.name, "initial": "bent (row i at level (i+1)/R)",
+           "alpha": alpha, "eps_star": eps_star,
+           "eps_star_note": "final mean strain of the communication run (paper: 7.8 in its units)",
+           "stop_rule": {"stop_fraction": STOP_FRACTION, "max_iterations": max_iterations},
+           "thresholds": {"bend_fraction": BEND_CLAIM_FRACTION,
+                          "disagreement_fraction": DISAGREEMENT_CLAIM_FRACTION,
+                          "nonmonotonic_tolerance_fraction": NONMONOTONIC_TOL, "block": BLOCK},
+           "seconds_both_laws": comm.seconds + prop.seconds,
+           **laws}
+    rec["claims"] = {
+        "communication_straightens": laws["communication"]["claims"]["straightens"]["value"],
+        "proprioceptive_straightens": laws["proprioceptive"]["claims"]["straightens"]["value"],
+        "proprioceptive_acts_faster":
+            laws["proprioceptive"]["claims"]["acts_faster_than_communication"]["value"],
+        "communication_change_non_monotonic": laws["communication"]["claims"][
+            "change_in_average_strain_non_monotonic"]["value"],
+        "proprioceptive_change_non_monotonic": laws["proprioceptive"]["claims"][
+            "change_in_average_strain_non_monotonic"]["value"],
+    }
+    if sweep:
+        rec["alpha_sweep"] = alpha_sweep(net, params, s0, x_bent, ws, runs, eps_star, alphas,
+                                         progress=progress)
+    if robustness:
+        rec["robustness"] = robustness_runs(net, params, s0, x_bent, ws, runs, eps_star,
+                                            noise_levels, stuck_counts, seed, progress=progress)
+    rec["_runs"] = runs
+    rec["_network"] = net
+    return rec
+
+
+def alpha_sweep(net, params, s0, x_bent, ws, runs, eps_star, alphas, *, max_iterations=1500,
+                progress=True) -> dict:
+    """Each law at each alpha from the bent start; the bound from J at that law's fixed point
+    (the final state of its alpha = 0.001 run)."""
+    out = {"alphas": list(alphas), "max_iterations": max_iterations,
+           "diverge_factor": DIVERGE_FACTOR}
+    for law in LAWS:
+        base = runs[law]
+        t0 = time.perf_counter()
+        J = strain_jacobian(net, params, base.levels[-1], base.x_final, ws)
+        spec = iteration_spectrum(J, net.layout, law)
+        jac_s = time.perf_counter() - t0
+        rows = []
+        for k, a in enumerate(alphas):
+            r = run_consensus(net, params, s0, law, alpha=a, eps_star=eps_star, x0=x_bent,
+                              workspace=ws, max_iterations=max_iterations,
+                              diverge_factor=DIVERGE_FACTOR, catch_failures=True)
+            conv = r.stop_reason == "disagreement below stop fraction"
+            rows.append({"alpha": a, "converged": conv, "stop_reason": r.stop_reason,
+                         "iterations": r.iterations,
+                         "final_disagreement_over_initial": float(r.disagreement[-1] /
+                                                                  r.disagreement[0]),
+                         "min_disagreement_over_initial": float(r.disagreement.min() /
+                                                                r.disagreement[0]),
+                         "final_bend": float(r.bend_angle_deg[-1]),
+                         "observed_rate_last20": observed_rate(r.disagreement),
+                         "predicted_spectral_radius": spectral_radius(spec, a),
+                         "seconds": r.seconds, "steps_out_of_regime": r.steps_out_of_regime})
+            if progress:
+                print(f"\ralpha sweep {law:<14} [{'#' * (k + 1):<{len(alphas)}}] alpha {a:g}: "
+                      f"{r.stop_reason} after {r.iterations}", end="", file=sys.stderr)
+        if progress:
+            print(file=sys.stderr)
+        conv_a = [r["alpha"] for r in rows if r["converged"]]
+        fail_a = [r["alpha"] for r in rows if not r["converged"]]
+        largest_ok = max(conv_a) if conv_a else None
+        first_fail = min((a for a in fail_a if largest_ok is None or a > largest_ok),
+                         default=None)
+        out[law] = {
+            "alpha_crit_predicted": spec["alpha_crit"],
+            "spectrum": {k: v for k, v in spec.items() if not k.startswith("_")},
+            "jacobian_seconds": jac_s,
+            "linearised_at": "final state of the alpha = 0.001 run",
+            "largest_converging_alpha": largest_ok,
+            "smallest_failing_alpha_above_it": first_fail,
+            "failing_alphas_below_largest_converging": [a for a in fail_a if largest_ok
+                                                        and a < largest_ok],
+            "runs": rows,
+            "_nu": spec["_nu"],
+        }
+    return out
+
+
+def robustness_runs(net, params, s0, x_bent, ws, runs, eps_star, noise_levels, stuck_counts,
+                    seed, *, progress=True) -> dict:
+    """White sensor noise and stuck modules; each capped at 2x the clean run's iterations."""
+    rng = np.random.default_rng(seed)
+    m = net.n_modules
+    stuck_sets = {n: tuple(sorted(int(i) for i in rng.choice(m, size=n, replace=False)))
+                  for n in stuck_counts}
+    out = {"seed": seed, "noise_unit": "per-sensor sd [sensor units], white, each iteration",
+           "stuck_modules": {str(n): list(v) for n, v in stuck_sets.items()},
+           "stuck_note": "stuck modules keep their initial (bent) level"}
+    for law in LAWS:
+        base = runs[law]
+        cap = max(200, 2 * base.iterations)
+        rows = {"max_iterations": cap, "clean": {
+            "final_disagreement_over_initial": float(base.disagreement[-1] / base.disagreement[0]),
+            "final_bend": float(base.bend_angle_deg[-1]), "iterations": base.iterations}}
+        cases = [("noise", v) for v in noise_levels] + [("stuck", n) for n in stuck_counts]
+        res = []
+        for k, (kind, v) in enumerate(cases):
+            r = run_consensus(net, params, s0, law, alpha=base.alpha, eps_star=eps_star,
+                              x0=x_bent, workspace=ws, max_iterations=cap,
+                              noise=v if kind == "noise" else 0.0,
+                              stuck=stuck_sets[v] if kind == "stuck" else (),
+                              seed=seed + k, catch_failures=True)
+            tail = r.disagreement[-max(1, len(r.disagreement) // 10):]
+            res.append({"kind": kind, "value": v, "seed": seed + k, "iterations": r.iterations,
+                        "stop_reason": r.stop_reason,
+                        "final_disagreement_over_initial": float(r.disagreement[-1] /
+                                                                 r.disagreement[0]),
+                        "tail_mean_disagreement_over_initial": float(tail.mean() /
+                                                                     r.disagreement[0]),
+                        "min_disagreement_over_initial": float(r.disagreement.min() /
+                                                               r.disagreement[0]),
+                        "final_bend": float(r.bend_angle_deg[-1]),
+                        "final_bend_over_initial": float(abs(r.bend_angle_deg[-1]) /
+                                                         abs(r.bend_angle_deg[0])),
+                        "final_mean_strain": float(r.mean_strain[-1]),
+                        "seconds": r.seconds, "_disagreement": r.disagreement})
+            if progress:
+                print(f"\rrobustness {law:<14} [{'#' * (k + 1):<{len(cases)}}] {kind} {v}",
+                      end="", file=sys.stderr)
+        if progress:
+            print(file=sys.stderr)
+        rows["runs"] = res
+        out[law] = rows
+    return out
+
+
+# --------------------------------------------------------------------------- output
+def _strip(o):
+    if isinstance(o, dict):
+        return {k: _strip(v) for k, v in o.items() if not str(k).startswith("_")}
+    if isinstance(o, list):
+        return [_strip(v) for v in o]
+    return o
+
+
+def public(rec: dict) -> dict:
+    return _strip(rec)
+
+
+def plot_fig5b(path, rec):
+    from .plotting import _plt
+    plt = _plt()
+    runs, net = rec["_runs"], rec["_network"]
+    rows = net.layout.rows
+    cmap = plt.get_cmap("viridis")
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5), dpi=120, sharey=True)
+    for ax, law in zip(axes, LAWS):
+        r = runs[law]
+        it = np.arange(len(r.strain))
+        for i in range(net.n_modules):
+            ax.plot(it, r.strain[:, i], color=cmap(rows[i] / max(rows.max(), 1)), lw=0.5)
+        ax.set_title(f"{law} (Eq. {2 if law == 'communication' else 3}), "
+                     f"{r.iterations} iterations", fontsize=10)
+        ax.set_xlabel("iteration")
+        if law == "proprioceptive":
+            ax.axhline(r.eps_star, color="r", ls=":", lw=1, label=f"eps* = {r.eps_star:.3f}")
+            ax.legend(fontsize=8)
+    axes[0].set_ylabel("module strain eps_i [sensor units]")
+    sm = plt.cm.ScalarMappable(cmap=cmap, norm=plt.Normalize(0, rows.max()))
+    fig.colorbar(sm, ax=axes, label="row")
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def plot_fig5c(path, rec):
+    from .plotting import _plt
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4), dpi=120)
+    for law, c in zip(LAWS, ("C0", "C1")):
+        bc = rec[law]["block_change"]
+        axes[0].plot(bc["iteration"], bc["mean_change"], c, marker=".", ms=3, lw=1, label=law)
+        axes[1].semilogy(bc["iteration"], bc["mean_abs_change"], c, lw=1, label=law)
+    axes[0].axhline(0, color="k", lw=0.5)
+    axes[0].set_ylabel(f"mean change of eps over {BLOCK} iterations")
+    axes[1].set_ylabel(f"mean |change of eps_i| over {BLOCK} iterations")
+    for ax in axes:
+        ax.set_xlabel("iteration")
+        ax.set_xscale("symlog", linthresh=50)
+        ax.legend(fontsize=8)
+    fig.suptitle("Fig. 5c: change in average strain every 4 iterations", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def plot_convergence(path, rec):
+    from .plotting import _plt
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4), dpi=120)
+    for law, c in zip(LAWS, ("C0", "C1")):
+        h = rec[law]["history"]
+        d = np.array(h["disagreement"])
+        axes[0].semilogy(d / d[0], c, label=law)
+        axes[1].plot(h["bend_angle_deg"], c, label=law)
+    axes[0].axhline(STOP_FRACTION, color="k", ls=":", lw=1, label="stop (1 %)")
+    axes[0].axhline(0.5, color="grey", ls=":", lw=1, label="half")
+    axes[0].set_ylabel("disagreement / initial")
+    axes[1].set_ylabel("bend angle [deg]")
+    for ax in axes:
+        ax.set_xlabel("iteration")
+        ax.set_xscale("symlog", linthresh=50)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def plot_alpha_sweep(path, rec):
+    from .plotting import _plt
+    plt = _plt()
+    sw = rec["alpha_sweep"]
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2), dpi=120)
+    for ax, law in zip(axes, LAWS):
+        d = sw[law]
+        a = np.array([r["alpha"] for r in d["runs"]])
+        obs = np.array([np.nan if r["observed_rate_last20"] is None else r["observed_rate_last20"]
+                        for r in d["runs"]])
+        conv = np.array([r["converged"] for r in d["runs"]])
+        ag = np.linspace(0, a.max() * 1.05, 300)
+        rho = [float(np.abs(1 - x * d["_nu"]).max()) for x in ag]
+        ax.plot(ag, rho, "k-", lw=1, label="predicted spectral radius rho(T)")
+        ax.plot(a[conv], obs[conv], "go", label="observed rate (converged)")
+        ax.plot(a[~conv], obs[~conv], "rx", label="observed rate (not converged)")
+        ax.axvline(d["alpha_crit_predicted"], color="b", ls=":",
+                   label=f"alpha_crit = {d['alpha_crit_predicted']:.4g}")
+        ax.axhline(1, color="grey", lw=0.5)
+        ax.set_ylim(0.5, 1.6)
+        ax.set_xlabel("alpha [level / sensor unit]")
+        ax.set_ylabel("disagreement ratio per iteration")
+        ax.set_title(law, fontsize=10)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def plot_robustness(path, rec):
+    from .plotting import _plt
+    plt = _plt()
+    rb = rec["robustness"]
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2), dpi=120)
+    for ax, law in zip(axes, LAWS):
+        for k, r in enumerate(rb[law]["runs"]):
+            d = r["_disagreement"]
+            ls = "-" if r["kind"] == "noise" else "--"
+            ax.semilogy(d / d[0], ls, color=f"C{k}", lw=1,
+                        label=f"{r['kind']} {r['value']}: bend {r['final_bend']:+.2f} deg")
+        clean = rec["_runs"][law].disagreement
+        ax.semilogy(clean / clean[0], "k-", lw=2, label="clean")
+        ax.axhline(STOP_FRACTION, color="k", ls=":", lw=1)
+        ax.set_title(f"{law}: noise (sd per sensor) and stuck modules", fontsize=10)
+        ax.set_xlabel("iteration")
+        ax.set_ylabel("disagreement / initial")
+        ax.legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def write_outputs(tmp, rec, *, render=True) -> list[str]:
+    """consensus.json, the figures and (with ``render``) the pyvista renders, into ``tmp``."""
+    from .io import to_json
+    (tmp / "consensus.json").write_text(to_json(public(rec)))
+    figs = ["fig5b_strain.png", "fig5c_block_change.png", "consensus_convergence.png"]
+    plot_fig5b(tmp / figs[0], rec)
+    plot_fig5c(tmp / figs[1], rec)
+    plot_convergence(tmp / figs[2], rec)
+    if "alpha_sweep" in rec:
+        plot_alpha_sweep(tmp / "alpha_sweep.png", rec)
+        figs.append("alpha_sweep.png")
+    if "robustness" in rec:
+        plot_robustness(tmp / "robustness.png", rec)
+        figs.append("robustness.png")
+    if render:
+        from .render import render_sheet
+        runs, net = rec["_runs"], rec["_network"]
+        allv = np.concatenate([runs[l].output_initial.ravel() for l in LAWS] +
+                              [runs[l].output_final.ravel() for l in LAWS])
+        clim = (float(allv.min()), float(allv.max()))
+        r = runs["communication"]
+        render_sheet(tmp / "render_initial.png", r.x_initial, net, r.output_initial,
+                     title="initial: bent sheet (row i at level (i+1)/11)", clim=clim)
+        figs.append("render_initial.png")
+        for law in LAWS:
+            r = runs[law]
+            render_sheet(tmp / f"render_final_{law}.png", r.x_final, net, r.output_final,
+                         title=f"final: {law}, {r.iterations} iterations", clim=clim)
+            figs.append(f"render_final_{law}.png")
+    return figs
+
+
+def summary_lines(rec) -> list[str]:
+    lines = ["| law | iterations | seconds | disagreement initial -> final | bend [deg] "
+             "initial -> final | iterations to half | straightens | non-monotonic change |",
+             "|---|---|---|---|---|---|---|---|"]
+    for law in LAWS:
+        s = rec[law]
+        c = s["claims"]
+        lines.append(
+            f"| {law} | {s['iterations']} | {s['seconds']:.2f} | "
+            f"{s['initial_disagreement']:.3f} -> {s['final_disagreement']:.4f} | "
+            f"{s['initial_bend']:+.2f} -> {s['final_bend']:+.3f} | "
+            f"{s['iterations_to_half_disagreement']} | {c['straightens']['value']} "
+            f"(bend ratio {c['straightens_bend']['final_over_initial']:.3g}) | "
+            f"{c['change_in_average_strain_non_monotonic']['value']} |")
+    return lines
+
+
+def add_parser(subparsers):
+    p = subparsers.add_parser(
+        "consensus", help="strain consensus on the bent sheet (Fig. 5), alpha sweep, robustness",
+        description="Run the communication (Eq. 2) and proprioceptive (Eq. 3) laws on the bent "
+                    "sheet; writes consensus.json, Fig. 5b/5c plots, pyvista renders, and the "
+                    "alpha sweep and robustness results into --out.")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--params", default=None, help="parameter TOML (default: built-in)")
+    p.add_argument("--sheet", default="19x11", help="CxR sheet size (default 19x11)")
+    p.add_argument("--max-iterations", type=int, default=MAX_ITERATIONS,
+                   help=f"iteration cap per law (default {MAX_ITERATIONS})")
+    p.add_argument("--seed", type=int, default=SEED, help=f"RNG seed (default {SEED})")
+    p.add_argument("--no-sweep", action="store_true", help="skip the alpha sweep")
+    p.add_argument("--no-robustness", action="store_true", help="skip the robustness runs")
+    p.add_argument("--no-render", action="store_true", help="skip the pyvista renders")
+    p.set_defaults(func=run)
+    return p
+
+
+def parse_sheet(spec: str):
+    try:
+        c, r = (int(v) for v in spec.lower().split("x"))
+    except ValueError:
+        raise InputError(f"--sheet {spec}: expected CxR with whole numbers, e.g. 19x11") from None
+    if c < 3 or r < 2:
+        raise InputError(f"--sheet {spec}: expected at least 3 columns and 2 rows")
+    return c, r
+
+
+def run(args) -> int:
+    from .io import staged_dir
+    from .params import load_params
+    params = load_params(args.params)
+    c, r = parse_sheet(args.sheet)
+    if args.max_iterations < 1:
+        raise InputError(f"--max-iterations {args.max_iterations}: expected >= 1")
+    rec = run_experiment(params, cols=c, rows=r, max_iterations=args.max_iterations,
+                         seed=args.seed, sweep=not args.no_sweep,
+                         robustness=not args.no_robustness)
+    with staged_dir(args.out) as tmp:
+        write_outputs(tmp, rec, render=not args.no_render)
+    print("\n".join(summary_lines(rec)))
+    print(f"consensus: both laws {rec['seconds_both_laws']:.2f} s -> {args.out}/consensus.json",
+          file=sys.stderr)
+    return 0

@@ -1,0 +1,58 @@
+"""Headless pyvista renders of a collective coloured by sensor output (like the paper's
+Fig. 1b and Fig. 5a). A thin adapter: pyvista is imported inside the functions only, so
+``import spring_model`` never imports it; rendering is off screen (EGL or OSMesa)."""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+
+def sheet_mesh_arrays(x, network, output):
+    """Raw arrays of the render: every module as 6 triangles (centre, sensor j, sensor j+1)
+    with its own vertex copies, so each sensor's output colours its own corner.
+
+    Returns points (7M, 3) [mm], faces (6M, 3) vertex ids, values (7M,) (centre = module
+    strain, corner j = output of sensor j), edges (6M, 2) membrane segments."""
+    x = np.asarray(x, dtype=float)
+    out = np.asarray(output, dtype=float)
+    m = network.n_modules
+    P = x[network.perimeter]                          # (M, 6, 2)
+    C = x[network.centre][:, None, :]                 # (M, 1, 2)
+    pts2 = np.concatenate([C, P], axis=1).reshape(-1, 2)
+    points = np.column_stack([pts2, np.zeros(len(pts2))])
+    base = 7 * np.arange(m)[:, None]
+    j = np.arange(6)[None, :]
+    faces = np.stack([np.broadcast_to(base, (m, 6)), base + 1 + j, base + 1 + (j + 1) % 6],
+                     axis=-1).reshape(-1, 3)
+    values = np.concatenate([out.mean(axis=1)[:, None], out], axis=1).reshape(-1)
+    edges = np.stack([base + 1 + j, base + 1 + (j + 1) % 6], axis=-1).reshape(-1, 2)
+    return points, faces, values, edges
+
+
+def render_sheet(path, x, network, output, *, title="", clim=None,
+                 window_size=(1400, 900), label="sensor output [sim. units]"):
+    """Write a PNG of the collective at positions x (N, 2) coloured by ``output`` (M, 6)."""
+    os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+    import pyvista as pv
+    pv.OFF_SCREEN = True
+    points, faces, values, edges = sheet_mesh_arrays(x, network, output)
+    tri = pv.PolyData(points, np.column_stack([np.full(len(faces), 3), faces]).ravel())
+    tri.point_data["output"] = values
+    lines = pv.PolyData(points, lines=np.column_stack([np.full(len(edges), 2), edges]).ravel())
+    pl = pv.Plotter(off_screen=True, window_size=list(window_size))
+    try:
+        pl.set_background("white")
+        pl.add_mesh(tri, scalars="output", cmap="viridis", clim=clim, show_edges=False,
+                    scalar_bar_args={"title": label, "color": "black", "vertical": True,
+                                     "position_x": 0.88, "position_y": 0.1})
+        pl.add_mesh(lines, color="black", line_width=1.0)
+        if title:
+            pl.add_text(title, font_size=11, color="black")
+        pl.view_xy()
+        pl.enable_parallel_projection()
+        pl.camera.zoom(1.0)
+        pl.screenshot(str(path))
+    finally:
+        pl.close()
+    return path
