@@ -1,0 +1,61 @@
+"""foamsim fem: outputs, one-line errors with exit status 2 and no partial files."""
+import argparse
+import json
+
+import numpy as np
+import pytest
+
+from fem_reference.cli import add_fem_parser, run_fem
+from fem_reference.problem import Options
+from fem_reference.run import run_configuration
+from spring_model.errors import ConvergenceError
+
+
+def _args(*argv):
+    ap = argparse.ArgumentParser()
+    sub = ap.add_subparsers()
+    add_fem_parser(sub)
+    return ap.parse_args(["fem", *argv])
+
+
+def test_fem_writes_json_xdmf_png(tmp_path, capsys):
+    out = tmp_path / "run"
+    rc = run_fem(_args("--layout", "sheet:2x1", "--setpoints", "0.4", "--mesh-size", "1.5",
+                       "--out", str(out)))
+    assert rc == 0
+    rec = json.loads((out / "fem.json").read_text())
+    for k in ("converged", "dofs", "seconds", "load_steps", "max_overlap", "modules"):
+        assert k in rec
+    assert rec["converged"] is True and len(rec["modules"]) == 2
+    m = rec["modules"][1]
+    assert set(m) >= {"id", "level", "center", "radius", "pressure", "sensors"}
+    assert [s["index"] for s in m["sensors"]] == list(range(6))
+    assert set(m["sensors"][0]) >= {"index", "membrane_strain", "hoop_force", "contact_force"}
+    assert m["sensors"][3]["contact_force"] != 0 and m["sensors"][0]["contact_force"] == 0
+    xdmf = (out / "fem.xdmf").read_text()
+    for name in ("displacement", "green_lagrange_strain", "max_principal_strain",
+                 "cauchy_stress", "pressure"):
+        assert f'Name="{name}"' in xdmf
+    assert (out / "fem.h5").stat().st_size > 0
+    assert (out / "fem_strain.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+@pytest.mark.parametrize("argv,word", [
+    (("--layout", "single", "--setpoints", "1.5"), "level"),
+    (("--layout", "single", "--setpoints", "0.5", "--mesh-size", "5"), "mesh-size"),
+    (("--layout", "sheet:0x3", "--setpoints", "0.5"), "sheet"),
+    (("--layout", "single", "--setpoints", "0.5", "--sleeve"), "sleeve"),
+])
+def test_bad_input_exits_2_with_one_line(tmp_path, capsys, argv, word):
+    out = tmp_path / "run"
+    assert run_fem(_args(*argv, "--out", str(out))) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("foamsim fem: error:") and word in err
+    assert not out.exists() and not list(tmp_path.iterdir())
+
+
+def test_failed_newton_names_load_step_and_level():
+    with pytest.raises(ConvergenceError, match=r"load step 1 .*levels reached \[0\]"):
+        run_configuration("single", [1.0], h=1.5,
+                          options=Options(max_iterations=1, dt_min=0.2))
