@@ -184,6 +184,23 @@ def bend_metrics(x, network) -> dict:
 
 
 # --------------------------------------------------------------------------- runs
+RETRY_FACTOR = 5     # a warm solve that fails is retried once with 5x the Newton step cap
+_RETRIES = {"count": 0}
+
+
+def _solve_with_retry(network, s, params, x0, ws):
+    """Warm solve; on ConvergenceError retry once from the same start with RETRY_FACTOR x
+    ``[solver] max_iterations`` (a snap-through near a bifurcation can need ~270 damped Newton
+    steps where the default cap is 200). Retries are counted in ``_RETRIES``."""
+    try:
+        return solve_equilibrium(network, s, params, x0=x0, workspace=ws)
+    except ConvergenceError:
+        _RETRIES["count"] += 1
+        more = params.replace(solver={"max_iterations":
+                                      RETRY_FACTOR * params.solver.max_iterations})
+        return solve_equilibrium(network, s, more, x0=x0, workspace=ws)
+
+
 @dataclass(frozen=True)
 class ConsensusRun:
     """One run. strain (K+1, M); levels (K+1, M); disagreement, bend_angle_deg,
@@ -210,6 +227,7 @@ class ConsensusRun:
     output_initial: np.ndarray
     output_final: np.ndarray
     steps_out_of_regime: int
+    solver_retries: int = 0
 
 
 def _progress(label, k, n, d):
@@ -249,6 +267,7 @@ def run_consensus(network, params, levels0, law: str, *, alpha: float | None = N
     stuck_mask = np.zeros(m, dtype=bool)
     stuck_mask[list(stuck)] = True
     rng = np.random.default_rng(seed)
+    retries0 = _RETRIES["count"]
     nb = np.asarray(network.neighbour)
     ws = workspace if workspace is not None else FastSolver(network)
     t0 = time.perf_counter()
@@ -271,7 +290,7 @@ def run_consensus(network, params, levels0, law: str, *, alpha: float | None = N
                 rd.output + noise * rng.standard_normal(rd.output.shape)).mean(axis=1)
             s = consensus_step(s, feedback(law, meas, nb, eps_star), alpha, stuck=stuck_mask)
             try:
-                res = solve_equilibrium(network, s, params, x0=res.x, workspace=ws)
+                res = _solve_with_retry(network, s, params, res.x, ws)
             except ConvergenceError:
                 if not catch_failures:
                     raise
@@ -308,7 +327,7 @@ def run_consensus(network, params, levels0, law: str, *, alpha: float | None = N
         bend_angle_deg=np.array(B), mean_curvature=np.array(K),
         row_chord_angle_deg=np.array(R), mean_strain=S.mean(axis=1), x_initial=x_init,
         x_final=res.x, output_initial=out_init, output_final=rd.output,
-        steps_out_of_regime=n_out)
+        steps_out_of_regime=n_out, solver_retries=_RETRIES["count"] - retries0)
 
 
 def block_changes(run: ConsensusRun, block: int = BLOCK) -> tuple[np.ndarray, np.ndarray,
@@ -363,6 +382,7 @@ def run_summary(run: ConsensusRun) -> dict:
         "final_level_range": [float(run.levels[-1].min()), float(run.levels[-1].max())],
         "modules_at_clip_bounds": int(((run.levels[-1] <= 0) | (run.levels[-1] >= 1)).sum()),
         "steps_out_of_regime": run.steps_out_of_regime,
+        "solver_retries": run.solver_retries,
         "block_change": {"block": BLOCK, "iteration": idx.tolist(),
                          "mean_change": dmean.tolist(), "mean_abs_change": dabs.tolist()},
         "history": {"disagreement": run.disagreement.tolist(),
@@ -398,10 +418,12 @@ def claims_for(summary: dict, other: dict | None = None) -> dict:
 
 
 # --------------------------------------------------------------------------- linear analysis
-def strain_jacobian(network, params, levels, x0, workspace, h: float = 1e-3,
+def strain_jacobian(network, params, levels, x0, workspace, h: float = 1e-5,
                     gtol: float = 1e-9) -> np.ndarray:
     """J[i, k] = d eps_i / d s_k (M, M) by central differences of warm solves (one-sided at
-    the clip bounds), at a tight gradient tolerance."""
+    the clip bounds), at a tight gradient tolerance. Eq. (1) in vector compression mode takes
+    |f_int + f_beta|, which has a kink where a contact's squeezes balance; J is the local
+    derivative at the given state (h = 1e-4 and 1e-5 agree to ~1e-3 in alpha_crit)."""
     pt = params.replace(solver={"gtol": gtol})
     s = np.asarray(levels, dtype=float)
     m = len(s)
@@ -506,7 +528,7 @@ def run_experiment(params, *, cols=19, rows=11, max_iterations=MAX_ITERATIONS,
     }
     if sweep:
         rec["alpha_sweep"] = alpha_sweep(net, params, s0, x_bent, ws, runs, eps_star, alphas,
-                                         progress=progress)
+                                         seed=seed, progress=progress)
     if robustness:
         rec["robustness"] = robustness_runs(net, params, s0, x_bent, ws, runs, eps_star,
                                             noise_levels, stuck_counts, seed, progress=progress)
@@ -515,12 +537,34 @@ def run_experiment(params, *, cols=19, rows=11, max_iterations=MAX_ITERATIONS,
     return rec
 
 
-def alpha_sweep(net, params, s0, x_bent, ws, runs, eps_star, alphas, *, max_iterations=1500,
-                progress=True) -> dict:
-    """Each law at each alpha from the bent start; the bound from J at that law's fixed point
-    (the final state of its alpha = 0.001 run)."""
+def step_rate(levels, window: int = 10) -> float | None:
+    """Observed growth factor per iteration of the level step |s_{k+1} - s_k|: the ratio of
+    its mean over the last ``window`` steps to its mean over the first ``window``, to the
+    power 1 / (steps between them). > 1: the perturbation grows. (A stable run's steps decay
+    to the solver-tolerance floor, ~1e-7 in level, which biases the factor towards 1 but
+    keeps it below 1.)"""
+    st = np.linalg.norm(np.diff(np.asarray(levels), axis=0), axis=1)
+    if len(st) < 2 * window + 1:
+        return None
+    a, b = st[:window].mean(), st[-window:].mean()
+    if a <= 0 or b <= 0:
+        return None
+    return float((b / a) ** (1.0 / (len(st) - window)))
+
+
+def alpha_sweep(net, params, s0, x_bent, ws, runs, eps_star, alphas, *, max_iterations=600,
+                local_iterations=100, perturbation=1e-4, seed=SEED, progress=True) -> dict:
+    """For each law and alpha: (a) a run from the bent start to the stopping rule (cap
+    ``max_iterations``); (b) a local-stability run: from that law's alpha = 0.001 end state
+    with seeded level perturbations of sd ``perturbation``, ``local_iterations`` steps with no
+    stopping rule, and the observed growth factor of the level step per iteration (> 1:
+    diverging). The prediction: J at the same end state, rho(T) = max |1 - alpha nu|."""
     out = {"alphas": list(alphas), "max_iterations": max_iterations,
-           "diverge_factor": DIVERGE_FACTOR}
+           "local_iterations": local_iterations, "perturbation": perturbation,
+           "diverge_factor": DIVERGE_FACTOR,
+           "observed_rate": "growth of |s_{k+1} - s_k| per iteration, mean of the last 10 "
+                            "local steps over the first 10 (step_rate)"}
+    rng = np.random.default_rng(seed)
     for law in LAWS:
         base = runs[law]
         t0 = time.perf_counter()
@@ -529,48 +573,72 @@ def alpha_sweep(net, params, s0, x_bent, ws, runs, eps_star, alphas, *, max_iter
         jac_s = time.perf_counter() - t0
         rows = []
         for k, a in enumerate(alphas):
-            r = run_consensus(net, params, s0, law, alpha=a, eps_star=eps_star, x0=x_bent,
-                              workspace=ws, max_iterations=max_iterations,
-                              diverge_factor=DIVERGE_FACTOR, catch_failures=True)
+            if a == base.alpha:
+                r = base
+            else:
+                r = run_consensus(net, params, s0, law, alpha=a, eps_star=eps_star, x0=x_bent,
+                                  workspace=ws, max_iterations=max_iterations,
+                                  diverge_factor=DIVERGE_FACTOR, catch_failures=True)
+            s_loc = np.clip(base.levels[-1] + perturbation * rng.standard_normal(net.n_modules),
+                            0, 1)
+            rl = run_consensus(net, params, s_loc, law, alpha=a, eps_star=eps_star,
+                               x0=base.x_final, workspace=ws, max_iterations=local_iterations,
+                               stop_fraction=0.0, catch_failures=True)
             conv = r.stop_reason == "disagreement below stop fraction"
-            rows.append({"alpha": a, "converged": conv, "stop_reason": r.stop_reason,
+            obs = step_rate(rl.levels) if rl.stop_reason != "solver failed" else None
+            rows.append({"alpha": a, "converged_from_bent": conv, "stop_reason": r.stop_reason,
                          "iterations": r.iterations,
                          "final_disagreement_over_initial": float(r.disagreement[-1] /
                                                                   r.disagreement[0]),
                          "min_disagreement_over_initial": float(r.disagreement.min() /
                                                                 r.disagreement[0]),
                          "final_bend": float(r.bend_angle_deg[-1]),
-                         "observed_rate_last20": observed_rate(r.disagreement),
                          "predicted_spectral_radius": spectral_radius(spec, a),
-                         "seconds": r.seconds, "steps_out_of_regime": r.steps_out_of_regime})
+                         "observed_local_rate": obs,
+                         "local_stop_reason": rl.stop_reason,
+                         "locally_stable_observed": obs is not None and obs < 1.0,
+                         "locally_stable_predicted": spectral_radius(spec, a) < 1.0,
+                         "seconds": r.seconds + rl.seconds,
+                         "solver_retries": r.solver_retries + rl.solver_retries,
+                         "steps_out_of_regime": r.steps_out_of_regime})
             if progress:
                 print(f"\ralpha sweep {law:<14} [{'#' * (k + 1):<{len(alphas)}}] alpha {a:g}: "
-                      f"{r.stop_reason} after {r.iterations}", end="", file=sys.stderr)
+                      f"{r.stop_reason} after {r.iterations}, local rate "
+                      f"{'-' if obs is None else f'{obs:.4f}'}   ", end="", file=sys.stderr)
         if progress:
             print(file=sys.stderr)
-        conv_a = [r["alpha"] for r in rows if r["converged"]]
-        fail_a = [r["alpha"] for r in rows if not r["converged"]]
-        largest_ok = max(conv_a) if conv_a else None
-        first_fail = min((a for a in fail_a if largest_ok is None or a > largest_ok),
-                         default=None)
         out[law] = {
             "alpha_crit_predicted": spec["alpha_crit"],
+            "alpha_crit_observed": _crossing(rows),
             "spectrum": {k: v for k, v in spec.items() if not k.startswith("_")},
             "jacobian_seconds": jac_s,
             "linearised_at": "final state of the alpha = 0.001 run",
-            "largest_converging_alpha": largest_ok,
-            "smallest_failing_alpha_above_it": first_fail,
-            "failing_alphas_below_largest_converging": [a for a in fail_a if largest_ok
-                                                        and a < largest_ok],
+            "largest_alpha_converging_from_bent": max(
+                (r["alpha"] for r in rows if r["converged_from_bent"]), default=None),
+            "smallest_alpha_failing_from_bent": min(
+                (r["alpha"] for r in rows if not r["converged_from_bent"]), default=None),
             "runs": rows,
             "_nu": spec["_nu"],
         }
     return out
 
 
+def _crossing(rows):
+    """alpha where the observed local rate crosses 1 (linear interpolation between the grid
+    points around the first crossing; a failed local run counts as diverging)."""
+    pts = [(r["alpha"], r["observed_local_rate"]) for r in rows]
+    for (a0, r0), (a1, r1) in zip(pts, pts[1:]):
+        if r0 is not None and r0 < 1 and (r1 is None or r1 >= 1):
+            if r1 is None:
+                return {"alpha": a1, "bracket": [a0, a1], "interpolated": False}
+            return {"alpha": a0 + (1 - r0) * (a1 - a0) / (r1 - r0), "bracket": [a0, a1],
+                    "interpolated": True}
+    return None
+
+
 def robustness_runs(net, params, s0, x_bent, ws, runs, eps_star, noise_levels, stuck_counts,
                     seed, *, progress=True) -> dict:
-    """White sensor noise and stuck modules; each capped at 2x the clean run's iterations."""
+    """White sensor noise and stuck modules; each capped at 1.5x the clean run's iterations."""
     rng = np.random.default_rng(seed)
     m = net.n_modules
     stuck_sets = {n: tuple(sorted(int(i) for i in rng.choice(m, size=n, replace=False)))
@@ -580,7 +648,7 @@ def robustness_runs(net, params, s0, x_bent, ws, runs, eps_star, noise_levels, s
            "stuck_note": "stuck modules keep their initial (bent) level"}
     for law in LAWS:
         base = runs[law]
-        cap = max(200, 2 * base.iterations)
+        cap = max(200, int(1.5 * base.iterations))
         rows = {"max_iterations": cap, "clean": {
             "final_disagreement_over_initial": float(base.disagreement[-1] / base.disagreement[0]),
             "final_bend": float(base.bend_angle_deg[-1]), "iterations": base.iterations}}
@@ -701,25 +769,35 @@ def plot_alpha_sweep(path, rec):
     from .plotting import _plt
     plt = _plt()
     sw = rec["alpha_sweep"]
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2), dpi=120)
-    for ax, law in zip(axes, LAWS):
+    fig, axes = plt.subplots(2, 2, figsize=(12, 7.5), dpi=120)
+    for i, law in enumerate(LAWS):
         d = sw[law]
         a = np.array([r["alpha"] for r in d["runs"]])
-        obs = np.array([np.nan if r["observed_rate_last20"] is None else r["observed_rate_last20"]
+        obs = np.array([np.nan if r["observed_local_rate"] is None else r["observed_local_rate"]
                         for r in d["runs"]])
-        conv = np.array([r["converged"] for r in d["runs"]])
+        conv = np.array([r["converged_from_bent"] for r in d["runs"]])
         ag = np.linspace(0, a.max() * 1.05, 300)
         rho = [float(np.abs(1 - x * d["_nu"]).max()) for x in ag]
+        ax = axes[0, i]
         ax.plot(ag, rho, "k-", lw=1, label="predicted spectral radius rho(T)")
-        ax.plot(a[conv], obs[conv], "go", label="observed rate (converged)")
-        ax.plot(a[~conv], obs[~conv], "rx", label="observed rate (not converged)")
+        ax.plot(a, obs, "ro", ms=4, label="observed local growth per iteration")
         ax.axvline(d["alpha_crit_predicted"], color="b", ls=":",
-                   label=f"alpha_crit = {d['alpha_crit_predicted']:.4g}")
+                   label=f"predicted alpha_crit = {d['alpha_crit_predicted']:.4g}")
+        oc = d["alpha_crit_observed"]
+        if oc:
+            ax.axvline(oc["alpha"], color="r", ls=":", label=f"observed = {oc['alpha']:.4g}")
         ax.axhline(1, color="grey", lw=0.5)
-        ax.set_ylim(0.5, 1.6)
-        ax.set_xlabel("alpha [level / sensor unit]")
-        ax.set_ylabel("disagreement ratio per iteration")
+        ax.set_ylim(0.8, 1.5)
+        ax.set_ylabel("growth factor per iteration")
         ax.set_title(law, fontsize=10)
+        ax.legend(fontsize=7)
+        ax = axes[1, i]
+        its = np.array([r["iterations"] for r in d["runs"]])
+        ax.semilogy(a[conv], its[conv], "go", label="reached 1 % from bent")
+        ax.semilogy(a[~conv], its[~conv], "rx", label="did not (cap / diverged / solver)")
+        ax.axvline(d["alpha_crit_predicted"], color="b", ls=":")
+        ax.set_xlabel("alpha [level / sensor unit]")
+        ax.set_ylabel("iterations")
         ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path)

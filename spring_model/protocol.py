@@ -238,7 +238,10 @@ def protocol_from_dict(raw: dict, source: str = "protocol", base_dir: str = ".")
 
 def check_protocol(p: Protocol, source: str = "protocol") -> Layout:
     """Check what needs the layout: module ids and the number of initial levels."""
-    layout = p.build_layout()
+    try:
+        layout = p.build_layout()
+    except InputError as e:
+        raise InputError(f"{source}: layout: {e}") from None
     m = layout.n_modules
     if not 0 <= p.listener < m:
         raise InputError(f"{source}: listener = {p.listener}: expected a module id 0..{m - 1}")

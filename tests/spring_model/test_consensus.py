@@ -1,0 +1,170 @@
+"""Consensus laws: properties of the Eq. 2 / Eq. 3 steps on a fixed linear coupling (mean
+kept, contraction inside the spectral bound, divergence outside), bend measures on exact
+arcs, and short runs on small sheets."""
+import math
+import warnings
+
+import numpy as np
+import pytest
+
+from spring_model import FastSolver, default_params, network_for, solve_equilibrium
+from spring_model.consensus import (bend_metrics, communication_feedback, consensus_step,
+                                    iteration_spectrum, laplacian, proprioceptive_feedback,
+                                    run_consensus, spectral_radius, step_rate, strain_jacobian)
+from spring_model.errors import InputError
+from spring_model.layout import bent_levels, sheet
+
+P = default_params()
+LAY = sheet(5, 4)
+
+
+def linear_couplings():
+    rng = np.random.default_rng(7)
+    m = LAY.n_modules
+    adj = (laplacian(LAY) < 0).astype(float)
+    sym = 20.0 * np.eye(m) + 1.5 * adj
+    skew = 0.8 * (np.triu(adj) - np.tril(adj))            # non-symmetric coupling
+    rand = 20.0 * np.eye(m) + adj * rng.uniform(-2, 2, (m, m))
+    return {"symmetric": sym, "non-symmetric": sym + skew, "random": rand}
+
+
+@pytest.mark.parametrize("name", sorted(linear_couplings()))
+def test_eq2_step_keeps_the_mean_and_contracts_inside_the_bound(name):
+    J = linear_couplings()[name]
+    spec = iteration_spectrum(J, LAY, "communication")
+    a_crit = spec["alpha_crit"]
+    assert a_crit > 0
+    nb = np.asarray(LAY.neighbour)
+    rng = np.random.default_rng(3)
+    s0 = rng.uniform(0.2, 0.8, LAY.n_modules)
+    for factor, grows in ((0.5, False), (0.9, False), (1.1, True), (1.5, True)):
+        a = factor * a_crit
+        rho = spectral_radius(spec, a)
+        assert (rho > 1) == grows, (factor, rho)
+        n = min(20000, int(math.ceil(math.log(1e-6) / math.log(rho))) + 50) if not grows \
+            else int(math.ceil(math.log(1e6) / math.log(rho))) + 200
+        s = s0.copy()
+        d0 = np.std(J @ s)
+        for _ in range(n):
+            s = consensus_step(s, communication_feedback(J @ s, nb), a, clip=False)
+        scale = max(1.0, float(np.abs(s).max()))
+        assert abs(s.mean() - s0.mean()) < 1e-9 * scale, "Eq. 2 keeps the mean"
+        d = np.std(J @ s)
+        if grows:
+            assert d > 1e3 * d0, f"{name} alpha = {factor} alpha_crit: {d / d0:.3g}"
+        else:
+            assert d < 1e-5 * d0, f"{name} alpha = {factor} alpha_crit: {d / d0:.3g}"
+
+
+def test_eq3_step_drives_every_module_to_the_reference():
+    J = linear_couplings()["non-symmetric"]
+    spec = iteration_spectrum(J, LAY, "proprioceptive")
+    nb = np.asarray(LAY.neighbour)
+    s = np.full(LAY.n_modules, 0.3)
+    eps_star = float(np.mean(J @ np.full(LAY.n_modules, 0.5)))
+    for _ in range(3000):
+        s = consensus_step(s, proprioceptive_feedback(J @ s, nb, eps_star),
+                           0.5 * spec["alpha_crit"], clip=False)
+    assert J @ s == pytest.approx(np.full(LAY.n_modules, eps_star), abs=1e-8)
+
+
+def test_step_clips_and_stuck_modules_keep_their_level():
+    s = np.array([0.1, 0.5, 0.95])
+    out = consensus_step(s, np.array([-1000.0, 1.0, 1000.0]), 0.01,
+                         stuck=np.array([False, True, False]))
+    assert out.tolist() == [0.0, 0.5, 1.0]
+
+
+def arc_positions(net, R, dtheta, pitch):
+    """Module centres of every row on concentric CCW arcs (same angular step), radius R for
+    row 0 and R + pitch * r for row r; odd rows offset by half a step."""
+    x = np.zeros((net.n_nodes, 2))
+    rows = net.layout.rows
+    for r in range(int(rows.max()) + 1):
+        ids = np.flatnonzero(rows == r)
+        th = -math.pi / 2 + dtheta * (np.arange(len(ids)) + 0.5 * (r % 2))
+        x[net.centre[ids]] = (R + pitch * r) * np.column_stack([np.cos(th), np.sin(th)])
+    return x
+
+
+def test_bend_measures_on_exact_arcs_and_a_straight_sheet():
+    lay = sheet(9, 5)
+    net = network_for(lay, P, np.full(lay.n_modules, 0.5))
+    dth = math.radians(4.0)
+    b = bend_metrics(arc_positions(net, 800.0, dth, 60.0), net)
+    assert b["bend_angle_deg"] == pytest.approx(math.degrees(7 * dth), rel=1e-12)
+    kappa = np.mean([dth / (2 * (800 + 60 * r) * math.sin(dth / 2)) for r in range(5)])
+    assert b["mean_curvature"] == pytest.approx(kappa, rel=1e-12)
+    # concentric arcs: the chords of rows 0 and 4 (same offset) are parallel (hence the docs'
+    # warning about that measure)
+    assert b["row_chord_angle_deg"] == pytest.approx(0.0, abs=1e-6)
+    flat = solve_equilibrium(net, np.full(lay.n_modules, 0.5), P)
+    bf = bend_metrics(flat.x, net)
+    assert abs(bf["bend_angle_deg"]) < 1e-6 and abs(bf["mean_curvature"]) < 1e-9
+    mirrored = arc_positions(net, 800.0, dth, 60.0) * np.array([1.0, -1.0])
+    # mirror image: rows now run clockwise; reverse turning sign
+    assert bend_metrics(mirrored, net)["bend_angle_deg"] == pytest.approx(
+        -math.degrees(7 * dth), rel=1e-12)
+
+
+@pytest.fixture(scope="module")
+def small_sheet():
+    lay = sheet(6, 4)
+    s0 = bent_levels(lay)
+    net = network_for(lay, P, s0)
+    return net, s0, FastSolver(net)
+
+
+def test_both_laws_straighten_a_small_bent_sheet(small_sheet):
+    net, s0, ws = small_sheet
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        comm = run_consensus(net, P, s0, "communication", alpha=0.005, workspace=ws,
+                             max_iterations=2000)
+        prop = run_consensus(net, P, s0, "proprioceptive", alpha=0.005, workspace=ws,
+                             eps_star=float(comm.mean_strain[-1]), max_iterations=500)
+    for r in (comm, prop):
+        assert r.stop_reason == "disagreement below stop fraction", r.stop_reason
+        assert r.disagreement[-1] < 0.01 * r.disagreement[0]
+        assert abs(r.bend_angle_deg[-1]) < 0.2 * abs(r.bend_angle_deg[0])
+    assert comm.levels.mean(axis=1) == pytest.approx(np.full(comm.iterations + 1, s0.mean()),
+                                                     abs=1e-12), "no clipping: level sum kept"
+    assert prop.iterations < comm.iterations
+
+
+def test_noise_is_seeded(small_sheet):
+    net, s0, ws = small_sheet
+    kw = dict(alpha=0.005, workspace=ws, max_iterations=20, noise=0.5, seed=11)
+    a = run_consensus(net, P, s0, "communication", **kw)
+    b = run_consensus(net, P, s0, "communication", **kw)
+    c = run_consensus(net, P, s0, "communication", **{**kw, "seed": 12})
+    assert np.array_equal(a.levels, b.levels) and not np.array_equal(a.levels, c.levels)
+
+
+def test_spectral_bound_predicts_local_stability_on_a_small_sheet(small_sheet):
+    net, s0, ws = small_sheet
+    base = run_consensus(net, P, s0, "proprioceptive", alpha=0.005, workspace=ws,
+                         eps_star=15.0, max_iterations=500, stop_fraction=1e-4)
+    J = strain_jacobian(net, P, base.levels[-1], base.x_final, ws)
+    spec = iteration_spectrum(J, net.layout, "proprioceptive")
+    rng = np.random.default_rng(5)
+    rates = {}
+    for f in (0.8, 1.25):
+        s = np.clip(base.levels[-1] + 1e-4 * rng.standard_normal(net.n_modules), 0, 1)
+        r = run_consensus(net, P, s, "proprioceptive", alpha=f * spec["alpha_crit"],
+                          eps_star=15.0, x0=base.x_final, workspace=ws, max_iterations=80,
+                          stop_fraction=0.0)
+        rates[f] = step_rate(r.levels)
+    assert rates[0.8] < 1 < rates[1.25], (spec["alpha_crit"], rates)
+
+
+def test_bad_arguments_are_refused(small_sheet):
+    net, s0, ws = small_sheet
+    with pytest.raises(InputError, match="law 'x'"):
+        run_consensus(net, P, s0, "x")
+    with pytest.raises(InputError, match="alpha"):
+        run_consensus(net, P, s0, "communication", alpha=-1.0)
+    with pytest.raises(InputError, match="stuck"):
+        run_consensus(net, P, s0, "communication", stuck=(99,))
+    with pytest.raises(InputError, match="eps_star"):
+        run_consensus(net, P, s0, "proprioceptive", max_iterations=1)
