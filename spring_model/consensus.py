@@ -242,7 +242,7 @@ def run_consensus(network, params, levels0, law: str, *, alpha: float | None = N
                   stop_fraction: float = STOP_FRACTION, noise: float = 0.0, stuck=(),
                   seed: int = SEED, workspace: FastSolver | None = None, x0=None,
                   diverge_factor: float | None = None, catch_failures: bool = False,
-                  progress: str | None = None) -> ConsensusRun:
+                  retry: bool = True, progress: str | None = None) -> ConsensusRun:
     """Iterate a feedback law from ``levels0`` until the stopping rule.
 
     noise : sd of white Gaussian noise added to every sensor output each iteration before
@@ -251,6 +251,7 @@ def run_consensus(network, params, levels0, law: str, *, alpha: float | None = N
     diverge_factor : stop (reason ``diverged``) once disagreement > factor x initial.
     catch_failures : a ConvergenceError ends the run (reason ``solver failed``) instead of
         propagating.
+    retry : retry a failed warm solve once with RETRY_FACTOR x the Newton step cap.
     """
     if law not in LAWS:
         raise InputError(f"law {law!r}: expected one of {', '.join(LAWS)}")
@@ -290,7 +291,8 @@ def run_consensus(network, params, levels0, law: str, *, alpha: float | None = N
                 rd.output + noise * rng.standard_normal(rd.output.shape)).mean(axis=1)
             s = consensus_step(s, feedback(law, meas, nb, eps_star), alpha, stuck=stuck_mask)
             try:
-                res = _solve_with_retry(network, s, params, res.x, ws)
+                res = (_solve_with_retry(network, s, params, res.x, ws) if retry else
+                       solve_equilibrium(network, s, params, x0=res.x, workspace=ws))
             except ConvergenceError:
                 if not catch_failures:
                     raise
@@ -544,7 +546,8 @@ def step_rate(levels, window: int = 10) -> float | None:
     to the solver-tolerance floor, ~1e-7 in level, which biases the factor towards 1 but
     keeps it below 1.)"""
     st = np.linalg.norm(np.diff(np.asarray(levels), axis=0), axis=1)
-    if len(st) < 2 * window + 1:
+    window = min(window, (len(st) - 1) // 2)
+    if window < 1:
         return None
     a, b = st[:window].mean(), st[-window:].mean()
     if a <= 0 or b <= 0:
@@ -578,12 +581,14 @@ def alpha_sweep(net, params, s0, x_bent, ws, runs, eps_star, alphas, *, max_iter
             else:
                 r = run_consensus(net, params, s0, law, alpha=a, eps_star=eps_star, x0=x_bent,
                                   workspace=ws, max_iterations=max_iterations,
-                                  diverge_factor=DIVERGE_FACTOR, catch_failures=True)
+                                  diverge_factor=DIVERGE_FACTOR, catch_failures=True,
+                                  retry=False)
             s_loc = np.clip(base.levels[-1] + perturbation * rng.standard_normal(net.n_modules),
                             0, 1)
             rl = run_consensus(net, params, s_loc, law, alpha=a, eps_star=eps_star,
                                x0=base.x_final, workspace=ws, max_iterations=local_iterations,
-                               stop_fraction=0.0, catch_failures=True)
+                               stop_fraction=0.0, diverge_factor=1e3, catch_failures=True,
+                               retry=False)
             conv = r.stop_reason == "disagreement below stop fraction"
             obs = step_rate(rl.levels) if rl.stop_reason != "solver failed" else None
             rows.append({"alpha": a, "converged_from_bent": conv, "stop_reason": r.stop_reason,

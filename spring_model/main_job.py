@@ -1,0 +1,197 @@
+"""The main job (README: ``bash scripts/main.sh``): the paper's validation sequence (Fig. 4b),
+both consensus laws on the 209-module sheet (Fig. 5) with the alpha sweep and robustness runs,
+the existing spring-model demo, and ``index.md`` listing every figure and the key numbers.
+
+Layout of ``--out`` (written whole or not at all):
+    index.md, summary.json
+    validation/   validation.json, listener_traces.csv, fig4b_listener.png, ...
+    consensus/    consensus.json, fig5b_strain.png, fig5c_block_change.png, renders, ...
+    demo/         the spring-model demo (209 sheet solve, 7-module trace)
+"""
+from __future__ import annotations
+
+import sys
+import time
+
+from .io import staged_dir, to_json
+
+
+def _claim_line(name, c):
+    nums = ", ".join(f"{k} = {_fmt(v)}" for k, v in c.items() if k not in ("value", "meaning"))
+    return f"- **{name}**: {c['value']}" + (f" ({nums})" if nums else "")
+
+
+def _fmt(v):
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def validation_section(rec, figs, prefix="validation/") -> list[str]:
+    from .validation import summary_lines
+    c = rec["paper_ratio_comparison"]
+    o = c["ours_default_variant"]
+    lines = ["## Validation sequence (paper Sec. IV-C, Fig. 4b)", "",
+             f"Protocol `{rec['protocol']}`: 7 modules in the sleeve at level "
+             f"{rec['initial_level']:.4f} (3.5 s of inflation); module {rec['active_module']} "
+             "inflates to 1 from 34 s and deflates to 0 from 48 s; the centre module listens "
+             f"(its sensor {rec['facing_sensor']} faces the active module). Event metric: line "
+             "fitted over the 2 s before the event, mean excess over it in (34, 48] s and "
+             "(48, 62] s. Thresholds (fixed in code): average excess > 0 / < 0; facing sensor "
+             "excess > 0; every other sensor's inflation excess < 10 % of the facing one's.", "",
+             f"![Fig. 4b]({prefix}{figs[0]})", "", *summary_lines(rec), "",
+             "Paper comparison, ratio deflate / inflate excess of the listener average:", "",
+             "| | inflate | deflate | ratio |", "|---|---|---|---|",
+             f"| ours ({o['weighting']}/{o['compression']}, A = {o['A']}) | "
+             f"{o['inflate_excess']:+.3f} | {o['deflate_excess']:+.3f} | {o['ratio']:+.3f} |",
+             f"| ours, processed as the hardware (% of R0) | "
+             f"{o['inflate_excess_percent_of_R0']:+.1f} % | "
+             f"{o['deflate_excess_percent_of_R0']:+.1f} % | "
+             f"{o['deflate_excess_percent_of_R0'] / o['inflate_excess_percent_of_R0']:+.3f} |",
+             f"| paper simulator | +12.7 | -33 | {c['paper_simulator']['ratio']:+.3f} |",
+             f"| paper hardware | +18 % | -8 % | {c['paper_hardware']['ratio']:+.3f} |", "",
+             f"All variants: ![variants]({prefix}{figs[1]})", "",
+             f"A sweep (0 to 3): ![A sweep]({prefix}{figs[2]})", ""]
+    sw = rec["A_sweep"]
+    for comp in [k for k in sw if k not in ("A", "default_compression")]:
+        for w, d in sw[comp].items():
+            ok = [a for a, v in zip(sw["A"], d["all_criteria"]) if v]
+            lines.append(f"- {w} / {comp}: all four criteria true at A = "
+                         f"{', '.join(f'{a:g}' for a in ok) if ok else 'none of 0..3'}")
+    lines += ["", f"Data: `{prefix}validation.json`, `{prefix}listener_traces.csv`.", ""]
+    return lines
+
+
+def consensus_section(rec, figs, prefix="consensus/") -> list[str]:
+    from .consensus import LAWS, summary_lines
+    lines = ["## Strain consensus on the 209-module sheet (paper Sec. V, Fig. 5)", "",
+             f"Sheet {rec['layout']} initialised bent; alpha = {rec['alpha']} level per sensor "
+             f"unit; eps* = {rec['eps_star']:.4f} (final mean strain of the communication run). "
+             "Stop: disagreement (sd of module strain) < 1 % of initial, or "
+             f"{rec['stop_rule']['max_iterations']} iterations. Bend: mean total turning of "
+             "the row centre lines (docs/experiments.md).", "",
+             *summary_lines(rec), "",
+             f"Both laws together: {rec['seconds_both_laws']:.2f} s (target <= 30 s).", ""]
+    for law in LAWS:
+        lines.append(f"Claims, {law}:")
+        lines.append("")
+        for name, c in rec[law]["claims"].items():
+            lines.append(_claim_line(name, c))
+        lines.append("")
+    names = {"fig5b_strain.png": "Fig. 5b: module strain per iteration, coloured by row",
+             "fig5c_block_change.png": "Fig. 5c: change in average strain every 4 iterations",
+             "consensus_convergence.png": "disagreement and bend per iteration",
+             "alpha_sweep.png": "alpha sweep: predicted spectral radius vs observed growth",
+             "robustness.png": "robustness: sensor noise and stuck modules",
+             "render_initial.png": "render: initial bent sheet (cf. Fig. 5a)",
+             "render_final_communication.png": "render: final sheet, communication",
+             "render_final_proprioceptive.png": "render: final sheet, proprioceptive"}
+    for f in figs:
+        lines += [f"{names.get(f, f)}:", "", f"![{f}]({prefix}{f})", ""]
+    if "alpha_sweep" in rec:
+        lines += ["### Effect of alpha (linearised bound vs observed)", "",
+                  "| law | predicted alpha_crit (rho(T) = 1) | observed local crossing | "
+                  "largest alpha reaching 1 % from bent | smallest alpha failing |",
+                  "|---|---|---|---|---|"]
+        for law in LAWS:
+            d = rec["alpha_sweep"][law]
+            oc = d["alpha_crit_observed"]
+            lines.append(f"| {law} | {d['alpha_crit_predicted']:.4g} | "
+                         f"{_fmt(oc['alpha']) if oc else 'none in grid'} | "
+                         f"{d['largest_alpha_converging_from_bent']} | "
+                         f"{d['smallest_alpha_failing_from_bent']} |")
+        lines.append("")
+    if "robustness" in rec:
+        lines += ["### Robustness", "", "| law | case | iterations | stop | final disagreement "
+                  "/ initial | final bend [deg] |", "|---|---|---|---|---|---|"]
+        for law in LAWS:
+            rb = rec["robustness"][law]
+            cl = rb["clean"]
+            lines.append(f"| {law} | clean | {cl['iterations']} | stop rule | "
+                         f"{cl['final_disagreement_over_initial']:.4f} | "
+                         f"{cl['final_bend']:+.3f} |")
+            for r in rb["runs"]:
+                lines.append(f"| {law} | {r['kind']} {r['value']} | {r['iterations']} | "
+                             f"{r['stop_reason']} | {r['final_disagreement_over_initial']:.4f} | "
+                             f"{r['final_bend']:+.3f} |")
+        lines += ["", f"Stuck module ids: {rec['robustness']['stuck_modules']} "
+                  f"(seed {rec['robustness']['seed']}); noise: {rec['robustness']['noise_unit']}.",
+                  ""]
+    lines += [f"Data: `{prefix}consensus.json`.", ""]
+    return lines
+
+
+def run_main_job(out, params_path=None, *, render=True, include_demo=True) -> int:
+    from . import consensus, validation
+    from .params import load_params
+    params = load_params(params_path)
+    t_all = time.perf_counter()
+    with staged_dir(out) as tmp:
+        (tmp / "validation").mkdir()
+        (tmp / "consensus").mkdir()
+        print("main job: 1/3 validation sequence", file=sys.stderr)
+        t0 = time.perf_counter()
+        vrec = validation.run_validation(params, progress=True)
+        vfigs = validation.write_outputs(tmp / "validation", vrec)
+        t_val = time.perf_counter() - t0
+        print(f"main job: validation {t_val:.1f} s; 2/3 consensus", file=sys.stderr)
+        t0 = time.perf_counter()
+        crec = consensus.run_experiment(params, progress=True)
+        cfigs = consensus.write_outputs(tmp / "consensus", crec, render=render)
+        t_con = time.perf_counter() - t0
+        print(f"main job: consensus {t_con:.1f} s; 3/3 spring-model demo", file=sys.stderr)
+        lines = ["# foamsim main job", "",
+                 "Reproduces the paper's validation sequence (Fig. 4b) and strain consensus "
+                 "(Fig. 5) with the spring model, and goes past them (alpha, robustness). "
+                 "Every claim is printed true or false with its number; thresholds are fixed in "
+                 "code (spring_model/validation.py, spring_model/consensus.py; definitions in "
+                 "docs/experiments.md).", ""]
+        lines += validation_section(vrec, vfigs)
+        lines += consensus_section(crec, cfigs)
+        if include_demo:
+            from .demo import run_demo
+            run_demo(tmp / "demo", params_path)
+            lines += ["## Spring-model demo", "", "See [demo/index.md](demo/index.md).", ""]
+        total = time.perf_counter() - t_all
+        lines += ["## Timing", "", f"- validation: {t_val:.1f} s",
+                  f"- consensus (both laws {crec['seconds_both_laws']:.1f} s, alpha sweep, "
+                  f"robustness, figures, renders): {t_con:.1f} s",
+                  f"- whole main job: {total:.1f} s (target <= 300 s)", ""]
+        summary = {
+            "validation": {w: {k: vrec["variants"][w][k] for k in (
+                "inflate_excess", "deflate_excess", "average_up_during_inflation",
+                "average_down_after_deflation", "facing_sensor_rises", "others_flat_or_fall")}
+                for w in ("linear", "unweighted", "local")},
+            "paper_ratio_comparison": vrec["paper_ratio_comparison"],
+            "consensus_claims": crec["claims"],
+            "consensus": {law: {k: crec[law][k] for k in (
+                "iterations", "seconds", "initial_disagreement", "final_disagreement",
+                "initial_bend", "final_bend", "iterations_to_half_disagreement")}
+                for law in consensus.LAWS},
+            "alpha_crit": {law: {"predicted": crec["alpha_sweep"][law]["alpha_crit_predicted"],
+                                 "observed": crec["alpha_sweep"][law]["alpha_crit_observed"]}
+                           for law in consensus.LAWS} if "alpha_sweep" in crec else None,
+            "seconds": {"validation": t_val, "consensus": t_con, "total": total},
+        }
+        (tmp / "summary.json").write_text(to_json(summary))
+        (tmp / "index.md").write_text("\n".join(lines) + "\n")
+    print(f"main job: {total:.1f} s -> {out}/index.md")
+    return 0
+
+
+def add_parser(subparsers, name: str = "demo"):
+    """Register the main job as ``name`` (default ``demo``, what scripts/main.sh calls)."""
+    p = subparsers.add_parser(
+        name, help="the main job: validation, both consensus laws, index.md of every figure",
+        description="Run the validation sequence (Fig. 4b), both consensus laws on the 209 "
+                    "sheet (Fig. 5) with the alpha sweep and robustness runs, and the spring-"
+                    "model demo; write figures, data and index.md into --out.")
+    p.add_argument("--params", default=None, help="parameter TOML (default: built-in)")
+    p.add_argument("--out", default="results", help="output directory (default: results)")
+    p.add_argument("--no-render", action="store_true", help="skip the pyvista renders")
+    p.set_defaults(func=run)
+    return p
+
+
+def run(args) -> int:
+    return run_main_job(args.out, args.params, render=not getattr(args, "no_render", False))

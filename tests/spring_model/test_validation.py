@@ -1,0 +1,91 @@
+"""``foamsim validate``: the record's structure, criteria consistent with their numbers, the
+A sweep equal to direct evaluation, and the command's outputs."""
+import argparse
+import json
+
+import numpy as np
+import pytest
+
+from spring_model import default_params, sensor_readings
+from spring_model.errors import InputError
+from spring_model.events import event_excess
+from spring_model.protocol import Protocol, protocol_to_toml, run_protocol, validation7
+from spring_model import validation
+
+P = default_params()
+
+
+@pytest.fixture(scope="module")
+def record():
+    return validation.run_validation(P)
+
+
+def test_record_has_the_documented_keys(record):
+    v = record["variants"]
+    assert set(v) == {"linear", "unweighted", "local", "compression_magnitude"}
+    for rec in [v["linear"], v["unweighted"], v["local"], *v["compression_magnitude"].values()]:
+        for k in ("inflate_excess", "deflate_excess", "per_sensor",
+                  "average_up_during_inflation", "average_down_after_deflation",
+                  "facing_sensor_rises", "others_flat_or_fall"):
+            assert k in rec
+        assert len(rec["per_sensor"]["inflate_excess"]) == 6
+    assert record["A_sweep"]["A"][0] == 0.0 and record["A_sweep"]["A"][-1] == 3.0
+    assert len(record["A_sweep"]["A"]) == 31
+    c = record["paper_ratio_comparison"]
+    assert c["paper_simulator"]["ratio"] == pytest.approx(-33 / 12.7)
+    assert c["paper_hardware"]["ratio"] == pytest.approx(-8 / 18)
+    tr = record["listener_trace"]
+    assert len(tr["time"]) == 701 and np.shape(tr["output"]) == (701, 6)
+    assert record["facing_sensor"] == 0 and record["active_module"] == 1
+
+
+def test_criteria_follow_from_their_numbers(record):
+    for w in ("linear", "unweighted", "local"):
+        for v in (record["variants"][w], record["variants"]["compression_magnitude"][w]):
+            n = v["numbers"]
+            inf = np.array(v["per_sensor"]["inflate_excess"])
+            assert v["average_up_during_inflation"] == (v["inflate_excess"] > 0)
+            assert v["average_down_after_deflation"] == (v["deflate_excess"] < 0)
+            assert v["facing_sensor_rises"] == (inf[0] > 0)
+            assert v["others_flat_or_fall"] == bool((inf[1:] < 0.1 * inf[0]).all())
+            assert n["facing_sensor_inflate_excess"] == inf[0]
+            # the average's excess is the mean of the sensors' (the metric is linear)
+            assert v["inflate_excess"] == pytest.approx(inf.mean(), abs=1e-10)
+
+
+def test_A_sweep_equals_direct_evaluation(record):
+    proto = validation7()
+    A = 0.7
+    k = record["A_sweep"]["A"].index(A)
+    pa = P.replace(sensor={"A": A, "weighting": "unweighted", "compression": "magnitude"})
+    net, s0, log = run_protocol(proto, P)
+    out = np.array([sensor_readings(x, net, lv, pa).output[0] for x, lv in zip(log.x, log.levels)])
+    e = event_excess(log.time, out.mean(axis=1), 34.0, 48.0)
+    swept = record["A_sweep"]["compression_magnitude"]["unweighted"]["inflate_excess"][k]
+    assert swept == pytest.approx(float(e.excess), rel=1e-10, abs=1e-10)
+
+
+def test_validate_command_writes_json_and_figures(tmp_path):
+    ap = argparse.ArgumentParser()
+    validation.add_parser(ap.add_subparsers())
+    out = tmp_path / "val"
+    a = ap.parse_args(["validate", "--out", str(out)])
+    assert a.func(a) == 0
+    r = json.loads((out / "validation.json").read_text())
+    assert "variants" in r and "_traces" not in r
+    for f in ("fig4b_listener.png", "validation_variants.png", "validation_A_sweep.png",
+              "listener_traces.csv"):
+        assert (out / f).stat().st_size > 0
+
+
+def test_protocol_without_events_is_refused(tmp_path):
+    p = Protocol(name="noev", layout="hex7", sleeve=True, duration_s=3.0,
+                 commands=((1.0, 1, 1.0),), initial_levels=0.5)
+    f = tmp_path / "p.toml"
+    f.write_text(protocol_to_toml(p))
+    ap = argparse.ArgumentParser()
+    validation.add_parser(ap.add_subparsers())
+    a = ap.parse_args(["validate", "--out", str(tmp_path / "o"), "--protocol", str(f)])
+    with pytest.raises(InputError, match="no event named 'inflate'"):
+        a.func(a)
+    assert not (tmp_path / "o").exists()
