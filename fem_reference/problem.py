@@ -335,9 +335,7 @@ class Model:
                 self.A.assemble()
                 self.ksp.setOperators(self.A)
                 self.Rvec.scale(-1.0)
-                self.ksp.solve(self.Rvec, x0)
-                for i in range(self.M):
-                    self.ksp.solve(avecs[i], Y[i])
+                self._solve_many([self.Rvec] + avecs, [x0] + Y)
                 S = np.diag(A).astype(float)
                 rhs = -Rp.copy()
                 for i in range(self.M):
@@ -362,6 +360,29 @@ class Model:
         finally:
             for w in [du, x0] + Y + avecs:
                 w.destroy()
+
+    def _solve_many(self, rhs, sol):
+        """Solve K x = b for several b with one factorisation (MUMPS multi-RHS when possible)."""
+        n_loc, n = rhs[0].getLocalSize(), rhs[0].getSize()
+        k = len(rhs)
+        if k > 2:
+            B = PETSc.Mat().createDense([(n_loc, n), (None, k)], comm=self.comm)
+            B.setUp()
+            Bd = B.getDenseArray()
+            for j, b in enumerate(rhs):
+                Bd[:, j] = b.getArray(readonly=True)
+            B.assemble()
+            X = B.duplicate()
+            self.ksp.setUp()
+            self.ksp.getPC().getFactorMatrix().matSolve(B, X)
+            Xd = X.getDenseArray()
+            for j, x in enumerate(sol):
+                x.setArray(Xd[:, j].copy())
+            B.destroy()
+            X.destroy()
+            return
+        for b, x in zip(rhs, sol):
+            self.ksp.solve(b, x)
 
     def solve(self, levels, *, u_start=None, p_start=None, t_start=0.0, prefix="inflation"):
         """Inflate from level 0 (or a given state) to ``levels`` with load stepping.

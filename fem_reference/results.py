@@ -12,8 +12,9 @@ Sensor values at arc j of module i (all at the arc tagged ``arc_tag(i, j)``):
 Module centre and radius: centroid of the deformed outer boundary polygon, and the mean
 distance of the outer boundary from it (arc-length weighted) [mm].
 Overlap: the largest depth by which an outer-boundary node of one module lies inside the
-deformed outer boundary of another [mm]; results with max_overlap > OVERLAP_TOL are marked
-``overlap_valid: false`` (no contact between membranes beside the patches is modelled).
+deformed outer boundary of another, or outside the sleeve's deformed inner surface [mm]; results with max_overlap > OVERLAP_TOL are marked
+``overlap_valid: false`` (no contact between membranes beside the patches, nor between
+membranes and sleeve, is modelled).
 """
 from __future__ import annotations
 
@@ -25,7 +26,8 @@ from mpi4py import MPI
 import ufl
 from dolfinx import fem
 
-from meshes.geometry import ARC0, CAVITY, OUTER, PATCH0, SECTOR0, base, contact_list
+from meshes.geometry import (ARC0, CAVITY, OUTER, PATCH0, SECTOR0, SLEEVE_INNER, base,
+                             contact_list)
 from . import compat
 from .material import DEPTH
 
@@ -84,6 +86,10 @@ def outer_polygons(model):
         d = fem.locate_dofs_topological(V1, 1, fac)
         d = d[d < n_owned]
         mine.append((X[d], X[d] + U[d]))
+    fac = model.ft.indices[fv == SLEEVE_INNER].astype(np.int32)
+    d = fem.locate_dofs_topological(V1, 1, fac)
+    d = d[d < n_owned]
+    mine.append((X[d], X[d] + U[d]))
     allp = model.comm.gather(mine, root=0)
     if model.comm.rank != 0:
         return None
@@ -93,6 +99,12 @@ def outer_polygons(model):
         ref = np.vstack([r[i][0] for r in allp])
         cur = np.vstack([r[i][1] for r in allp])
         o = np.argsort(np.arctan2(ref[:, 1] - cen[i, 1], ref[:, 0] - cen[i, 0]))
+        polys.append((ref[o], cur[o]))
+    ref = np.vstack([r[model.M][0] for r in allp])
+    cur = np.vstack([r[model.M][1] for r in allp])
+    if len(ref):
+        g = cen.mean(axis=0)
+        o = np.argsort(np.arctan2(ref[:, 1] - g[1], ref[:, 0] - g[0]))
         polys.append((ref[o], cur[o]))
     return polys
 
@@ -109,10 +121,12 @@ def _centre_radius(P):
     return c, float((rm * seg).sum() / seg.sum())
 
 
-def _inside_depth(pts, poly):
-    """Depth of points inside a closed polygon (0 outside)."""
+def _inside_depth(pts, poly, outside=False):
+    """Depth of points inside a closed polygon, 0 outside (``outside``: the reverse)."""
     from matplotlib.path import Path
     inside = Path(poly).contains_points(pts)
+    if outside:
+        inside = ~inside
     if not inside.any():
         return np.zeros(len(pts))
     p = pts[inside]
@@ -132,7 +146,7 @@ def geometry_and_overlap(model):
     res = None
     if model.comm.rank == 0:
         cs, rs = [], []
-        for _, cur in polys:
+        for _, cur in polys[:model.M]:
             c, r = _centre_radius(cur)
             cs.append(c)
             rs.append(r)
@@ -147,6 +161,10 @@ def geometry_and_overlap(model):
                 if np.any(lo_i > hi_k) or np.any(lo_k > hi_i):
                     continue
                 worst = max(worst, float(_inside_depth(polys[i][1], polys[k][1]).max()))
+        if len(polys) > model.M:   # modules through the sleeve's inner surface
+            for i in range(model.M):
+                worst = max(worst, float(_inside_depth(polys[i][1], polys[model.M][1],
+                                                       outside=True).max()))
         res = (cs, rs, worst)
     return model.comm.bcast(res, root=0)
 

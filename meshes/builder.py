@@ -25,11 +25,11 @@ import numpy as np
 from spring_model.errors import InputError
 from spring_model.layout import DIRECTIONS
 
-from .geometry import (SLEEVE, MeshSpec, arc_tag, base, cavity_tag, contact_list, patch_tag,
-                       sector_tag, OUTER)
+from .geometry import (SLEEVE, SLEEVE_INNER, SLEEVE_OUTER, MeshSpec, arc_tag, base,
+                       cavity_tag, contact_list, patch_tag, sector_tag, OUTER)
 
 CACHE_ENV = "FOAMSIM_MESH_CACHE"
-_VERSION = 4   # bump when the builder changes what a spec produces
+_VERSION = 5   # bump when the builder changes what a spec produces
 
 
 class MeshError(InputError):
@@ -45,6 +45,7 @@ def _ensure_gmsh():
     import gmsh
     if not _GMSH_READY:
         gmsh.initialize()
+        gmsh.option.setNumber("General.Terminal", 0)
         _GMSH_READY = True
 
 
@@ -225,6 +226,12 @@ def _classify(spec: MeshSpec, c, hull, Rs, patch_centres, origin):
         elif abs(d[i] - R) < 1e-4 * R:
             tag = arc_tag(i, j) if off < half else base(i) + OUTER
             groups1.setdefault(tag, []).append(cu)
+        elif hull is not None:
+            dh = _dist_to_hull(x, hull, Rs)[0]
+            if abs(dh) < 1e-4 * R:
+                groups1.setdefault(SLEEVE_INNER, []).append(cu)
+            elif abs(dh - spec.sleeve_thickness) < 1e-4 * R:
+                groups1.setdefault(SLEEVE_OUTER, []).append(cu)
     for tag, ents in sorted(groups2.items()):
         gmsh.model.addPhysicalGroup(2, ents, tag)
         gmsh.model.setPhysicalName(2, tag, _name(tag))
@@ -237,6 +244,10 @@ def _classify(spec: MeshSpec, c, hull, Rs, patch_centres, origin):
 def _name(tag: int) -> str:
     if tag == SLEEVE:
         return "sleeve"
+    if tag == SLEEVE_INNER:
+        return "sleeve_inner"
+    if tag == SLEEVE_OUTER:
+        return "sleeve_outer"
     i, k = tag // 1000 - 1, tag % 1000
     if k == 0:
         return f"module{i}_membrane"

@@ -24,6 +24,7 @@ sensor arc j of module i      base(i) + 201 + j   facets; arc of angle ``sensor_
                                                   centred on 60 deg * j (length
                                                   r_out * angle, 11.3 mm at default)
 sleeve                        SLEEVE = 1          cells
+sleeve inner / outer surface  2 / 3               facets (SLEEVE_INNER, SLEEVE_OUTER)
 ============================  ==================  ===========================================
 
 A module's membrane is ``base(i) + 0..6``; its whole outer boundary ``base(i) + 200..206``.
@@ -41,6 +42,7 @@ from spring_model.errors import InputError
 from spring_model.layout import DIRECTIONS, Layout
 
 SLEEVE = 1
+SLEEVE_INNER, SLEEVE_OUTER = 2, 3
 MEMBRANE, SECTOR0, PATCH0, CAVITY, OUTER, ARC0 = 0, 1, 10, 100, 200, 201
 
 
