@@ -233,17 +233,31 @@ class FastSolver:
             if it == max_iterations:
                 break
             scale = float(np.abs(H.diagonal()).mean()) or 1.0
+            Hc = None
             for _ in range(80):
-                p = None
+                p, why = None, ""
                 if lam == 0.0 and self.factor is not None:
-                    p = _pcg(H, -g, self.factor.solve, rtol=min(1e-2, gnorm))
+                    p, why = _pcg(H, -g, self.factor.solve, rtol=min(1e-2, gnorm))
+                # A cold start (no factor yet) begins with the PSD model: the lattice
+                # guess's Hessian is typically indefinite, and a failed factorisation of a
+                # large sheet costs as much as a successful one.
+                if p is None and lam == 0.0 and why != "negative curvature" and (
+                        self.factor is not None or it > 0):
+                    F = self.linalg.factor_spd(H)
+                    if F is not None:
+                        self.factor = F
+                        p = -F.solve(g)
                 if p is None:
-                    F = self.linalg.factor_spd(H + (lam * scale) * eye if lam > 0 else H)
+                    # H indefinite (compressed springs) or damped: the PSD model Hessian
+                    # (transverse stiffness of compressed springs clamped at 0) + lam D.
+                    if Hc is None:
+                        Hc = physics.hessian(x, net, sc, pat, psd=True)
+                    F = self.linalg.factor_spd(Hc + ((lam + 1e-12) * scale) * eye)
                     if F is None:
                         lam = max(4 * lam, 1e-8)
                         continue
                     if lam == 0.0:
-                        self.factor = F
+                        self.factor = F   # preconditioner for the next PCG on the true H
                     p = -F.solve(g)
                 if not self._step_within_cap(l, p):
                     lam = max(4 * lam, 1e-6)
@@ -275,7 +289,8 @@ class FastSolver:
 
 
 def _pcg(A, b, precond, rtol: float, maxiter: int = 30):
-    """Preconditioned CG for A p = b; None on negative curvature or no convergence."""
+    """Preconditioned CG for A p = b. Returns (p, "") on convergence, else (None, why) with
+    why "negative curvature" (A is not positive definite) or "no convergence"."""
     x = np.zeros_like(b)
     r = b.copy()
     z = precond(r)
@@ -286,17 +301,17 @@ def _pcg(A, b, precond, rtol: float, maxiter: int = 30):
         Ad = A @ d
         dAd = d @ Ad
         if not dAd > 0:
-            return None
+            return None, "negative curvature"
         alpha = rz / dAd
         x += alpha * d
         r -= alpha * Ad
         if math.sqrt(r @ r) <= rtol * bnorm:
-            return x
+            return x, ""
         z = precond(r)
         rz_new = r @ z
         d = z + (rz_new / rz) * d
         rz = rz_new
-    return None
+    return None, "no convergence"
 
 
 def _trf_minimise(network: Network, x0, sc, gtol: float, max_iterations: int, params: Params):
