@@ -27,6 +27,7 @@ from .material import DEPTH, P_ATM, Material
 def _module_curve(model, s, deltas, comm):
     from dolfinx import fem
     from .gas import gas_amount
+    from . import compat
     from .results import outer_polygons
     from spring_model.errors import ConvergenceError
     model.reset()
@@ -47,7 +48,7 @@ def _module_curve(model, s, deltas, comm):
         step = d - done
         while done < d - 1e-12:
             trial = min(d, done + step)
-            uvec = model.u.vector if hasattr(model.u, "vector") else model.u.x.petsc_vec
+            uvec = compat.petsc_vec(model.u)
             save_u, save_p = uvec.copy(), model.p.copy()
             model.x_right.value = xr - trial / 2
             model.x_left.value = xl + trial / 2

@@ -335,7 +335,14 @@ class Model:
                 self.A.assemble()
                 self.ksp.setOperators(self.A)
                 self.Rvec.scale(-1.0)
-                self._solve_many([self.Rvec] + avecs, [x0] + Y)
+                rn = self.Rvec.norm()
+                if not np.isfinite(rn):
+                    raise ConvergenceError("non-finite residual (inverted elements?)")
+                try:
+                    self._solve_many([self.Rvec] + avecs, [x0] + Y)
+                except PETSc.Error as e:
+                    raise ConvergenceError(f"linear solve failed (PETSc error {e.ierr}: "
+                                           "singular or non-finite tangent)") from None
                 S = np.diag(A).astype(float)
                 rhs = -Rp.copy()
                 for i in range(self.M):

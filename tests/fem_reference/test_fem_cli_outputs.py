@@ -59,3 +59,26 @@ def test_failed_newton_names_load_step_and_level():
     with pytest.raises(ConvergenceError, match=r"load step 1 .*levels reached \[0\]"):
         run_configuration("single", [1.0], h=1.5,
                           options=Options(max_iterations=1, dt_min=0.2))
+
+
+def test_overlap_detection_on_synthetic_polygons():
+    from fem_reference.results import _centre_radius, _inside_depth
+    th = np.linspace(0, 2 * np.pi, 400, endpoint=False)
+    circ = np.column_stack([np.cos(th), np.sin(th)]) * 10.0
+    other = circ + [19.0, 0.0]          # overlaps the first by 1 mm
+    assert _inside_depth(other, circ).max() == pytest.approx(1.0, abs=2e-3)
+    assert _inside_depth(circ + [21.0, 0.0], circ).max() == 0.0
+    assert _inside_depth(circ * 1.1, circ, outside=True).max() == pytest.approx(1.0, abs=2e-3)
+    c, r = _centre_radius(circ + [3.0, -2.0])
+    np.testing.assert_allclose(c, [3.0, -2.0], atol=1e-9)
+    assert r == pytest.approx(10.0, rel=1e-3)
+
+
+def test_sleeve_run_reports_overlap(tmp_path):
+    rec, _ = run_configuration("sheet:2x1", [0.3, 0.3], h=1.5, sleeve=True)
+    assert rec["sleeve"] is True
+    assert rec["max_overlap"] >= 0
+    assert rec["overlap_valid"] == (rec["max_overlap"] <= rec["overlap_tolerance"])
+    # the sleeve pulls on the bonded outer sensors: nonzero patch forces there
+    assert any(s["contact_force"] != 0 for s in rec["modules"][0]["sensors"]
+               if s["index"] in (1, 2, 3, 4, 5))

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from meshes.builder import build_mesh, cache_dir, spec_hash
-from meshes.geometry import (SLEEVE, arc_tag, base, cavity_tag, contact_list, patch_tag,
+from meshes.geometry import (SLEEVE, SLEEVE_INNER, SLEEVE_OUTER, arc_tag, base, cavity_tag, contact_list, patch_tag,
                              sector_tag, spec_for_layout)
 from spring_model.errors import InputError
 from spring_model.layout import parse_layout
@@ -42,6 +42,7 @@ def test_tags_complete(layout, sleeve):
     contacts = contact_list(spec)
     assert {patch_tag(i, j) for i, j, _ in contacts} == {t for t in cells if 10 <= t % 1000 < 16}
     assert (SLEEVE in cells) == sleeve
+    assert ({SLEEVE_INNER, SLEEVE_OUTER} <= facets) == sleeve
     n_touch = int((lay.neighbour >= 0).sum()) // 2
     assert sum(nb >= 0 for *_, nb in contacts) == n_touch
 
