@@ -118,33 +118,45 @@ def free_dofs(network: Network) -> np.ndarray:
 
 def hessian_pattern(network: Network, free: np.ndarray | None = None) -> HessianPattern:
     free = free_dofs(network) if free is None else free
-    nfull = 2 * network.n_nodes
+    n = network.n_nodes
+    nfull = 2 * n
     S = network.n_springs
+    a, b = network.springs[:, 0], network.springs[:, 1]
+    # Node-block sparsity first (4 S keys, not 16 S): blocks (aa, ab, ba, bb) per spring.
+    rn = np.stack([a, a, b, b], axis=1).reshape(-1)
+    cn = np.stack([a, b, a, b], axis=1).reshape(-1)
+    ukey, binv = np.unique(rn * n + cn, return_inverse=True)      # sorted by (row, col)
+    brow = ukey // n
+    bcol = ukey % n
+    cnt = np.bincount(brow, minlength=n)
+    start = np.concatenate([[0], np.cumsum(cnt)[:-1]])
+    k = np.arange(len(ukey)) - start[brow]                          # position in node row
+    # Full dof CSR (before removing fixed dofs): dof row 2i+u holds, for each block (i, j)
+    # in column order, the entries (2j, 2j+1).
+    u = np.array([0, 0, 1, 1])
+    v = np.array([0, 1, 0, 1])
+    full_idx = (4 * start[brow][:, None] + u * 2 * cnt[brow][:, None] + 2 * k[:, None] + v)
+    dof_row = (2 * brow[:, None] + u).reshape(-1)
+    dof_col = (2 * bcol[:, None] + v).reshape(-1)
+    order = np.argsort(full_idx.reshape(-1), kind="stable")
     red = -np.ones(nfull, dtype=np.int64)
     red[free] = np.arange(len(free))
-    a, b = network.springs[:, 0], network.springs[:, 1]
-    # Per spring: blocks (aa, ab, ba, bb) with sign (+, -, -, +), each 2 x 2 row-major;
-    # entry (i, j) of K_e is Kxx, Kxy, Kxy, Kyy -> component 0, 1, 1, 2.
-    rn = np.stack([a, a, b, b], axis=1)
-    cn = np.stack([a, b, a, b], axis=1)
-    sign = np.array([1.0, -1.0, -1.0, 1.0])
-    ax, ay, comp = np.array([0, 0, 1, 1]), np.array([0, 1, 0, 1]), np.array([0, 1, 1, 2])
-    rows = (2 * rn[:, :, None] + ax).reshape(-1)
-    cols = (2 * cn[:, :, None] + ay).reshape(-1)
-    src = (comp[None, None, :] * S + np.arange(S)[:, None, None]).repeat(1, 1)
-    src = np.broadcast_to(src, (S, 4, 4)).reshape(-1)
-    val = np.broadcast_to(sign[None, :, None], (S, 4, 4)).reshape(-1)
-    rr, cc = red[rows], red[cols]
-    ok = (rr >= 0) & (cc >= 0)
+    keep_sorted = (red[dof_row[order]] >= 0) & (red[dof_col[order]] >= 0)
+    compact = -np.ones(4 * len(ukey), dtype=np.int64)
+    compact[order[keep_sorted]] = np.arange(int(keep_sorted.sum()))
     f = len(free)
-    key = rr[ok] * f + cc[ok]
-    uniq, inv = np.unique(key, return_inverse=True)
-    urow = uniq // f
-    indptr = np.zeros(f + 1, dtype=np.int64)
-    np.add.at(indptr, urow + 1, 1)
-    indptr = np.cumsum(indptr)
-    indices = (uniq % f).astype(np.int32)
-    scatter = sp.csr_matrix((val[ok], (inv, src[ok])), shape=(len(uniq), 3 * S))
+    rows_kept = red[dof_row[order[keep_sorted]]]
+    indptr = np.concatenate([[0], np.cumsum(np.bincount(rows_kept, minlength=f))])
+    indices = red[dof_col[order[keep_sorted]]].astype(np.int32)
+    # Per spring entry (block q of the spring, u, v): data slot, sign, component xx/xy/yy.
+    slot = compact.reshape(-1, 4)[binv].reshape(S, 4, 4)            # (spring, block, uv)
+    sign = np.array([1.0, -1.0, -1.0, 1.0])[None, :, None]
+    comp = np.array([0, 1, 1, 2])[None, None, :]
+    src = comp * S + np.arange(S)[:, None, None]
+    ok = slot >= 0
+    vals = np.broadcast_to(sign, slot.shape)[ok]
+    scatter = sp.csr_matrix((vals, (slot[ok], np.broadcast_to(src, slot.shape)[ok])),
+                            shape=(len(indices), 3 * S))
     # dE/dx: node b gets +f n, node a gets -f n, per axis.
     fr = np.concatenate([2 * b, 2 * b + 1, 2 * a, 2 * a + 1])
     fc = np.concatenate([np.arange(S), S + np.arange(S), np.arange(S), S + np.arange(S)])

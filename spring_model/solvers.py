@@ -416,8 +416,10 @@ def solve_equilibrium(network: Network, levels, params: Params, x0=None, *,
                                    f"{per:.4f} mm (max {P} mm)")
         active = want
     seconds = time.perf_counter() - t0
-    # The shared post-check: gradient on the energy, and a minimum (Cholesky succeeds).
-    g = physics.gradient(x, network, sc).reshape(-1)[physics.free_dofs(network)]
+    # The shared post-check: gradient on the energy (for fast, the loop's last one, at the
+    # same x), and a minimum (a Cholesky factorisation succeeds: fast did it at x already).
+    if solver == "trf":
+        g = physics.gradient(x, network, sc).reshape(-1)[physics.free_dofs(network)]
     gnorm = float(np.abs(g).max()) if len(g) else 0.0
     if gnorm > gtol:
         raise ConvergenceError(f"{solver} stopped with max |dE/dx| = {gnorm:.2e} N > gtol = "

@@ -218,3 +218,11 @@ def test_bad_solver_inputs():
         solve_equilibrium(net, [0.5, 0.5], PARAMS)
     with pytest.raises(InputError, match="x0"):
         solve_equilibrium(net, [0.5], PARAMS, x0=np.zeros((3, 2)))
+
+
+def test_single_node_hinge_is_refused_as_a_mechanism():
+    # Two modules joined by one shared node can rotate about it at no cost: the reduced
+    # Hessian is singular, so there is no strict minimum to report.
+    net = build_network(L.sheet(2, 1))
+    with pytest.raises(ConvergenceError, match="mechanism"):
+        solve_equilibrium(net, [0.3, 0.6], PARAMS)
