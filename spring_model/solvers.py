@@ -115,6 +115,13 @@ def check_regime(x: np.ndarray, network: Network, params: Params):
     return not msgs, tuple(msgs)
 
 
+def _pivots_positive(d) -> bool:
+    """Every pivot > 1e-10 of the largest (condition < 1e10). A zero mode (a mechanism such
+    as a single-node hinge) leaves a pivot at the solve's round-off, ~1e-12 of the largest;
+    the softest physical mode of the 209 sheet is ~1e-4 of it."""
+    return bool(len(d) == 0 or d.min() > 1e-10 * np.abs(d).max())
+
+
 class _Factor:
     """Sparse SPD factorisation; ``None`` from ``factor_spd`` means not positive definite."""
 
@@ -141,7 +148,7 @@ class LinearAlgebra:
                 return None
             # CHOLMOD's simplicial mode computes LDL^T and does not fail on an indefinite
             # matrix: positive definite iff every pivot of D is > 0 (Sylvester).
-            if not (f.D() > 0).all():
+            if not _pivots_positive(f.D()):
                 return None
             return _Factor(f.solve_A)
         # SuperLU without row pivoting on a symmetric ordering: P H P^T = L U with
@@ -151,7 +158,7 @@ class LinearAlgebra:
                            options={"SymmetricMode": True})
         except RuntimeError:  # exactly singular
             return None
-        if not np.array_equal(lu.perm_r, lu.perm_c) or not (lu.U.diagonal() > 0).all():
+        if not np.array_equal(lu.perm_r, lu.perm_c) or not _pivots_positive(lu.U.diagonal()):
             return None
         return _Factor(lu.solve)
 
