@@ -180,17 +180,18 @@ def _assemble(pattern: HessianPattern, kxx, kxy, kyy) -> sp.csc_matrix:
 
 
 def evaluate(x, network: Network, sc: SpringConstants, pattern: HessianPattern):
-    """Energy, reduced gradient (F,), reduced Hessian and spring lengths (S,) at x, from one
-    pass over the springs."""
+    """Energy, reduced gradient (F,), reduced Hessian, spring lengths (S,) and the full
+    gradient (2 N,) at x, from one pass over the springs."""
     d, l = spring_geometry(x, network)
     dl = l - sc.l0
     E = float(0.5 * np.dot(sc.k, dl * dl))
     c = _tension_over_length(sc.k, sc.l0, l)
-    g = (pattern.incidence @ np.concatenate([c * d[:, 0], c * d[:, 1]]))[pattern.free]
+    gfull = pattern.incidence @ np.concatenate([c * d[:, 0], c * d[:, 1]])
+    g = gfull[pattern.free]
     with np.errstate(divide="ignore", invalid="ignore"):
         w = np.where(l > 0, (sc.k - c) / (l * l), 0.0)
     H = _assemble(pattern, w * d[:, 0] ** 2 + c, w * d[:, 0] * d[:, 1], w * d[:, 1] ** 2 + c)
-    return E, g, H, l
+    return E, g, H, l, gfull
 
 
 def residuals(x, network: Network, sc: SpringConstants) -> np.ndarray:
@@ -234,5 +235,6 @@ def spring_forces(x, network: Network, sc: SpringConstants) -> np.ndarray:
 
 def outer_perimeter(x, network: Network) -> float:
     """Length of the outer membrane boundary [mm]."""
-    _, l = spring_geometry(x, network)
-    return float(l[network.outer_edges].sum())
+    e = network.springs[network.outer_edges]
+    d = x[e[:, 1]] - x[e[:, 0]]
+    return float(np.sqrt(np.einsum("ij,ij->i", d, d)).sum())

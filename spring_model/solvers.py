@@ -80,24 +80,24 @@ def apply_gauge(x: np.ndarray, network: Network) -> np.ndarray:
     return _rotate_to_axis(x, network.anchor, network.anchor_edge_node)
 
 
-def _rotate_to_axis(x: np.ndarray, a: int, s: int) -> np.ndarray:
+def _rotate_to_axis(x: np.ndarray, a: int, s: int, with_rotation: bool = False):
     d = x[s] - x[a]
     th = math.atan2(d[1], d[0])
     if th == 0.0:
-        return x.copy()
+        return (x.copy(), np.eye(2)) if with_rotation else x.copy()
     c, si = math.cos(-th), math.sin(-th)
     rot = np.array([[c, -si], [si, c]])
     y = (x - x[a]) @ rot.T + x[a]
     y[s, 1] = y[a, 1]  # exact, not to round-off
-    return y
+    return (y, rot) if with_rotation else y
 
 
 def check_regime(x: np.ndarray, network: Network, params: Params):
     """The paper's regime: internal springs never shorter than r_min (no rigid core is
     modelled) and every centre inside its own hexagon."""
     msgs = []
-    d, l = physics.spring_geometry(x, network)
-    li = l[network.internal]
+    di = x[network.perimeter] - x[network.centre][:, None, :]
+    li = np.sqrt(np.einsum("mjk,mjk->mj", di, di))
     short = li < params.module.r_min * (1 - 1e-9)
     if short.any():
         m, j = np.argwhere(short)[0]
@@ -222,7 +222,7 @@ class FastSolver:
         free = pat.free
         eye = sp.identity(pat.size, format="csc")
         x = x0.copy()
-        E, g, H, l = physics.evaluate(x, net, sc, pat)
+        E, g, H, l, gfull = physics.evaluate(x, net, sc, pat)
         history = [E]
         lam = 0.0
         eps = np.finfo(float).eps
@@ -236,7 +236,7 @@ class FastSolver:
                         "is not a minimum: the reduced Hessian is not positive definite (a saddle, or "
                         "a floppy mechanism such as a module held by a single shared node)")
                 self.factor = F
-                return x, E, it, gnorm, tuple(history)
+                return x, E, it, gfull, tuple(history)
             if it == max_iterations:
                 break
             scale = float(np.abs(H.diagonal()).mean()) or 1.0
@@ -273,7 +273,7 @@ class FastSolver:
                 y = x.reshape(-1).copy()
                 y[free] += p
                 y = y.reshape(-1, 2)
-                Ey, gy, Hy, ly = physics.evaluate(y, net, sc, pat)
+                Ey, gy, Hy, ly, gfy = physics.evaluate(y, net, sc, pat)
                 if pred <= 64 * eps * abs(E):
                     # Round-off regime: energy differences are noise; accept if no increase
                     # beyond round-off and the gradient shrinks.
@@ -289,7 +289,7 @@ class FastSolver:
             else:
                 raise ConvergenceError(f"no acceptable step at Newton step {it} "
                                        f"(max |dE/dx| = {gnorm:.2e} N)")
-            x, E, g, H, l = y, Ey, gy, Hy, ly
+            x, E, g, H, l, gfull = y, Ey, gy, Hy, ly, gfy
             history.append(E)
         raise ConvergenceError(f"no convergence in {max_iterations} Newton steps "
                                f"(max |dE/dx| = {gnorm:.2e} N > gtol = {gtol:g} N)")
@@ -398,11 +398,13 @@ def solve_equilibrium(network: Network, levels, params: Params, x0=None, *,
             # The internal gauge's held dof carries a reaction ~ the sum of the residual
             # torques; tighten until the public-gauge gradient meets gtol too.
             tol, iters, xi = 0.5 * gtol, 0, workspace.to_internal(x)
+            free_pub = physics.free_dofs(network)
             while True:
-                xi, E, it, _, hist = workspace.minimise(xi, sc, tol, itmax)
+                xi, E, it, gfull, hist = workspace.minimise(xi, sc, tol, itmax)
                 iters += it
-                x = apply_gauge(xi, network)
-                g = physics.gradient(x, network, sc).reshape(-1)[physics.free_dofs(network)]
+                x, rot = _rotate_to_axis(xi, network.anchor, network.anchor_edge_node,
+                                         with_rotation=True)
+                g = (gfull.reshape(-1, 2) @ rot.T).reshape(-1)[free_pub]
                 if np.abs(g).max() <= gtol or tol < 1e-14:
                     break
                 tol *= 0.01
