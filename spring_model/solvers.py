@@ -229,6 +229,7 @@ class FastSolver:
         for it in range(max_iterations + 1):
             gnorm = float(np.abs(g).max()) if len(g) else 0.0
             if gnorm <= gtol:
+                self.factor = None          # free the old factor first (memory on big sheets)
                 F = self.linalg.factor_spd(H)
                 if F is None:
                     raise ConvergenceError(
