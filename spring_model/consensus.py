@@ -44,7 +44,7 @@ BEND_CLAIM_FRACTION = 0.1     # "straightens": |final bend| <= 0.1 |initial bend
 DISAGREEMENT_CLAIM_FRACTION = 0.01   # ... and final disagreement <= 0.01 x initial
 BLOCK = 4                     # Fig. 5c: change in average strain every 4 iterations
 NONMONOTONIC_TOL = 0.01       # a rise and a fall, each > 1 % of max |block change|
-DIVERGE_FACTOR = 3.0          # sweep runs stop as diverged when disagreement > 3 x initial
+DIVERGE_FACTOR = 1.0          # sweep runs stop as diverged when disagreement > initial
 ALPHA_SWEEP = (0.001, 0.002, 0.004, 0.006, 0.008, 0.009, 0.0095, 0.01, 0.0105, 0.011,
                0.0115, 0.012, 0.013, 0.015, 0.02)
 NOISE_LEVELS = (0.1, 0.3, 1.0, 3.0)    # per-sensor white noise sd [sensor units]
@@ -63,7 +63,6 @@ def contact_graph(layout):
 def laplacian(layout) -> np.ndarray:
     """Dense graph Laplacian L = D - Adj of the contact graph (M, M)."""
     nb, mask, deg = contact_graph(layout)
-    m = len(nb)
     L = np.diag(deg.astype(float))
     i, j = np.nonzero(mask)
     L[i, nb[i, j]] -= 1.0
@@ -531,6 +530,10 @@ def run_experiment(params, *, cols=19, rows=11, max_iterations=MAX_ITERATIONS,
     if sweep:
         rec["alpha_sweep"] = alpha_sweep(net, params, s0, x_bent, ws, runs, eps_star, alphas,
                                          seed=seed, progress=progress)
+        if progress:
+            print("alpha bound check in magnitude compression mode", file=sys.stderr)
+        rec["alpha_sweep"]["magnitude_mode_check"] = bound_check(net, params, s0, x_bent, ws,
+                                                                 seed=seed)
     if robustness:
         rec["robustness"] = robustness_runs(net, params, s0, x_bent, ws, runs, eps_star,
                                             noise_levels, stuck_counts, seed, progress=progress)
@@ -568,6 +571,8 @@ def alpha_sweep(net, params, s0, x_bent, ws, runs, eps_star, alphas, *, max_iter
            "observed_rate": "growth of |s_{k+1} - s_k| per iteration, mean of the last 10 "
                             "local steps over the first 10 (step_rate)"}
     rng = np.random.default_rng(seed)
+    sweep_params = params
+    out["newton_cap"] = params.solver.max_iterations
     for law in LAWS:
         base = runs[law]
         t0 = time.perf_counter()
@@ -579,13 +584,13 @@ def alpha_sweep(net, params, s0, x_bent, ws, runs, eps_star, alphas, *, max_iter
             if a == base.alpha:
                 r = base
             else:
-                r = run_consensus(net, params, s0, law, alpha=a, eps_star=eps_star, x0=x_bent,
-                                  workspace=ws, max_iterations=max_iterations,
+                r = run_consensus(net, sweep_params, s0, law, alpha=a, eps_star=eps_star,
+                                  x0=x_bent, workspace=ws, max_iterations=max_iterations,
                                   diverge_factor=DIVERGE_FACTOR, catch_failures=True,
                                   retry=False)
             s_loc = np.clip(base.levels[-1] + perturbation * rng.standard_normal(net.n_modules),
                             0, 1)
-            rl = run_consensus(net, params, s_loc, law, alpha=a, eps_star=eps_star,
+            rl = run_consensus(net, sweep_params, s_loc, law, alpha=a, eps_star=eps_star,
                                x0=base.x_final, workspace=ws, max_iterations=local_iterations,
                                stop_fraction=0.0, diverge_factor=1e3, catch_failures=True,
                                retry=False)
@@ -626,6 +631,43 @@ def alpha_sweep(net, params, s0, x_bent, ws, runs, eps_star, alphas, *, max_iter
             "_nu": spec["_nu"],
         }
     return out
+
+
+BOUND_CHECK_FACTORS = (0.8, 0.95, 1.05, 1.25)
+
+
+def bound_check(net, params, s0, x_bent, ws, *, compression="magnitude",
+                law="proprioceptive", factors=BOUND_CHECK_FACTORS, local_iterations=100,
+                perturbation=1e-4, seed=SEED) -> dict:
+    """The same linear-stability test with another compression mode: eps* from that mode's
+    communication run, J at the law's end state (stop rule 1e-4), local runs at
+    ``factors`` x alpha_crit. In ``magnitude`` mode Eq. (1) has no |vector sum| kink at
+    balanced contacts, so the linearisation should be sharp there."""
+    p = params.replace(sensor={"compression": compression})
+    comm = run_consensus(net, p, s0, "communication", x0=x_bent, workspace=ws,
+                         max_iterations=MAX_ITERATIONS)
+    es = float(comm.mean_strain[-1])
+    base = run_consensus(net, p, s0, law, eps_star=es, x0=x_bent, workspace=ws,
+                         stop_fraction=1e-4, max_iterations=MAX_ITERATIONS)
+    J = strain_jacobian(net, p, base.levels[-1], base.x_final, ws)
+    spec = iteration_spectrum(J, net.layout, law)
+    rng = np.random.default_rng(seed)
+    rows = []
+    for f in factors:
+        a = f * spec["alpha_crit"]
+        s = np.clip(base.levels[-1] + perturbation * rng.standard_normal(net.n_modules), 0, 1)
+        r = run_consensus(net, p, s, law, alpha=a, eps_star=es, x0=base.x_final, workspace=ws,
+                          max_iterations=local_iterations, stop_fraction=0.0, diverge_factor=1e3,
+                          catch_failures=True, retry=False)
+        obs = step_rate(r.levels)
+        rows.append({"factor": f, "alpha": a, "predicted_spectral_radius": spectral_radius(spec, a),
+                     "observed_local_rate": obs, "stop_reason": r.stop_reason,
+                     "agrees": obs is not None and (obs < 1) == (spectral_radius(spec, a) < 1)})
+    return {"compression": compression, "law": law, "eps_star": es,
+            "communication_iterations": comm.iterations, "law_iterations": base.iterations,
+            "alpha_crit_predicted": spec["alpha_crit"],
+            "spectrum": {k: v for k, v in spec.items() if not k.startswith("_")},
+            "runs": rows, "all_agree": all(r["agrees"] for r in rows)}
 
 
 def _crossing(rows):

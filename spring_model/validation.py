@@ -311,7 +311,8 @@ def plot_A_sweep(path, record):
             ax2.plot(A, r, f"C{k}-", label=w)
         axes[0, i].axhline(0, color="k", lw=0.5)
         axes[0, i].axvline(PAPER_A, color="grey", ls=":")
-        axes[0, i].set_title(f"compression: {c} (dots: all four criteria true)", fontsize=9)
+        cname = c.split("_", 1)[1] if c.startswith("compression_") else c
+        axes[0, i].set_title(f"compression: {cname} (dots: all four criteria true)", fontsize=9)
         axes[0, i].set_ylabel("excess of the average [sim. units]")
         axes[1, i].axhline(OTHERS_FRACTION, color="k", ls=":", lw=1)
         axes[1, i].axvline(PAPER_A, color="grey", ls=":")
