@@ -54,9 +54,10 @@ def validation_section(rec, figs, prefix="validation/") -> list[str]:
              f"A sweep (0 to 3): ![A sweep]({prefix}{figs[2]})", ""]
     sw = rec["A_sweep"]
     for comp in [k for k in sw if k not in ("A", "default_compression")]:
+        cname = comp.split("_", 1)[1] if comp.startswith("compression_") else comp
         for w, d in sw[comp].items():
             ok = [a for a, v in zip(sw["A"], d["all_criteria"]) if v]
-            lines.append(f"- {w} / {comp}: all four criteria true at A = "
+            lines.append(f"- {w} / {cname}: all four criteria true at A = "
                          f"{', '.join(f'{a:g}' for a in ok) if ok else 'none of 0..3'}")
     lines += ["", f"Data: `{prefix}validation.json`, `{prefix}listener_traces.csv`.", ""]
     return lines
@@ -101,6 +102,16 @@ def consensus_section(rec, figs, prefix="consensus/") -> list[str]:
                          f"{d['largest_alpha_converging_from_bent']} | "
                          f"{d['smallest_alpha_failing_from_bent']} |")
         lines.append("")
+        mc = rec["alpha_sweep"].get("magnitude_mode_check")
+        if mc:
+            lines += [f"Same test in `{mc['compression']}` compression mode ({mc['law']} law, "
+                      f"eps* = {mc['eps_star']:.3f}): predicted alpha_crit = "
+                      f"{mc['alpha_crit_predicted']:.4g}; observed local growth at "
+                      + ", ".join(f"{r['factor']:g} x: {_fmt(r['observed_local_rate'])} "
+                                  f"(predicted {r['predicted_spectral_radius']:.3f})"
+                                  for r in mc["runs"])
+                      + f"; prediction and observation agree on stability: {mc['all_agree']}.",
+                      ""]
     if "robustness" in rec:
         lines += ["### Robustness", "", "| law | case | iterations | stop | final disagreement "
                   "/ initial | final bend [deg] |", "|---|---|---|---|---|---|"]
@@ -149,8 +160,11 @@ def run_main_job(out, params_path=None, *, render=True, include_demo=True) -> in
         lines += validation_section(vrec, vfigs)
         lines += consensus_section(crec, cfigs)
         if include_demo:
+            import contextlib
+            import io
             from .demo import run_demo
-            run_demo(tmp / "demo", params_path)
+            with contextlib.redirect_stdout(io.StringIO()):   # it prints its staging path
+                run_demo(tmp / "demo", params_path)
             lines += ["## Spring-model demo", "", "See [demo/index.md](demo/index.md).", ""]
         total = time.perf_counter() - t_all
         lines += ["## Timing", "", f"- validation: {t_val:.1f} s",
