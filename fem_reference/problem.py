@@ -40,6 +40,8 @@ from . import compat
 from .gas import gas_amount
 from .material import DEPTH, P_ATM, Material, energy_ufl
 
+import os as _os
+_DEBUG = bool(_os.environ.get("FOAMSIM_FEM_DEBUG"))
 QDEG = 4                      # quadrature degree for every form
 F_CAV, F_ARC, F_OUT = 1, 2, 3  # combined facet markers: cavity, sensor arcs, other outer
 
@@ -90,7 +92,8 @@ class Model:
     """
 
     def __init__(self, spec: MeshSpec, *, material: Material = Material(), params=None,
-                 comm=MPI.COMM_WORLD, plates: bool = False, options: Options = Options()):
+                 comm=MPI.COMM_WORLD, plates: bool = False, options: Options = Options(),
+                 contact: bool | None = None):
         t0 = time.perf_counter()
         self.spec, self.material, self.comm, self.options = spec, material, comm, options
         self.M = spec.n_modules
@@ -250,6 +253,12 @@ class Model:
         self.q_tag[self.qdof[owned_cells]] = self.cell_tag[owned_cells]
         self.p = np.zeros(self.M)
         self.A0 = self.areas()
+        # penalty contact: on by default with a sleeve (modules otherwise pass through it)
+        self.contact = None
+        if contact if contact is not None else spec.has_sleeve():
+            from .contact import Contact
+            self.A.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, False)
+            self.contact = Contact(self)
         self.setup_seconds = time.perf_counter() - t0
 
     # -- helpers ---------------------------------------------------------------------------
@@ -333,6 +342,8 @@ class Model:
                 self.A.zeroEntries()
                 fpetsc.assemble_matrix(self.A, self.J_form, bcs=self.bcs)
                 self.A.assemble()
+                if self.contact is not None:
+                    self.contact.add_to(self.Rvec, self.A)
                 self.ksp.setOperators(self.A)
                 self.Rvec.scale(-1.0)
                 rn = self.Rvec.norm()
@@ -358,6 +369,10 @@ class Model:
                     raise ConvergenceError("non-finite Newton increment")
                 if dnorm > 0.5 * self.spec.r_out:
                     raise ConvergenceError(f"Newton increment {dnorm:.3g} mm too large")
+                if _DEBUG and self.comm.rank == 0:
+                    print(f"  it {it}: |du| {dnorm:.3e} |dp| {np.max(np.abs(dp)):.3e}"
+                          + (f" active {self.contact.active} pen {self.contact.max_penetration:.2e}"
+                             if self.contact is not None else ""), flush=True)
                 uvec.axpy(1.0, du)
                 self.u.x.scatter_forward()
                 self.set_pressures(self.p + dp)

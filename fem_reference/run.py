@@ -36,7 +36,7 @@ def _check_h(h):
 
 def build_model(layout: Layout | str, *, sleeve=False, h=DEFAULT_H, params=None,
                 comm=MPI.COMM_WORLD, material=Material(), plates=False, options=Options(),
-                **mesh_kw) -> Model:
+                contact=None, **mesh_kw) -> Model:
     from spring_model.params import load_params
     if isinstance(layout, str):
         layout = parse_layout(layout)
@@ -44,7 +44,7 @@ def build_model(layout: Layout | str, *, sleeve=False, h=DEFAULT_H, params=None,
     spec = spec_for_layout(layout, sleeve=sleeve, r_out=params.module.r_min, h=_check_h(h),
                            **mesh_kw)
     return Model(spec, material=material, params=params, comm=comm, plates=plates,
-                 options=options)
+                 options=options, contact=contact)
 
 
 def record(model: Model, levels, *, steps, iterations, seconds) -> dict:
@@ -66,6 +66,7 @@ def record(model: Model, levels, *, steps, iterations, seconds) -> dict:
         "converged": True, "dofs": int(model.dofs), "seconds": float(seconds),
         "load_steps": int(steps), "newton_iterations": int(iterations),
         "max_overlap": float(ov), "overlap_valid": bool(ov <= OVERLAP_TOL),
+        "contact": model.contact is not None,
         "overlap_tolerance": OVERLAP_TOL,
         "units": {"length": "mm", "force": "N", "pressure": "MPa", "depth_mm": 84.0},
         "layout": model.spec.name, "sleeve": model.spec.has_sleeve(),
@@ -77,9 +78,11 @@ def record(model: Model, levels, *, steps, iterations, seconds) -> dict:
 
 
 def run_configuration(layout, levels, *, sleeve=False, h=DEFAULT_H, params=None,
-                      comm=MPI.COMM_WORLD, options=Options(), material=Material()):
+                      comm=MPI.COMM_WORLD, options=Options(), material=Material(),
+                      contact=None):
     """Mesh, inflate to ``levels`` and post-process. Returns (record, model).
 
+    ``contact`` (default: on with a sleeve) switches the membrane/sleeve penalty contact.
     Raises InputError for bad input (levels outside [0, 1], a failed mesh) and
     ConvergenceError when Newton fails after step cutting.
     """
@@ -88,7 +91,7 @@ def run_configuration(layout, levels, *, sleeve=False, h=DEFAULT_H, params=None,
         layout = parse_layout(layout)
     s = check_levels(levels, layout.n_modules)
     model = build_model(layout, sleeve=sleeve, h=h, params=params, comm=comm,
-                        options=options, material=material)
+                        options=options, material=material, contact=contact)
     steps, its = model.solve(s)
     rec = record(model, s, steps=steps, iterations=its, seconds=0.0)
     rec["seconds"] = comm.allreduce(time.perf_counter() - t0, op=MPI.MAX)

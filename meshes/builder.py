@@ -29,7 +29,7 @@ from .geometry import (SLEEVE, SLEEVE_INNER, SLEEVE_OUTER, MeshSpec, arc_tag, ba
                        cavity_tag, contact_list, patch_tag, sector_tag, OUTER)
 
 CACHE_ENV = "FOAMSIM_MESH_CACHE"
-_VERSION = 5   # bump when the builder changes what a spec produces
+_VERSION = 6   # bump when the builder changes what a spec produces
 
 
 class MeshError(InputError):
@@ -272,21 +272,37 @@ def _set_sizes(spec: MeshSpec, patch_centres):
     gmsh.option.setNumber("Mesh.Algorithm", 6)
     if not patch_centres:
         return
-    pts = []
-    for i, j, m, length in patch_centres:   # points along each bridge's axis
-        n = max(1, int(math.ceil(length / (spec.patch_width / 2))))
-        for s in np.linspace(-0.5, 0.5, n + 1) if n > 1 else [0.0]:
-            q = m + s * length * DIRECTIONS[j]
-            pts.append(gmsh.model.occ.addPoint(q[0], q[1], 0))
-    gmsh.model.occ.synchronize()
-    dist = f.add("Distance")
-    f.setNumbers(dist, "PointsList" if gmsh.__version__ >= "4.9" else "NodesList", pts)
-    thr = f.add("Threshold")
-    f.setNumber(thr, "InField", dist)
-    f.setNumber(thr, "SizeMin", spec.h_contact)
-    f.setNumber(thr, "SizeMax", spec.h)
-    f.setNumber(thr, "DistMin", 0.75 * spec.patch_width)
-    f.setNumber(thr, "DistMax", 2 * spec.patch_width + 3 * spec.h)
+    fields = []
+    for sleeve_bonds in (False, True):
+        pts = []
+        for i, j, m, length in patch_centres:   # points along each bridge's axis
+            if (np.asarray(spec.neighbour)[i, j] < 0) != sleeve_bonds:
+                continue
+            n = max(1, int(math.ceil(length / (spec.patch_width / 2))))
+            for s in np.linspace(-0.5, 0.5, n + 1) if n > 1 else [0.0]:
+                q = m + s * length * DIRECTIONS[j]
+                pts.append(gmsh.model.occ.addPoint(q[0], q[1], 0))
+        if not pts:
+            continue
+        gmsh.model.occ.synchronize()
+        dist = f.add("Distance")
+        f.setNumbers(dist, "PointsList" if gmsh.__version__ >= "4.9" else "NodesList", pts)
+        thr = f.add("Threshold")
+        f.setNumber(thr, "InField", dist)
+        if sleeve_bonds:   # sleeve bonds: milder refinement (they are long and many)
+            f.setNumber(thr, "SizeMin", min(spec.h, 2 * spec.h_contact))
+            f.setNumber(thr, "DistMin", 0.5 * spec.patch_width)
+            f.setNumber(thr, "DistMax", spec.patch_width + 2 * spec.h)
+        else:
+            f.setNumber(thr, "SizeMin", spec.h_contact)
+            f.setNumber(thr, "DistMin", 0.75 * spec.patch_width)
+            f.setNumber(thr, "DistMax", 2 * spec.patch_width + 3 * spec.h)
+        f.setNumber(thr, "SizeMax", spec.h)
+        fields.append(thr)
+    thr = fields[0]
+    if len(fields) > 1:
+        thr = f.add("Min")
+        f.setNumbers(thr, "FieldsList", fields)
     f.setAsBackgroundMesh(thr)
 
 

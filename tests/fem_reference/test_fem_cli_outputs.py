@@ -74,11 +74,19 @@ def test_overlap_detection_on_synthetic_polygons():
     assert r == pytest.approx(10.0, rel=1e-3)
 
 
-def test_sleeve_run_reports_overlap(tmp_path):
-    rec, _ = run_configuration("sheet:2x1", [0.3, 0.3], h=1.5, sleeve=True)
-    assert rec["sleeve"] is True
-    assert rec["max_overlap"] >= 0
-    assert rec["overlap_valid"] == (rec["max_overlap"] <= rec["overlap_tolerance"])
+def test_sleeve_contact_keeps_modules_inside_the_sleeve():
+    # without contact the inflated modules pass through the sleeve: detected, marked invalid
+    bare, _ = run_configuration("sheet:2x1", [0.3, 0.3], h=1.5, sleeve=True, contact=False)
+    assert bare["contact"] is False
+    assert bare["max_overlap"] > 1.0 and bare["overlap_valid"] is False
+    rec, model = run_configuration("sheet:2x1", [0.3, 0.3], h=1.5, sleeve=True)
+    assert rec["sleeve"] is True and rec["contact"] is True
+    print(f"overlap without contact {bare['max_overlap']:.3g} mm, with {rec['max_overlap']:.3g} mm")
+    assert rec["max_overlap"] < rec["overlap_tolerance"] and rec["overlap_valid"] is True
+    assert model.contact.active > 0 and model.contact.max_penetration < 0.02
+    # the sleeve squeezes: pressures above the free modules' pressure at the same level
+    free, _ = run_configuration("sheet:2x1", [0.3, 0.3], h=1.5)
+    assert all(m["pressure"] > f["pressure"] for m, f in zip(rec["modules"], free["modules"]))
     # the sleeve pulls on the bonded outer sensors: nonzero patch forces there
     assert any(s["contact_force"] != 0 for s in rec["modules"][0]["sensors"]
                if s["index"] in (1, 2, 3, 4, 5))

@@ -4,22 +4,24 @@ import os
 import shutil
 import subprocess
 import sys
-import textwrap
 
 import numpy as np
 
 from fem_reference.run import run_configuration
 
-LEVELS = [0.5, 0.8, 0.3, 0.6, 0.4, 0.6, 0.3]
-SCRIPT = textwrap.dedent("""
-    import json, sys
-    import numpy as np
-    from mpi4py import MPI
-    from fem_reference.run import run_configuration
-    rec, model = run_configuration("hex7", np.array(%r), h=1.5)
-    if MPI.COMM_WORLD.rank == 0:
-        open(sys.argv[1], "w").write(json.dumps(rec))
-""" % (LEVELS,))
+import pytest
+
+CASES = {"hex7": ("hex7", [0.5, 0.8, 0.3, 0.6, 0.4, 0.6, 0.3], False),
+         "sleeve_contact": ("sheet:2x1", [0.3, 0.5], True)}
+SCRIPT = """
+import json, sys
+import numpy as np
+from mpi4py import MPI
+from fem_reference.run import run_configuration
+rec, model = run_configuration(%r, np.array(%r), h=1.5, sleeve=%r)
+if MPI.COMM_WORLD.rank == 0:
+    open(sys.argv[1], "w").write(json.dumps(rec))
+"""
 
 
 def _flat(rec):
@@ -31,11 +33,13 @@ def _flat(rec):
     return np.array(out)
 
 
-def test_two_ranks_equal_serial(tmp_path):
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_two_ranks_equal_serial(tmp_path, case):
+    layout, levels, sleeve = CASES[case]
     mpirun = shutil.which("mpirun")
     assert mpirun, "mpirun not found: install openmpi-bin (it comes with python3-dolfinx)"
     script = tmp_path / "run.py"
-    script.write_text(SCRIPT)
+    script.write_text(SCRIPT % (layout, levels, sleeve))
     out = tmp_path / "fem2.json"
     env = {**os.environ, "OMPI_MCA_btl": "self,vader,sm"}
     env.pop("OMPI_MCA_btl")
@@ -45,7 +49,7 @@ def test_two_ranks_equal_serial(tmp_path):
     assert p.returncode == 0, p.stderr[-2000:]
     par = json.loads(out.read_text())
     assert par["ranks"] == 2
-    ser, _ = run_configuration("hex7", np.array(LEVELS), h=1.5)
+    ser, _ = run_configuration(layout, np.array(levels), h=1.5, sleeve=sleeve)
     assert ser["dofs"] == par["dofs"]
     d = np.abs(_flat(ser) - _flat(par)).max()
     print(f"max |serial - 2 ranks| = {d:.2e}")
