@@ -878,6 +878,13 @@ def write_outputs(tmp, rec, *, render=True) -> list[str]:
     """consensus.json, the figures and (with ``render``) the pyvista renders, into ``tmp``."""
     from .io import to_json
     (tmp / "consensus.json").write_text(to_json(public(rec)))
+    runs = rec["_runs"]
+    np.savez_compressed(tmp / "consensus_history.npz", rows=rec["_network"].layout.rows,
+                        **{f"{law}_{k}": getattr(runs[law], k) for law in LAWS
+                           for k in ("strain", "levels", "disagreement", "bend_angle_deg",
+                                     "mean_curvature")},
+                        **{f"{law}_x_final": runs[law].x_final for law in LAWS},
+                        x_initial=runs["communication"].x_initial)
     figs = ["fig5b_strain.png", "fig5c_block_change.png", "consensus_convergence.png"]
     plot_fig5b(tmp / figs[0], rec)
     plot_fig5c(tmp / figs[1], rec)

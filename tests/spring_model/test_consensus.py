@@ -189,6 +189,8 @@ def test_consensus_command_writes_json_plots_and_renders(tmp_path):
         for c in r[law]["claims"].values():
             assert isinstance(c["value"], bool)
     assert r["eps_star"] == pytest.approx(r["communication"]["final_mean_strain"])
+    h = np.load(out / "consensus_history.npz")
+    assert h["communication_strain"].shape == (r["communication"]["iterations"] + 1, 24)
     for f in ("fig5b_strain.png", "fig5c_block_change.png", "render_initial.png",
               "render_final_communication.png", "render_final_proprioceptive.png"):
         assert (out / f).stat().st_size > 1000, f
