@@ -116,6 +116,20 @@ def fix_xdmf_namespace(path, comm):
     comm.Barrier()
 
 
+def set_bc(b, bcs, x0=None, scale=1.0):
+    """b[bc dofs] = scale (g - x0); 0.9 renamed ``scale`` to ``alpha``."""
+    from dolfinx.fem import petsc as fpetsc
+    if NEW:
+        fpetsc.set_bc(b, bcs, x0=x0, alpha=scale)
+    else:
+        fpetsc.set_bc(b, bcs, x0=x0, scale=scale)
+
+
+def newton_solver(comm, problem):
+    from dolfinx.nls.petsc import NewtonSolver
+    return NewtonSolver(comm, problem)
+
+
 def newton_solve(solver, u):
     """(iterations, converged) on both versions."""
     n, conv = solver.solve(u)

@@ -72,7 +72,7 @@ def membrane_strip(params=None, *, material=Material(), wall=2.0, n=8, stretch=1
                    steps=8, comm=MPI.COMM_WORLD):
     """Pull a membrane strip to ``stretch``; returns (elongations [mm], forces [N], L0 [mm])."""
     import ufl
-    from dolfinx import fem, mesh, nls
+    from dolfinx import fem, mesh
     from petsc4py import PETSc
     from spring_model.params import load_params
     from . import compat
@@ -100,7 +100,7 @@ def membrane_strip(params=None, *, material=Material(), wall=2.0, n=8, stretch=1
            fem.dirichletbc(pull, fem.locate_dofs_topological(Vx, 1, right), Vx),
            fem.dirichletbc(compat.ScalarType(0.0), fem.locate_dofs_topological(Vy, 0, corner), Vy)]
     problem = compat.nonlinear_problem(R, u, bcs, Jf)
-    solver = nls.petsc.NewtonSolver(comm, problem)
+    solver = compat.newton_solver(comm, problem)
     solver.rtol, solver.atol, solver.max_it = 1e-12, 1e-12, 30
     solver.convergence_criterion = "incremental"
     ksp = solver.krylov_solver

@@ -323,12 +323,12 @@ class Model:
                     loc.set(0.0)
                 fpetsc.assemble_vector(self.Rvec, self.R_form)
                 self.Rvec.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-                fpetsc.set_bc(self.Rvec, self.bcs, x0=uvec, scale=-1.0)
+                compat.set_bc(self.Rvec, self.bcs, x0=uvec, scale=-1.0)
                 with self.bvec.localForm() as loc:
                     loc.set(0.0)
                 fpetsc.assemble_vector(self.bvec, self.b_form)
                 self.bvec.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-                fpetsc.set_bc(self.bvec, self.bcs, scale=0.0)
+                compat.set_bc(self.bvec, self.bcs, scale=0.0)
                 A = self.areas()
                 c = self.p + P_ATM
                 Rp = c * A - G

@@ -82,7 +82,9 @@ def run_configuration(layout, levels, *, sleeve=False, h=DEFAULT_H, params=None,
                       contact=None):
     """Mesh, inflate to ``levels`` and post-process. Returns (record, model).
 
-    ``contact`` (default: on with a sleeve) switches the membrane/sleeve penalty contact.
+    ``contact``: None (default) = penalty contact with a sleeve, and without a sleeve only
+    when the contact-free solution shows overlap (then it is solved again with contact);
+    True / False force it on / off.
     Raises InputError for bad input (levels outside [0, 1], a failed mesh) and
     ConvergenceError when Newton fails after step cutting.
     """
@@ -94,6 +96,12 @@ def run_configuration(layout, levels, *, sleeve=False, h=DEFAULT_H, params=None,
                         options=options, material=material, contact=contact)
     steps, its = model.solve(s)
     rec = record(model, s, steps=steps, iterations=its, seconds=0.0)
+    if contact is None and model.contact is None and not rec["overlap_valid"]:
+        # membranes overlap without contact: solve again with penalty contact
+        model = build_model(layout, sleeve=sleeve, h=h, params=params, comm=comm,
+                            options=options, material=material, contact=True)
+        steps, its = model.solve(s)
+        rec = record(model, s, steps=steps, iterations=its, seconds=0.0)
     rec["seconds"] = comm.allreduce(time.perf_counter() - t0, op=MPI.MAX)
     return rec, model
 
