@@ -21,6 +21,7 @@ from meshes.geometry import spec_for_layout
 from spring_model.errors import InputError
 from spring_model.layout import Layout, check_levels, parse_layout
 
+from .convergence import error_estimate
 from .material import Material
 from .problem import Model, Options
 from .results import OVERLAP_TOL, geometry_and_overlap, sensor_values
@@ -73,6 +74,7 @@ def record(model: Model, levels, *, steps, iterations, seconds) -> dict:
         "mesh": {k: v for k, v in model.spec.key().items()
                  if k not in ("centres", "neighbour", "on_sleeve", "name")},
         "ranks": model.comm.size,
+        "mesh_error_estimate": error_estimate(model.spec.h),
         "modules": mods,
     }
 

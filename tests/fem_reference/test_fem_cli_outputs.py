@@ -4,6 +4,7 @@ import json
 
 import numpy as np
 import pytest
+import pyvista
 
 from fem_reference.cli import add_fem_parser, run_fem
 from fem_reference.problem import Options
@@ -37,6 +38,9 @@ def test_fem_writes_json_xdmf_png(tmp_path, capsys):
                  "cauchy_stress", "pressure"):
         assert f'Name="{name}"' in xdmf
     assert (out / "fem.h5").stat().st_size > 0
+    blocks = pyvista.get_reader(str(out / "fem.xdmf")).read()   # VTK (ParaView) reads it
+    assert blocks.n_blocks >= 6
+    assert rec["mesh_error_estimate"]["membrane_strain_abs"] > 0
     assert (out / "fem_strain.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
 
