@@ -910,6 +910,9 @@ def write_outputs(tmp, rec, *, render=True) -> list[str]:
             render_sheet(tmp / f"render_final_{law}.png", r.x_final, net, r.output_final,
                          title=f"final: {law}, {r.iterations} iterations", clim=clim)
             figs.append(f"render_final_{law}.png")
+            render_sheet(tmp / f"render_final_{law}_own_scale.png", r.x_final, net,
+                         r.output_final, title=f"final: {law} (own colour scale)")
+            figs.append(f"render_final_{law}_own_scale.png")
     return figs
 
 

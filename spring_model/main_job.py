@@ -52,6 +52,9 @@ def validation_section(rec, figs, prefix="validation/") -> list[str]:
              f"| paper hardware | +18 % | -8 % | {c['paper_hardware']['ratio']:+.3f} |", "",
              f"All variants: ![variants]({prefix}{figs[1]})", "",
              f"A sweep (0 to 3): ![A sweep]({prefix}{figs[2]})", ""]
+    if len(figs) > 3:
+        lines += [f"The cluster with the active module inflated (cf. Fig. 1b): "
+                  f"![cluster]({prefix}{figs[3]})", ""]
     sw = rec["A_sweep"]
     for comp in [k for k in sw if k not in ("A", "default_compression")]:
         cname = comp.split("_", 1)[1] if comp.startswith("compression_") else comp
@@ -86,7 +89,11 @@ def consensus_section(rec, figs, prefix="consensus/") -> list[str]:
              "robustness.png": "robustness: sensor noise and stuck modules",
              "render_initial.png": "render: initial bent sheet (cf. Fig. 5a)",
              "render_final_communication.png": "render: final sheet, communication",
-             "render_final_proprioceptive.png": "render: final sheet, proprioceptive"}
+             "render_final_proprioceptive.png": "render: final sheet, proprioceptive",
+             "render_final_communication_own_scale.png":
+                 "render: final sheet, communication, own colour scale",
+             "render_final_proprioceptive_own_scale.png":
+                 "render: final sheet, proprioceptive, own colour scale"}
     for f in figs:
         lines += [f"{names.get(f, f)}:", "", f"![{f}]({prefix}{f})", ""]
     if "alpha_sweep" in rec:
@@ -143,7 +150,7 @@ def run_main_job(out, params_path=None, *, render=True, include_demo=True) -> in
         print("main job: 1/3 validation sequence", file=sys.stderr)
         t0 = time.perf_counter()
         vrec = validation.run_validation(params, progress=True)
-        vfigs = validation.write_outputs(tmp / "validation", vrec)
+        vfigs = validation.write_outputs(tmp / "validation", vrec, render=render)
         t_val = time.perf_counter() - t0
         print(f"main job: validation {t_val:.1f} s; 2/3 consensus", file=sys.stderr)
         t0 = time.perf_counter()

@@ -44,9 +44,16 @@ def render_sheet(path, x, network, output, *, title="", clim=None,
     try:
         pl.set_background("white")
         pl.add_mesh(tri, scalars="output", cmap="viridis", clim=clim, show_edges=False,
-                    scalar_bar_args={"title": label, "color": "black", "vertical": True,
-                                     "position_x": 0.88, "position_y": 0.1})
+                    scalar_bar_args={"title": label, "color": "black", "vertical": False,
+                                     "position_x": 0.25, "position_y": 0.03, "width": 0.5,
+                                     "height": 0.06})
         pl.add_mesh(lines, color="black", line_width=1.0)
+        from .network import SLEEVE
+        sl = np.asarray(network.springs)[np.asarray(network.kind) == SLEEVE]
+        if len(sl):    # the compliant sleeve, grey
+            xs = np.column_stack([np.asarray(x, dtype=float), np.zeros(len(x))])
+            pl.add_mesh(pv.PolyData(xs, lines=np.column_stack([np.full(len(sl), 2), sl]).ravel()),
+                        color="grey", line_width=2.0)
         if title:
             pl.add_text(title, font_size=11, color="black")
         pl.view_xy()

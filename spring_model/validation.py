@@ -216,7 +216,8 @@ def run_validation(params, protocol=None, *, A_values=A_VALUES, progress=False) 
         "simulation": {"steps": len(t), "dt": params.actuation.dt, "seconds": sim_s,
                        "solve_seconds": log.solve_seconds,
                        "steps_out_of_regime": n_out},
-        "_traces": traces, "_levels": log.levels,
+        "_traces": traces, "_levels": log.levels, "_x": log.x, "_network": net,
+        "_params": params,
     }
     return record
 
@@ -343,15 +344,31 @@ def summary_lines(record) -> list[str]:
     return lines
 
 
-def write_outputs(tmp, record) -> list[str]:
-    """Write validation.json, the CSV and figures into ``tmp``; returns the figure names."""
+RENDER_TIME_S = 45.0   # the cluster render (cf. Fig. 1b): active module fully inflated
+
+
+def write_outputs(tmp, record, *, render=True) -> list[str]:
+    """Write validation.json, the CSV and figures (and, with ``render``, a pyvista render of
+    the cluster at RENDER_TIME_S, cf. Fig. 1b) into ``tmp``; returns the figure names."""
     from .io import to_json
     (tmp / "validation.json").write_text(to_json(public(record)))
     (tmp / "listener_traces.csv").write_text(traces_csv(record))
     plot_fig4b(tmp / "fig4b_listener.png", record)
     plot_variants(tmp / "validation_variants.png", record)
     plot_A_sweep(tmp / "validation_A_sweep.png", record)
-    return ["fig4b_listener.png", "validation_variants.png", "validation_A_sweep.png"]
+    figs = ["fig4b_listener.png", "validation_variants.png", "validation_A_sweep.png"]
+    if render:
+        from .render import render_sheet
+        t = np.asarray(record["listener_trace"]["time"])
+        k = int(np.argmin(np.abs(t - RENDER_TIME_S)))
+        net, x, lv = record["_network"], record["_x"][k], record["_levels"][k]
+        params = record["_params"]
+        out = sensor_readings(x, net, lv, params).output
+        render_sheet(tmp / "render_cluster.png", x, net, out, window_size=(900, 800),
+                     title=f"t = {t[k]:.1f} s: module {record['active_module']} inflated "
+                           f"(level {lv[record['active_module']]:.2f})")
+        figs.append("render_cluster.png")
+    return figs
 
 
 def add_parser(subparsers):
@@ -362,6 +379,7 @@ def add_parser(subparsers):
                     "listener_traces.csv and figures into --out.")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--params", default=None, help="parameter TOML (default: built-in)")
+    p.add_argument("--no-render", action="store_true", help="skip the pyvista render")
     p.add_argument("--protocol", default="validation7",
                    help="validation7 (built in) or a protocol TOML file (see docs/experiments.md)")
     p.set_defaults(func=run)
@@ -375,7 +393,7 @@ def run(args) -> int:
     protocol = load_protocol(args.protocol)
     rec = run_validation(params, protocol, progress=True)
     with staged_dir(args.out) as tmp:
-        write_outputs(tmp, rec)
+        write_outputs(tmp, rec, render=not getattr(args, "no_render", False))
     print("\n".join(summary_lines(rec)))
     c = rec["paper_ratio_comparison"]
     print(f"validate: ratio deflate/inflate ours {c['ours_default_variant']['ratio']:+.3f}, "

@@ -74,7 +74,7 @@ def test_validate_command_writes_json_and_figures(tmp_path):
     r = json.loads((out / "validation.json").read_text())
     assert "variants" in r and "_traces" not in r
     for f in ("fig4b_listener.png", "validation_variants.png", "validation_A_sweep.png",
-              "listener_traces.csv"):
+              "listener_traces.csv", "render_cluster.png"):
         assert (out / f).stat().st_size > 0
 
 
