@@ -20,7 +20,6 @@ adds the entries (PETSc moves off-process entries at assembly).
 from __future__ import annotations
 
 import numpy as np
-from mpi4py import MPI
 from petsc4py import PETSc
 
 from dolfinx import fem

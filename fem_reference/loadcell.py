@@ -16,8 +16,6 @@ elongation (least squares over the whole range); ``k_m_initial`` the small-strai
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from mpi4py import MPI
 
@@ -73,7 +71,6 @@ def membrane_strip(params=None, *, material=Material(), wall=2.0, n=8, stretch=1
     """Pull a membrane strip to ``stretch``; returns (elongations [mm], forces [N], L0 [mm])."""
     import ufl
     from dolfinx import fem, mesh
-    from petsc4py import PETSc
     from spring_model.params import load_params
     from . import compat
     from .material import energy_ufl

@@ -26,7 +26,6 @@ Parameter sources
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np

@@ -20,8 +20,9 @@ statically determinate supports on module 0's cavity (u_y = 0 at 0 and 180 deg, 
 from __future__ import annotations
 
 import math
+import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from mpi4py import MPI
@@ -31,8 +32,7 @@ import ufl
 from dolfinx import fem, mesh as dmesh
 from dolfinx.fem import petsc as fpetsc
 
-from meshes.geometry import (MeshSpec, OUTER, CAVITY, ARC0, PATCH0, SECTOR0, base,
-                             contact_list)
+from meshes.geometry import MeshSpec, OUTER, CAVITY, ARC0, PATCH0
 from spring_model.errors import ConvergenceError, InputError
 from spring_model.layout import DIRECTIONS
 
@@ -40,8 +40,7 @@ from . import compat
 from .gas import gas_amount
 from .material import DEPTH, P_ATM, Material, energy_ufl
 
-import os as _os
-_DEBUG = bool(_os.environ.get("FOAMSIM_FEM_DEBUG"))
+_DEBUG = bool(os.environ.get("FOAMSIM_FEM_DEBUG"))   # print Newton iterations
 QDEG = 4                      # quadrature degree for every form
 F_CAV, F_ARC, F_OUT = 1, 2, 3  # combined facet markers: cavity, sensor arcs, other outer
 

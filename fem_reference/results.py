@@ -21,12 +21,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from mpi4py import MPI
 
 import ufl
 from dolfinx import fem
 
-from meshes.geometry import (ARC0, CAVITY, OUTER, PATCH0, SECTOR0, SLEEVE_INNER, base,
+from meshes.geometry import (ARC0, OUTER, PATCH0, SECTOR0, SLEEVE_INNER, base,
                              contact_list)
 from . import compat
 from .material import DEPTH

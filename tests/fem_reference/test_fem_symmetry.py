@@ -1,7 +1,6 @@
 """Symmetries of the 7-module cluster (coarse mesh; the mesh itself is not symmetric, so
 symmetric answers agree to the discretisation error, not to round-off)."""
 import numpy as np
-import pytest
 
 from fem_reference.run import run_configuration
 
