@@ -720,6 +720,8 @@ def robustness_runs(net, params, s0, x_bent, ws, runs, eps_star, noise_levels, s
                         "final_bend_over_initial": float(abs(r.bend_angle_deg[-1]) /
                                                          abs(r.bend_angle_deg[0])),
                         "final_mean_strain": float(r.mean_strain[-1]),
+                        "solver_retries": r.solver_retries,
+                        "steps_out_of_regime": r.steps_out_of_regime,
                         "seconds": r.seconds, "_disagreement": r.disagreement})
             if progress:
                 print(f"\rrobustness {law:<14} [{'#' * (k + 1):<{len(cases)}}] {kind} {v}",
