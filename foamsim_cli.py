@@ -1,4 +1,4 @@
-"""``foamsim``: command line of the foamsim toolkit.
+"""foamsim: spring-network and FEM simulators of Foambot collectives.
 
 Errors in user input print one line ``foamsim: error: ...`` and exit with status 2; a solver
 that finds no verified equilibrium exits with status 3. Nothing is written on failure.
@@ -76,9 +76,35 @@ def cmd_bench(a) -> int:
     return bench_main(a)
 
 
-def cmd_demo(a) -> int:
-    from spring_model.demo import run_demo
-    return run_demo(a.out, a.params)
+def cmd_loadcell(a) -> int:
+    """Virtual Fig. 2e: a module between a wall and a load cell, k per level; a membrane."""
+    from spring_model.io import staged_dir, to_json
+    from spring_model.params import load_params
+    from spring_model.errors import InputError
+    params = load_params(a.params)
+    try:
+        levels = [float(v) for v in a.levels.split(",")]
+    except ValueError:
+        raise InputError(f"--levels {a.levels}: expected comma-separated levels") from None
+    if a.model == "spring":
+        from spring_model.loadcell import loadcell_spring
+        rec = loadcell_spring(levels, params, a.max_compression)
+    else:
+        from spring_model.layout import check_levels
+        check_levels(levels, len(levels))
+        import fem_reference.render  # noqa: F401  (VTK before dolfinx)
+        from fem_reference.loadcell import loadcell_fem
+        rec = {"model": "fem", **loadcell_fem(levels, params, max_compression=a.max_compression)}
+    from spring_model.plotting import plot_loadcell
+    with staged_dir(a.out) as tmp:
+        (tmp / "loadcell.json").write_text(to_json(rec))
+        plot_loadcell(tmp / "loadcell.png", rec)
+    print(f"load cell ({a.model} model): module spring constant k against level")
+    print(f"{'level':>8}{'k [N/mm]':>12}")
+    for s, k in zip(rec["levels"], rec["k_module"]):
+        print(f"{s:8.2f}{k:12.4f}")
+    print(f"membrane k_m = {rec['k_membrane']:.4f} N/mm -> {a.out}/loadcell.json, loadcell.png")
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -105,11 +131,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output directory")
     p.set_defaults(func=cmd_simulate)
 
-    p = sub.add_parser("demo", help="the main job: figures and an index of key numbers",
-                       description="Run the main job and write figures, data and index.md.")
+    from spring_model import consensus, main_job, validation
+    main_job.add_parser(sub, "demo")
+    validation.add_parser(sub)
+    consensus.add_parser(sub)
+
+    p = sub.add_parser("loadcell", help="virtual load-cell test (paper Fig. 2e): k per level",
+                       description="Press a module between a wall and a load-cell plate at "
+                                   "several levels (k per level) and pull a membrane (k_m), "
+                                   "in the spring model or the FEM reference.")
+    p.add_argument("--model", choices=["spring", "fem"], default="spring")
+    p.add_argument("--levels", default="0,0.25,0.5,0.75,1", help="comma-separated levels")
+    p.add_argument("--max-compression", type=float, default=4.0, help="plate travel [mm]")
     p.add_argument("--params", default=None, help="parameter TOML (default: built-in)")
-    p.add_argument("--out", default="results", help="output directory (default: results)")
-    p.set_defaults(func=cmd_demo)
+    p.add_argument("--out", default="loadcell", help="output directory")
+    p.set_defaults(func=cmd_loadcell)
+
+    from fem_reference.cli import add_fem_parser   # imports no dolfinx until it runs
+    add_fem_parser(sub)
 
     p = sub.add_parser("params", help="print the documented default parameter file",
                        description="Print the default parameters (TOML, every key documented).")

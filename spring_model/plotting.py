@@ -55,3 +55,23 @@ def plot_sensor_trace(path, t, outputs, *, title="", highlight=0, events=()):
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
+
+
+def plot_loadcell(path, rec):
+    """Force against plate travel per level (left) and k against level (right)."""
+    plt = _plt()
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4), dpi=120)
+    for s, d, f in zip(rec["levels"], rec["compression"], rec["force"]):
+        a1.plot(d, f, "o-", ms=3, label=f"level {s:.2f}")
+    a1.set_xlabel("plate travel [mm]")
+    a1.set_ylabel("force [N]")
+    a1.legend(fontsize=7)
+    a2.plot(rec["levels"], rec["k_module"], "s-", label="module k(s)")
+    a2.axhline(rec["k_membrane"], color="grey", ls="--", label="membrane k_m")
+    a2.set_xlabel("inflation level s")
+    a2.set_ylabel("spring constant [N/mm]")
+    a2.set_title(f"{rec['model']} model")
+    a2.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)

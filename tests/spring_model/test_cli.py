@@ -107,8 +107,22 @@ def test_console_script_help_for_every_subcommand():
     exe = Path(sys.executable).with_name("foamsim")
     cmd = [str(exe)] if exe.exists() else [sys.executable, str(ROOT / "foamsim_cli.py")]
     out = subprocess.run(cmd + ["--help"], capture_output=True, text=True, check=True).stdout
-    subs = [s for s in ("solve", "simulate", "bench", "params", "demo") if s in out]
-    assert len(subs) == 5
+    names = ("solve", "simulate", "bench", "params", "demo", "validate", "consensus",
+             "loadcell", "fem")
+    subs = [s for s in names if s in out]
+    assert len(subs) == len(names)
     for s in subs:
         r = subprocess.run(cmd + [s, "--help"], capture_output=True, text=True)
         assert r.returncode == 0 and "usage" in r.stdout
+
+
+def test_loadcell_spring_k_rises_with_level(tmp_path, capsys):
+    out = tmp_path / "lc"
+    assert run(["loadcell", "--model", "spring", "--levels", "0,0.5,1", "--out", str(out)]) == 0
+    rec = json.loads((out / "loadcell.json").read_text())
+    k = rec["k_module"]
+    assert k[0] < k[1] < k[2]                     # the Fig. 2e trend
+    assert all(k_i > rec["k_membrane"] for k_i in k)   # module stiffer than its membrane
+    assert (out / "loadcell.png").exists()
+    assert run(["loadcell", "--levels", "0,2", "--out", str(tmp_path / "bad")]) == 2
+    assert not (tmp_path / "bad").exists()
