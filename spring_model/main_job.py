@@ -121,17 +121,20 @@ def consensus_section(rec, figs, prefix="consensus/") -> list[str]:
                       ""]
     if "robustness" in rec:
         lines += ["### Robustness", "", "| law | case | iterations | stop | final disagreement "
-                  "/ initial | final bend [deg] |", "|---|---|---|---|---|---|"]
+                  "/ initial | final bend [deg] | steps out of regime | solver retries |",
+                  "|---|---|---|---|---|---|---|---|"]
         for law in LAWS:
             rb = rec["robustness"][law]
             cl = rb["clean"]
             lines.append(f"| {law} | clean | {cl['iterations']} | stop rule | "
                          f"{cl['final_disagreement_over_initial']:.4f} | "
-                         f"{cl['final_bend']:+.3f} |")
+                         f"{cl['final_bend']:+.3f} | {rec[law]['steps_out_of_regime']} | "
+                         f"{rec[law]['solver_retries']} |")
             for r in rb["runs"]:
                 lines.append(f"| {law} | {r['kind']} {r['value']} | {r['iterations']} | "
                              f"{r['stop_reason']} | {r['final_disagreement_over_initial']:.4f} | "
-                             f"{r['final_bend']:+.3f} |")
+                             f"{r['final_bend']:+.3f} | {r['steps_out_of_regime']} | "
+                             f"{r['solver_retries']} |")
         lines += ["", f"Stuck module ids: {rec['robustness']['stuck_modules']} "
                   f"(seed {rec['robustness']['seed']}); noise: {rec['robustness']['noise_unit']}.",
                   ""]
