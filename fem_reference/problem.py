@@ -92,7 +92,7 @@ class Model:
 
     def __init__(self, spec: MeshSpec, *, material: Material = Material(), params=None,
                  comm=MPI.COMM_WORLD, plates: bool = False, options: Options = Options(),
-                 contact: bool | None = None):
+                 contact: bool | None = None, sleeve_stretch: float = 1.0):
         t0 = time.perf_counter()
         self.spec, self.material, self.comm, self.options = spec, material, comm, options
         self.M = spec.n_modules
@@ -131,6 +131,17 @@ class Model:
         axis = np.zeros((n_cells, 2))
         axis[is_patch] = DIRECTIONS[(kind[is_patch] - PATCH0) % 6]
         self.mu_c = self._dg0(mu)
+        # Sleeve rest length: growth stretch lam_g along the band (F_e = F F_g^-1), ramped
+        # with the load parameter t so that sleeve and modules grow together.
+        is_sleeve = mod < 0
+        self.sleeve_stretch = float(sleeve_stretch)
+        tb = np.zeros((n_cells, 2))
+        if spec.has_sleeve() and is_sleeve.any():
+            tb[is_sleeve] = _band_tangents(spec, dmesh.compute_midpoints(
+                msh, 2, np.flatnonzero(is_sleeve).astype(np.int32))[:, :2])
+        self.tband_c = self._dg0v(tb)
+        self.lamg_c = self._dg0(np.where(is_sleeve, self.sleeve_stretch, 1.0))
+        self.t_load = fem.Constant(msh, compat.ScalarType(0.0))
         self.kf_c = self._dg0(kf)
         self.chi_m = self._dg0(is_membrane.astype(float))
         self.cen_c = self._dg0v(c_cell)
@@ -173,7 +184,10 @@ class Model:
         self.a0 = a0
         Fv = ufl.variable(ufl.Identity(2) + ufl.grad(self.u))
         lam_c = self.mu_c * 2 * m.nu / (1 - 2 * m.nu)
-        W = energy_ufl(Fv, a0, self.mu_c, lam_c, self.kf_c, m.beta)
+        lam_t = 1 + self.t_load * (self.lamg_c - 1)
+        tt = ufl.outer(self.tband_c, self.tband_c)
+        Fe = Fv * (ufl.Identity(2) + (1 / lam_t - 1) * tt)     # = Fv off the sleeve
+        W = lam_t * energy_ufl(Fe, a0, self.mu_c, lam_c, self.kf_c, m.beta)
         P = ufl.diff(W, Fv)
         self.F, self.P, self.W = Fv, P, W
         J = ufl.det(Fv)
@@ -429,11 +443,13 @@ class Model:
                 self.u.x.scatter_forward()
                 self.set_pressures(p_save + w * (p_save - prev[2]))
             try:
+                self.t_load.value = t + dt
                 its = self._newton(G(t + dt))
             except ConvergenceError as e:
                 u_save.copy(uvec)
                 self.u.x.scatter_forward()
                 self.set_pressures(p_save)
+                self.t_load.value = t
                 dt /= 2
                 if dt < opt.dt_min:
                     raise ConvergenceError(
@@ -458,6 +474,7 @@ class Model:
         return self._newton(np.asarray(G, dtype=float))
 
     def reset(self):
+        self.t_load.value = 0.0
         compat.petsc_vec(self.u).set(0.0)
         self.u.x.scatter_forward()
         self.set_pressures(np.zeros(self.M))
@@ -468,6 +485,53 @@ def _fmt(a):
     if len(a) <= 8:
         return "[" + ", ".join(f"{x:.3g}" for x in a) + "]"
     return f"[min {a.min():.3g}, max {a.max():.3g}]"
+
+
+def _band_tangents(spec: MeshSpec, x: np.ndarray) -> np.ndarray:
+    """Unit tangents of the sleeve band at points x (N, 2): perpendicular to the direction
+    from the nearest point of the hull of the module centres."""
+    from meshes.builder import _hull
+    hull = _hull(spec.centres_mm())
+    n = len(hull)
+    best = np.full(len(x), np.inf)
+    q = np.zeros_like(x)
+    for k in range(n if n > 2 else max(n - 1, 1)):
+        a, b = hull[k], hull[(k + 1) % n]
+        ab = b - a
+        L2 = ab @ ab
+        t = np.clip(((x - a) @ ab) / L2, 0, 1) if L2 > 0 else np.zeros(len(x))
+        y = a + t[:, None] * ab
+        d = np.linalg.norm(x - y, axis=1)
+        sel = d < best
+        best[sel], q[sel] = d[sel], y[sel]
+    nrm = (x - q) / np.linalg.norm(x - q, axis=1)[:, None]
+    return np.column_stack([-nrm[:, 1], nrm[:, 0]])
+
+
+def sleeve_rest_stretch(spec: MeshSpec, params, rest_level=None) -> float:
+    """Sleeve growth stretch that gives the FEM sleeve the spring model's rest length.
+
+    The FEM sleeve is meshed around the lattice of spacing 2 r_out + gap, which the spring
+    model's sleeve would have at module radius r_out + gap / 2; the spring sleeve's perimeter
+    scales with the lattice radius. So lam_g = r0 / (r_out + gap / 2), with r0 the mean free
+    radius r*(s) at ``rest_level`` (levels the sleeve rests at; spring-model ``network_for``
+    uses the initial levels), or lam_g = rest_perimeter / P(r_out + gap / 2) when the
+    parameter file sets ``[sleeve] rest_perimeter`` > 0.
+    """
+    from spring_model.network import SLEEVE as SPRING_SLEEVE, build_network
+    from spring_model.params import free_radius
+    from spring_model.layout import from_centres
+    R_ref = spec.r_out + spec.gap / 2
+    if params is not None and params.sleeve.rest_perimeter > 0:
+        lay = from_centres(spec.name, spec.centres)
+        net = build_network(lay, sleeve=True, sleeve_radius=R_ref)
+        P_ref = float(np.nansum(net.rest_fixed[net.kind == SPRING_SLEEVE]))
+        return params.sleeve.rest_perimeter / P_ref
+    if params is None:
+        return 1.0
+    s0 = 0.0 if rest_level is None else np.asarray(rest_level, dtype=float)
+    r0 = float(np.mean(free_radius(s0, params.module)))
+    return r0 / R_ref
 
 
 def sleeve_shear_modulus(spec: MeshSpec, params, m: Material) -> float:

@@ -37,15 +37,17 @@ def _check_h(h):
 
 def build_model(layout: Layout | str, *, sleeve=False, h=DEFAULT_H, params=None,
                 comm=MPI.COMM_WORLD, material=Material(), plates=False, options=Options(),
-                contact=None, **mesh_kw) -> Model:
+                contact=None, sleeve_rest_level=None, **mesh_kw) -> Model:
     from spring_model.params import load_params
     if isinstance(layout, str):
         layout = parse_layout(layout)
     params = params if params is not None else load_params(None)
     spec = spec_for_layout(layout, sleeve=sleeve, r_out=params.module.r_min, h=_check_h(h),
                            **mesh_kw)
+    from .problem import sleeve_rest_stretch
+    lam_g = sleeve_rest_stretch(spec, params, sleeve_rest_level) if spec.has_sleeve() else 1.0
     return Model(spec, material=material, params=params, comm=comm, plates=plates,
-                 options=options, contact=contact)
+                 options=options, contact=contact, sleeve_stretch=lam_g)
 
 
 def record(model: Model, levels, *, steps, iterations, seconds) -> dict:
@@ -68,6 +70,7 @@ def record(model: Model, levels, *, steps, iterations, seconds) -> dict:
         "load_steps": int(steps), "newton_iterations": int(iterations),
         "max_overlap": float(ov), "overlap_valid": bool(ov <= OVERLAP_TOL),
         "contact": model.contact is not None,
+        "sleeve_rest_stretch": float(model.sleeve_stretch),
         "overlap_tolerance": OVERLAP_TOL,
         "units": {"length": "mm", "force": "N", "pressure": "MPa", "depth_mm": 84.0},
         "layout": model.spec.name, "sleeve": model.spec.has_sleeve(),
@@ -81,12 +84,14 @@ def record(model: Model, levels, *, steps, iterations, seconds) -> dict:
 
 def run_configuration(layout, levels, *, sleeve=False, h=DEFAULT_H, params=None,
                       comm=MPI.COMM_WORLD, options=Options(), material=Material(),
-                      contact=None):
+                      contact=None, sleeve_rest_level=None):
     """Mesh, inflate to ``levels`` and post-process. Returns (record, model).
 
     ``contact``: None (default) = penalty contact with a sleeve, and without a sleeve only
     when the contact-free solution shows overlap (then it is solved again with contact);
-    True / False force it on / off.
+    True / False force it on / off. ``sleeve_rest_level``: level(s) at which the sleeve is at
+    rest (spring-model ``network_for(initial_levels)``); default 0 (deflated lattice);
+    ``[sleeve] rest_perimeter`` > 0 in the parameters overrides it.
     Raises InputError for bad input (levels outside [0, 1], a failed mesh) and
     ConvergenceError when Newton fails after step cutting.
     """
@@ -95,13 +100,15 @@ def run_configuration(layout, levels, *, sleeve=False, h=DEFAULT_H, params=None,
         layout = parse_layout(layout)
     s = check_levels(levels, layout.n_modules)
     model = build_model(layout, sleeve=sleeve, h=h, params=params, comm=comm,
-                        options=options, material=material, contact=contact)
+                        options=options, material=material, contact=contact,
+                        sleeve_rest_level=sleeve_rest_level)
     steps, its = model.solve(s)
     rec = record(model, s, steps=steps, iterations=its, seconds=0.0)
     if contact is None and model.contact is None and not rec["overlap_valid"]:
         # membranes overlap without contact: solve again with penalty contact
         model = build_model(layout, sleeve=sleeve, h=h, params=params, comm=comm,
-                            options=options, material=material, contact=True)
+                            options=options, material=material, contact=True,
+                            sleeve_rest_level=sleeve_rest_level)
         steps, its = model.solve(s)
         rec = record(model, s, steps=steps, iterations=its, seconds=0.0)
     rec["seconds"] = comm.allreduce(time.perf_counter() - t0, op=MPI.MAX)
