@@ -24,7 +24,7 @@ from petsc4py import PETSc
 
 from dolfinx import fem
 
-from meshes.geometry import ARC0, OUTER, SLEEVE_INNER
+from meshes.geometry import ARC0, OUTER, SLEEVE_INNER, points_in_polygon
 
 KAPPA = 1.0    # [N/mm^3]
 DELTA = 5e-3   # [mm] penetration over which the penalty stiffness ramps from 0 to KAPPA
@@ -101,7 +101,6 @@ class Contact:
 
     def add_to(self, R, A):
         """Add contact residual to R (PETSc Vec) and tangent to A (assembled Mat)."""
-        from matplotlib.path import Path
         pos = self._positions()
         rows_r, vals_r, trip = [], [], []
         n_active, worst = 0, 0.0
@@ -125,7 +124,7 @@ class Contact:
                     if not near.any():
                         continue
                     idx = np.flatnonzero(near)
-                    inside = Path(xm).contains_points(xs[idx])
+                    inside = points_in_polygon(xs[idx], xm)
                     pen = idx[~inside] if k == M else idx[inside]
                     if not len(pen):
                         continue

@@ -26,7 +26,7 @@ import ufl
 from dolfinx import fem
 
 from meshes.geometry import (ARC0, OUTER, PATCH0, SECTOR0, SLEEVE_INNER, base,
-                             contact_list)
+                             contact_list, points_in_polygon)
 from . import compat
 from .material import DEPTH
 
@@ -122,8 +122,7 @@ def _centre_radius(P):
 
 def _inside_depth(pts, poly, outside=False):
     """Depth of points inside a closed polygon, 0 outside (``outside``: the reverse)."""
-    from matplotlib.path import Path
-    inside = Path(poly).contains_points(pts)
+    inside = points_in_polygon(pts, poly)
     if outside:
         inside = ~inside
     if not inside.any():

@@ -26,7 +26,8 @@ from spring_model.errors import InputError
 from spring_model.layout import DIRECTIONS
 
 from .geometry import (SLEEVE, SLEEVE_INNER, SLEEVE_OUTER, MeshSpec, arc_tag, base,
-                       cavity_tag, contact_list, patch_tag, sector_tag, OUTER)
+                       cavity_tag, contact_list, patch_tag, points_in_polygon, sector_tag,
+                       OUTER)
 
 CACHE_ENV = "FOAMSIM_MESH_CACHE"
 _VERSION = 6   # bump when the builder changes what a spec produces
@@ -89,8 +90,7 @@ def _dist_to_hull(p, hull, R):
         t = np.clip(((p - a) @ ab) / (ab @ ab), 0, 1)
         dmin = np.minimum(dmin, np.linalg.norm(p - (a + t[:, None] * ab), axis=1))
     if n > 2:
-        from matplotlib.path import Path as MPath
-        inside = MPath(hull).contains_points(p)
+        inside = points_in_polygon(p, hull)
         dmin = np.where(inside, -dmin, dmin)
     return dmin - R
 

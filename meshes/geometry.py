@@ -177,3 +177,16 @@ def contact_list(spec: MeshSpec):
 def sensor_points_mm(spec: MeshSpec) -> np.ndarray:
     """(M, 6, 2) reference positions of the sensor points (outer surface) [mm]."""
     return spec.centres_mm()[:, None, :] + spec.r_out * DIRECTIONS[None, :, :]
+
+
+def points_in_polygon(pts, poly) -> np.ndarray:
+    """(N,) bool: points (N, 2) strictly inside the closed polygon (K, 2) (even-odd rule)."""
+    p = np.atleast_2d(np.asarray(pts, dtype=float))
+    a = np.asarray(poly, dtype=float)
+    b = np.roll(a, -1, axis=0)
+    x, y = p[:, 0:1], p[:, 1:2]
+    crosses = (a[None, :, 1] > y) != (b[None, :, 1] > y)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xint = a[None, :, 0] + (y - a[None, :, 1]) * (b[None, :, 0] - a[None, :, 0]) / (
+            b[None, :, 1] - a[None, :, 1])
+    return (np.count_nonzero(crosses & (x < xint), axis=1) % 2) == 1

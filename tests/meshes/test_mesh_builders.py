@@ -130,3 +130,10 @@ def test_bad_mesh_parameters_raise(kw, word):
 def test_sleeve_needs_cluster():
     with pytest.raises(InputError, match="sleeve"):
         spec_for_layout(parse_layout("single"), sleeve=True)
+
+
+def test_points_in_polygon():
+    from meshes.geometry import points_in_polygon
+    sq = np.array([[0, 0], [2, 0], [2, 2], [0, 2]], float)
+    pts = np.array([[1, 1], [3, 1], [1, -0.1], [1.9, 1.9], [-1, 1]])
+    assert points_in_polygon(pts, sq).tolist() == [True, False, False, True, False]
