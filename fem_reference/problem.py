@@ -289,8 +289,8 @@ class Model:
         f.x.scatter_forward()
         return f
 
-    def _cell_sums(self, form_c, key):
-        """Assemble a DG0 linear form and sum its owned entries by ``key`` (global)."""
+    def _cell_sums(self, form_c):
+        """Assemble a DG0 linear form: its owned entries (one per owned cell dof)."""
         vec = fpetsc.create_vector(form_c)
         with vec.localForm() as loc:
             loc.set(0.0)
@@ -310,7 +310,7 @@ class Model:
 
     def areas(self) -> np.ndarray:
         """Deformed cavity areas A_i [mm^2]."""
-        arr = self._cell_sums(self.area_form, None)
+        arr = self._cell_sums(self.area_form)
         return self._sum_by(arr, self.q_module, self.M)
 
     def set_pressures(self, p):
@@ -419,8 +419,8 @@ class Model:
         for b, x in zip(rhs, sol):
             self.ksp.solve(b, x)
 
-    def solve(self, levels, *, u_start=None, p_start=None, t_start=0.0, prefix="inflation"):
-        """Inflate from level 0 (or a given state) to ``levels`` with load stepping.
+    def solve(self, levels, *, t_start=0.0, prefix="inflation"):
+        """Inflate from the current state at load t_start (0: level 0) to ``levels``.
 
         The load parameter t in (0, 1] scales every level (s_i(t) = t s_i); failed steps
         are halved down to ``dt_min``. Returns (load_steps, newton_iterations). Raises
