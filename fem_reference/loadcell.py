@@ -158,3 +158,39 @@ def loadcell_fem(levels, params=None, *, h=1.0, max_compression=4.0, n_steps=4,
             "k_membrane_initial": km0,
             "strip": {"elongation": el.tolist(), "force": fs.tolist(), "rest_length": L0},
             "units": {"k": "N/mm", "force": "N", "length": "mm"}, "dofs": int(model.dofs)}
+
+
+def main(argv=None) -> int:
+    """``python -m fem_reference.loadcell [--levels 0,0.25,...] [--mesh-size H] [--params F]``:
+    print k(s) and k_m (the plotting ``foamsim loadcell --model fem`` lives in foamsim_cli)."""
+    import argparse
+    import json
+    import sys
+    from spring_model.errors import ConvergenceError
+    from spring_model.params import load_params
+    ap = argparse.ArgumentParser(prog="python -m fem_reference.loadcell")
+    ap.add_argument("--levels", default="0,0.25,0.5,0.75,1")
+    ap.add_argument("--mesh-size", type=float, default=1.0)
+    ap.add_argument("--params", default=None)
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args(argv)
+    try:
+        levels = [float(x) for x in a.levels.split(",")]
+        r = loadcell_fem(levels, load_params(a.params), h=a.mesh_size)
+    except (ValueError, ConvergenceError) as e:   # InputError is a ValueError
+        print(f"loadcell: error: {e}", file=sys.stderr)
+        return 2
+    if MPI.COMM_WORLD.rank == 0:
+        if a.json:
+            print(json.dumps(r))
+        else:
+            print("level  k_module [N/mm]")
+            for s, k in zip(r["levels"], r["k_module"]):
+                print(f"{s:5.2f}  {k:.4f}")
+            print(f"k_membrane {r['k_membrane']:.4f} N/mm (small strain {r['k_membrane_initial']:.4f})")
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+    sys.exit(main())
