@@ -35,6 +35,30 @@ def _check_h(h):
     return float(h)
 
 
+def _check_connected(spec):
+    """Only module 0 is supported against rigid motion: every module must be bonded to it
+    through contact patches (or the sleeve)."""
+    M = spec.n_modules
+    nb = np.asarray(spec.neighbour)
+    on = np.asarray(spec.on_sleeve)
+    parent = list(range(M + 1))            # node M: the sleeve
+
+    def find(a):
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+    for i in range(M):
+        for j in range(6):
+            k = nb[i, j] if nb[i, j] >= 0 else (M if on[i, j] else -1)
+            if k >= 0:
+                parent[find(i)] = find(int(k))
+    loose = [i for i in range(M) if find(i) != find(0)]
+    if loose:
+        raise InputError(f"layout {spec.name}: module {loose[0]} is not bonded to module 0 "
+                         f"({len(loose)} loose); the FEM needs a connected collective")
+
+
 def build_model(layout: Layout | str, *, sleeve=False, h=DEFAULT_H, params=None,
                 comm=MPI.COMM_WORLD, material=Material(), plates=False, options=Options(),
                 contact=None, sleeve_rest_level=None, **mesh_kw) -> Model:
@@ -44,6 +68,7 @@ def build_model(layout: Layout | str, *, sleeve=False, h=DEFAULT_H, params=None,
     params = params if params is not None else load_params(None)
     spec = spec_for_layout(layout, sleeve=sleeve, r_out=params.module.r_min, h=_check_h(h),
                            **mesh_kw)
+    _check_connected(spec)
     from .problem import sleeve_rest_stretch
     lam_g = sleeve_rest_stretch(spec, params, sleeve_rest_level) if spec.has_sleeve() else 1.0
     return Model(spec, material=material, params=params, comm=comm, plates=plates,

@@ -59,6 +59,14 @@ def test_bad_input_exits_2_with_one_line(tmp_path, capsys, argv, word):
     assert not out.exists() and not list(tmp_path.iterdir())
 
 
+def test_disconnected_layout_is_refused(tmp_path):
+    f = tmp_path / "apart.csv"
+    f.write_text("x,y\n0,0\n3,0\n")
+    out = tmp_path / "run"
+    assert run_fem(_args("--layout", str(f), "--setpoints", "0.5", "--out", str(out))) == 2
+    assert not out.exists()
+
+
 def test_failed_newton_names_load_step_and_level():
     with pytest.raises(ConvergenceError, match=r"load step 1 .*levels reached \[0\]"):
         run_configuration("single", [1.0], h=1.5,
