@@ -79,6 +79,7 @@ def membrane_strip(params=None, *, material=Material(), wall=2.0, n=8, stretch=1
     msh = mesh.create_rectangle(comm, [np.array([0.0, 0.0]), np.array([L0, wall])],
                                 [max(4, int(n * L0 / wall / 4)), n // 2],
                                 mesh.CellType.triangle)
+    msh.topology.create_connectivity(1, 2)   # 0.9's locate_entities_boundary needs it
     V = compat.vector_space(msh, 2)
     u = fem.Function(V)
     v = ufl.TestFunction(V)
