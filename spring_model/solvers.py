@@ -130,7 +130,9 @@ class _Factor:
 
 
 class LinearAlgebra:
-    """Reusable sparse Cholesky for one sparsity pattern (symbolic analysis done once)."""
+    """Sparse Cholesky for one sparsity pattern (symbolic analysis done once). Each call
+    returns a new numeric factor (CHOLMOD's in-place refactorisation measured slower here);
+    callers drop the old factor first so that one is alive at a time."""
 
     def __init__(self, backend: str | None = None):
         self.backend = backend or ("cholmod" if HAVE_CHOLMOD else "superlu")
@@ -139,6 +141,7 @@ class LinearAlgebra:
         self._symbolic = None
 
     def factor_spd(self, H: sp.csc_matrix):
+        """A factor of H if H is positive definite, else None."""
         if self.backend == "cholmod":
             if self._symbolic is None:
                 self._symbolic = _cholmod_analyze(H)
@@ -251,21 +254,21 @@ class FastSolver:
                 # large sheet costs as much as a successful one.
                 if p is None and lam == 0.0 and why != "negative curvature" and (
                         self.factor is not None or it > 0):
-                    F = self.linalg.factor_spd(H)
+                    self.factor = None                  # one factor alive at a time
+                    F = self.factor = self.linalg.factor_spd(H)
                     if F is not None:
-                        self.factor = F
                         p = -F.solve(g)
                 if p is None:
                     # H indefinite (compressed springs) or damped: the PSD model Hessian
                     # (transverse stiffness of compressed springs clamped at 0) + lam D.
                     if Hc is None:
                         Hc = physics.hessian(x, net, sc, pat, psd=True)
-                    F = self.linalg.factor_spd(Hc + ((lam + 1e-12) * scale) * eye)
+                    # (its factor is also the preconditioner of the next PCG on the true H)
+                    self.factor = None
+                    F = self.factor = self.linalg.factor_spd(Hc + ((lam + 1e-12) * scale) * eye)
                     if F is None:
                         lam = max(4 * lam, 1e-8)
                         continue
-                    if lam == 0.0:
-                        self.factor = F   # preconditioner for the next PCG on the true H
                     p = -F.solve(g)
                 if not self._step_within_cap(l, p):
                     lam = max(4 * lam, 1e-6)
