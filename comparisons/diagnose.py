@@ -1,0 +1,484 @@
+"""``foamsim diagnose``: where the sim-to-real gap lies, which catalogued effect explains it,
+and how far it shrinks on withheld trials.
+
+Steps (docs/diagnosis.md states every definition):
+1. simulate the protocol once; normalise the logs (``logs.normalise``); the paper's scale
+   (one global % of R0 per simulator unit) is fitted by least squares over all trials and
+   channels on t <= the first event's window end (Fig. 4b: the data before the first event
+   and the first event's response);
+2. localisation: residual RMS (real - scaled simulation) per channel and window, and the
+   paper's event metric for real and scaled simulated data;
+3. attribution by leave-one-trial-out forward selection over the catalogue
+   (``effects.py``); every model refits its own global scale (a nuisance parameter) on the
+   training trials; the acceptance rules are the constants below, fixed before any test
+   or benchmark was run;
+4. Shapley shares of the held-out error reduction among the accepted effects.
+
+Acceptance rules (all must hold for the candidate added to the current set S):
+- ``improves every fold``: held-out MSE(S + e) < MSE(S) in every fold;
+- ``closes the gap``: mean reduction >= MIN_GAP_FRACTION x the noise-corrected gap of S,
+  gap(S) = mean held-out MSE(S) - noise_floor**2, and gap(S) > 0;
+- ``above the noise``: mean reduction >= MIN_NOISE_FRACTION x noise_floor**2 and
+  >= MIN_REDUCTION_ABS;
+- ``transfers``: the effect's signed amplitude (drift rate) has one sign in every fold.
+The candidate passing them with the largest mean reduction is added; selection stops when
+none passes. Nothing accepted -> ``selected_effects = []`` (reported as ``none``).
+
+noise_floor: the trial-to-trial RMS, sqrt(sum (y_k - mean_k y)**2 / ((n - 1) N)) over the
+trials resampled on the simulation grid (t >= 5 s): the error no deterministic model of the
+protocol can beat on a withheld trial.
+"""
+from __future__ import annotations
+
+import itertools
+import math
+import time
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from spring_model.errors import InputError
+from spring_model.events import event_excess
+
+from . import effects as fx
+from .logs import R0_SECONDS, SensorLogs, normalise
+
+# --- acceptance rules: fixed in code before any test or benchmark result was seen ---------
+MIN_GAP_FRACTION = 0.25      # closes >= 25 % of the current noise-corrected gap
+MIN_NOISE_FRACTION = 0.05    # reduction >= 5 % of the noise variance
+MIN_REDUCTION_ABS = 1e-4     # [(% of R0)^2] and >= (0.01 % of R0)^2
+MAX_SHAPLEY_EFFECTS = 4      # Shapley over more accepted effects is not computed
+MIN_PRIOR_NOISE = 0.05       # [% of R0] noise used for the gain prior when the floor is ~0
+SCORE_FROM_S = R0_SECONDS    # held-out errors over samples with t >= 5 s
+
+VALIDATION7_WINDOWS = (("baseline", 5.0, 34.0), ("inflating", 34.0, 40.0),
+                       ("hold", 40.0, 48.0), ("deflating", 48.0, 54.0))
+RAMP_WINDOW_S = 6.0
+
+
+def windows_for(protocol) -> list:
+    """[(name, t0, t1)], t1 = inf for ``late``. For validation7 the issue's fixed windows;
+    otherwise baseline [5, first command), then per command 'inflating'/'deflating' for
+    6 s and 'hold' to the next command (numbered when repeated), and 'late'."""
+    times = sorted({float(c[0]) for c in protocol.commands})
+    if protocol.name == "validation7" and times == [34.0, 48.0]:
+        return [*VALIDATION7_WINDOWS, ("late", 54.0, math.inf)]
+    out = [("baseline", R0_SECONDS, times[0] if times else math.inf)]
+    seen = {}
+    for i, tc in enumerate(times):
+        nxt = times[i + 1] if i + 1 < len(times) else math.inf
+        up = any(c[2] >= 0.5 for c in protocol.commands if float(c[0]) == tc)
+        nm = "inflating" if up else "deflating"
+        seen[nm] = seen.get(nm, 0) + 1
+        sfx = "" if seen[nm] == 1 else str(seen[nm])
+        out.append((nm + sfx, tc, min(tc + RAMP_WINDOW_S, nxt)))
+        if i + 1 < len(times) and tc + RAMP_WINDOW_S < nxt:
+            out.append(("hold" + sfx, tc + RAMP_WINDOW_S, nxt))
+    last = times[-1] + RAMP_WINDOW_S if times else R0_SECONDS
+    out.append(("late", last, math.inf))
+    return out
+
+
+@dataclass(frozen=True)
+class Data:
+    """The normalised logs on the simulation's terms. For trial k: y[k] (N_k,) [% of R0]
+    of all channels concatenated; fi[k] (N_k,) flat index into a (T, C) model, w[k] (N_k,)
+    interpolation weight toward the next sample; score[k] (N_k,) bool, t >= 5 s."""
+    trials: tuple
+    channels: tuple
+    y: tuple
+    fi: tuple
+    w: tuple
+    score: tuple
+    t: tuple
+    ch: tuple
+    n_outside: int
+
+
+def build_data(logs: SensorLogs, t_sim) -> Data:
+    C = len(logs.channels)
+    T = len(t_sim)
+    ys, fis, ws, scs, ts, chs = [], [], [], [], [], []
+    n_out = 0
+    for tr in logs.trials:
+        y, fi, w, sc, tt, cc = [], [], [], [], [], []
+        for c, (m, s) in enumerate(logs.channels):
+            ch = logs.channel(tr, m, s)
+            inside = (ch.time >= t_sim[0] - 1e-9) & (ch.time <= t_sim[-1] + 1e-9)
+            n_out += int((~inside).sum())
+            tk = ch.time[inside]
+            j = np.clip(np.searchsorted(t_sim, tk, side="right") - 1, 0, T - 2)
+            wk = np.clip((tk - t_sim[j]) / (t_sim[j + 1] - t_sim[j]), 0.0, 1.0)
+            y.append(ch.value[inside])
+            fi.append(j * C + c)
+            w.append(wk)
+            sc.append(tk >= SCORE_FROM_S - 1e-9)
+            tt.append(tk)
+            cc.append(np.full(len(tk), c))
+        ys.append(np.concatenate(y))
+        fis.append(np.concatenate(fi))
+        ws.append(np.concatenate(w))
+        scs.append(np.concatenate(sc))
+        ts.append(np.concatenate(tt))
+        chs.append(np.concatenate(cc))
+    return Data(tuple(logs.trials), tuple(logs.channels), tuple(ys), tuple(fis), tuple(ws),
+                tuple(scs), tuple(ts), tuple(chs), n_out)
+
+
+def at_data(model, data: Data, k: int):
+    """The model (T, C) at trial k's samples (N_k,)."""
+    flat = model.reshape(-1)
+    C = model.shape[1]
+    fi, w = data.fi[k], data.w[k]
+    nxt = np.minimum(fi + C, flat.size - 1)
+    return (1 - w) * flat[fi] + w * flat[nxt]
+
+
+def noise_floor(data: Data, t_sim) -> float:
+    """Trial-to-trial RMS [% of R0] on the simulation grid (t >= 5 s)."""
+    n = len(data.trials)
+    C = len(data.channels)
+    grid = t_sim[t_sim >= SCORE_FROM_S - 1e-9]
+    Y = np.empty((n, len(grid), C))
+    for k in range(n):
+        for c in range(C):
+            m = data.ch[k] == c
+            Y[k, :, c] = np.interp(grid, data.t[k][m], data.y[k][m])
+    dev = Y - Y.mean(axis=0)
+    return float(np.sqrt((dev ** 2).sum() / ((n - 1) * dev[0].size)))
+
+
+# --- the simulation ------------------------------------------------------------------
+
+def simulate_base(protocol, params, channels) -> tuple:
+    """Run the protocol once; returns (SimBase, raw outputs (T, C), active module)."""
+    from spring_model.actuation import simulate
+    from spring_model.network import network_for
+    from spring_model.protocol import check_protocol
+    layout = check_protocol(protocol)
+    for m, s in channels:
+        if m >= layout.n_modules:
+            raise InputError(f"data: module {m}: expected 0..{layout.n_modules - 1} for "
+                             f"protocol {protocol.name}")
+    s0 = protocol.levels(layout, params)
+    net = network_for(layout, params, s0, sleeve=protocol.sleeve)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        log = simulate(net, params, s0, protocol.schedule(layout.n_modules),
+                       protocol.duration_s)
+    t = log.time
+    out = np.column_stack([log.output[:, m, s] for m, s in channels])
+    rest = t <= R0_SECONDS + 1e-9
+    d = out - out[rest].mean(axis=0)
+    events = tuple(sorted({float(c[0]) for c in protocol.commands}))
+    active = int(protocol.commands[0][1]) if protocol.commands else -1
+    dt = params.actuation.dt
+    span = params.module.r_max - params.module.r_min
+    if active >= 0:
+        tab = fx.leak_table(t, log.levels[:, active], out, protocol.commands, active,
+                            params.module.inflation_rate / span * dt,
+                            params.module.deflation_rate / span * dt)
+    else:
+        tab = np.zeros((len(fx.LEAK_GRID),) + out.shape)
+    base = fx.SimBase(t=t, d=d, channels=tuple(channels), events=events, leak_table=tab,
+                      dt=dt)
+    return base, out, active
+
+
+# --- fitting ---------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Fit:
+    effects: tuple
+    scale: float
+    params: dict       # name -> np.ndarray
+    cost: float
+    x: np.ndarray
+
+
+class Model:
+    """Fits effect sets on trial subsets, cached by (effect set, training trials)."""
+
+    def __init__(self, base: fx.SimBase, data: Data, sigma: float, scale0: float):
+        self.base, self.data = base, data
+        self.cat = fx.catalogue(data.channels)
+        self.prior_sigma = max(sigma, MIN_PRIOR_NOISE)
+        self.scale0 = scale0
+        self.cache = {}
+
+    def _unpack(self, effects, x):
+        out, i = {}, 1
+        for e in effects:
+            n = len(self.cat[e].names)
+            out[e] = x[i:i + n]
+            i += n
+        return x[0], out
+
+    def predict(self, effects, x):
+        scale, p = self._unpack(effects, x)
+        return fx.predict(self.base, scale, p, self.cat)
+
+    def _residual(self, effects, train):
+        def r(x):
+            m = self.predict(effects, x)
+            res = [at_data(m, self.data, k) - self.data.y[k] for k in train]
+            if "gain" in effects:
+                _, p = self._unpack(effects, x)
+                res.append(self.prior_sigma * (p["gain"] - 1.0) / fx.GAIN_PRIOR_SD)
+            return np.concatenate(res)
+        return r
+
+    def fit(self, effects, train, parent: Fit | None = None) -> Fit:
+        effects = tuple(sorted(effects, key=fx.NAMES.index))
+        key = (effects, tuple(train))
+        if key in self.cache:
+            return self.cache[key]
+        lo = [-np.inf] + [v for e in effects for v in self.cat[e].lower]
+        hi = [np.inf] + [v for e in effects for v in self.cat[e].upper]
+        starts = []
+        new = [e for e in effects if parent is None or e not in parent.effects]
+        base_x = {e: (parent.params[e] if parent is not None and e in parent.params else None)
+                  for e in effects}
+        s_start = parent.scale if parent is not None else self.scale0
+        combos = itertools.product(*[self.cat[e].starts if e in new else (None,)
+                                     for e in effects])
+        for combo in combos:
+            x = [s_start]
+            for e, st in zip(effects, combo):
+                x += list(st) if st is not None else list(base_x[e])
+            starts.append(np.clip(np.array(x, float), lo, hi))
+        fun = self._residual(effects, train)
+        best = None
+        for x0 in starts:
+            res = least_squares(fun, x0, bounds=(lo, hi), x_scale="jac", max_nfev=200,
+                                diff_step=1e-4)
+            if best is None or res.cost < best.cost:
+                best = res
+        scale, p = self._unpack(effects, best.x)
+        f = Fit(effects, float(scale), {e: np.array(v) for e, v in p.items()},
+                float(best.cost), best.x)
+        self.cache[key] = f
+        return f
+
+    def heldout_mse(self, fit: Fit, k: int) -> float:
+        m = self.predict(fit.effects, fit.x)
+        r = (at_data(m, self.data, k) - self.data.y[k])[self.data.score[k]]
+        return float(np.mean(r ** 2))
+
+
+def _folds(trials):
+    idx = range(len(trials))
+    return [(tuple(j for j in idx if j != k), k) for k in idx]
+
+
+def _cv(model: Model, effects, folds, parents=None):
+    """Fold fits and held-out MSEs for an effect set."""
+    fits, mses = [], []
+    for i, (train, test) in enumerate(folds):
+        f = model.fit(effects, train, parents[i] if parents else None)
+        fits.append(f)
+        mses.append(model.heldout_mse(f, test))
+    return fits, np.array(mses)
+
+
+def shapley(values: dict, players) -> dict:
+    """Shapley values of v(S) (dict frozenset -> value) over players."""
+    n = len(players)
+    out = {}
+    for p in players:
+        others = [q for q in players if q != p]
+        tot = 0.0
+        for r in range(n):
+            for S in itertools.combinations(others, r):
+                w = math.factorial(r) * math.factorial(n - r - 1) / math.factorial(n)
+                tot += w * (values[frozenset(S) | {p}] - values[frozenset(S)])
+        out[p] = tot
+    return out
+
+
+def paper_scale(base: fx.SimBase, data: Data, t_end: float) -> float:
+    """Least-squares global scale on t <= t_end over all trials and channels."""
+    num = den = 0.0
+    for k in range(len(data.trials)):
+        m = data.t[k] <= t_end + 1e-9
+        s = at_data(base.d, data, k)[m]
+        num += float(s @ data.y[k][m])
+        den += float(s @ s)
+    if den == 0:
+        raise InputError("the simulation does not respond before the first event's window "
+                         "end; expected a protocol whose first event moves the sensors")
+    return num / den
+
+
+def localisation(base, data: Data, scale, windows, protocol) -> dict:
+    model = scale * base.d
+    rms = {}
+    for c, (m, s) in enumerate(data.channels):
+        row = {}
+        for name, t0, t1 in windows:
+            r = []
+            for k in range(len(data.trials)):
+                sel = (data.ch[k] == c) & (data.t[k] >= t0 - 1e-9) & (data.t[k] < t1 - 1e-9
+                                                                       if math.isfinite(t1)
+                                                                       else True)
+                r.append((at_data(model, data, k) - data.y[k])[sel])
+            r = np.concatenate(r)
+            row[name] = float(np.sqrt(np.mean(r ** 2))) if len(r) else None
+        rms[f"{m}_{s}"] = row
+    events = {}
+    for ev in protocol.events:
+        per = {}
+        for c, (m, s) in enumerate(data.channels):
+            real = []
+            for k in range(len(data.trials)):
+                sel = data.ch[k] == c
+                real.append(float(event_excess(data.t[k][sel], data.y[k][sel], ev.time_s,
+                                               ev.window_end_s).excess))
+            sim = float(event_excess(base.t, model[:, c], ev.time_s, ev.window_end_s).excess)
+            per[f"{m}_{s}"] = {"real_mean": float(np.mean(real)), "real_per_trial": real,
+                               "simulated": sim, "difference": float(np.mean(real)) - sim}
+        # the average of the recorded channels, per trial on the simulation grid
+        avg_real = []
+        for k in range(len(data.trials)):
+            Yk = np.column_stack([np.interp(base.t, data.t[k][data.ch[k] == c],
+                                            data.y[k][data.ch[k] == c])
+                                  for c in range(len(data.channels))]).mean(axis=1)
+            avg_real.append(float(event_excess(base.t, Yk, ev.time_s, ev.window_end_s).excess))
+        avg_sim = float(event_excess(base.t, model.mean(axis=1), ev.time_s,
+                                     ev.window_end_s).excess)
+        events[ev.name] = {"t_event_s": ev.time_s, "window_end_s": ev.window_end_s,
+                           "average": {"real_mean": float(np.mean(avg_real)),
+                                       "real_per_trial": avg_real, "simulated": avg_sim,
+                                       "difference": float(np.mean(avg_real)) - avg_sim},
+                           "per_channel": per}
+    return {"windows": {n: [t0, (t1 if math.isfinite(t1) else None)] for n, t0, t1 in windows},
+            "unit": "% of R0", "scale_pct_per_sim_unit": scale,
+            "residual_rms": rms, "event_metric": events}
+
+
+def diagnose(logs: SensorLogs, protocol, params, *, candidates=fx.NAMES) -> dict:
+    """The diagnosis record (diagnosis.json) plus private arrays under ``_plot``."""
+    t_start = time.perf_counter()
+    norm = normalise(logs)
+    base, _, _ = simulate_base(protocol, params, logs.channels)
+    data = build_data(norm, base.t)
+    sigma = noise_floor(data, base.t)
+    first = protocol.events[0].window_end_s if protocol.events else base.t[-1]
+    scale = paper_scale(base, data, first)
+    windows = windows_for(protocol)
+    loc = localisation(base, data, scale, windows, protocol)
+    model = Model(base, data, sigma, scale)
+    folds = _folds(data.trials)
+    s2 = sigma ** 2
+    cur = ()
+    cur_fits, cur_mse = _cv(model, cur, folds)
+    base_mse = cur_mse
+    steps, checks = [], {}
+    remaining = [c for c in candidates]
+    while remaining:
+        gap = float(cur_mse.mean() - s2)
+        trials_here = {}
+        for e in remaining:
+            fits, mse = _cv(model, cur + (e,), folds, cur_fits)
+            red = cur_mse - mse
+            eff = model.cat[e]
+            signs = ([np.sign(f.params[e][eff.signed]) for f in fits]
+                     if eff.signed is not None else [1.0])
+            rules = {
+                "improves_every_fold": bool((red > 0).all()),
+                "closes_gap": bool(gap > 0 and red.mean() >= MIN_GAP_FRACTION * gap),
+                "above_noise": bool(red.mean() >= max(MIN_NOISE_FRACTION * s2,
+                                                      MIN_REDUCTION_ABS)),
+                "transfers": bool(len(set(signs)) == 1 and signs[0] != 0),
+            }
+            trials_here[e] = (fits, mse, red, rules)
+            checks[e] = {"given": list(cur), "heldout_mse_before": cur_mse.tolist(),
+                         "heldout_mse_after": mse.tolist(), "gap_before": gap,
+                         "gap_closed": float(red.mean() / gap) if gap > 0 else None,
+                         **rules, "accepted": False}
+        ok = [e for e in remaining if all(trials_here[e][3].values())]
+        steps.append({"given": list(cur), "gap": gap,
+                      "candidates": {e: {"mean_reduction": float(trials_here[e][2].mean()),
+                                         **trials_here[e][3]} for e in remaining},
+                      "added": None})
+        if not ok:
+            break
+        best = max(ok, key=lambda e: trials_here[e][2].mean())
+        steps[-1]["added"] = best
+        checks[best]["accepted"] = True
+        cur = cur + (best,)
+        cur_fits, cur_mse = trials_here[best][0], trials_here[best][1]
+        remaining.remove(best)
+    selected = list(cur)
+    # Shapley shares of the mean held-out MSE reduction from the base model
+    shap = {}
+    if selected and len(selected) <= MAX_SHAPLEY_EFFECTS:
+        vals = {}
+        for r in range(len(selected) + 1):
+            for S in itertools.combinations(selected, r):
+                _, mse = _cv(model, tuple(S), folds)
+                vals[frozenset(S)] = float(base_mse.mean() - mse.mean())
+        shap = shapley(vals, selected)
+    final = model.fit(tuple(selected), tuple(range(len(data.trials))))
+    final_fits, final_mse = _cv(model, tuple(selected), folds)
+    eff_rec = {}
+    for e in candidates:
+        eff = model.cat[e]
+        if e in selected:
+            before_set = tuple(x for x in selected if x != e)
+            after_set = tuple(selected)
+        else:
+            before_set, after_set = tuple(selected), tuple(selected) + (e,)
+        _, mb = _cv(model, before_set, folds)
+        fa, ma = _cv(model, after_set, folds)
+        gap = float(mb.mean() - s2)
+        red = float(mb.mean() - ma.mean())
+        full = model.fit(after_set, tuple(range(len(data.trials))))
+        prm = {}
+        for i, nm in enumerate(eff.names):
+            fv = [float(f.params[e][i]) for f in fa]
+            prm[nm] = {"value": float(full.params[e][i]), "folds": fv,
+                       "spread": float(np.max(fv) - np.min(fv)),
+                       "bounds": [eff.lower[i], eff.upper[i]]}
+        eff_rec[e] = {"accepted": e in selected,
+                      "compared": {"before": list(before_set), "after": list(after_set)},
+                      "heldout_rms_before": float(np.sqrt(mb.mean())),
+                      "heldout_rms_after": float(np.sqrt(ma.mean())),
+                      "heldout_rms_before_per_fold": np.sqrt(mb).tolist(),
+                      "heldout_rms_after_per_fold": np.sqrt(ma).tolist(),
+                      "gap_closed": (red / gap) if gap > 0 else None,
+                      "shapley": float(shap.get(e, 0.0)) if e in selected else 0.0,
+                      "params": prm,
+                      "selection_check": checks.get(e)}
+    shrink = [f"held-out residual RMS falls from {eff_rec[e]['heldout_rms_before']:.3g} to "
+              f"{eff_rec[e]['heldout_rms_after']:.3g} % of R0 with {e}" for e in selected]
+    seconds = time.perf_counter() - t_start
+    rec = {
+        "selected_effects": selected,
+        "verdict": ", ".join(selected) if selected else "none",
+        "effects": eff_rec,
+        "localisation": loc,
+        "noise_floor": {"rms_pct_of_R0": sigma, "method": "trial-to-trial RMS about the "
+                        "mean of the trials on the simulation grid, t >= 5 s, (n - 1) dof"},
+        "heldout": {"base_rms": float(np.sqrt(base_mse.mean())),
+                    "final_rms": float(np.sqrt(final_mse.mean())),
+                    "base_rms_per_fold": np.sqrt(base_mse).tolist(),
+                    "final_rms_per_fold": np.sqrt(final_mse).tolist(),
+                    "shrinkage": shrink},
+        "shapley_unit": "(% of R0)^2 of mean held-out MSE reduction from the bare simulator",
+        "forward_selection": steps,
+        "final_fit": {"scale_pct_per_sim_unit": final.scale,
+                      "params": {e: v.tolist() for e, v in final.params.items()}},
+        "rules": {"min_gap_fraction": MIN_GAP_FRACTION, "min_noise_fraction": MIN_NOISE_FRACTION,
+                  "min_reduction_abs_pct2": MIN_REDUCTION_ABS, "score_from_s": SCORE_FROM_S,
+                  "folds": "leave one trial out"},
+        "protocol": protocol.name, "trials": list(data.trials),
+        "channels": [list(c) for c in data.channels],
+        "samples_outside_protocol": data.n_outside,
+        "seconds": seconds,
+    }
+    rec["_plot"] = {"base": base, "data": data, "scale": scale,
+                    "final": model.predict(final.effects, final.x)}
+    return rec

@@ -1,0 +1,236 @@
+"""A hardware surrogate: SYNTHETIC sensor logs from the simulator plus chosen effects.
+
+``foamsim surrogate --protocol validation7 --effects transient,leak --seed 3 --trials 3
+--out data.csv`` writes a data set in the measured-log format (``comparisons/logs.py``) for
+demos and tests. It is synthetic: no hardware was involved. Every random number comes from
+``numpy.random.default_rng(seed)``.
+
+Pipeline per data set (parameters shared by its trials, noise independent per trial):
+1. the simulator runs the protocol; with ``leak`` the active module's level really decays in
+   the simulator once it has reached a commanded target (``level_hook``): ds/dt = -lambda
+   s**leak_exponent until the next command, which starts from the leaked level;
+2. the listener's channels (every sensor but 4, the paper's unrecorded sensor 5):
+   x = output - its mean over t <= 5 s [sim units];
+3. sensor-path effects, deliberately NOT the diagnoser's one-term forms:
+   ``hysteresis`` a Prandtl-Ishlinskii operator (5 equally weighted plays, half-widths
+   0.2 .. 1.8 x h x range of x); ``relaxation`` a two-term Prony series
+   (g1, tau1, g2, tau2); ``gain`` per channel;
+4. y = scale x + drift + transient [% of R0], scale = ``scale_factor`` x 100 / (simulated
+   output at rest), the paper's processing applied to the simulator; ``drift`` exponential
+   (rate, tau) or ``drift_form = "linear"`` (rate t); ``transient`` a bi-exponential pulse
+   at every command, peak ``amplitude_pct``, rise ``rise_s``, decay ``decay_s``;
+5. noise [% of R0]: white (sd ``noise``) plus AR(1) (stationary sd ``ar_noise``, coefficient
+   ``ar_rho``); ``noise = 0`` and ``ar_noise = 0`` give none;
+6. resistance R = R0_c (1 + y / 100) with per-sensor R0_c = 1000 ohm x U(0.7, 1.3) (the same
+   in every trial) times a per-trial U(0.99, 1.01).
+"""
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+from spring_model.errors import InputError
+
+from .effects import NAMES, drift_signal, play, prony
+from .logs import logs_csv_text
+
+UNRECORDED_SENSOR = 4
+R0_NOMINAL = 1000.0   # [ohm]
+
+# Seeded-random truth ranges (inside the catalogue's plausible ranges, sized to be visible).
+RANGES = {
+    "drift": {"rate_pct_per_s": (-0.15, -0.05), "tau_s": (30.0, 300.0)},
+    "leak": {"lambda_per_s": (0.006, 0.02)},
+    "transient": {"amplitude_pct": (3.0, 8.0), "rise_s": (0.2, 0.5), "decay_s": (1.0, 3.0)},
+    "relaxation": {"g1": (0.10, 0.25), "tau1_s": (1.0, 3.0), "g2": (0.05, 0.15),
+                   "tau2_s": (5.0, 15.0)},
+    "hysteresis": {"h": (0.05, 0.12)},
+    "gain": {"sd": (0.15, 0.25)},
+}
+
+
+@dataclass(frozen=True)
+class SurrogateSpec:
+    effects: tuple = ()
+    trials: int = 3
+    seed: int = 0
+    noise: float = 0.5          # [% of R0] white sd
+    ar_noise: float = 0.0       # [% of R0] AR(1) stationary sd
+    ar_rho: float = 0.9
+    scale_factor: float = 1.0
+    drift_form: str = "exponential"
+    leak_exponent: float = 1.0
+    overrides: tuple = ()       # (("leak", "lambda_per_s", 0.01), ...)
+
+
+def parse_effects(text: str) -> tuple:
+    """'none' or a comma-separated list of catalogue names."""
+    text = text.strip()
+    if text in ("", "none"):
+        return ()
+    names = tuple(n.strip() for n in text.split(","))
+    for n in names:
+        if n not in NAMES:
+            raise InputError(f"--effects {text!r}: unknown effect {n!r}; expected 'none' or "
+                             f"a comma-separated list of {', '.join(NAMES)}")
+    if len(set(names)) != len(names):
+        raise InputError(f"--effects {text!r}: an effect is repeated; expected each once")
+    return names
+
+
+def parse_overrides(items) -> tuple:
+    """['leak.lambda_per_s=0.01', ...] -> (('leak', 'lambda_per_s', 0.01), ...)."""
+    out = []
+    for it in items or ():
+        try:
+            key, val = it.split("=")
+            eff, par = key.split(".")
+            v = float(val)
+        except ValueError:
+            raise InputError(f"--set {it!r}: expected EFFECT.PARAM=NUMBER") from None
+        if eff not in RANGES or (par not in RANGES[eff] and not par.startswith("gain_")):
+            raise InputError(f"--set {it!r}: unknown parameter; expected one of "
+                             + ", ".join(f"{e}.{p}" for e in RANGES for p in RANGES[e]))
+        if not np.isfinite(v):
+            raise InputError(f"--set {it!r}: expected a finite number")
+        out.append((eff, par, v))
+    return tuple(out)
+
+
+def draw_truth(spec: SurrogateSpec, channels, rng) -> dict:
+    """The effects' true parameters: seeded draws from RANGES, then the overrides."""
+    truth = {}
+    for e in NAMES:            # fixed order so a seed means the same draw for any subset
+        draw = {k: float(rng.uniform(*r)) for k, r in RANGES[e].items()}
+        if e == "gain":
+            g = np.exp(rng.normal(0.0, draw["sd"], len(channels)))
+            draw = {f"gain_{m}_{s}": float(np.clip(v, 0.6, 1.6)) for (m, s), v in
+                    zip(channels, g)}
+        if e in spec.effects:
+            truth[e] = draw
+    for eff, par, v in spec.overrides:
+        if eff in truth:
+            truth[eff][par] = v
+    return truth
+
+
+def leak_hook(commands, module, lam, exponent, dt):
+    """level_hook for ``simulate``: the module is sealed once at its commanded target and
+    then leaks ds/dt = -lam s**exponent; the rate step toward the target is overridden."""
+    cmds = sorted((tc, tg) for tc, m, tg in commands if m in (module, -1))
+    state = {"prev": None, "n": 0, "sealed": True}
+
+    def hook(t, levels):
+        lv = levels.copy()
+        n = sum(1 for tc, _ in cmds if tc <= t - dt + 1e-9)
+        if n != state["n"]:
+            state["n"], state["sealed"] = n, False
+        if state["sealed"] and n > 0:
+            p = state["prev"]
+            lv[module] = max(0.0, p - lam * max(p, 0.0) ** exponent * dt)
+        elif n > 0 and abs(lv[module] - cmds[n - 1][1]) < 1e-12:
+            state["sealed"] = True
+        state["prev"] = lv[module]
+        return lv
+
+    return hook
+
+
+def _pi_operator(x, h):
+    span = np.ptp(x, axis=0)
+    widths = np.linspace(0.2, 1.8, 5)
+    return np.mean([play(x, w * h * span) for w in widths], axis=0)
+
+
+def _transient(t, events, amp, rise, decay):
+    out = np.zeros_like(t)
+    tp = rise * decay / (decay - rise) * np.log(decay / rise)     # time of the peak
+    peak = np.exp(-tp / decay) - np.exp(-tp / rise)
+    for te in events:
+        u = t - te
+        m = u > 0
+        out[m] += amp * (np.exp(-u[m] / decay) - np.exp(-u[m] / rise)) / peak
+    return out
+
+
+def make_surrogate(protocol, params, spec: SurrogateSpec):
+    """Returns (csv text, record): the data set and its truth (effects, parameters, R0)."""
+    from spring_model.actuation import simulate
+    from spring_model.network import network_for
+    from spring_model.protocol import check_protocol
+    from spring_model.validation import active_and_facing
+    for name, v in (("--noise", spec.noise), ("--ar-noise", spec.ar_noise)):
+        if not (np.isfinite(v) and v >= 0):
+            raise InputError(f"{name} {v!r}: expected a noise sd >= 0 (% of R0)")
+    if not (np.isfinite(spec.ar_rho) and 0 <= spec.ar_rho < 1):
+        raise InputError(f"--ar-rho {spec.ar_rho!r}: expected 0 <= rho < 1")
+    if spec.trials < 2:
+        raise InputError(f"--trials {spec.trials}: expected at least 2")
+    if spec.drift_form not in ("exponential", "linear"):
+        raise InputError(f"--drift-form {spec.drift_form!r}: expected exponential or linear")
+    rng = np.random.default_rng(spec.seed)
+    layout = check_protocol(protocol)
+    s0 = protocol.levels(layout, params)
+    net = network_for(layout, params, s0, sleeve=protocol.sleeve)
+    L = protocol.listener
+    channels = tuple((L, j) for j in range(6) if j != UNRECORDED_SENSOR)
+    truth = draw_truth(spec, channels, rng)
+    hook = None
+    if "leak" in truth:
+        active, _ = active_and_facing(protocol, net)
+        hook = leak_hook(protocol.commands, active, truth["leak"]["lambda_per_s"],
+                         spec.leak_exponent, params.actuation.dt)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        log = simulate(net, params, s0, protocol.schedule(layout.n_modules),
+                       protocol.duration_s, level_hook=hook)
+    t = log.time
+    out = log.output[:, L, [j for _, j in channels]]
+    rest = t <= 5.0 + 1e-9
+    o0 = out[rest].mean(axis=0)
+    x = out - o0
+    if "hysteresis" in truth:
+        x = _pi_operator(x, truth["hysteresis"]["h"])
+    if "relaxation" in truth:
+        r = truth["relaxation"]
+        x = prony(x, params.actuation.dt, [(r["g1"], r["tau1_s"]), (r["g2"], r["tau2_s"])])
+    if "gain" in truth:
+        x = x * np.array([truth["gain"][f"gain_{m}_{s}"] for m, s in channels])[None, :]
+    scale = spec.scale_factor * 100.0 / float(o0.mean())
+    y = scale * x
+    events = tuple(sorted({float(c[0]) for c in protocol.commands}))
+    if "drift" in truth:
+        d = truth["drift"]
+        y = y + (d["rate_pct_per_s"] * t if spec.drift_form == "linear"
+                 else drift_signal(t, d["rate_pct_per_s"], d["tau_s"]))[:, None]
+    if "transient" in truth:
+        tr = truth["transient"]
+        y = y + _transient(t, events, tr["amplitude_pct"], tr["rise_s"], tr["decay_s"])[:, None]
+    r0 = R0_NOMINAL * rng.uniform(0.7, 1.3, len(channels))
+    trials = tuple(range(spec.trials))
+    res = {}
+    for k in trials:
+        n = spec.noise * rng.standard_normal(y.shape)
+        if spec.ar_noise > 0:
+            e = rng.standard_normal(y.shape) * spec.ar_noise * np.sqrt(1 - spec.ar_rho ** 2)
+            a = np.empty_like(e)
+            a[0] = rng.standard_normal(len(channels)) * spec.ar_noise
+            for i in range(1, len(e)):
+                a[i] = spec.ar_rho * a[i - 1] + e[i]
+            n = n + a
+        R = r0 * rng.uniform(0.99, 1.01) * (1.0 + (y + n) / 100.0)
+        if not (R > 0).all():
+            raise InputError("surrogate: an effect or noise drives a resistance <= 0; expected "
+                             "smaller effect parameters or noise")
+        res[k] = R
+    text = logs_csv_text(trials, t, channels, res)
+    rec = {"synthetic": True, "protocol": protocol.name, "effects": list(truth),
+           "truth": truth, "seed": spec.seed, "trials": spec.trials,
+           "noise_white_pct": spec.noise, "noise_ar1_pct": spec.ar_noise,
+           "ar_rho": spec.ar_rho, "scale_pct_per_unit": scale, "drift_form": spec.drift_form,
+           "leak_exponent": spec.leak_exponent,
+           "R0_ohm": {f"{m}_{s}": float(v) for (m, s), v in zip(channels, r0)},
+           "channels": [list(c) for c in channels]}
+    return text, rec

@@ -1,0 +1,75 @@
+"""Effect transforms against closed forms; the surrogate's leak mechanism in the simulator."""
+import numpy as np
+
+from comparisons import effects as fx
+
+
+def test_drift_initial_slope_and_linear_limit():
+    t = np.linspace(0, 70, 701)
+    d = fx.drift_signal(t, -0.1, 30.0)
+    assert abs((d[1] - d[0]) / (t[1] - t[0]) + 0.1) < 2e-3
+    np.testing.assert_allclose(fx.drift_signal(t, -0.1, 1e9), -0.1 * t, atol=1e-6)
+
+
+def test_transient_peaks_at_tau_with_amplitude():
+    t = np.linspace(0, 70, 70001)
+    y = fx.transient_signal(t, (34.0,), 5.0, 1.5)
+    assert abs(y.max() - 5.0) < 1e-6 and abs(t[y.argmax()] - 35.5) < 2e-3
+    assert np.all(y[t <= 34.0] == 0)
+
+
+def test_prony_step_response_overshoots_and_relaxes():
+    dt, tau, g = 0.1, 3.0, 0.2
+    t = np.arange(0, 60, dt)
+    x = (t >= 10).astype(float)[:, None]
+    y = fx.prony(x, dt, [(g, tau)])[:, 0]
+    k = np.searchsorted(t, 10.0)
+    # discrete exact: overshoot g a**(n + 1) at n steps after the step, a = exp(-dt / tau)
+    n = np.arange(0, 100)
+    np.testing.assert_allclose(y[k + n], 1 + g * np.exp(-dt / tau) ** (n + 1), rtol=1e-12)
+    np.testing.assert_allclose(fx.prony(-x, dt, [(g, tau)])[:, 0], -y)   # undershoot
+
+
+def test_play_operator_is_rate_independent_with_branches_2w_apart():
+    up = np.linspace(0, 1, 50)
+    x = np.concatenate([up, up[::-1]])[:, None]
+    p = fx.play(x, np.array([0.1]))[:, 0]
+    # loading branch x - w, unloading branch x + w at equal x (away from the turning point)
+    np.testing.assert_allclose(p[30:49], x[30:49, 0] - 0.1)
+    np.testing.assert_allclose(p[-20:], x[-20:, 0] + 0.1)
+    slow = np.repeat(x, 3, axis=0)
+    np.testing.assert_allclose(fx.play(slow, np.array([0.1]))[::3, 0], p)
+
+
+def test_leaked_levels_zero_lambda_is_nominal_and_leak_matches_simulator_hook():
+    from comparisons.surrogate import leak_hook
+    from spring_model.actuation import make_schedule, step_levels, targets_at
+    from spring_model.params import load_params
+    params = load_params(None)
+    cmds = ((34.0, 1, 1.0), (48.0, 1, 0.0))
+    dt = params.actuation.dt
+    t = np.arange(0, 701) * dt
+    sched = make_schedule(cmds, 7)
+    lam = 0.015
+    hook = leak_hook(cmds, 1, lam, 1.0, dt)
+    lv = np.full(7, 0.5)
+    tg = lv.copy()
+    nom, hooked = [lv[1]], [lv[1]]
+    lvn = lv.copy()
+    for k in range(1, len(t)):
+        tg = targets_at(sched, t[k] - dt, tg)
+        lvn = step_levels(lvn, tg, dt, params)
+        lv = hook(t[k], step_levels(lv, tg, dt, params))
+        nom.append(lvn[1])
+        hooked.append(lv[1])
+    nom, hooked = np.array(nom), np.array(hooked)
+    span = params.module.r_max - params.module.r_min
+    up = params.module.inflation_rate / span * dt
+    down = params.module.deflation_rate / span * dt
+    np.testing.assert_allclose(fx.leaked_levels(t, nom, cmds, 1, 0.0, up, down), nom,
+                               atol=1e-12)
+    mine = fx.leaked_levels(t, nom, cmds, 1, lam, up, down)
+    # the hook's forward-Euler decay vs exact exponential decay: within lam^2 dt^2 / 2 a step
+    assert np.max(np.abs(mine - hooked)) < 1e-3
+    hold = (t > 38) & (t <= 48)
+    assert np.all(np.diff(hooked[hold]) < 0) and hooked[t <= 48][-1] < 0.87
