@@ -191,36 +191,41 @@ class FastSolver:
         self.factor = None  # last Cholesky factor: the preconditioner of the next solve
         self._capped = network.kind != LINK
 
+    def _strain_ratio(self, l, p) -> float:
+        """max over springs of |change of the spring vector| / length, for a step p."""
+        dd = self._spring_change(p)
+        return float((np.sqrt(np.einsum("ij,ij->i", dd, dd)) / l[self._capped]).max())
+
+    def _within(self, l, p, delta: float, l_min: float | None = None) -> bool:
+        """strain(p) <= delta, with a cheap sufficient test first: |dd| <= 2 sqrt(2) max|p|."""
+        if l_min is None:
+            l_min = float(l[self._capped].min())
+        if 2 * math.sqrt(2) * float(np.abs(p).max()) <= delta * l_min:
+            return True
+        return self._strain_ratio(l, p) <= delta
+
     def _step_within_cap(self, l, p) -> bool:
         """No spring vector changes by more than max_strain of its length l (S,)."""
-        net = self.network
-        dp = np.zeros(2 * net.n_nodes)
-        dp[self.pattern.free] = p
-        dp = dp.reshape(-1, 2)
-        capped = self._capped            # zero-length link springs have no strain to cap
-        l = l[capped]
-        if 2 * math.sqrt(2) * float(np.abs(dp).max()) <= self.max_strain * float(l.min()):
-            return True  # cheap bound: |dd| <= 2 sqrt(2) max|dp|
-        s = net.springs[capped]
-        dd = dp[s[:, 1]] - dp[s[:, 0]]
-        ratio = float((np.sqrt(np.einsum("ij,ij->i", dd, dd)) / l).max())
-        return ratio <= self.max_strain
+        return self._within(l, p, self.max_strain)
 
     def to_internal(self, x):
         """Rotate x about the anchor so that the chord anchor -> far node lies along +x."""
         return _rotate_to_axis(x, self.network.anchor, self.far)
 
     def minimise(self, x0, sc: physics.SpringConstants, gtol: float, max_iterations: int):
-        """Damped Newton (Levenberg-Marquardt trust region on the energy).
+        """Trust-region Newton on the energy.
 
-        Each step solves (H + lam D) p = -g, D = mean diag(H); lam = 0 (pure Newton) whenever
-        H is positive definite and steps are accepted. With lam = 0 the Newton system is first
-        tried by conjugate gradients preconditioned with the last Cholesky factor (kept from
-        the previous solve: warm solves rarely refactorise). lam grows when H is indefinite
-        (compressed springs), when a step would change some spring vector by more than
-        ``max_strain`` of its length (so a cold start cannot fold the network), or when the
-        energy falls short of the quadratic model. The answer is accepted only after a
-        Cholesky factorisation of the Hessian at it succeeds; that factor is kept."""
+        With a preconditioner at hand (the last Cholesky factor, kept across solves: warm
+        solves rarely refactorise), each step is Steihaug's truncated preconditioned CG on the
+        true Hessian inside a trust region measured in spring strain (the largest change of
+        any spring vector relative to its length, at most ``max_strain``, so a cold start
+        cannot fold the network and large rigid-like motions stay cheap): it returns the
+        Newton step when that lies inside, and follows negative curvature (a snap-through,
+        compressed springs) to the boundary otherwise. Without one (a cold start), or after
+        repeated rejections, the step is Levenberg-Marquardt on the PSD model Hessian
+        (transverse stiffness of compressed springs clamped at 0), whose factor then becomes
+        the preconditioner; a CG that stalls refreshes it. The answer is accepted only after
+        a Cholesky factorisation of the true Hessian at it succeeds; that factor is kept."""
         net, pat = self.network, self.pattern
         free = pat.free
         eye = sp.identity(pat.size, format="csc")
@@ -228,6 +233,8 @@ class FastSolver:
         E, g, H, l, gfull = physics.evaluate(x, net, sc, pat)
         history = [E]
         lam = 0.0
+        delta = self.max_strain
+        stale = False
         eps = np.finfo(float).eps
         for it in range(max_iterations + 1):
             gnorm = float(np.abs(g).max()) if len(g) else 0.0
@@ -243,36 +250,30 @@ class FastSolver:
                 return x, E, it, gfull, tuple(history)
             if it == max_iterations:
                 break
+            if stale:       # the CG stalled last step: a fresh preconditioner, true H if PD
+                self.factor = None
+                self.factor = self.linalg.factor_spd(H)
+                stale = False
             scale = float(np.abs(H.diagonal()).mean()) or 1.0
             Hc = None
             for _ in range(80):
-                p, why = None, ""
+                tr_step, on_boundary = False, False
                 if lam == 0.0 and self.factor is not None:
-                    p, why = _pcg(H, -g, self.factor.solve, rtol=min(1e-2, gnorm))
-                # A cold start (no factor yet) begins with the PSD model: the lattice
-                # guess's Hessian is typically indefinite, and a failed factorisation of a
-                # large sheet costs as much as a successful one.
-                if p is None and lam == 0.0 and why != "negative curvature" and (
-                        self.factor is not None or it > 0):
-                    self.factor = None                  # one factor alive at a time
-                    F = self.factor = self.linalg.factor_spd(H)
-                    if F is not None:
-                        p = -F.solve(g)
-                if p is None:
-                    # H indefinite (compressed springs) or damped: the PSD model Hessian
-                    # (transverse stiffness of compressed springs clamped at 0) + lam D.
+                    p, status = self._steihaug(H, g, l, delta, rtol=min(1e-2, gnorm))
+                    tr_step, on_boundary = True, status == "boundary"
+                    stale = status == "no convergence"
+                else:
                     if Hc is None:
                         Hc = physics.hessian(x, net, sc, pat, psd=True)
-                    # (its factor is also the preconditioner of the next PCG on the true H)
-                    self.factor = None
+                    self.factor = None                  # one factor alive at a time
                     F = self.factor = self.linalg.factor_spd(Hc + ((lam + 1e-12) * scale) * eye)
                     if F is None:
                         lam = max(4 * lam, 1e-8)
                         continue
                     p = -F.solve(g)
-                if not self._step_within_cap(l, p):
-                    lam = max(4 * lam, 1e-6)
-                    continue
+                    if not self._step_within_cap(l, p):
+                        lam = max(4 * lam, 1e-6)
+                        continue
                 pred = -(g @ p + 0.5 * p @ (H @ p))           # model decrease, > 0
                 y = x.reshape(-1).copy()
                 y[free] += p
@@ -283,13 +284,25 @@ class FastSolver:
                     # beyond round-off and the gradient shrinks.
                     if Ey <= E + 64 * eps * abs(E) and np.abs(gy).max() < gnorm:
                         break
-                    lam = max(4 * lam, 1e-8)
-                    continue
-                rho = (E - Ey) / pred
+                    rho = -1.0
+                else:
+                    rho = (E - Ey) / pred
                 if rho > 1e-4:
-                    lam = 0.0 if rho > 0.75 and lam < 1e-6 else (lam / 4 if rho > 0.75 else lam)
+                    if tr_step:
+                        if rho > 0.75 and on_boundary:
+                            delta = min(2 * delta, self.max_strain)
+                        elif rho < 0.25:
+                            delta *= 0.25
+                    else:
+                        lam = 0.0 if rho > 0.75 and lam < 1e-6 else (
+                            lam / 4 if rho > 0.75 else lam)
                     break
-                lam = max(4 * lam, 1e-6)
+                if tr_step:
+                    delta = 0.25 * self._strain_ratio(l, p)
+                    if delta < 1e-12:             # the trust region collapsed: damped model
+                        lam, delta = 1e-6, self.max_strain
+                else:
+                    lam = max(4 * lam, 1e-6)
             else:
                 raise ConvergenceError(f"no acceptable step at Newton step {it} "
                                        f"(max |dE/dx| = {gnorm:.2e} N)")
@@ -297,6 +310,59 @@ class FastSolver:
             history.append(E)
         raise ConvergenceError(f"no convergence in {max_iterations} Newton steps "
                                f"(max |dE/dx| = {gnorm:.2e} N > gtol = {gtol:g} N)")
+
+    def _steihaug(self, H, g, l, delta: float, rtol: float, maxiter: int = 30):
+        """Steihaug-Toint truncated preconditioned CG for min g.p + p.H.p/2 within
+        strain(p) <= delta. Returns (p, status), status "interior" (the Newton step, to
+        rtol), "boundary" (negative curvature or the radius met), "no convergence"
+        (truncated after maxiter: still a descent step)."""
+        precond = self.factor.solve
+        p = np.zeros_like(g)
+        r = -g
+        z = precond(r)
+        d = z.copy()
+        rz = r @ z
+        gn = math.sqrt(g @ g)
+        for _ in range(maxiter):
+            Hd = H @ d
+            dHd = d @ Hd
+            if dHd <= 0:
+                return p + self._to_boundary(l, p, d, delta) * d, "boundary"
+            alpha = rz / dHd
+            p_new = p + alpha * d
+            if not self._within(l, p_new, delta):
+                return p + self._to_boundary(l, p, d, delta) * d, "boundary"
+            p = p_new
+            r = r - alpha * Hd
+            if math.sqrt(r @ r) <= rtol * gn:
+                return p, "interior"
+            z = precond(r)
+            rz_new = r @ z
+            d = z + (rz_new / rz) * d
+            rz = rz_new
+        return p, "no convergence"
+
+    def _spring_change(self, v):
+        """Change of every capped spring vector (K, 2) for a step v over the unknowns."""
+        net = self.network
+        dp = np.zeros(2 * net.n_nodes)
+        dp[self.pattern.free] = v
+        dp = dp.reshape(-1, 2)
+        s = net.springs[self._capped]
+        return dp[s[:, 1]] - dp[s[:, 0]]
+
+    def _to_boundary(self, l, p, d, delta: float) -> float:
+        """Largest tau >= 0 with strain(p + tau d) <= delta: per spring, |a + tau b| <= delta l
+        is a quadratic inequality in tau; the smallest of its roots."""
+        a, b = self._spring_change(p), self._spring_change(d)
+        lc = l[self._capped]
+        bb = np.einsum("ij,ij->i", b, b)
+        ab = np.einsum("ij,ij->i", a, b)
+        aa = np.einsum("ij,ij->i", a, a)
+        ok = bb > 0
+        disc = np.maximum(ab[ok] ** 2 - bb[ok] * (aa[ok] - (delta * lc[ok]) ** 2), 0.0)
+        tau = (-ab[ok] + np.sqrt(disc)) / bb[ok]
+        return float(max(tau.min(), 0.0)) if len(tau) else 0.0
 
 
 def _pcg(A, b, precond, rtol: float, maxiter: int = 30):

@@ -138,7 +138,10 @@ def test_noise_is_seeded(small_sheet):
     a = run_consensus(net, P, s0, "communication", **kw)
     b = run_consensus(net, P, s0, "communication", **kw)
     c = run_consensus(net, P, s0, "communication", **{**kw, "seed": 12})
-    assert np.array_equal(a.levels, b.levels) and not np.array_equal(a.levels, c.levels)
+    # Same seed: the same run up to the solver's tolerance (the shared workspace's cached
+    # preconditioner may differ between runs, so not bit for bit); another seed: another run.
+    assert np.abs(a.levels - b.levels).max() < 1e-6
+    assert np.abs(a.levels - c.levels).max() > 1e-3
 
 
 def test_spectral_bound_predicts_local_stability_on_a_small_sheet(small_sheet):
