@@ -61,7 +61,10 @@ def plot_loadcell(path, rec):
     """Force against plate travel per level (left) and k against level (right)."""
     plt = _plt()
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4), dpi=120)
-    for s, d, f in zip(rec["levels"], rec["compression"], rec["force"]):
+    comp = np.asarray(rec["compression"], dtype=float)
+    if comp.ndim == 1:                      # one travel grid shared by every level
+        comp = np.broadcast_to(comp, (len(rec["levels"]), len(comp)))
+    for s, d, f in zip(rec["levels"], comp, rec["force"]):
         a1.plot(d, f, "o-", ms=3, label=f"level {s:.2f}")
     a1.set_xlabel("plate travel [mm]")
     a1.set_ylabel("force [N]")
