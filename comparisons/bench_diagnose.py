@@ -1,0 +1,157 @@
+"""Blind-identification benchmark of ``foamsim diagnose`` on the SYNTHETIC surrogate.
+
+    .venv/bin/python -m comparisons.bench_diagnose --seeds 5 --null-sets 50 --out bench/
+
+For every noise condition and every truth (``none`` and each single effect) ``--seeds``
+surrogate data sets (3 trials each, seeded) are diagnosed without being told the truth; a
+diagnosis is correct when its selected set equals the truth exactly. Effect-free sets are
+topped up to ``--null-sets`` over the noise conditions for the false-positive count.
+Composite truths (transient + leak + drift) and misspecified truths (a linear drift; a
+leak rate growing with the square of the level) are run as extra rows. Prints the confusion
+table and writes bench_diagnose.json and confusion.png into --out. Not run by the tests
+(minutes on 2 cores).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from spring_model.params import load_params
+from spring_model.protocol import load_protocol
+
+from .diagnose import diagnose
+from .effects import NAMES
+from .logs import parse_logs
+from .surrogate import SurrogateSpec, make_surrogate
+
+# (name, white sd, AR(1) sd, rho) [% of R0]
+CONDITIONS = (("white 0.5", 0.5, 0.0, 0.9), ("white 2.0", 2.0, 0.0, 0.9),
+              ("AR1 rho 0.9 sd 1.0 + white 0.2", 0.2, 1.0, 0.9),
+              ("AR1 rho 0.9 sd 2.0 + white 0.2", 0.2, 2.0, 0.9))
+EXTRA = (("composite transient+leak+drift", ("transient", "leak", "drift"), {}),
+         ("misspecified linear drift", ("drift",), {"drift_form": "linear"}),
+         ("misspecified leak s^2", ("leak",), {"leak_exponent": 2.0}))
+
+
+def _label(sel):
+    return "none" if not sel else "+".join(sorted(sel, key=NAMES.index))
+
+
+def run_one(protocol, params, effects, seed, cond, **kw):
+    _, w, ar, rho = cond
+    text, truth = make_surrogate(protocol, params, SurrogateSpec(
+        effects=effects, seed=seed, noise=w, ar_noise=ar, ar_rho=rho, **kw))
+    t0 = time.perf_counter()
+    rec = diagnose(parse_logs(text, 7), protocol, params)
+    return {"truth": _label(effects), "predicted": _label(rec["selected_effects"]),
+            "seed": seed, "condition": cond[0], "seconds": time.perf_counter() - t0,
+            "shapley": {e: rec["effects"][e]["shapley"] for e in rec["selected_effects"]},
+            "heldout_rms": [rec["heldout"]["base_rms"], rec["heldout"]["final_rms"]],
+            "noise_floor": rec["noise_floor"]["rms_pct_of_R0"], "extra": kw}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="bench_diagnose", description=__doc__.split("\n")[0])
+    ap.add_argument("--seeds", type=int, default=5, help="data sets per truth and condition")
+    ap.add_argument("--null-sets", type=int, default=50, help="effect-free sets in total")
+    ap.add_argument("--extra-seeds", type=int, default=3)
+    ap.add_argument("--first-seed", type=int, default=1000)
+    ap.add_argument("--out", default="bench_diagnose")
+    a = ap.parse_args(argv)
+    params, protocol = load_params(None), load_protocol("validation7")
+    rows = []
+    truths = [()] + [(e,) for e in NAMES]
+    seed = a.first_seed
+    for cond in CONDITIONS:
+        for tr in truths:
+            for _ in range(a.seeds):
+                rows.append(run_one(protocol, params, tr, seed, cond))
+                seed += 1
+                r = rows[-1]
+                print(f"{r['condition']:32s} {r['truth']:12s} -> {r['predicted']:24s} "
+                      f"{r['seconds']:5.1f} s", file=sys.stderr)
+    n_null = sum(r["truth"] == "none" for r in rows)
+    k = 0
+    while n_null < a.null_sets:
+        rows.append(run_one(protocol, params, (), seed, CONDITIONS[k % len(CONDITIONS)]))
+        seed += 1
+        k += 1
+        n_null += 1
+    extra = []
+    for name, eff, kw in EXTRA:
+        for cond in (CONDITIONS[0], CONDITIONS[2]):
+            for _ in range(a.extra_seeds):
+                r = run_one(protocol, params, eff, seed, cond, **kw)
+                r["case"] = name
+                extra.append(r)
+                seed += 1
+    labels = ["none", *NAMES]
+    table = {}
+    for cond in CONDITIONS:
+        sub = [r for r in rows if r["condition"] == cond[0]]
+        conf = {t: {} for t in labels}
+        for r in sub:
+            conf[r["truth"]][r["predicted"]] = conf[r["truth"]].get(r["predicted"], 0) + 1
+        acc = {t: (conf[t].get(t, 0) / max(1, sum(conf[t].values()))) for t in labels}
+        table[cond[0]] = {"confusion": conf, "accuracy": acc,
+                          "overall": float(np.mean([r["truth"] == r["predicted"]
+                                                    for r in sub]))}
+    nulls = [r for r in rows if r["truth"] == "none"]
+    fp = sum(r["predicted"] != "none" for r in nulls)
+    secs = [r["seconds"] for r in rows + extra]
+    summary = {"conditions": table, "false_positives": fp, "null_sets": len(nulls),
+               "extra": extra, "rows": rows,
+               "seconds": {"median": float(np.median(secs)), "max": float(np.max(secs))}}
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "bench_diagnose.json").write_text(json.dumps(summary, indent=1))
+    for cname, t in table.items():
+        print(f"\n{cname}: overall {100 * t['overall']:.0f} % correct")
+        print(f"  {'truth':12s} {'accuracy':>8s}  predictions")
+        for tr in labels:
+            c = t["confusion"][tr]
+            print(f"  {tr:12s} {100 * t['accuracy'][tr]:7.0f}%  "
+                  + ", ".join(f"{k}: {v}" for k, v in sorted(c.items())))
+    print(f"\nfalse positives: {fp} of {len(nulls)} effect-free sets")
+    for r in extra:
+        print(f"{r['case']:34s} {r['condition']:32s} -> {r['predicted']:28s} shapley "
+              + ", ".join(f"{k} {v:.3g}" for k, v in r["shapley"].items()))
+    print(f"diagnosis seconds: median {summary['seconds']['median']:.1f}, "
+          f"max {summary['seconds']['max']:.1f}")
+    _plot(out / "confusion.png", table, labels)
+    return 0
+
+
+def _plot(path, table, labels):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    cols = labels + ["other"]
+    fig, axes = plt.subplots(1, len(table), figsize=(5 * len(table), 4.5), dpi=100)
+    for ax, (cname, t) in zip(np.atleast_1d(axes), table.items()):
+        A = np.zeros((len(labels), len(cols)))
+        for i, tr in enumerate(labels):
+            for p, n in t["confusion"][tr].items():
+                A[i, cols.index(p) if p in cols else len(cols) - 1] += n
+        ax.imshow(A, cmap="Blues")
+        for i in range(A.shape[0]):
+            for j in range(A.shape[1]):
+                if A[i, j]:
+                    ax.text(j, i, int(A[i, j]), ha="center", va="center", fontsize=8)
+        ax.set_xticks(range(len(cols)), cols, rotation=60, fontsize=7)
+        ax.set_yticks(range(len(labels)), labels, fontsize=7)
+        ax.set_xlabel("diagnosed")
+        ax.set_ylabel("truth")
+        ax.set_title(f"{cname}: {100 * t['overall']:.0f} %", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
