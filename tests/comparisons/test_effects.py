@@ -73,3 +73,29 @@ def test_leaked_levels_zero_lambda_is_nominal_and_leak_matches_simulator_hook():
     assert np.max(np.abs(mine - hooked)) < 1e-3
     hold = (t > 38) & (t <= 48)
     assert np.all(np.diff(hooked[hold]) < 0) and hooked[t <= 48][-1] < 0.87
+
+
+def test_shapley_additive_game_and_efficiency():
+    from comparisons.diagnose import shapley
+    a = {"x": 3.0, "y": 1.0, "z": 0.5}
+    vals = {}
+    import itertools
+    for r in range(4):
+        for S in itertools.combinations(a, r):
+            vals[frozenset(S)] = sum(a[p] for p in S) + (2.0 if {"x", "y"} <= set(S) else 0)
+    sh = shapley(vals, list(a))
+    assert abs(sh["x"] - 4.0) < 1e-12 and abs(sh["y"] - 2.0) < 1e-12 and abs(sh["z"] - 0.5) < 1e-12
+
+
+def test_windows_fixed_for_validation7_and_derived_otherwise():
+    import dataclasses
+    from comparisons.diagnose import windows_for
+    from spring_model.protocol import load_protocol
+    p = load_protocol("validation7")
+    w = windows_for(p)
+    assert [x[0] for x in w] == ["baseline", "inflating", "hold", "deflating", "late"]
+    assert w[1][1:] == (34.0, 40.0) and w[-1][1] == 54.0 and w[-1][2] == float("inf")
+    q = dataclasses.replace(p, name="mine", commands=((20.0, 1, 1.0), (30.0, 1, 0.0)))
+    names = [x[0] for x in windows_for(q)]
+    assert names == ["baseline", "inflating", "hold", "deflating", "late"]
+    assert windows_for(q)[2][1:] == (26.0, 30.0)
