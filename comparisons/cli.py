@@ -52,6 +52,8 @@ def add_parsers(subparsers):
                    help="leak ds/dt = -lambda s**exponent")
     p.add_argument("--set", action="append", default=[], metavar="EFFECT.PARAM=VALUE",
                    help="fix a true parameter, e.g. leak.lambda_per_s=0.01 (repeatable)")
+    p.add_argument("--effect-trials", default=None, metavar="K[,K...]",
+                   help="only these trials get the effects (the others the bare simulator)")
     p.add_argument("--truth", default=None, metavar="FILE",
                    help="also write the truth as JSON here")
     p.add_argument("--out", required=True, metavar="FILE", help="output CSV")
@@ -94,6 +96,16 @@ def _diagnose(a) -> int:
     return 0
 
 
+def _trial_list(text):
+    from spring_model.errors import InputError
+    if text is None:
+        return None
+    try:
+        return tuple(int(x) for x in text.split(","))
+    except ValueError:
+        raise InputError(f"--effect-trials {text!r}: expected comma-separated trial ids") from None
+
+
 def _surrogate(a) -> int:
     from spring_model.io import atomic_write_text, to_json
     from spring_model.params import load_params
@@ -104,7 +116,8 @@ def _surrogate(a) -> int:
     spec = SurrogateSpec(effects=parse_effects(a.effects), trials=a.trials, seed=a.seed,
                          noise=a.noise, ar_noise=a.ar_noise, ar_rho=a.ar_rho,
                          scale_factor=a.scale_factor, drift_form=a.drift_form,
-                         leak_exponent=a.leak_exponent, overrides=parse_overrides(a.set))
+                         leak_exponent=a.leak_exponent, overrides=parse_overrides(a.set),
+                         effect_trials=_trial_list(a.effect_trials))
     text, rec = make_surrogate(protocol, params, spec)
     if a.truth:
         atomic_write_text(a.truth, to_json(rec))

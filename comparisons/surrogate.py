@@ -21,6 +21,8 @@ Pipeline per data set (parameters shared by its trials, noise independent per tr
    at every command, peak ``amplitude_pct``, rise ``rise_s``, decay ``decay_s``;
 5. noise [% of R0]: white (sd ``noise``) plus AR(1) (stationary sd ``ar_noise``, coefficient
    ``ar_rho``); ``noise = 0`` and ``ar_noise = 0`` give none;
+   ``effect_trials`` restricts the effects to some trials (the others get the bare
+   simulator): parameters that do not transfer between trials;
 6. resistance R = R0_c (1 + y / 100) with per-sensor R0_c = 1000 ohm x U(0.7, 1.3) (the same
    in every trial) times a per-trial U(0.99, 1.01).
 """
@@ -63,6 +65,8 @@ class SurrogateSpec:
     drift_form: str = "exponential"
     leak_exponent: float = 1.0
     overrides: tuple = ()       # (("leak", "lambda_per_s", 0.01), ...)
+    effect_trials: tuple | None = None   # trials with the effects (None: all); the others
+                                         # are the bare simulator (a non-transferring case)
 
 
 def parse_effects(text: str) -> tuple:
@@ -177,41 +181,52 @@ def make_surrogate(protocol, params, spec: SurrogateSpec):
     L = protocol.listener
     channels = tuple((L, j) for j in range(6) if j != UNRECORDED_SENSOR)
     truth = draw_truth(spec, channels, rng)
-    hook = None
-    if "leak" in truth:
-        active, _ = active_and_facing(protocol, net)
-        hook = leak_hook(protocol.commands, active, truth["leak"]["lambda_per_s"],
-                         spec.leak_exponent, params.actuation.dt)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        log = simulate(net, params, s0, protocol.schedule(layout.n_modules),
-                       protocol.duration_s, level_hook=hook)
-    t = log.time
-    out = log.output[:, L, [j for _, j in channels]]
-    rest = t <= 5.0 + 1e-9
-    o0 = out[rest].mean(axis=0)
-    x = out - o0
-    if "hysteresis" in truth:
-        x = _pi_operator(x, truth["hysteresis"]["h"])
-    if "relaxation" in truth:
-        r = truth["relaxation"]
-        x = prony(x, params.actuation.dt, [(r["g1"], r["tau1_s"]), (r["g2"], r["tau2_s"])])
-    if "gain" in truth:
-        x = x * np.array([truth["gain"][f"gain_{m}_{s}"] for m, s in channels])[None, :]
-    scale = spec.scale_factor * 100.0 / float(o0.mean())
-    y = scale * x
     events = tuple(sorted({float(c[0]) for c in protocol.commands}))
-    if "drift" in truth:
-        d = truth["drift"]
-        y = y + (d["rate_pct_per_s"] * t if spec.drift_form == "linear"
-                 else drift_signal(t, d["rate_pct_per_s"], d["tau_s"]))[:, None]
-    if "transient" in truth:
-        tr = truth["transient"]
-        y = y + _transient(t, events, tr["amplitude_pct"], tr["rise_s"], tr["decay_s"])[:, None]
+    sched = protocol.schedule(layout.n_modules)
+
+    def signal(truth):
+        hook = None
+        if "leak" in truth:
+            active, _ = active_and_facing(protocol, net)
+            hook = leak_hook(protocol.commands, active, truth["leak"]["lambda_per_s"],
+                             spec.leak_exponent, params.actuation.dt)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            log = simulate(net, params, s0, sched, protocol.duration_s, level_hook=hook)
+        t = log.time
+        out = log.output[:, L, [j for _, j in channels]]
+        o0 = out[t <= 5.0 + 1e-9].mean(axis=0)
+        x = out - o0
+        if "hysteresis" in truth:
+            x = _pi_operator(x, truth["hysteresis"]["h"])
+        if "relaxation" in truth:
+            r = truth["relaxation"]
+            x = prony(x, params.actuation.dt, [(r["g1"], r["tau1_s"]), (r["g2"], r["tau2_s"])])
+        if "gain" in truth:
+            x = x * np.array([truth["gain"][f"gain_{m}_{s}"] for m, s in channels])[None, :]
+        scale = spec.scale_factor * 100.0 / float(o0.mean())
+        y = scale * x
+        if "drift" in truth:
+            d = truth["drift"]
+            y = y + (d["rate_pct_per_s"] * t if spec.drift_form == "linear"
+                     else drift_signal(t, d["rate_pct_per_s"], d["tau_s"]))[:, None]
+        if "transient" in truth:
+            tr = truth["transient"]
+            y = y + _transient(t, events, tr["amplitude_pct"], tr["rise_s"],
+                               tr["decay_s"])[:, None]
+        return t, y, scale
+
+    t, y, scale = signal(truth)
+    if spec.effect_trials is not None:
+        bad = [k for k in spec.effect_trials if not 0 <= k < spec.trials]
+        if bad:
+            raise InputError(f"--effect-trials {bad[0]}: expected trial ids 0..{spec.trials - 1}")
+        y_bare = signal({})[1]
     r0 = R0_NOMINAL * rng.uniform(0.7, 1.3, len(channels))
     trials = tuple(range(spec.trials))
     res = {}
     for k in trials:
+        yk = y if spec.effect_trials is None or k in spec.effect_trials else y_bare
         n = spec.noise * rng.standard_normal(y.shape)
         if spec.ar_noise > 0:
             e = rng.standard_normal(y.shape) * spec.ar_noise * np.sqrt(1 - spec.ar_rho ** 2)
@@ -220,7 +235,7 @@ def make_surrogate(protocol, params, spec: SurrogateSpec):
             for i in range(1, len(e)):
                 a[i] = spec.ar_rho * a[i - 1] + e[i]
             n = n + a
-        R = r0 * rng.uniform(0.99, 1.01) * (1.0 + (y + n) / 100.0)
+        R = r0 * rng.uniform(0.99, 1.01) * (1.0 + (yk + n) / 100.0)
         if not (R > 0).all():
             raise InputError("surrogate: an effect or noise drives a resistance <= 0; expected "
                              "smaller effect parameters or noise")
@@ -231,6 +246,8 @@ def make_surrogate(protocol, params, spec: SurrogateSpec):
            "noise_white_pct": spec.noise, "noise_ar1_pct": spec.ar_noise,
            "ar_rho": spec.ar_rho, "scale_pct_per_unit": scale, "drift_form": spec.drift_form,
            "leak_exponent": spec.leak_exponent,
+           "effect_trials": (list(spec.effect_trials) if spec.effect_trials is not None
+                             else list(trials)),
            "R0_ohm": {f"{m}_{s}": float(v) for (m, s), v in zip(channels, r0)},
            "channels": [list(c) for c in channels]}
     return text, rec

@@ -91,3 +91,10 @@ def test_cli_writes_json_and_pngs(tmp_path):
     red = rec["heldout"]["base_rms"] ** 2 - rec["heldout"]["final_rms"] ** 2
     assert abs(sh - red) < 1e-9 * max(1.0, red)          # Shapley efficiency
     assert np.isfinite(rec["noise_floor"]["rms_pct_of_R0"])
+
+
+def test_effect_in_one_trial_only_does_not_transfer_and_is_not_accepted():
+    rec, _ = _run(("leak",), seed=7, effect_trials=(0,))
+    assert rec["selected_effects"] == []
+    chk = rec["effects"]["leak"]["selection_check"]
+    assert not chk["improves_every_fold"]
