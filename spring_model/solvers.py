@@ -279,10 +279,11 @@ class FastSolver:
                 y[free] += p
                 y = y.reshape(-1, 2)
                 Ey, gy, Hy, ly, gfy = physics.evaluate(y, net, sc, pat)
-                if pred <= 64 * eps * abs(E):
-                    # Round-off regime: energy differences are noise; accept if no increase
-                    # beyond round-off and the gradient shrinks.
-                    if Ey <= E + 64 * eps * abs(E) and np.abs(gy).max() < gnorm:
+                noise = 1e3 * eps * abs(E)   # summation round-off of E over many springs
+                if pred <= noise or abs(E - Ey) <= noise:
+                    # Energy differences are round-off here (the last steps, or E ~ 1e7 on
+                    # big sheets): accept if E does not rise beyond it and the gradient shrinks.
+                    if Ey <= E + noise and np.abs(gy).max() < gnorm:
                         break
                     rho = -1.0
                 else:

@@ -89,7 +89,9 @@ def test_energy_never_increases_and_warm_start_is_cheap():
     ws = FastSolver(net)
     cold = solve_equilibrium(net, levels, PARAMS, workspace=ws)
     h = np.array(cold.energy_history)
-    assert (np.diff(h) <= 64 * np.finfo(float).eps * h[:-1]).all()
+    # accepted steps never raise E beyond its summation round-off (1e3 eps E)
+    assert (np.diff(h) <= 1e3 * np.finfo(float).eps * h[:-1]).all()
+    assert h[-1] < h[0]
     s2 = np.clip(levels + np.random.default_rng(0).uniform(-0.01, 0.01, len(levels)), 0, 1)
     warm = solve_equilibrium(net, s2, PARAMS, x0=cold.x, workspace=ws)
     again = solve_equilibrium(net, s2, PARAMS)          # cold, fresh workspace
