@@ -149,6 +149,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     from fem_reference.cli import add_fem_parser   # imports no dolfinx until it runs
     add_fem_parser(sub)
+    from comparisons.cli import add_parsers as add_comparison_parsers
+    add_comparison_parsers(sub)                    # diagnose, surrogate
 
     p = sub.add_parser("params", help="print the documented default parameter file",
                        description="Print the default parameters (TOML, every key documented).")

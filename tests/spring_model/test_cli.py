@@ -108,7 +108,7 @@ def test_console_script_help_for_every_subcommand():
     cmd = [str(exe)] if exe.exists() else [sys.executable, str(ROOT / "foamsim_cli.py")]
     out = subprocess.run(cmd + ["--help"], capture_output=True, text=True, check=True).stdout
     names = ("solve", "simulate", "bench", "params", "demo", "validate", "consensus",
-             "loadcell", "fem")
+             "loadcell", "fem", "diagnose", "surrogate")
     subs = [s for s in names if s in out]
     assert len(subs) == len(names)
     for s in subs:
