@@ -452,6 +452,11 @@ def diagnose(logs: SensorLogs, protocol, params, *, candidates=fx.NAMES) -> dict
                       "shapley": float(shap.get(e, 0.0)) if e in selected else 0.0,
                       "params": prm,
                       "selection_check": checks.get(e)}
+    path, acc = [{"effects": [], "heldout_rms": float(np.sqrt(base_mse.mean()))}], ()
+    for e in selected:
+        acc = acc + (e,)
+        path.append({"effects": list(acc),
+                     "heldout_rms": float(np.sqrt(_cv(model, acc, folds)[1].mean()))})
     shrink = [f"held-out residual RMS falls from {eff_rec[e]['heldout_rms_before']:.3g} to "
               f"{eff_rec[e]['heldout_rms_after']:.3g} % of R0 with {e}" for e in selected]
     seconds = time.perf_counter() - t_start
@@ -466,7 +471,9 @@ def diagnose(logs: SensorLogs, protocol, params, *, candidates=fx.NAMES) -> dict
                     "final_rms": float(np.sqrt(final_mse.mean())),
                     "base_rms_per_fold": np.sqrt(base_mse).tolist(),
                     "final_rms_per_fold": np.sqrt(final_mse).tolist(),
-                    "shrinkage": shrink},
+                    "shrinkage": shrink, "path": path,
+                    "shrinkage_note": "each accepted effect: the selected set without it vs "
+                                      "with it; path: in the order of selection"},
         "shapley_unit": "(% of R0)^2 of mean held-out MSE reduction from the bare simulator",
         "forward_selection": steps,
         "final_fit": {"scale_pct_per_sim_unit": final.scale,
