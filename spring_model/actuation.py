@@ -114,7 +114,10 @@ def simulate(network: Network, params: Params, initial_levels, schedule: Schedul
              progress: bool = False, level_hook=None) -> SimulationLog:
     """Run the schedule from the equilibrium at ``initial_levels``.
 
-    level_hook : optional f(t, levels) -> levels applied after each rate step (e.g. a leak).
+    level_hook : optional f(t, levels) -> levels applied after each rate step. The next rate
+        step drives every level back toward its commanded target, so a hook that models a
+        leak (a closed valve losing air) must keep its own state and override the level of
+        the sealed module on every call (see comparisons/surrogate.py), not just nudge it.
     """
     lv = check_levels(initial_levels, network.n_modules).copy()
     dt = params.actuation.dt
