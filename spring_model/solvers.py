@@ -366,32 +366,6 @@ class FastSolver:
         return float(max(tau.min(), 0.0)) if len(tau) else 0.0
 
 
-def _pcg(A, b, precond, rtol: float, maxiter: int = 30):
-    """Preconditioned CG for A p = b. Returns (p, "") on convergence, else (None, why) with
-    why "negative curvature" (A is not positive definite) or "no convergence"."""
-    x = np.zeros_like(b)
-    r = b.copy()
-    z = precond(r)
-    d = z.copy()
-    rz = r @ z
-    bnorm = math.sqrt(b @ b)
-    for _ in range(maxiter):
-        Ad = A @ d
-        dAd = d @ Ad
-        if not dAd > 0:
-            return None, "negative curvature"
-        alpha = rz / dAd
-        x += alpha * d
-        r -= alpha * Ad
-        if math.sqrt(r @ r) <= rtol * bnorm:
-            return x, ""
-        z = precond(r)
-        rz_new = r @ z
-        d = z + (rz_new / rz) * d
-        rz = rz_new
-    return None, "no convergence"
-
-
 def _trf_minimise(network: Network, x0, sc, gtol: float, max_iterations: int, params: Params):
     """The paper's solver: least_squares TRF with an explicit sparse Jacobian."""
     a, s = network.anchor, network.anchor_edge_node
