@@ -196,11 +196,9 @@ class FastSolver:
         dd = self._spring_change(p)
         return float((np.sqrt(np.einsum("ij,ij->i", dd, dd)) / l[self._capped]).max())
 
-    def _within(self, l, p, delta: float, l_min: float | None = None) -> bool:
+    def _within(self, l, p, delta: float) -> bool:
         """strain(p) <= delta, with a cheap sufficient test first: |dd| <= 2 sqrt(2) max|p|."""
-        if l_min is None:
-            l_min = float(l[self._capped].min())
-        if 2 * math.sqrt(2) * float(np.abs(p).max()) <= delta * l_min:
+        if 2 * math.sqrt(2) * float(np.abs(p).max()) <= delta * float(l[self._capped].min()):
             return True
         return self._strain_ratio(l, p) <= delta
 
