@@ -228,3 +228,26 @@ def test_single_node_hinge_is_refused_as_a_mechanism():
     net = build_network(L.sheet(2, 1))
     with pytest.raises(ConvergenceError, match="mechanism"):
         solve_equilibrium(net, [0.3, 0.6], PARAMS)
+
+
+def test_warm_solves_follow_a_snap_through():
+    # Consensus (Eq. 3) on the bent sheet with 20 modules held: at the 15th step the sheet
+    # snaps (nodes move up to 35 mm). The PSD-model steps alone needed 268 Newton steps there
+    # (past the 200 cap); the trust-region CG follows the negative curvature.
+    from spring_model.layout import bent_levels, sheet
+    lay = sheet(19, 11)
+    s = bent_levels(lay)
+    net = network_for(lay, PARAMS, s)
+    stuck = np.zeros(209, bool)
+    stuck[[0, 2, 3, 39, 40, 45, 47, 49, 71, 77, 82, 115, 141, 145, 155, 164, 190, 193, 194,
+           195]] = True
+    deg = (lay.neighbour >= 0).sum(1)
+    ws = FastSolver(net)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        r = solve_equilibrium(net, s, PARAMS, workspace=ws)
+        for _ in range(15):
+            eps = sensor_readings(r.x, net, s, PARAMS).module_strain
+            s = np.where(stuck, s, np.clip(s + 0.001 * deg * (15.4945 - eps), 0, 1))
+            r = solve_equilibrium(net, s, PARAMS, x0=r.x, workspace=ws)
+    assert r.iterations < 100 and r.in_regime
