@@ -2,10 +2,16 @@
 (positions, network, spring constants). E = sum_e 1/2 k_e (l_e - l0_e)^2 [N mm]."""
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
+
+try:  # the CSR mat-vec kernel without scipy's per-call dispatch (~10 us at 209 modules)
+    from scipy.sparse._sparsetools import csr_matvec as _csr_matvec
+except ImportError:  # pragma: no cover - other scipy layouts
+    _csr_matvec = None
 
 from .network import LINK, MEMBRANE, SLEEVE, Network
 from .params import Params, k_internal_of_level, radius_of_level
@@ -96,12 +102,18 @@ class HessianPattern:
     indptr, indices : CSR (= CSC, symmetric) structure of the F x F matrix
     scatter : (nnz, 3 S) sparse map from per-spring (Kxx, Kxy, Kyy) to the matrix data
     incidence : (2 N, 2 S) sparse map from per-spring force vectors to dE/dx
+    ends : (4, S) flat dof index of (b x, b y, a x, a y) of every spring a -> b (flat 1-D
+        gathers are ~10x faster than 2-D fancy indexing of (N, 2) positions)
+    template : an F x F CSC matrix with this structure; assembled Hessians are shallow
+        copies of it with their own ``data`` (no per-call format checks)
     """
     free: np.ndarray
     indptr: np.ndarray
     indices: np.ndarray
     scatter: sp.csr_matrix
     incidence: sp.csr_matrix
+    ends: np.ndarray
+    template: sp.csc_matrix
 
     @property
     def size(self) -> int:
@@ -162,8 +174,11 @@ def hessian_pattern(network: Network, free: np.ndarray | None = None) -> Hessian
     fc = np.concatenate([np.arange(S), S + np.arange(S), np.arange(S), S + np.arange(S)])
     fv = np.concatenate([np.ones(2 * S), -np.ones(2 * S)])
     incidence = sp.csr_matrix((fv, (fr, fc)), shape=(nfull, 2 * S))
-    return HessianPattern(free=free, indptr=indptr.astype(np.int32), indices=indices,
-                          scatter=scatter, incidence=incidence)
+    ends = np.ascontiguousarray(np.stack([2 * b, 2 * b + 1, 2 * a, 2 * a + 1]))
+    indptr = indptr.astype(np.int32)
+    template = sp.csc_matrix((np.zeros(len(indices)), indices, indptr), shape=(f, f))
+    return HessianPattern(free=free, indptr=indptr, indices=indices, scatter=scatter,
+                          incidence=incidence, ends=ends, template=template)
 
 
 def hessian(x, network: Network, sc: SpringConstants, pattern: HessianPattern,
@@ -174,24 +189,88 @@ def hessian(x, network: Network, sc: SpringConstants, pattern: HessianPattern,
 
 
 def _assemble(pattern: HessianPattern, kxx, kxy, kyy) -> sp.csc_matrix:
-    data = pattern.scatter @ np.concatenate([kxx, kxy, kyy])
-    f = pattern.size
-    return sp.csc_matrix((data, pattern.indices, pattern.indptr), shape=(f, f))
+    return assemble_blocks(pattern, np.concatenate([kxx, kxy, kyy]))
 
 
 def evaluate(x, network: Network, sc: SpringConstants, pattern: HessianPattern):
     """Energy, reduced gradient (F,), reduced Hessian, spring lengths (S,) and the full
     gradient (2 N,) at x, from one pass over the springs."""
-    d, l = spring_geometry(x, network)
-    dl = l - sc.l0
-    E = float(0.5 * np.dot(sc.k, dl * dl))
-    c = _tension_over_length(sc.k, sc.l0, l)
-    gfull = pattern.incidence @ np.concatenate([c * d[:, 0], c * d[:, 1]])
-    g = gfull[pattern.free]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        w = np.where(l > 0, (sc.k - c) / (l * l), 0.0)
-    H = _assemble(pattern, w * d[:, 0] ** 2 + c, w * d[:, 0] * d[:, 1], w * d[:, 1] ** 2 + c)
-    return E, g, H, l, gfull
+    st = evaluate_state(x, network, sc, pattern)
+    return st.E, st.g, st.H, st.l, st.gfull
+
+
+@dataclass(frozen=True)
+class State:
+    """Everything the Newton solver needs at one point x, from one pass over the springs.
+
+    E [N mm]; g (F,) reduced gradient; gfull (2 N,); H reduced Hessian (CSC); l (S,)
+    lengths; blocks (3 S,) per-spring Hessian blocks (Kxx | Kxy | Kyy), so that
+    H = scatter @ blocks; nx, ny (S,) unit spring directions (0 for zero-length springs)."""
+    E: float
+    g: np.ndarray
+    gfull: np.ndarray
+    H: sp.csc_matrix
+    l: np.ndarray
+    blocks: np.ndarray
+    nx: np.ndarray
+    ny: np.ndarray
+
+
+def evaluate_state(x, network: Network, sc: SpringConstants, pattern: HessianPattern) -> State:
+    """``evaluate`` with the per-spring Hessian blocks and directions (see ``State``)."""
+    X = np.ascontiguousarray(x, dtype=float).reshape(-1)
+    e = pattern.ends
+    dx = X[e[0]] - X[e[2]]
+    dy = X[e[1]] - X[e[3]]
+    l2 = dx * dx + dy * dy
+    l = np.sqrt(l2)
+    k, l0 = sc.k, sc.l0
+    dl = l - l0
+    E = float(0.5 * np.dot(k, dl * dl))
+    if l.min() > 0:
+        inv = 1.0 / l
+        kl = k * l0 * inv                  # k l0 / l
+        c = k - kl                         # f / l = k (1 - l0 / l)
+        w = kl * inv * inv                 # (k - c) / l^2
+        nx, ny = dx * inv, dy * inv
+    else:                                  # zero-length springs (links at rest)
+        c = _tension_over_length(k, l0, l)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            w = np.where(l > 0, (k - c) / l2, 0.0)
+            nx = np.where(l > 0, dx / l, 0.0)
+            ny = np.where(l > 0, dy / l, 0.0)
+    gfull = _matvec(pattern.incidence, np.concatenate([c * dx, c * dy]))
+    wx = w * dx
+    blocks = np.concatenate([wx * dx + c, wx * dy, w * dy * dy + c])
+    return State(E=E, g=gfull[pattern.free], gfull=gfull, H=assemble_blocks(pattern, blocks),
+                 l=l, blocks=blocks, nx=nx, ny=ny)
+
+
+def assemble_blocks(pattern: HessianPattern, blocks) -> sp.csc_matrix:
+    """The reduced Hessian from per-spring blocks (3 S,) = (Kxx | Kxy | Kyy)."""
+    H = copy.copy(pattern.template)
+    H.data = _matvec(pattern.scatter, blocks)
+    return H
+
+
+def sym_matvec(H: sp.csc_matrix, v: np.ndarray) -> np.ndarray:
+    """H @ v for a symmetric CSC matrix H (its CSC arrays are the CSR arrays of H^T = H)."""
+    if _csr_matvec is None or H.dtype != np.float64:  # pragma: no cover
+        return H @ v
+    out = np.zeros(H.shape[0])
+    _csr_matvec(H.shape[0], H.shape[1], H.indptr, H.indices, H.data,
+                np.ascontiguousarray(v, dtype=float), out)
+    return out
+
+
+def _matvec(A: sp.csr_matrix, v: np.ndarray) -> np.ndarray:
+    """A @ v for a CSR matrix A and a float vector v."""
+    if _csr_matvec is None or A.dtype != np.float64:  # pragma: no cover
+        return A @ v
+    out = np.zeros(A.shape[0])
+    _csr_matvec(A.shape[0], A.shape[1], A.indptr, A.indices, A.data,
+                np.ascontiguousarray(v, dtype=float), out)
+    return out
 
 
 def residuals(x, network: Network, sc: SpringConstants) -> np.ndarray:

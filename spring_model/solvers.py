@@ -4,13 +4,18 @@ Two solvers, one contract (``solve_equilibrium``):
 - ``trf``: the paper's method: ``scipy.optimize.least_squares`` (TRF) on residuals
   sqrt(k) (l - l0) with an explicit sparse CSR Jacobian, the anchor node removed from the
   unknowns and one extra residual holding the anchor edge at 0 deg.
-- ``fast`` (default): Newton on the energy with the analytic sparse Hessian, sparse Cholesky
-  (CHOLMOD when scikit-sparse is installed, else SuperLU with the pivots' signs checked),
-  a PSD model Hessian wherever compressed springs make the true one indefinite, and an
-  Armijo line search, so energy never increases along accepted steps.
+- ``fast`` (default): trust-region Newton on the energy with the analytic sparse Hessian:
+  Steihaug's truncated CG on the true Hessian, preconditioned by the last sparse Cholesky
+  factor (CHOLMOD when scikit-sparse is installed, else SuperLU with the pivots' signs
+  checked); Levenberg-Marquardt on a PSD model Hessian for cold starts.
 Both stop when max |dE/dx| <= gtol over the unknowns, checked on the energy gradient after
-the solve, and both accept the answer only if the reduced Hessian there is positive definite
-(a Cholesky factorisation succeeds); otherwise ``ConvergenceError``.
+the solve, and both accept the answer only if the reduced Hessian there is positive definite;
+otherwise ``ConvergenceError``. ``trf`` checks it by a Cholesky factorisation at the answer.
+``fast`` certifies it by a factorisation of M = H(x*) - T with every pivot checked (T a sum
+of small per-spring PSD margin blocks, so H(x*) = M + T is positive definite), and the
+same verified M then certifies later answers x whose per-spring Hessian blocks exceed M's
+by PSD amounts (H(x) = M + PSD): warm solves after small level steps need no new
+factorisation. Where the margins do not fit, the factorisation is of H(x*) itself.
 """
 from __future__ import annotations
 
@@ -37,6 +42,13 @@ except ImportError:  # pragma: no cover - exercised where scikit-sparse is absen
     HAVE_CHOLMOD = False
 
 SOLVERS = ("fast", "trf")
+# Certificate margins, as fractions of each spring's stiffness (see FastSolver._factor_true):
+# the kept factor is of H - T with T_e = k_e (b I + (a - b) n n^T), so it certifies every
+# later Hessian whose spring blocks change by less (in the PSD order). On the bent 209 sheet
+# H - T stays positive definite up to b ~ 0.02, and a warm solve after +-0.01 level steps
+# changes blocks by ~0.01 k; a failed margin shrinks by 4 for the workspace.
+MARGIN_AXIAL = 0.1
+MARGIN_TRANSVERSE = 0.01
 
 
 @dataclass(frozen=True)
@@ -189,16 +201,28 @@ class FastSolver:
         self.pattern = physics.hessian_pattern(network, np.flatnonzero(~fixed))
         self.linalg = LinearAlgebra(backend)
         self.factor = None  # last Cholesky factor: the preconditioner of the next solve
+        # Per-spring Hessian blocks (3 S,) of the matrix M that ``factor`` factorises, when
+        # M was verified positive definite (every pivot checked); None for a PSD-model factor.
+        self._cert_blocks = None
+        self.margin = 1.0   # scale of the certificate margins (MARGIN_AXIAL, MARGIN_TRANSVERSE)
+        self.factorisations = 0  # numeric factorisations so far (for the benchmark)
+        self.certified_by_kept_factor = 0  # answers certified without a new factorisation
+        self.cg_iterations = 0
         self._capped = network.kind != LINK
+        ends = self.pattern.ends[:, self._capped]
+        self._cap_ends = ends
 
     def _strain_ratio(self, l, p) -> float:
         """max over springs of |change of the spring vector| / length, for a step p."""
         dd = self._spring_change(p)
         return float((np.sqrt(np.einsum("ij,ij->i", dd, dd)) / l[self._capped]).max())
 
-    def _within(self, l, p, delta: float) -> bool:
-        """strain(p) <= delta, with a cheap sufficient test first: |dd| <= 2 sqrt(2) max|p|."""
-        if 2 * math.sqrt(2) * float(np.abs(p).max()) <= delta * float(l[self._capped].min()):
+    def _within(self, l, p, delta: float, lmin: float | None = None) -> bool:
+        """strain(p) <= delta, with a cheap sufficient test first: |dd| <= 2 sqrt(2) max|p|
+        (lmin: the shortest capped spring, if known)."""
+        if lmin is None:
+            lmin = float(l[self._capped].min())
+        if 2 * math.sqrt(2) * float(np.abs(p).max()) <= delta * lmin:
             return True
         return self._strain_ratio(l, p) <= delta
 
@@ -222,13 +246,16 @@ class FastSolver:
         compressed springs) to the boundary otherwise. Without one (a cold start), or after
         repeated rejections, the step is Levenberg-Marquardt on the PSD model Hessian
         (transverse stiffness of compressed springs clamped at 0), whose factor then becomes
-        the preconditioner; a CG that stalls refreshes it. The answer is accepted only after
-        a Cholesky factorisation of the true Hessian at it succeeds; that factor is kept."""
+        the preconditioner; a CG that stalls refreshes it. The answer is accepted only when
+        its reduced Hessian is certified positive definite (``_certify``): by the kept
+        verified matrix M (H = M + PSD, checked spring by spring) or by a new pivot-checked
+        factorisation at the answer, which is then kept as certificate and preconditioner."""
         net, pat = self.network, self.pattern
         free = pat.free
         eye = sp.identity(pat.size, format="csc")
         x = x0.copy()
-        E, g, H, l, gfull = physics.evaluate(x, net, sc, pat)
+        st = physics.evaluate_state(x, net, sc, pat)
+        E, g, H, l = st.E, st.g, st.H, st.l
         history = [E]
         lam = 0.0
         delta = self.max_strain
@@ -237,34 +264,30 @@ class FastSolver:
         for it in range(max_iterations + 1):
             gnorm = float(np.abs(g).max()) if len(g) else 0.0
             if gnorm <= gtol:
-                self.factor = None          # free the old factor first (memory on big sheets)
-                F = self.linalg.factor_spd(H)
-                if F is None:
+                if not self._certify(st, sc):
                     raise ConvergenceError(
                         f"stationary point after {it} Newton steps (max |dE/dx| = {gnorm:.2e} N) "
                         "is not a minimum: the reduced Hessian is not positive definite (a saddle, or "
                         "a floppy mechanism such as a module held by a single shared node)")
-                self.factor = F
-                return x, E, it, gfull, tuple(history)
+                return x, E, it, st.gfull, tuple(history)
             if it == max_iterations:
                 break
             if stale:       # the CG stalled last step: a fresh preconditioner, true H if PD
-                self.factor = None
-                self.factor = self.linalg.factor_spd(H)
+                self._factor_true(st, sc)
                 stale = False
             scale = float(np.abs(H.diagonal()).mean()) or 1.0
             Hc = None
             for _ in range(80):
                 tr_step, on_boundary = False, False
                 if lam == 0.0 and self.factor is not None:
-                    p, status = self._steihaug(H, g, l, delta, rtol=min(1e-2, gnorm))
+                    p, status = self._steihaug(H, g, l, delta, rtol=self._cg_rtol(g, gnorm, gtol))
                     tr_step, on_boundary = True, status == "boundary"
                     stale = status == "no convergence"
                 else:
                     if Hc is None:
                         Hc = physics.hessian(x, net, sc, pat, psd=True)
-                    self.factor = None                  # one factor alive at a time
-                    F = self.factor = self.linalg.factor_spd(Hc + ((lam + 1e-12) * scale) * eye)
+                    self.factor = self._cert_blocks = None      # one factor alive at a time
+                    F = self.factor = self._factor(Hc + ((lam + 1e-12) * scale) * eye)
                     if F is None:
                         lam = max(4 * lam, 1e-8)
                         continue
@@ -272,16 +295,17 @@ class FastSolver:
                     if not self._step_within_cap(l, p):
                         lam = max(4 * lam, 1e-6)
                         continue
-                pred = -(g @ p + 0.5 * p @ (H @ p))           # model decrease, > 0
+                pred = -(g @ p + 0.5 * p @ physics.sym_matvec(H, p))   # model decrease, > 0
                 y = x.reshape(-1).copy()
                 y[free] += p
                 y = y.reshape(-1, 2)
-                Ey, gy, Hy, ly, gfy = physics.evaluate(y, net, sc, pat)
+                sy = physics.evaluate_state(y, net, sc, pat)
+                Ey = sy.E
                 noise = 1e3 * eps * abs(E)   # summation round-off of E over many springs
                 if pred <= noise or abs(E - Ey) <= noise:
                     # Energy differences are round-off here (the last steps, or E ~ 1e7 on
                     # big sheets): accept if E does not rise beyond it and the gradient shrinks.
-                    if Ey <= E + noise and np.abs(gy).max() < gnorm:
+                    if Ey <= E + noise and np.abs(sy.g).max() < gnorm:
                         break
                     rho = -1.0
                 else:
@@ -305,10 +329,73 @@ class FastSolver:
             else:
                 raise ConvergenceError(f"no acceptable step at Newton step {it} "
                                        f"(max |dE/dx| = {gnorm:.2e} N)")
-            x, E, g, H, l, gfull = y, Ey, gy, Hy, ly, gfy
+            x, st = y, sy
+            E, g, H, l = st.E, st.g, st.H, st.l
             history.append(E)
         raise ConvergenceError(f"no convergence in {max_iterations} Newton steps "
                                f"(max |dE/dx| = {gnorm:.2e} N > gtol = {gtol:g} N)")
+
+    @staticmethod
+    def _cg_rtol(g, gnorm: float, gtol: float) -> float:
+        """Relative residual at which the CG returns the (inexact) Newton step: min(1e-2,
+        max|g|) (superlinear convergence), but no tighter than needed to bring the linear
+        model's gradient to 0.1 gtol (the step that should end the solve)."""
+        return max(min(1e-2, gnorm), min(0.1 * gtol / math.sqrt(g @ g), 1e-2))
+
+    def _factor(self, A):
+        self.factorisations += 1
+        return self.linalg.factor_spd(A)
+
+    def _margins(self, st: physics.State, sc: physics.SpringConstants):
+        """Per-spring PSD margin blocks T_e = k_e (b I + (a - b) n n^T) (3 S,), a axial and b
+        transverse fractions of the spring's stiffness, both scaled by ``self.margin``."""
+        ka = (self.margin * MARGIN_AXIAL) * sc.k
+        kb = (self.margin * MARGIN_TRANSVERSE) * sc.k
+        kd = ka - kb
+        nx, ny = st.nx, st.ny
+        return np.concatenate([kb + kd * nx * nx, kd * nx * ny, kb + kd * ny * ny])
+
+    def _covers(self, blocks) -> bool:
+        """Every spring block K_e(x) - M_e is positive semidefinite (2 x 2: both diagonal
+        entries >= 0 and the determinant >= 0); then H(x) = M + sum_e P^T B_e^T (K_e - M_e)
+        B_e P is M plus a positive semidefinite matrix, so positive definite because M is."""
+        if self._cert_blocks is None:
+            return False
+        S = self.network.n_springs
+        C = blocks - self._cert_blocks
+        cxx, cxy, cyy = C[:S], C[S:2 * S], C[2 * S:]
+        return bool(((cxx >= 0) & (cyy >= 0) & (cxx * cyy >= cxy * cxy)).all())
+
+    def _factor_true(self, st: physics.State, sc: physics.SpringConstants) -> bool:
+        """Factorise M = H(x) - T, T the margins (a sum of per-spring PSD blocks), and keep
+        it as the certificate and preconditioner if M is positive definite (every pivot
+        checked); H(x) = M + T is then positive definite too, and so is the Hessian of every
+        later state whose spring blocks exceed M's by PSD amounts (``_covers``), which
+        certifies nearby answers (warm solves, the last Newton steps) without refactorising.
+        If M is not positive definite, shrink the margins and factorise H(x) itself. False:
+        H(x) is not positive definite (no factor kept)."""
+        self.factor = self._cert_blocks = None   # free the old factor first (memory)
+        if self.margin > 0:
+            Mb = st.blocks - self._margins(st, sc)
+            F = self._factor(physics.assemble_blocks(self.pattern, Mb))
+            if F is not None:
+                self.factor, self._cert_blocks = F, Mb
+                return True
+            self.margin = self.margin / 4 if self.margin > 0.01 else 0.0
+        F = self._factor(st.H)
+        if F is None:
+            return False
+        self.factor, self._cert_blocks = F, st.blocks
+        return True
+
+    def _certify(self, st: physics.State, sc: physics.SpringConstants) -> bool:
+        """True if the reduced Hessian at ``st`` is certified positive definite: by the kept
+        factor's verified matrix M when every spring block exceeds M's by a PSD amount,
+        else by a new pivot-checked factorisation (``_factor_true``)."""
+        if self._covers(st.blocks):
+            self.certified_by_kept_factor += 1
+            return True
+        return self._factor_true(st, sc)
 
     def _steihaug(self, H, g, l, delta: float, rtol: float, maxiter: int = 30):
         """Steihaug-Toint truncated preconditioned CG for min g.p + p.H.p/2 within
@@ -316,20 +403,22 @@ class FastSolver:
         rtol), "boundary" (negative curvature or the radius met), "no convergence"
         (truncated after maxiter: still a descent step)."""
         precond = self.factor.solve
+        lmin = float(l[self._capped].min())
         p = np.zeros_like(g)
         r = -g
         z = precond(r)
-        d = z.copy()
+        d = z
         rz = r @ z
         gn = math.sqrt(g @ g)
         for _ in range(maxiter):
-            Hd = H @ d
+            self.cg_iterations += 1
+            Hd = physics.sym_matvec(H, d)
             dHd = d @ Hd
             if dHd <= 0:
                 return p + self._to_boundary(l, p, d, delta) * d, "boundary"
             alpha = rz / dHd
             p_new = p + alpha * d
-            if not self._within(l, p_new, delta):
+            if not self._within(l, p_new, delta, lmin):
                 return p + self._to_boundary(l, p, d, delta) * d, "boundary"
             p = p_new
             r = r - alpha * Hd
@@ -343,12 +432,10 @@ class FastSolver:
 
     def _spring_change(self, v):
         """Change of every capped spring vector (K, 2) for a step v over the unknowns."""
-        net = self.network
-        dp = np.zeros(2 * net.n_nodes)
+        dp = np.zeros(2 * self.network.n_nodes)
         dp[self.pattern.free] = v
-        dp = dp.reshape(-1, 2)
-        s = net.springs[self._capped]
-        return dp[s[:, 1]] - dp[s[:, 0]]
+        e = self._cap_ends
+        return np.stack([dp[e[0]] - dp[e[2]], dp[e[1]] - dp[e[3]]], axis=1)
 
     def _to_boundary(self, l, p, d, delta: float) -> float:
         """Largest tau >= 0 with strain(p + tau d) <= delta: per spring, |a + tau b| <= delta l

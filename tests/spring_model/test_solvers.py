@@ -251,3 +251,62 @@ def test_warm_solves_follow_a_snap_through():
             s = np.where(stuck, s, np.clip(s + 0.001 * deg * (15.4945 - eps), 0, 1))
             r = solve_equilibrium(net, s, PARAMS, x0=r.x, workspace=ws)
     assert r.iterations < 100 and r.in_regime
+
+
+def test_answers_certified_by_the_kept_factor_are_minima():
+    # Warm solves after small level steps are certified without refactorising when every
+    # spring's Hessian block exceeds the kept (verified) matrix's by a PSD amount; check that
+    # such answers really have a positive definite reduced Hessian, in the public gauge too.
+    lay = L.sheet(6, 4)
+    levels = L.bent_levels(lay)
+    net = network_for(lay, PARAMS, levels)
+    ws = FastSolver(net)
+    r = solve_equilibrium(net, levels, PARAMS, workspace=ws)
+    rng = np.random.default_rng(5)
+    pat = P.hessian_pattern(net)
+    for _ in range(6):
+        levels = np.clip(levels + rng.uniform(-0.002, 0.002, len(levels)), 0, 1)
+        kept = ws.certified_by_kept_factor
+        r = solve_equilibrium(net, levels, PARAMS, x0=r.x, workspace=ws)
+        sc = P.spring_constants(net, levels, PARAMS)
+        for x, p in ((ws.to_internal(r.x), ws.pattern), (r.x, pat)):
+            H = P.hessian(x, net, sc, p).toarray()
+            assert np.linalg.eigvalsh(H).min() > 0
+    assert ws.certified_by_kept_factor > kept or ws.certified_by_kept_factor >= 3
+
+
+def test_kept_certificate_does_not_cover_a_saddle():
+    # A workspace holding a verified factor from a good solve must not certify a point whose
+    # Hessian is indefinite (every node on a line, as in the saddle test above); from there
+    # without the kept factor (dropped by the failed certificate) the solve is refused.
+    net = build_network(L.single())
+    ws = FastSolver(net)
+    solve_equilibrium(net, [0.5], PARAMS, workspace=ws)
+    assert ws._cert_blocks is not None
+    x0 = np.zeros((7, 2))
+    x0[1:, 0] = [30, 20, -20, -30, -20, 20]
+    sc = P.spring_constants(net, [0.5], PARAMS)
+    st = P.evaluate_state(ws.to_internal(x0), net, sc, ws.pattern)
+    assert np.linalg.eigvalsh(st.H.toarray()).min() < 0
+    assert not ws._covers(st.blocks)
+    assert not ws._certify(st, sc) and ws.factor is None
+    with pytest.raises(ConvergenceError, match="not a minimum|saddle"):
+        solve_equilibrium(net, [0.5], PARAMS, x0=x0, workspace=ws)
+
+
+def test_certificate_margins_cover_only_psd_changes():
+    lay = L.sheet(3, 2)
+    levels = L.bent_levels(lay)
+    net = network_for(lay, PARAMS, levels)
+    ws = FastSolver(net)
+    r = solve_equilibrium(net, levels, PARAMS, workspace=ws)
+    sc = P.spring_constants(net, levels, PARAMS)
+    st = P.evaluate_state(ws.to_internal(r.x), net, sc, ws.pattern)
+    assert ws._covers(st.blocks)                 # the certified state itself
+    S = net.n_springs
+    worse = st.blocks.copy()
+    worse[0] -= 1.0                             # one spring's Kxx drops by 1 N/mm
+    assert not ws._covers(worse)
+    skew = st.blocks.copy()
+    skew[S + 3] += 10.0                          # a large Kxy change is indefinite
+    assert not ws._covers(skew)
