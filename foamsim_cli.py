@@ -151,6 +151,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_fem_parser(sub)
     from comparisons.cli import add_parsers as add_comparison_parsers
     add_comparison_parsers(sub)                    # diagnose, surrogate
+    from comparisons.bound.cli import add_parser as add_compare_parser
+    add_compare_parser(sub)                        # compare (spring vs FEM bound)
 
     p = sub.add_parser("params", help="print the documented default parameter file",
                        description="Print the default parameters (TOML, every key documented).")

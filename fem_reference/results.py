@@ -138,17 +138,35 @@ def _inside_depth(pts, poly, outside=False):
     return out
 
 
-def geometry_and_overlap(model):
-    """(centres (M,2), radii (M,), max_overlap) on every rank."""
+def _sensor_points(ref, cur, centre, r_out):
+    """Deformed positions (6, 2) of the outer-surface points at reference angles 60 deg x j:
+    the reference point plus the boundary displacement interpolated linearly in reference
+    angle (periodic; bridges the gap the bonded patch leaves in the outer boundary)."""
+    th = np.arctan2(ref[:, 1] - centre[1], ref[:, 0] - centre[0])
+    o = np.argsort(th)
+    th, du = th[o], (cur - ref)[o]
+    thp = np.concatenate([th - 2 * np.pi, th, th + 2 * np.pi])
+    dup = np.vstack([du, du, du])
+    tj = np.radians(60.0 * np.arange(6))
+    tj = np.where(tj > np.pi, tj - 2 * np.pi, tj)
+    d = np.column_stack([np.interp(tj, thp, dup[:, 0]), np.interp(tj, thp, dup[:, 1])])
+    return centre + r_out * np.column_stack([np.cos(tj), np.sin(tj)]) + d
+
+
+def geometry_and_overlap(model, with_sensors=False):
+    """(centres (M,2), radii (M,), max_overlap) on every rank; with ``with_sensors`` also the
+    deformed sensor points (M, 6, 2) [mm]."""
     polys = outer_polygons(model)
     res = None
     if model.comm.rank == 0:
-        cs, rs = [], []
-        for _, cur in polys[:model.M]:
+        cs, rs, sp = [], [], []
+        cref = model.spec.centres_mm()
+        for i, (ref, cur) in enumerate(polys[:model.M]):
             c, r = _centre_radius(cur)
             cs.append(c)
             rs.append(r)
-        cs, rs = np.array(cs), np.array(rs)
+            sp.append(_sensor_points(ref, cur, cref[i], model.spec.r_out))
+        cs, rs, sp = np.array(cs), np.array(rs), np.array(sp)
         worst = 0.0
         for i in range(model.M):
             lo_i, hi_i = polys[i][1].min(axis=0), polys[i][1].max(axis=0)
@@ -163,7 +181,7 @@ def geometry_and_overlap(model):
             for i in range(model.M):
                 worst = max(worst, float(_inside_depth(polys[i][1], polys[model.M][1],
                                                        outside=True).max()))
-        res = (cs, rs, worst)
+        res = (cs, rs, worst, sp) if with_sensors else (cs, rs, worst)
     return model.comm.bcast(res, root=0)
 
 

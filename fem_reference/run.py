@@ -78,13 +78,14 @@ def build_model(layout: Layout | str, *, sleeve=False, h=DEFAULT_H, params=None,
 def record(model: Model, levels, *, steps, iterations, seconds) -> dict:
     """The result record of a solved model (every rank gets the same dict)."""
     sv = sensor_values(model)
-    cs, rs, ov = geometry_and_overlap(model)
+    cs, rs, ov, sp = geometry_and_overlap(model, with_sensors=True)
     mods = []
     for i in range(model.M):
         mods.append({
             "id": i, "level": float(levels[i]), "center": [float(cs[i, 0]), float(cs[i, 1])],
             "radius": float(rs[i]), "pressure": float(model.p[i]),
             "sensors": [{"index": j,
+                         "position": [float(sp[i, j, 0]), float(sp[i, j, 1])],
                          "membrane_strain": float(sv["membrane_strain"][i, j]),
                          "surface_strain": float(sv["surface_strain"][i, j]),
                          "hoop_force": float(sv["hoop_force"][i, j]),

@@ -61,6 +61,18 @@ def _unit(v):
     return np.divide(v, n, out=np.zeros_like(v), where=n > 0)
 
 
+def stretch_term(edge_tension: np.ndarray, P: np.ndarray, weighting: str) -> np.ndarray:
+    """Eq. (1)'s stretch vector (M, 6, 2) [N] from the tension of membrane edge j (node j to
+    j+1), (M, 6) [N], and the sensor positions P (M, 6, 2). The spring model passes
+    k_m (l - l_rest); the FEM comparison passes its hoop forces."""
+    w = SIGMA[weighting]
+    ccw = sum(w[d] * np.roll(edge_tension, -d, axis=1) for d in range(3))    # edges j..j+2
+    cw = sum(w[d] * np.roll(edge_tension, 1 + d, axis=1) for d in range(3))  # edges j-1..j-3
+    u = _unit(np.roll(P, -1, axis=1) - P)
+    v = _unit(np.roll(P, 1, axis=1) - P)
+    return ccw[..., None] * u + cw[..., None] * v
+
+
 def sensor_readings(x: np.ndarray, network: Network, levels, params: Params) -> SensorReadings:
     """Eq. (1) at every sensor of every module, at positions x (N, 2) and levels (M,)."""
     sp = params.sensor
@@ -72,12 +84,7 @@ def sensor_readings(x: np.ndarray, network: Network, levels, params: Params) -> 
     C = x[network.centre]                                     # (M, 2)
 
     ext = l[network.membrane] - sc.l0[network.membrane]       # (M, 6) edge j: node j -> j+1
-    w = SIGMA[sp.weighting]
-    ccw = sum(w[d] * np.roll(ext, -d, axis=1) for d in range(3))       # edges j, j+1, j+2
-    cw = sum(w[d] * np.roll(ext, 1 + d, axis=1) for d in range(3))     # edges j-1, j-2, j-3
-    u = _unit(np.roll(P, -1, axis=1) - P)
-    v = _unit(np.roll(P, 1, axis=1) - P)
-    stretch = km * (ccw[..., None] * u + cw[..., None] * v)
+    stretch = stretch_term(km * ext, P, sp.weighting)
 
     # Internal-spring force vectors k_i (l - r) lhat at each sensor, per module.
     lhat = _unit(P - C[:, None, :])

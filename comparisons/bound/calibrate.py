@@ -3,7 +3,10 @@
 Equilibrium depends only on stiffness ratios, so k_membrane stays fixed (from the virtual
 membrane pull); fitted: k_internal_min, k_internal_max, A, and an output scale (reference
 Eq. 1 output ~ scale x spring output). Residuals: each quantity's error divided by that
-quantity's RMS over the reference, so strains and forces weigh alike.
+quantity's RMS over the reference, so strains and forces weigh alike; radius and sensor
+positions (x, y relative to the centre) by the RMS of the radius growth r - r_min, so that
+geometry counts by how far the modules inflate, not by their size. ``internal_force`` is not
+fitted: the FEM has no internal spring (it is compared with the contact force only).
 """
 from __future__ import annotations
 
@@ -22,7 +25,9 @@ from .configs import Config
 from .quantities import spring_quantities
 
 FITTED = ("k_internal_min", "k_internal_max", "A", "scale")
-QUANTITIES_FITTED = ("membrane_strain", "hoop_force", "contact_force", "output")
+QUANTITIES_FITTED = ("radius", "rel_position", "membrane_strain", "hoop_force",
+                     "contact_force", "output")
+GEOMETRIC = ("radius", "rel_position")   # normalised by the RMS inflation r - r_min
 
 
 def with_theta(params: Params, theta) -> Params:
@@ -40,7 +45,7 @@ class SpringEvaluator:
         self.nets, self.ws, self.x = [], [], []
         for c in configs:
             lay = parse_layout(c.layout)
-            net = network_for(lay, params, np.array(c.levels), sleeve=c.sleeve)
+            net = network_for(lay, params, np.array(c.rest_levels()), sleeve=c.sleeve)
             self.nets.append(net)
             self.ws.append(FastSolver(net))
             self.x.append(None)
@@ -68,24 +73,56 @@ class Calibration:
     message: str
 
 
-def calibrate(configs: list[Config], reference: list[dict], params: Params,
-              theta0=None) -> Calibration:
-    """Least-squares fit of (k_internal_min, k_internal_max, A, scale) in log space."""
+def calibrate(configs: list[Config], reference, params: Params, theta0=None,
+              fixed: dict | None = None, extra=()) -> Calibration:
+    """Least-squares fit of (k_internal_min, k_internal_max, A, scale) in log space.
+
+    ``reference``: a list of per-config quantity dicts, or a callable A -> that list (the FEM
+    side's Eq. 1 output depends on A, which stays the same on both sides). ``fixed``: names
+    of FITTED held at the given values instead of fitted. ``extra``: further fitted
+    parameters as (name, setter(params, value) -> params, initial value > 0), e.g. a spring-
+    model extension's stiffness. Entries NaN in the reference (undefined there) are skipped.
+    """
+    fixed = dict(fixed or {})
     ev = SpringEvaluator(configs, params)
+    ref_of = reference if callable(reference) else (lambda A: reference)
+    ref0 = ref_of(params.sensor.A)
+    masks = [{q: np.isfinite(np.ravel(r[q])) for q in QUANTITIES_FITTED} for r in ref0]
     norms = {q: float(np.sqrt(np.mean(np.concatenate(
-        [np.ravel(r[q]) for r in reference]) ** 2))) or 1.0 for q in QUANTITIES_FITTED}
-    t0 = np.array(theta0 if theta0 is not None else
-                  [params.module.k_internal_min, params.module.k_internal_max,
-                   max(params.sensor.A, 1e-3), 1.0], dtype=float)
+        [np.ravel(r[q])[mk[q]] for r, mk in zip(ref0, masks)]) ** 2))) or 1.0
+        for q in QUANTITIES_FITTED}
+    grow = np.concatenate([np.ravel(r["radius"]) - params.module.r_min for r in ref0])
+    for q in GEOMETRIC:
+        norms[q] = float(np.sqrt(np.mean(grow ** 2))) or 1.0
+    names = FITTED + tuple(e[0] for e in extra)
+    t0 = np.array(list(theta0 if theta0 is not None else
+                       [params.module.k_internal_min, params.module.k_internal_max,
+                        max(params.sensor.A, 1e-3), 1.0]) + [e[2] for e in extra], dtype=float)
+    free = [i for i, k in enumerate(names) if k not in fixed]
+
+    def full(z):
+        th = t0.copy()
+        for i, k in enumerate(names):
+            if k in fixed:
+                th[i] = fixed[k]
+        th[free] = np.exp(z)
+        return th
+
+    def params_of(th):
+        p = with_theta(params, th[:4])
+        for (name, setter, _), v in zip(extra, th[4:]):
+            p = setter(p, float(v))
+        return p
 
     def resid(z):
-        th = np.exp(z)
-        qs = ev.quantities(with_theta(params, th), scale=th[3])
-        return np.concatenate([(np.ravel(m[q]) - np.ravel(r[q])) / norms[q]
-                               for m, r in zip(qs, reference) for q in QUANTITIES_FITTED])
+        th = full(z)
+        qs = ev.quantities(params_of(th), scale=th[3])
+        ref = ref_of(th[2])
+        return np.concatenate([((np.ravel(m[q]) - np.ravel(r[q])) / norms[q])[mk[q]]
+                               for m, r, mk in zip(qs, ref, masks) for q in QUANTITIES_FITTED])
 
-    res = least_squares(resid, np.log(t0), method="trf", x_scale=1.0, diff_step=1e-6,
+    res = least_squares(resid, np.log(t0[free]), method="trf", x_scale=1.0, diff_step=1e-6,
                         xtol=1e-10, ftol=1e-12, gtol=1e-10, max_nfev=200)
-    th = np.exp(res.x)
-    return Calibration(theta=dict(zip(FITTED, map(float, th))), cost=float(res.cost),
+    th = full(res.x)
+    return Calibration(theta=dict(zip(names, map(float, th))), cost=float(res.cost),
                        nfev=int(res.nfev), success=bool(res.success), message=res.message)

@@ -3,7 +3,8 @@
 Families (every configuration is a layout, levels and sleeve flag):
 - ``uniform``: hex7 at one level, 0.1 .. 1.0, with and without the sleeve;
 - ``one_neighbour``: hex7 in the sleeve at level 0.5, module 1 at another level (as in the
-  validation sequence);
+  validation sequence; the sleeve rests at the all-0.5 state, elsewhere at the config's own
+  levels, the spring model's ``network_for(initial_levels)``);
 - ``random7``: hex7 with seeded random levels in [0.1, 1], with and without the sleeve;
 - ``bent_sheet``: a 5 x 3 sheet, bent (row i at (i+1)/3), reversed, and half-bent.
 The split withholds whole inflation levels of ``uniform`` (and their ``one_neighbour``
@@ -32,6 +33,10 @@ class Config:
     layout: str
     levels: tuple
     sleeve: bool
+    sleeve_rest: tuple | None = None   # levels at which the sleeve is at rest (None: levels)
+
+    def rest_levels(self) -> tuple:
+        return self.sleeve_rest if self.sleeve_rest is not None else self.levels
 
     def key(self) -> str:
         """Stable hash of what defines the configuration (for result caches)."""
@@ -47,7 +52,8 @@ def envelope(seed: int = 5) -> list[Config]:
     for s in NEIGHBOUR_LEVELS:
         lv = [0.5] * 7
         lv[1] = s
-        out.append(Config(f"one_neighbour_{s:.2f}", "one_neighbour", "hex7", tuple(lv), True))
+        out.append(Config(f"one_neighbour_{s:.2f}", "one_neighbour", "hex7", tuple(lv), True,
+                          sleeve_rest=(0.5,) * 7))
     rng = np.random.default_rng(seed)
     for k in range(6):
         lv = tuple(float(round(v, 3)) for v in rng.uniform(0.1, 1.0, 7))

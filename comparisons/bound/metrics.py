@@ -17,6 +17,21 @@ def error_stats(err) -> dict:
             "rms": float(np.sqrt(np.mean(e * e))), "n": int(len(e))}
 
 
+def entry_errors(model, reference) -> np.ndarray:
+    """Model minus reference per entry; for vectors (last axis 2, e.g. positions) the length
+    of the difference. NaN where both sides mark the entry undefined; NaN on one side only
+    is an error."""
+    a, b = np.asarray(model, float), np.asarray(reference, float)
+    if a.shape != b.shape:
+        raise ValueError(f"shapes differ: model {a.shape}, reference {b.shape}")
+    na, nb = np.isnan(a), np.isnan(b)
+    if (na != nb).any():
+        raise ValueError("an entry is defined on one side only")
+    if a.ndim == 3 and a.shape[-1] == 2:
+        return np.linalg.norm(a - b, axis=-1)
+    return a - b
+
+
 def stats_by_class(model: dict, reference: dict, quantities) -> dict:
     """{quantity: {"all": stats, "neighbour": ..., "free": ..., "sleeve": ...}} over lists of
     per-configuration records (each a dict of (M, 6) arrays with ``sensor_class``)."""
@@ -24,13 +39,13 @@ def stats_by_class(model: dict, reference: dict, quantities) -> dict:
     for q in quantities:
         errs, cls = [], []
         for m, r in zip(model, reference):
-            a, b = np.asarray(m[q], float), np.asarray(r[q], float)
-            e = a - b
+            e = entry_errors(m[q], r[q])
             c = np.asarray(m["sensor_class"])
             if e.shape != c.shape:          # per-module quantities (radius): class = -1
                 c = -np.ones(e.shape, dtype=int)
-            errs.append(e.ravel())
-            cls.append(c.ravel())
+            keep = ~np.isnan(e)
+            errs.append(e[keep].ravel())
+            cls.append(c[keep].ravel())
         e = np.concatenate(errs) if errs else np.zeros(0)
         c = np.concatenate(cls) if cls else np.zeros(0, dtype=int)
         rec = {"all": error_stats(e)}

@@ -5,12 +5,24 @@ For sensor j of module m (arrays (M, 6) unless stated):
 - ``membrane_strain``: mean engineering strain of the two membrane springs at the node
 - ``hoop_force`` [N]: mean tension of those two membrane springs (the FEM's hoop stress x
   wall x depth over the sensor arc)
-- ``internal_force`` [N]: tension of the module's internal spring to the node (< 0 squeezed)
+- ``internal_force`` [N]: compression of the module's internal spring to the node (> 0
+  squeezed), at attached sensors; NaN at free ones (the FEM has no internal spring: it is
+  compared with the FEM's contact force there, as the issue pairs them)
 - ``contact_force`` [N]: the push the module transmits through the node to what is attached
   there (neighbour or sleeve), along the outward radial direction: the radial part of
-  the sum of the module's three spring forces on the node; 0 where nothing is attached
+  the sum of the module's three spring forces on the node; NaN where nothing is attached
 - ``output``: Eq. (1)
 - ``sensor_class``: 0 facing a neighbour, 1 free, 2 facing the sleeve
+NaN marks "not defined here" on both sides alike; the metrics skip those entries.
+
+``fem_quantities`` gives the same names from a FEM record (fem.json) with no fitted
+parameter: positions and radius from the deformed outer boundary, membrane strain over the
+sensor sector, hoop force, contact force at bonded sensors (compression > 0), and Eq. (1) on
+the FEM's forces: the stretch term with membrane edge j's tension taken as the mean hoop
+force of arcs j and j+1 (sigma weighting over the module's arcs), the compression term
+A x |contact force| at attached sensors. A and sigma come from the same parameters on both
+sides. (In ``vector`` mode the spring model's compression term is the imbalance of the two
+internal-spring forces, not a squeeze; that difference is part of the error bounded.)
 """
 from __future__ import annotations
 
@@ -19,11 +31,13 @@ import numpy as np
 from spring_model.network import Network
 from spring_model.params import Params
 from spring_model.physics import spring_constants, spring_forces, spring_geometry
-from spring_model.sensors import sensor_readings
+from spring_model.sensors import sensor_readings, stretch_term
 
 CLASSES = ("neighbour", "free", "sleeve")
-QUANTITIES = ("radius", "membrane_strain", "hoop_force", "internal_force", "contact_force",
-              "output")
+QUANTITIES = ("rel_position", "radius", "membrane_strain", "hoop_force", "internal_force",
+              "contact_force", "output")
+UNITS = {"rel_position": "mm", "radius": "mm", "membrane_strain": "-", "hoop_force": "N",
+         "internal_force": "N", "contact_force": "N", "output": "Eq. 1 units (N)"}
 
 
 def sensor_classes(network: Network) -> np.ndarray:
@@ -54,9 +68,45 @@ def spring_quantities(x: np.ndarray, network: Network, levels, params: Params) -
     on_node = (-fi[..., None] * rhat + fm[..., None] * u_next
                + np.roll(fm, 1, axis=1)[..., None] * u_prev)
     cls = sensor_classes(network)
-    contact = np.einsum("mjk,mjk->mj", on_node, rhat) * (cls != 1)
+    free = cls == 1
+    contact = np.where(free, np.nan, np.einsum("mjk,mjk->mj", on_node, rhat))
     rd = sensor_readings(x, network, levels, params)
     return {"rel_position": rel, "radius": rad_len.mean(axis=1),
             "membrane_strain": rd.membrane_strain, "hoop_force": hoop,
-            "internal_force": fi, "contact_force": contact, "output": rd.output,
+            "internal_force": np.where(free, np.nan, -fi), "contact_force": contact,
+            "output": rd.output, "sensor_class": cls}
+
+
+def fem_arrays(rec: dict) -> dict:
+    """The FEM record's per-sensor values as arrays (M, 6) / (M, 6, 2) / (M,)."""
+    mods = rec["modules"]
+    g = lambda k: np.array([[s[k] for s in m["sensors"]] for m in mods], dtype=float)
+    return {"centre": np.array([m["center"] for m in mods], float),
+            "radius": np.array([m["radius"] for m in mods], float),
+            "position": g("position"), "membrane_strain": g("membrane_strain"),
+            "hoop_force": g("hoop_force"), "contact_force": g("contact_force"),
+            "pressure": np.array([m["pressure"] for m in mods], float)}
+
+
+def fem_output(hoop, contact, P, attached, sensor_params) -> np.ndarray:
+    """Eq. (1) on FEM forces: |stretch(edge tensions = mean hoop of arcs j, j+1)| + A |F_c|."""
+    edge = 0.5 * (hoop + np.roll(hoop, -1, axis=1))
+    st = stretch_term(edge, P, sensor_params.weighting)
+    return np.linalg.norm(st, axis=-1) + sensor_params.A * np.abs(contact) * attached
+
+
+def fem_quantities(rec: dict, network: Network, params: Params) -> dict:
+    """FEM quantities under the spring model's names (see the module docstring)."""
+    a = fem_arrays(rec)
+    cls = sensor_classes(network)
+    free = cls == 1
+    if a["membrane_strain"].shape != cls.shape:
+        raise ValueError(f"FEM record has {a['membrane_strain'].shape[0]} modules, the network "
+                         f"{cls.shape[0]}")
+    fc = np.where(free, np.nan, a["contact_force"])
+    return {"rel_position": a["position"] - a["centre"][:, None, :], "radius": a["radius"],
+            "membrane_strain": a["membrane_strain"], "hoop_force": a["hoop_force"],
+            "internal_force": fc, "contact_force": fc,
+            "output": fem_output(a["hoop_force"], a["contact_force"], a["position"], ~free,
+                                 params.sensor),
             "sensor_class": cls}

@@ -63,7 +63,7 @@ def test_contact_force_balances_across_a_shared_node():
     q = spring_quantities(r.x, net, lv, PARAMS)
     assert q["contact_force"][0, 0] == pytest.approx(q["contact_force"][1, 3], rel=1e-4)
     assert q["contact_force"][0, 0] > 0                           # squeezed
-    assert (q["contact_force"][q["sensor_class"] == 1] == 0).all()
+    assert np.isnan(q["contact_force"][q["sensor_class"] == 1]).all()   # undefined when free
 
 
 def test_calibration_recovers_known_parameters_from_a_spring_reference():

@@ -1,0 +1,75 @@
+"""Candidate spring-model extensions for the largest error sources, each calibrated like the
+base model (k_membrane fixed from the FEM pull; k_internal_min/max, A, scale and the
+extension's own parameter fitted on the calibration set only).
+
+- ``prestressed_internal``: the internal spring's rest radius at full inflation, r_max, is
+  fitted too (r_min stays the deflated radius). In the paper's model one spring sets both the
+  free radius r* = (k_i r + k_m l0) / (k_i + k_m) and how hard a module pushes back when
+  squeezed, so stiff k_i (a right r*) means large contact forces. With r_max free, a soft
+  internal spring with a longer rest radius keeps r* and makes the contact soft, like a
+  gas-filled module (the FEM load cell's k(s) is 0.01-0.9 N/mm).
+- ``link_contact``: a contact spring in place of the shared node: touching modules keep their
+  own sensor nodes, joined by a zero-rest-length spring of fitted stiffness k_link (the
+  spring model's ``[attachment] mode = "link"``), compliant like the FEM's bonded patch.
+
+Neither changes the solver or Eq. (1): both are parameter-file settings of the existing model.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+from spring_model.params import Params
+
+from .calibrate import FITTED, SpringEvaluator, calibrate, with_theta
+
+
+@dataclass(frozen=True)
+class Candidate:
+    name: str
+    description: str
+    targets: tuple               # error-source names (compare.SOURCES) it addresses
+    parameter: str
+    initial: float
+    setter: Callable
+    prepare: Callable = lambda p: p
+
+
+CANDIDATES = (
+    Candidate("prestressed_internal",
+              "internal springs pre-stressed: rest radius at full inflation r_max fitted, so "
+              "the squeeze stiffness k_i and the free radius decouple",
+              ("stronger_neighbour", "weaker_neighbour", "similar_neighbour", "sleeve",
+               "high_inflation"),
+              "r_max", 50.0, lambda p, v: p.replace(module={"r_max": v})),
+    Candidate("link_contact",
+              "contact spring in place of the shared node: modules keep their own sensor "
+              "nodes joined by a zero-length spring of fitted stiffness k_link",
+              ("stronger_neighbour", "weaker_neighbour", "similar_neighbour"),
+              "k_link", 20.0, lambda p, v: p.replace(attachment={"k_link": v}),
+              lambda p: p.replace(attachment={"mode": "link"})),
+)
+
+
+def evaluator(configs, params: Params) -> SpringEvaluator:
+    return SpringEvaluator(configs, params)
+
+
+def calibrate_candidate(cand: Candidate, cal_configs, reference, params_km: Params,
+                        base_theta: dict) -> dict:
+    """Fit one candidate on the calibration configs, from the base model's fitted values."""
+    p0 = cand.prepare(params_km)
+    cal = calibrate(cal_configs, reference, p0, theta0=[base_theta[k] for k in FITTED],
+                    extra=((cand.parameter, cand.setter, cand.initial),))
+    p = cand.setter(with_theta(p0, [cal.theta[k] for k in FITTED]), cal.theta[cand.parameter])
+    return {"name": cand.name, "description": cand.description, "targets": list(cand.targets),
+            "theta": {**cal.theta, "cost": cal.cost, "success": cal.success}, "params": p}
+
+
+def choose(sources: list) -> Candidate:
+    """The candidate addressing the highest-ranked source (the first candidate if none does)."""
+    for s in sources:
+        for c in CANDIDATES:
+            if s["name"] in c.targets:
+                return c
+    return CANDIDATES[0]

@@ -1,0 +1,183 @@
+"""Issue 5: the FEM side of the comparison, the sweep cache, and `foamsim compare` end to end
+on the CI subset (a coarse mesh; the full sweep is a benchmark, docs/compare.md)."""
+import json
+
+import numpy as np
+import pytest
+
+from comparisons.bound import compare as cmp
+from comparisons.bound.configs import Config, split
+from comparisons.bound.fem_sweep import job_key, run_sweep
+from comparisons.bound.metrics import entry_errors
+from comparisons.bound.quantities import fem_quantities, spring_quantities
+from spring_model.layout import hex7, single
+from spring_model.network import network_for
+from spring_model.params import default_params, default_params_text
+from spring_model.physics import spring_constants, spring_forces
+from spring_model.solvers import solve_equilibrium
+
+PARAMS = default_params()
+
+
+def _record_from_spring(x, net, levels, params):
+    """A fem.json-like record carrying the spring solution's own geometry and forces."""
+    sc = spring_constants(net, levels, params)
+    f = spring_forces(x, net, sc)
+    fm = f[net.membrane]
+    # the FEM's edge tension is the mean hoop force of arcs j and j+1: for equal tensions
+    # (a free module) an arc's hoop force is that tension
+    mods = []
+    for i in range(net.n_modules):
+        mods.append({"center": x[net.centre[i]].tolist(),
+                     "radius": float(np.linalg.norm(x[net.perimeter[i]] - x[net.centre[i]],
+                                                    axis=1).mean()),
+                     "pressure": 0.0,
+                     "sensors": [{"position": x[net.perimeter[i, j]].tolist(),
+                                  "membrane_strain": 0.0, "hoop_force": float(fm[i, j]),
+                                  "contact_force": 0.0} for j in range(6)]})
+    return {"modules": mods}
+
+
+def test_fem_eq1_equals_spring_eq1_on_the_spring_models_own_forces():
+    # A free module: uniform membrane tension, nothing attached. Eq. (1) evaluated on a
+    # record carrying the spring solution's positions and tensions must give the spring
+    # model's own output (same formula on both sides), in all three sigma weightings.
+    for w in ("linear", "unweighted", "local"):
+        p = PARAMS.replace(sensor={"weighting": w})
+        lv = np.array([0.6])
+        net = network_for(single(), p, lv)
+        r = solve_equilibrium(net, lv, p)
+        sq = spring_quantities(r.x, net, lv, p)
+        fq = fem_quantities(_record_from_spring(r.x, net, lv, p), net, p)
+        assert np.allclose(fq["output"], sq["output"], rtol=1e-12), w
+        assert np.allclose(entry_errors(sq["rel_position"], fq["rel_position"]), 0, atol=1e-12)
+        assert fq["radius"][0] == pytest.approx(sq["radius"][0], rel=1e-12)
+
+
+def test_fem_compression_term_is_A_times_the_contact_force():
+    lv = np.full(7, 0.5)
+    net = network_for(hex7(), PARAMS, lv)
+    r = solve_equilibrium(net, lv, PARAMS)
+    rec = _record_from_spring(r.x, net, lv, PARAMS)
+    base = fem_quantities(rec, net, PARAMS)["output"]
+    rec["modules"][0]["sensors"][2]["contact_force"] = -0.7      # tension counts by |.|
+    out = fem_quantities(rec, net, PARAMS)["output"]
+    d = out - base
+    assert d[0, 2] == pytest.approx(PARAMS.sensor.A * 0.7, rel=1e-12)
+    assert np.count_nonzero(np.abs(d) > 1e-12) == 1
+    assert np.isnan(fem_quantities(rec, net, PARAMS)["contact_force"][1, 0])   # free sensor
+
+
+def test_entry_errors_vectors_and_undefined_entries():
+    a = np.zeros((1, 6, 2))
+    b = a.copy()
+    b[0, 3] = [3.0, 4.0]
+    assert entry_errors(a, b)[0, 3] == pytest.approx(5.0)
+    with pytest.raises(ValueError):
+        entry_errors(np.array([np.nan, 1.0]), np.array([1.0, 1.0]))
+    e = entry_errors(np.array([np.nan, 2.0]), np.array([np.nan, 1.5]))
+    assert np.isnan(e[0]) and e[1] == 0.5
+
+
+def test_largest_sources_finds_a_planted_error():
+    # Errors planted only at sensors facing a much stronger neighbour: that source ranks first.
+    c = Config("t", "t", "hex7", (0.2, 0.9, 0.2, 0.2, 0.2, 0.2, 0.2), False)
+    net = network_for(hex7(), PARAMS, np.array(c.levels))
+    r = solve_equilibrium(net, np.array(c.levels), PARAMS)
+    q = spring_quantities(r.x, net, np.array(c.levels), PARAMS)
+    ctx = cmp.sensor_context(c, net)
+    ref = {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in q.items()}
+    planted = np.nan_to_num(ctx["level_difference"], nan=0) >= 0.3
+    for k in cmp.RANKED:
+        ref[k] = np.where(planted, ref[k] * 1.5 + 1.0, ref[k])
+    src = cmp.largest_sources([q], [ref], [("t", ctx)])
+    assert src[0]["name"] == "stronger_neighbour"
+    assert src[0]["worst_configs"] == ["t"]
+
+
+def test_sweep_caches_by_configuration_and_reports_failures(tmp_path):
+    c = Config("single_0.4", "test", "single", (0.4,), False)
+    bad = Config("bad_layout", "test", "sheet:0x0", (0.4,), False)
+    text = default_params_text()
+    r1 = run_sweep([c, bad], h=2.0, params_text=text, cache_dir=tmp_path, workers=2)
+    assert r1["computed"] == ["single_0.4"] and "bad_layout" in r1["failed"]
+    assert "bad_layout" not in r1["records"]
+    rec = r1["records"]["single_0.4"]
+    assert rec["converged"] and rec["modules"][0]["level"] == 0.4
+    r2 = run_sweep([c], h=2.0, params_text=text, cache_dir=tmp_path, workers=1)
+    assert r2["computed"] == [] and r2["cached"] == ["single_0.4"]
+    assert r2["records"]["single_0.4"] == rec
+    # the key changes with the mesh size and the parameters, not with the call
+    k = job_key(c, 2.0, text, "v")
+    assert k == job_key(c, 2.0, text, "v")
+    assert k != job_key(c, 1.0, text, "v") and k != job_key(c, 2.0, text + "#", "v")
+    assert not list(tmp_path.glob(".*"))         # no temporary files left behind
+
+
+@pytest.fixture(scope="module")
+def ci_run(tmp_path_factory, monkeypatch_module):
+    """`foamsim compare --subset ci` on a coarse mesh, with a spy on what calibration sees."""
+    import foamsim_cli
+    from comparisons.bound import calibrate as cal_mod
+    seen = []
+    orig = cal_mod.calibrate
+
+    def spy(configs, reference, params, **kw):
+        seen.append([c.id for c in configs])
+        return orig(configs, reference, params, **kw)
+    monkeypatch_module.setattr(cmp, "calibrate", spy)
+    monkeypatch_module.setattr("comparisons.bound.extension.calibrate", spy)
+    out = tmp_path_factory.mktemp("cmp") / "out"
+    cache = tmp_path_factory.mktemp("cache")
+    rc = foamsim_cli.main(["compare", "--subset", "ci", "--mesh-size", "1.5", "--workers", "2",
+                           "--cache", str(cache), "--out", str(out)])
+    return rc, out, seen
+
+
+@pytest.fixture(scope="module")
+def monkeypatch_module():
+    mp = pytest.MonkeyPatch()
+    yield mp
+    mp.undo()
+
+
+def test_compare_ci_writes_the_documented_outputs(ci_run):
+    rc, out, seen = ci_run
+    assert rc == 0
+    d = json.loads((out / "compare.json").read_text())
+    for k in ("calibration_configs", "withheld_configs", "families", "bound",
+              "fem_discretisation_error", "calibrated_parameters", "largest_sources",
+              "extension"):
+        assert k in d, k
+    for k in ("withheld", "uncalibrated"):
+        for q in ("membrane_strain", "hoop_force", "contact_force", "output", "radius"):
+            assert set(d["bound"][k][q]) >= {"max", "p95", "rms"}
+            assert np.isfinite(d["bound"][k][q]["rms"])
+    assert set(d["extension"]) >= {"name", "withheld_before", "withheld_after"}
+    assert len(d["largest_sources"]) == 3
+    for f in d["files"]:
+        assert (out / f).stat().st_size > 0, f
+    assert any(f.startswith("render_worst") for f in d["files"])
+    assert (out / "compare_report.md").read_text().startswith("# Spring model vs FEM")
+
+
+def test_compare_calibration_never_sees_a_withheld_configuration(ci_run):
+    rc, out, seen = ci_run
+    d = json.loads((out / "compare.json").read_text())
+    held = set(d["withheld_configs"])
+    assert seen and held
+    assert not set(d["calibration_configs"]) & held
+    for ids in seen:
+        assert not set(ids) & held, ids
+        assert set(ids) == set(d["calibration_configs"])
+    cfgs = [Config(**c) for c in d["configs"].values()]
+    sp = split(cfgs)
+    assert list(sp.withheld) == d["withheld_configs"]
+
+
+def test_compare_rejects_bad_input(tmp_path, capsys):
+    import foamsim_cli
+    rc = foamsim_cli.main(["compare", "--workers", "0", "--out", str(tmp_path / "o")])
+    assert rc == 2
+    assert "--workers 0" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
