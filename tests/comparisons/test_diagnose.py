@@ -98,3 +98,63 @@ def test_effect_in_one_trial_only_does_not_transfer_and_is_not_accepted():
     assert rec["selected_effects"] == []
     chk = rec["effects"]["leak"]["selection_check"]
     assert not chk["improves_every_fold"]
+
+
+def _noise_data(rho, sd, white, seed, n=3, C=5, T=701, dt=0.1):
+    """A Data of pure normalised AR(1) + white noise (no model needed)."""
+    from comparisons.diagnose import Data
+    rng = np.random.default_rng(seed)
+    t = np.arange(T) * dt
+    ys = []
+    for _ in range(n):
+        e = rng.standard_normal((T, C)) * sd * np.sqrt(1 - rho ** 2)
+        a = np.empty_like(e)
+        a[0] = rng.standard_normal(C) * sd
+        for i in range(1, T):
+            a[i] = rho * a[i - 1] + e[i]
+        a += white * rng.standard_normal(a.shape)
+        a -= a[t <= 5.0 + 1e-9].mean(axis=0)
+        ys.append(np.concatenate([a[:, c] for c in range(C)]))
+    ts = tuple(np.tile(t, C) for _ in range(n))
+    return Data(tuple(range(n)), tuple((0, j) for j in range(C)), tuple(ys), None, None,
+                tuple(x >= 5.0 - 1e-9 for x in ts), ts,
+                tuple(np.repeat(np.arange(C), T) for _ in range(n)), 0)
+
+
+def test_null_noise_block_length_follows_the_correlation_time():
+    from comparisons.diagnose import MIN_BLOCK_SAMPLES, BOOT_REPLICATES, null_noise
+    ar = null_noise(_noise_data(0.9, 1.0, 0.0, seed=1))
+    # AR(1) rho 0.9 at dt 0.1 s: autocorrelation 1/e at 9.5 samples
+    assert 0.7 <= ar.corr_time_s <= 1.2 and ar.block_s == pytest.approx(10 * ar.corr_time_s)
+    white = null_noise(_noise_data(0.0, 0.0, 1.0, seed=2))
+    assert white.block_s == pytest.approx(MIN_BLOCK_SAMPLES * 0.1)
+    assert ar.star[0].shape == (BOOT_REPLICATES, 5 * 651)
+    again = null_noise(_noise_data(0.9, 1.0, 0.0, seed=1))
+    assert np.array_equal(ar.star[1], again.star[1])             # seeded
+
+
+def test_null_noise_spread_matches_the_true_noise_for_a_slow_statistic():
+    """The replicates (R0 re-normalised) reproduce the spread of mean(n * d) for a slowly
+    varying d under AR(1) rho 0.9, within the sampling error of 3 trials' noise."""
+    from comparisons.diagnose import null_noise
+    d = np.tile(np.linspace(0.0, 1.0, 651), 5)
+    ratios = []
+    for seed in range(4):
+        star = null_noise(_noise_data(0.9, 1.0, 0.2, seed=10 + seed)).star[0]
+        ratios.append(np.std(star @ d.astype(np.float32)) / len(d))
+    truth = []
+    for seed in range(60):
+        x = _noise_data(0.9, 1.0, 0.2, seed=100 + seed, n=1)
+        truth.append(x.y[0][x.score[0]] @ d / len(d))
+    r = np.median(ratios) / np.std(truth)
+    assert 0.6 < r < 1.5, r
+
+
+def test_former_false_positive_under_ar1_noise_is_not_significant():
+    """Seed 2144 (AR(1) rho 0.9 sd 1 + white 0.2) was diagnosed as `gain` before the
+    significance rule: gain passed rules 1-4 by chance. Now it fails `significant` only."""
+    rec, _ = _run((), seed=2144, noise=0.2, ar_noise=1.0)
+    assert rec["selected_effects"] == []
+    g = rec["forward_selection"][0]["candidates"]["gain"]
+    assert g["improves_every_fold"] and g["closes_gap"] and g["transfers"]
+    assert not g["significant"] and g["p_value"] > rec["forward_selection"][0]["alpha"]
