@@ -42,13 +42,18 @@ except ImportError:  # pragma: no cover - exercised where scikit-sparse is absen
     HAVE_CHOLMOD = False
 
 SOLVERS = ("fast", "trf")
-# Certificate margins, as fractions of each spring's stiffness (see FastSolver._factor_true):
-# the kept factor is of H - T with T_e = k_e (b I + (a - b) n n^T), so it certifies every
-# later Hessian whose spring blocks change by less (in the PSD order). On the bent 209 sheet
-# H - T stays positive definite up to b ~ 0.02, and a warm solve after +-0.01 level steps
-# changes blocks by ~0.01 k; a failed margin shrinks by 4 for the workspace.
+# Certificate margins (see FastSolver._margins): the kept factor is of M = H - T, T a sum of
+# per-spring PSD blocks, so it certifies every later Hessian whose spring blocks exceed M's
+# (in the PSD order). Uniform part, as fractions of each spring's stiffness: on the bent 209
+# sheet H - T stays positive definite up to a transverse fraction ~0.012, and a warm solve
+# after +-0.01 level steps changes blocks by up to ~0.007 k transversally; on 10^4-module
+# random sheets an axial 0.1 already breaks it, so large networks start without it.
 MARGIN_AXIAL = 0.1
 MARGIN_TRANSVERSE = 0.01
+MARGIN_UNIFORM_MAX_DOFS = 20000
+# Targeted margins, once the uniform ones are off: MARGIN_GAMMA x (|D_e| + 0.1 |D_e|_2 I), D_e the change of spring e's block
+# since the previous certified answer (the drift of one warm step), else over the last step.
+MARGIN_GAMMA = 2.0
 
 
 @dataclass(frozen=True)
@@ -204,7 +209,10 @@ class FastSolver:
         # Per-spring Hessian blocks (3 S,) of the matrix M that ``factor`` factorises, when
         # M was verified positive definite (every pivot checked); None for a PSD-model factor.
         self._cert_blocks = None
-        self.margin = 1.0   # scale of the certificate margins (MARGIN_AXIAL, MARGIN_TRANSVERSE)
+        # scales of the certificate margins' uniform and targeted parts (shrink on failure)
+        self.margin = 1.0 if self.pattern.size <= MARGIN_UNIFORM_MAX_DOFS else 0.0
+        self.gamma = MARGIN_GAMMA
+        self._answer_blocks = None  # blocks at the last certified answer
         self.factorisations = 0  # numeric factorisations so far (for the benchmark)
         self.certified_by_kept_factor = 0  # answers certified without a new factorisation
         self.cg_iterations = 0
@@ -256,6 +264,7 @@ class FastSolver:
         x = x0.copy()
         st = physics.evaluate_state(x, net, sc, pat)
         E, g, H, l = st.E, st.g, st.H, st.l
+        prev_blocks = None
         history = [E]
         lam = 0.0
         delta = self.max_strain
@@ -264,7 +273,7 @@ class FastSolver:
         for it in range(max_iterations + 1):
             gnorm = float(np.abs(g).max()) if len(g) else 0.0
             if gnorm <= gtol:
-                if not self._certify(st, sc):
+                if not self._certify(st, sc, prev_blocks):
                     raise ConvergenceError(
                         f"stationary point after {it} Newton steps (max |dE/dx| = {gnorm:.2e} N) "
                         "is not a minimum: the reduced Hessian is not positive definite (a saddle, or "
@@ -329,6 +338,7 @@ class FastSolver:
             else:
                 raise ConvergenceError(f"no acceptable step at Newton step {it} "
                                        f"(max |dE/dx| = {gnorm:.2e} N)")
+            prev_blocks = st.blocks
             x, st = y, sy
             E, g, H, l = st.E, st.g, st.H, st.l
             history.append(E)
@@ -346,14 +356,32 @@ class FastSolver:
         self.factorisations += 1
         return self.linalg.factor_spd(A)
 
-    def _margins(self, st: physics.State, sc: physics.SpringConstants):
-        """Per-spring PSD margin blocks T_e = k_e (b I + (a - b) n n^T) (3 S,), a axial and b
-        transverse fractions of the spring's stiffness, both scaled by ``self.margin``."""
-        ka = (self.margin * MARGIN_AXIAL) * sc.k
-        kb = (self.margin * MARGIN_TRANSVERSE) * sc.k
-        kd = ka - kb
-        nx, ny = st.nx, st.ny
-        return np.concatenate([kb + kd * nx * nx, kd * nx * ny, kb + kd * ny * ny])
+    def _margins(self, st: physics.State, sc: physics.SpringConstants, D=None):
+        """Per-spring PSD margin blocks T_e (3 S,): uniform, k_e (b I + (a - b) n n^T) (a
+        axial, b transverse fractions of the stiffness, scaled by ``self.margin``), or once
+        that is off (large networks, or after it failed), targeted: gamma (|D_e| + 0.1
+        |D_e|_2 I) for a reference change D (3 S,) of the blocks, so that changes like D
+        (either sign) stay covered."""
+        S = self.network.n_springs
+        T = np.zeros(3 * S)
+        if self.margin > 0:
+            ka = (self.margin * MARGIN_AXIAL) * sc.k
+            kb = (self.margin * MARGIN_TRANSVERSE) * sc.k
+            kd = ka - kb
+            nx, ny = st.nx, st.ny
+            T += np.concatenate([kb + kd * nx * nx, kd * nx * ny, kb + kd * ny * ny])
+        elif D is not None and self.gamma > 0:
+            a, b, c = D[:S], D[S:2 * S], D[2 * S:]
+            m = 0.5 * (a + c)
+            r = np.sqrt((0.5 * (a - c)) ** 2 + b * b)
+            l1, l2 = np.abs(m + r), np.abs(m - r)
+            # |D| = (|l1| + |l2|)/2 I + (|l1| - |l2|)/2 (D - m I)/r
+            with np.errstate(divide="ignore", invalid="ignore"):
+                h = np.where(r > 0, 0.5 * (l1 - l2) / r, 0.0)
+            iso = 0.5 * (l1 + l2) + 0.1 * np.maximum(l1, l2)
+            g = self.gamma
+            T += g * np.concatenate([iso + h * (a - m), h * b, iso + h * (c - m)])
+        return T
 
     def _covers(self, blocks) -> bool:
         """Every spring block K_e(x) - M_e is positive semidefinite (2 x 2: both diagonal
@@ -366,36 +394,46 @@ class FastSolver:
         cxx, cxy, cyy = C[:S], C[S:2 * S], C[2 * S:]
         return bool(((cxx >= 0) & (cyy >= 0) & (cxx * cyy >= cxy * cxy)).all())
 
-    def _factor_true(self, st: physics.State, sc: physics.SpringConstants) -> bool:
+    def _factor_true(self, st: physics.State, sc: physics.SpringConstants, D=None) -> bool:
         """Factorise M = H(x) - T, T the margins (a sum of per-spring PSD blocks), and keep
         it as the certificate and preconditioner if M is positive definite (every pivot
         checked); H(x) = M + T is then positive definite too, and so is the Hessian of every
         later state whose spring blocks exceed M's by PSD amounts (``_covers``), which
-        certifies nearby answers (warm solves, the last Newton steps) without refactorising.
-        If M is not positive definite, shrink the margins and factorise H(x) itself. False:
-        H(x) is not positive definite (no factor kept)."""
+        certifies nearby answers (warm solves) without refactorising. If M is not positive
+        definite, shrink the margins and factorise H(x) itself. False: H(x) is not positive
+        definite (no factor kept)."""
         self.factor = self._cert_blocks = None   # free the old factor first (memory)
-        if self.margin > 0:
-            Mb = st.blocks - self._margins(st, sc)
+        T = self._margins(st, sc, D)
+        if T.any():
+            Mb = st.blocks - T
             F = self._factor(physics.assemble_blocks(self.pattern, Mb))
             if F is not None:
                 self.factor, self._cert_blocks = F, Mb
                 return True
-            self.margin = self.margin / 4 if self.margin > 0.01 else 0.0
+            if self.margin > 0:
+                self.margin = self.margin / 4 if self.margin > 0.01 else 0.0
+            else:
+                self.gamma /= 2
         F = self._factor(st.H)
         if F is None:
             return False
         self.factor, self._cert_blocks = F, st.blocks
         return True
 
-    def _certify(self, st: physics.State, sc: physics.SpringConstants) -> bool:
+    def _certify(self, st: physics.State, sc: physics.SpringConstants, prev_blocks=None) -> bool:
         """True if the reduced Hessian at ``st`` is certified positive definite: by the kept
         factor's verified matrix M when every spring block exceeds M's by a PSD amount,
-        else by a new pivot-checked factorisation (``_factor_true``)."""
+        else by a new pivot-checked factorisation (``_factor_true``), with targeted margins
+        from the drift since the last certified answer (or over the last step)."""
         if self._covers(st.blocks):
             self.certified_by_kept_factor += 1
-            return True
-        return self._factor_true(st, sc)
+            ok = True
+        else:
+            ref = self._answer_blocks if self._answer_blocks is not None else prev_blocks
+            ok = self._factor_true(st, sc, None if ref is None else st.blocks - ref)
+        if ok:
+            self._answer_blocks = st.blocks
+        return ok
 
     def _steihaug(self, H, g, l, delta: float, rtol: float, maxiter: int = 30):
         """Steihaug-Toint truncated preconditioned CG for min g.p + p.H.p/2 within
