@@ -7,11 +7,18 @@ square sheets of the requested sizes with seeded random levels in [0.2, 0.8]. Ti
 whole ``solve_equilibrium`` calls (post-checks included); cold fast timings include building
 the solver workspace (Hessian pattern, symbolic factorisation). The large sizes each run in
 a child process so that each peak memory (ru_maxrss) is its own.
+
+The fast solver's warm solves are certified either by the kept verified factor (no new
+factorisation) or by a new one; the table gives the numeric factorisations per warm solve.
+Besides the independent steps from the bent equilibrium ("warm"), a random walk of
+consecutive +-0.01 steps, each from the previous equilibrium ("walk"), shows the cost once
+the drift accumulates. The load average is printed: timings on a shared machine vary.
 """
 from __future__ import annotations
 
 import json
 import multiprocessing as mp
+import os
 import resource
 import time
 import warnings
@@ -22,6 +29,10 @@ from .layout import bent_levels, sheet, square_sheet
 from .network import network_for
 from .params import default_params
 from .solvers import HAVE_CHOLMOD, FastSolver, solve_equilibrium
+
+
+def _load() -> str:
+    return " ".join(f"{v:.2f}" for v in os.getloadavg())
 
 
 def _median_time(fn, repeats):
@@ -50,21 +61,39 @@ def bench_209(repeats: int = 5, params=None) -> dict:
     steps = [np.clip(s0 + rng.uniform(-0.01, 0.01, lay.n_modules), 0, 1)
              for _ in range(max(repeats, 20))]
 
-    ts, iters = [], []
+    ts, iters, nfac, ncg = [], [], [], []
     for s in steps:
+        f0, c0 = ws.factorisations, ws.cg_iterations
         t = time.perf_counter()
         r = solve_equilibrium(net, s, params, x0=base.x, workspace=ws)
         ts.append(time.perf_counter() - t)
         iters.append(r.iterations)
-        # restore the cached factor to the base state's, as before a consensus step
+        nfac.append(ws.factorisations - f0)
+        ncg.append(ws.cg_iterations - c0)
+        # back to the base state, as before a consensus step
         solve_equilibrium(net, s0, params, x0=base.x, workspace=ws)
     out["fast_warm"] = float(np.median(ts))
     out["fast_warm_iterations"] = float(np.median(iters))
+    out["fast_warm_factorisations"] = float(np.mean(nfac))
+    out["fast_warm_cg"] = float(np.mean(ncg))
+    # random walk: consecutive steps, each warm from the previous equilibrium
+    wsw = FastSolver(net)
+    r = solve_equilibrium(net, s0, params, workspace=wsw)
+    s = s0
+    tw, f0 = [], wsw.factorisations
+    for _ in range(len(steps)):
+        s = np.clip(s + rng.uniform(-0.01, 0.01, lay.n_modules), 0, 1)
+        t = time.perf_counter()
+        r = solve_equilibrium(net, s, params, x0=r.x, workspace=wsw)
+        tw.append(time.perf_counter() - t)
+    out["fast_walk"] = float(np.median(tw))
+    out["fast_walk_factorisations"] = (wsw.factorisations - f0) / len(steps)
     out["trf_warm"], _ = _median_time(
         lambda i: solve_equilibrium(net, steps[i], params, x0=base.x, solver="trf"),
-        max(1, min(repeats, 3)))
+        max(1, min(repeats, 7)))
     out["ratio_cold"] = out["trf_cold"] / out["fast_cold"]
     out["ratio_warm"] = out["trf_warm"] / out["fast_warm"]
+    out["ratio_walk"] = out["trf_warm"] / out["fast_walk"]
     return out
 
 
@@ -82,7 +111,8 @@ def _large_child(n, q):
         t2 = time.perf_counter()
         q.put({"modules": lay.n_modules, "layout": lay.name, "dofs": 2 * net.n_nodes - 3,
                "build_network": t1 - t0, "solve_cold": t2 - t1,
-               "iterations": res.iterations, "gradient_norm": res.gradient_norm,
+               "iterations": res.iterations, "factorisations": ws.factorisations,
+               "cg_iterations": ws.cg_iterations, "load_average": _load(), "gradient_norm": res.gradient_norm,
                "in_regime": res.in_regime,
                "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024})
     except Exception as e:  # reported in the table, never hidden
@@ -104,20 +134,27 @@ def main(args) -> int:
     from .io import atomic_write_text, to_json
     warnings.simplefilter("ignore", RuntimeWarning)
     print(f"foamsim bench: linear algebra {'CHOLMOD' if HAVE_CHOLMOD else 'SuperLU'}; "
-          f"medians of whole solve calls", flush=True)
+          f"medians of whole solve calls; load average {_load()}", flush=True)
     b = bench_209(args.repeats)
+    b["load_average"] = _load()
     print(f"\n209-module sheet (19x11 bent, {b['nodes']} nodes, {b['springs']} springs), "
           f"gtol = {b['gtol']:g} N")
     print(f"{'':12}{'fast':>12}{'trf':>12}{'trf/fast':>10}")
     print(f"{'cold':12}{b['fast_cold'] * 1e3:10.1f}ms{b['trf_cold'] * 1e3:10.1f}ms"
           f"{b['ratio_cold']:10.1f}")
     print(f"{'warm':12}{b['fast_warm'] * 1e3:10.2f}ms{b['trf_warm'] * 1e3:10.1f}ms"
-          f"{b['ratio_warm']:10.1f}   (fast: {b['fast_warm_iterations']:.0f} Newton steps)")
+          f"{b['ratio_warm']:10.1f}   (fast: {b['fast_warm_iterations']:.0f} Newton steps, "
+          f"{b['fast_warm_factorisations']:.2f} factorisations, {b['fast_warm_cg']:.1f} CG "
+          f"iterations per solve)")
+    print(f"{'walk':12}{b['fast_walk'] * 1e3:10.2f}ms{'':12}{b['ratio_walk']:10.1f}   "
+          f"(fast: {b['fast_walk_factorisations']:.2f} factorisations per solve)")
+    print(f"load average {b['load_average']}")
     sizes = [int(s) for s in args.sizes.split(",") if s.strip()] if args.sizes else []
     large = []
     if sizes:
         print(f"\nfast solver, cold, seeded random levels in [0.2, 0.8]")
-        print(f"{'modules':>9}{'layout':>16}{'dofs':>10}{'solve':>10}{'steps':>7}{'peak RSS':>11}")
+        print(f"{'modules':>9}{'layout':>16}{'dofs':>10}{'solve':>10}{'steps':>7}{'factor.':>8}"
+              f"{'CG':>5}{'peak RSS':>11}{'load':>17}")
     for n in sizes:
         r = bench_large(n)
         large.append(r)
@@ -125,7 +162,8 @@ def main(args) -> int:
             print(f"{r['modules']:9d}{r['layout']:>16}  FAILED: {r['error']}")
         else:
             print(f"{r['modules']:9d}{r['layout']:>16}{r['dofs']:10d}{r['solve_cold']:9.2f}s"
-                  f"{r['iterations']:7d}{r['peak_rss_mb']:9.0f}MB", flush=True)
+                  f"{r['iterations']:7d}{r['factorisations']:8d}{r['cg_iterations']:5d}"
+                  f"{r['peak_rss_mb']:9.0f}MB{r['load_average']:>17}", flush=True)
     if args.out:
         atomic_write_text(args.out, to_json({"sheet209": b, "large": large}))
     return 0

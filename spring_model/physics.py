@@ -150,7 +150,10 @@ def hessian_pattern(network: Network, free: np.ndarray | None = None) -> Hessian
     full_idx = (4 * start[brow][:, None] + u * 2 * cnt[brow][:, None] + 2 * k[:, None] + v)
     dof_row = (2 * brow[:, None] + u).reshape(-1)
     dof_col = (2 * bcol[:, None] + v).reshape(-1)
-    order = np.argsort(full_idx.reshape(-1), kind="stable")
+    # full_idx is a bijection onto 0 .. 4 nblocks - 1: its inverse is the sort order
+    fi = full_idx.reshape(-1)
+    order = np.empty(len(fi), dtype=np.int64)
+    order[fi] = np.arange(len(fi))
     red = -np.ones(nfull, dtype=np.int64)
     red[free] = np.arange(len(free))
     keep_sorted = (red[dof_row[order]] >= 0) & (red[dof_col[order]] >= 0)

@@ -104,7 +104,11 @@ def _rotate_to_axis(x: np.ndarray, a: int, s: int, with_rotation: bool = False):
         return (x.copy(), np.eye(2)) if with_rotation else x.copy()
     c, si = math.cos(-th), math.sin(-th)
     rot = np.array([[c, -si], [si, c]])
-    y = (x - x[a]) @ rot.T + x[a]
+    xa, ya = float(x[a, 0]), float(x[a, 1])
+    dx, dy = x[:, 0] - xa, x[:, 1] - ya
+    y = np.empty_like(x, dtype=float)
+    y[:, 0] = c * dx - si * dy + xa
+    y[:, 1] = si * dx + c * dy + ya
     y[s, 1] = y[a, 1]  # exact, not to round-off
     return (y, rot) if with_rotation else y
 
@@ -113,18 +117,18 @@ def check_regime(x: np.ndarray, network: Network, params: Params):
     """The paper's regime: internal springs never shorter than r_min (no rigid core is
     modelled) and every centre inside its own hexagon."""
     msgs = []
-    di = x[network.perimeter] - x[network.centre][:, None, :]
-    li = np.sqrt(np.einsum("mjk,mjk->mj", di, di))
+    X = np.ascontiguousarray(x, dtype=float).reshape(-1)
+    per, cen = network.perimeter, network.centre
+    dx = X[2 * per] - X[2 * cen][:, None]          # (M, 6) perimeter - centre
+    dy = X[2 * per + 1] - X[2 * cen + 1][:, None]
+    li = np.sqrt(dx * dx + dy * dy)
     short = li < params.module.r_min * (1 - 1e-9)
     if short.any():
         m, j = np.argwhere(short)[0]
         msgs.append(f"{int(short.sum())} internal springs shorter than r_min = "
                     f"{params.module.r_min} mm (e.g. module {m} sensor {j}: {li[m, j]:.3f} mm)")
-    c = x[network.centre][:, None, :]
-    p = x[network.perimeter]
-    q = np.roll(p, -1, axis=1)
-    cross = (p[..., 0] - c[..., 0]) * (q[..., 1] - c[..., 1]) - \
-            (p[..., 1] - c[..., 1]) * (q[..., 0] - c[..., 0])
+    nxt = np.r_[1:per.shape[1], 0]
+    cross = dx * dy[:, nxt] - dy * dx[:, nxt]
     outside = (cross <= 0).any(axis=1)
     if outside.any():
         msgs.append(f"{int(outside.sum())} module centres outside their hexagon "
@@ -356,15 +360,16 @@ class FastSolver:
         self.factorisations += 1
         return self.linalg.factor_spd(A)
 
-    def _margins(self, st: physics.State, sc: physics.SpringConstants, D=None):
+    def _margins(self, st: physics.State, sc: physics.SpringConstants, D=None,
+                 uniform: bool = True):
         """Per-spring PSD margin blocks T_e (3 S,): uniform, k_e (b I + (a - b) n n^T) (a
-        axial, b transverse fractions of the stiffness, scaled by ``self.margin``), or once
-        that is off (large networks, or after it failed), targeted: gamma (|D_e| + 0.1
-        |D_e|_2 I) for a reference change D (3 S,) of the blocks, so that changes like D
-        (either sign) stay covered."""
+        axial, b transverse fractions of the stiffness, scaled by ``self.margin``), or when
+        not ``uniform`` or that is off (large networks, or after it failed), targeted:
+        gamma (|D_e| + 0.1 |D_e|_2 I) for a reference change D (3 S,) of the blocks, so
+        that changes like D (either sign) stay covered."""
         S = self.network.n_springs
         T = np.zeros(3 * S)
-        if self.margin > 0:
+        if uniform and self.margin > 0:
             ka = (self.margin * MARGIN_AXIAL) * sc.k
             kb = (self.margin * MARGIN_TRANSVERSE) * sc.k
             kd = ka - kb
@@ -399,18 +404,21 @@ class FastSolver:
         it as the certificate and preconditioner if M is positive definite (every pivot
         checked); H(x) = M + T is then positive definite too, and so is the Hessian of every
         later state whose spring blocks exceed M's by PSD amounts (``_covers``), which
-        certifies nearby answers (warm solves) without refactorising. If M is not positive
-        definite, shrink the margins and factorise H(x) itself. False: H(x) is not positive
-        definite (no factor kept)."""
+        certifies nearby answers (warm solves) without refactorising. Margins tried in turn:
+        uniform (while on), targeted at the reference change D, none (M = H(x)); a failed
+        kind shrinks for the workspace. False: H(x) is not positive definite (no factor
+        kept)."""
         self.factor = self._cert_blocks = None   # free the old factor first (memory)
-        T = self._margins(st, sc, D)
-        if T.any():
-            Mb = st.blocks - T
+        for kind in ("uniform", "targeted"):
+            if kind == "uniform" and self.margin <= 0 or kind == "targeted" and (
+                    D is None or self.gamma <= 0):
+                continue
+            Mb = st.blocks - self._margins(st, sc, D, uniform=kind == "uniform")
             F = self._factor(physics.assemble_blocks(self.pattern, Mb))
             if F is not None:
                 self.factor, self._cert_blocks = F, Mb
                 return True
-            if self.margin > 0:
+            if kind == "uniform":
                 self.margin = self.margin / 4 if self.margin > 0.01 else 0.0
             else:
                 self.gamma /= 2
@@ -423,8 +431,9 @@ class FastSolver:
     def _certify(self, st: physics.State, sc: physics.SpringConstants, prev_blocks=None) -> bool:
         """True if the reduced Hessian at ``st`` is certified positive definite: by the kept
         factor's verified matrix M when every spring block exceeds M's by a PSD amount,
-        else by a new pivot-checked factorisation (``_factor_true``), with targeted margins
-        from the drift since the last certified answer (or over the last step)."""
+        else by a new pivot-checked factorisation (``_factor_true``), the targeted margins
+        from the drift since the last certified answer, or for a first answer from the
+        last step's change."""
         if self._covers(st.blocks):
             self.certified_by_kept_factor += 1
             ok = True
