@@ -54,6 +54,19 @@ MARGIN_UNIFORM_MAX_DOFS = 20000
 # Targeted margins, once the uniform ones are off: MARGIN_GAMMA x (|D_e| + 0.1 |D_e|_2 I), D_e the change of spring e's block
 # since the previous certified answer (the drift of one warm step), else over the last step.
 MARGIN_GAMMA = 2.0
+# ... on top of a floor k_e (1e-5 I + (1e-3 - 1e-5) n n^T): on a 10^4-module sheet the last
+# Newton step changes some springs that the previous one left alone
+MARGIN_FLOOR_AXIAL = 1e-3
+MARGIN_FLOOR_TRANSVERSE = 1e-5
+# Near the end of a solve preconditioned by a PSD-model factor (cold starts), refresh it by a
+# certificate factor once max|g| <= REFRESH_GTOL x gtol and the last CG took at least
+# REFRESH_CG iterations: the last steps then take few CG iterations, and its margins (the
+# last step's block change x REFRESH_GAMMA x the gradient's reduction, a prediction of the
+# remaining steps' changes) let it certify the answer without another factorisation.
+REFRESH_GTOL = 1e4
+REFRESH_CG = 8
+REFRESH_GAMMA = 10.0
+NESDIS_MIN_DOFS = 200000
 
 
 @dataclass(frozen=True)
@@ -165,7 +178,10 @@ class LinearAlgebra:
         """A factor of H if H is positive definite, else None."""
         if self.backend == "cholmod":
             if self._symbolic is None:
-                self._symbolic = _cholmod_analyze(H)
+                # nested dissection beats AMD's fill (and so factor and solve times) on
+                # large sheets (-23 % at 3e5 dofs); its analysis costs ~1 s per 1e5 dofs
+                order = "nesdis" if H.shape[0] > NESDIS_MIN_DOFS else "default"
+                self._symbolic = _cholmod_analyze(H, ordering_method=order)
             try:
                 f = self._symbolic.cholesky(H)
             except CholmodNotPositiveDefiniteError:
@@ -269,6 +285,7 @@ class FastSolver:
         st = physics.evaluate_state(x, net, sc, pat)
         E, g, H, l = st.E, st.g, st.H, st.l
         prev_blocks = None
+        gprev = last_cg = 0
         history = [E]
         lam = 0.0
         delta = self.max_strain
@@ -288,12 +305,22 @@ class FastSolver:
             if stale:       # the CG stalled last step: a fresh preconditioner, true H if PD
                 self._factor_true(st, sc)
                 stale = False
+            elif (self.factor is not None and self._cert_blocks is None and lam == 0.0
+                  and prev_blocks is not None and last_cg >= REFRESH_CG
+                  and gnorm <= REFRESH_GTOL * gtol):
+                # a PSD-model preconditioner near the end: refresh it by a certificate
+                shrink = min(1.0, REFRESH_GAMMA * gnorm / gprev)
+                self.factor = self._cert_blocks = None
+                self._factor_true(st, sc, (st.blocks - prev_blocks) * shrink,
+                                  uniform=False)
             scale = float(np.abs(H.diagonal()).mean()) or 1.0
             Hc = None
             for _ in range(80):
                 tr_step, on_boundary = False, False
                 if lam == 0.0 and self.factor is not None:
+                    c0 = self.cg_iterations
                     p, status = self._steihaug(H, g, l, delta, rtol=self._cg_rtol(g, gnorm, gtol))
+                    last_cg = self.cg_iterations - c0
                     tr_step, on_boundary = True, status == "boundary"
                     stale = status == "no convergence"
                 else:
@@ -342,7 +369,7 @@ class FastSolver:
             else:
                 raise ConvergenceError(f"no acceptable step at Newton step {it} "
                                        f"(max |dE/dx| = {gnorm:.2e} N)")
-            prev_blocks = st.blocks
+            prev_blocks, gprev = st.blocks, gnorm
             x, st = y, sy
             E, g, H, l = st.E, st.g, st.H, st.l
             history.append(E)
@@ -365,17 +392,25 @@ class FastSolver:
         """Per-spring PSD margin blocks T_e (3 S,): uniform, k_e (b I + (a - b) n n^T) (a
         axial, b transverse fractions of the stiffness, scaled by ``self.margin``), or when
         not ``uniform`` or that is off (large networks, or after it failed), targeted:
-        gamma (|D_e| + 0.1 |D_e|_2 I) for a reference change D (3 S,) of the blocks, so
-        that changes like D (either sign) stay covered."""
+        a small floor k_e (MARGIN_FLOOR_TRANSVERSE I + ... n n^T) plus gamma (|D_e| + 0.1
+        |D_e|_2 I) for a reference change D (3 S,) of the blocks, so that changes like D
+        (either sign) stay covered."""
         S = self.network.n_springs
-        T = np.zeros(3 * S)
-        if uniform and self.margin > 0:
-            ka = (self.margin * MARGIN_AXIAL) * sc.k
-            kb = (self.margin * MARGIN_TRANSVERSE) * sc.k
+        nx, ny = st.nx, st.ny
+
+        def radial(fa, fb):       # k (fb I + (fa - fb) n n^T)
+            ka, kb = fa * sc.k, fb * sc.k
             kd = ka - kb
-            nx, ny = st.nx, st.ny
-            T += np.concatenate([kb + kd * nx * nx, kd * nx * ny, kb + kd * ny * ny])
-        elif D is not None and self.gamma > 0:
+            return np.concatenate([kb + kd * nx * nx, kd * nx * ny, kb + kd * ny * ny])
+
+        if uniform and self.margin > 0:
+            return radial(self.margin * MARGIN_AXIAL, self.margin * MARGIN_TRANSVERSE)
+        g = self.gamma
+        if g <= 0:
+            return np.zeros(3 * S)
+        f = g / MARGIN_GAMMA
+        T = radial(f * MARGIN_FLOOR_AXIAL, f * MARGIN_FLOOR_TRANSVERSE)
+        if D is not None:
             a, b, c = D[:S], D[S:2 * S], D[2 * S:]
             m = 0.5 * (a + c)
             r = np.sqrt((0.5 * (a - c)) ** 2 + b * b)
@@ -384,7 +419,6 @@ class FastSolver:
             with np.errstate(divide="ignore", invalid="ignore"):
                 h = np.where(r > 0, 0.5 * (l1 - l2) / r, 0.0)
             iso = 0.5 * (l1 + l2) + 0.1 * np.maximum(l1, l2)
-            g = self.gamma
             T += g * np.concatenate([iso + h * (a - m), h * b, iso + h * (c - m)])
         return T
 
@@ -399,7 +433,8 @@ class FastSolver:
         cxx, cxy, cyy = C[:S], C[S:2 * S], C[2 * S:]
         return bool(((cxx >= 0) & (cyy >= 0) & (cxx * cyy >= cxy * cxy)).all())
 
-    def _factor_true(self, st: physics.State, sc: physics.SpringConstants, D=None) -> bool:
+    def _factor_true(self, st: physics.State, sc: physics.SpringConstants, D=None,
+                     uniform: bool = True) -> bool:
         """Factorise M = H(x) - T, T the margins (a sum of per-spring PSD blocks), and keep
         it as the certificate and preconditioner if M is positive definite (every pivot
         checked); H(x) = M + T is then positive definite too, and so is the Hessian of every
@@ -410,7 +445,7 @@ class FastSolver:
         kept)."""
         self.factor = self._cert_blocks = None   # free the old factor first (memory)
         for kind in ("uniform", "targeted"):
-            if kind == "uniform" and self.margin <= 0 or kind == "targeted" and (
+            if kind == "uniform" and (self.margin <= 0 or not uniform) or kind == "targeted" and (
                     D is None or self.gamma <= 0):
                 continue
             Mb = st.blocks - self._margins(st, sc, D, uniform=kind == "uniform")
