@@ -8,10 +8,11 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-try:  # the CSR mat-vec kernel without scipy's per-call dispatch (~10 us at 209 modules)
+try:  # the mat-vec kernels without scipy's per-call dispatch (~10 us at 209 modules)
+    from scipy.sparse._sparsetools import csc_matvec as _csc_matvec
     from scipy.sparse._sparsetools import csr_matvec as _csr_matvec
 except ImportError:  # pragma: no cover - other scipy layouts
-    _csr_matvec = None
+    _csr_matvec = _csc_matvec = None
 
 from .network import LINK, MEMBRANE, SLEEVE, Network
 from .params import Params, k_internal_of_level, radius_of_level
@@ -100,7 +101,7 @@ class HessianPattern:
 
     free : (F,) full dof index (2 node + axis) of each unknown
     indptr, indices : CSR (= CSC, symmetric) structure of the F x F matrix
-    scatter : (nnz, 3 S) sparse map from per-spring (Kxx, Kxy, Kyy) to the matrix data
+    scatter : (nnz, 3 S) sparse map (CSC) from per-spring (Kxx, Kxy, Kyy) to the matrix data
     incidence : (2 N, 2 S) sparse map from per-spring force vectors to dE/dx
     ends : (4, S) flat dof index of (b x, b y, a x, a y) of every spring a -> b (flat 1-D
         gathers are ~10x faster than 2-D fancy indexing of (N, 2) positions)
@@ -110,7 +111,7 @@ class HessianPattern:
     free: np.ndarray
     indptr: np.ndarray
     indices: np.ndarray
-    scatter: sp.csr_matrix
+    scatter: sp.csc_matrix
     incidence: sp.csr_matrix
     ends: np.ndarray
     template: sp.csc_matrix
@@ -165,13 +166,19 @@ def hessian_pattern(network: Network, free: np.ndarray | None = None) -> Hessian
     indices = red[dof_col[order[keep_sorted]]].astype(np.int32)
     # Per spring entry (block q of the spring, u, v): data slot, sign, component xx/xy/yy.
     slot = compact.reshape(-1, 4)[binv].reshape(S, 4, 4)            # (spring, block, uv)
-    sign = np.array([1.0, -1.0, -1.0, 1.0])[None, :, None]
-    comp = np.array([0, 1, 1, 2])[None, None, :]
-    src = comp * S + np.arange(S)[:, None, None]
-    ok = slot >= 0
-    vals = np.broadcast_to(sign, slot.shape)[ok]
-    scatter = sp.csr_matrix((vals, (slot[ok], np.broadcast_to(src, slot.shape)[ok])),
-                            shape=(len(indices), 3 * S))
+    # Built column by column (column c S + e: component c of spring e), so that no sort of
+    # the 16 S entries is needed: CSC straight from the arrays.
+    sign = np.broadcast_to(np.array([1.0, -1.0, -1.0, 1.0])[None, :], (S, 4))
+    per_comp = [slot[:, :, 0], slot[:, :, 1:3].reshape(S, 8), slot[:, :, 3]]
+    rows = np.concatenate([q.reshape(-1) for q in per_comp])
+    vals = np.concatenate([sign.reshape(-1), np.repeat(sign, 2, axis=1).reshape(-1),
+                           sign.reshape(-1)])
+    ok = rows >= 0
+    counts = np.concatenate([(q >= 0).sum(axis=1) for q in per_comp])    # per column
+    cptr = np.concatenate([[0], np.cumsum(counts)])
+    nnz_h = len(indices)
+    scatter = sp.csc_matrix((vals[ok], rows[ok].astype(np.int32), cptr.astype(np.int64)),
+                            shape=(nnz_h, 3 * S))
     # dE/dx: node b gets +f n, node a gets -f n, per axis.
     fr = np.concatenate([2 * b, 2 * b + 1, 2 * a, 2 * a + 1])
     fc = np.concatenate([np.arange(S), S + np.arange(S), np.arange(S), S + np.arange(S)])
@@ -266,13 +273,14 @@ def sym_matvec(H: sp.csc_matrix, v: np.ndarray) -> np.ndarray:
     return out
 
 
-def _matvec(A: sp.csr_matrix, v: np.ndarray) -> np.ndarray:
-    """A @ v for a CSR matrix A and a float vector v."""
-    if _csr_matvec is None or A.dtype != np.float64:  # pragma: no cover
+def _matvec(A, v: np.ndarray) -> np.ndarray:
+    """A @ v for a CSR or CSC matrix A and a float vector v."""
+    kernel = _csr_matvec if A.format == "csr" else _csc_matvec if A.format == "csc" else None
+    if kernel is None or A.dtype != np.float64:  # pragma: no cover
         return A @ v
     out = np.zeros(A.shape[0])
-    _csr_matvec(A.shape[0], A.shape[1], A.indptr, A.indices, A.data,
-                np.ascontiguousarray(v, dtype=float), out)
+    kernel(A.shape[0], A.shape[1], A.indptr, A.indices, A.data,
+           np.ascontiguousarray(v, dtype=float), out)
     return out
 
 
