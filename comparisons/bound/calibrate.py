@@ -5,8 +5,8 @@ membrane pull); fitted: k_internal_min, k_internal_max, A, and an output scale (
 Eq. 1 output ~ scale x spring output). Residuals: each quantity's error divided by that
 quantity's RMS over the reference, so strains and forces weigh alike; radius and sensor
 positions (x, y relative to the centre) by the RMS of the radius growth r - r_min, so that
-geometry counts by how far the modules inflate, not by their size. ``internal_force`` is not
-fitted: the FEM has no internal spring (it is compared with the contact force only).
+geometry counts by how far the modules inflate, not by their size. ``contact_force`` and
+``internal_force`` are not fitted (see QUANTITIES_FITTED).
 """
 from __future__ import annotations
 
@@ -25,8 +25,12 @@ from .configs import Config
 from .quantities import spring_quantities
 
 FITTED = ("k_internal_min", "k_internal_max", "A", "scale")
-QUANTITIES_FITTED = ("radius", "rel_position", "membrane_strain", "hoop_force",
-                     "contact_force", "output")
+# Contact forces are compared, not fitted: the spring model's are 3-8x the FEM's wherever
+# neighbours differ (one stiff internal spring sets both the free radius and the squeeze
+# stiffness), and fitting them traded the geometry away (withheld radius RMS 3.2 mm instead
+# of 0.05 mm with the defaults; measured 2026-12-13). What users read (geometry, strain,
+# membrane force, Eq. 1 output) is what the calibration serves.
+QUANTITIES_FITTED = ("radius", "rel_position", "membrane_strain", "hoop_force", "output")
 GEOMETRIC = ("radius", "rel_position")   # normalised by the RMS inflation r - r_min
 
 

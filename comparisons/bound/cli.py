@@ -92,6 +92,10 @@ def cmd_compare(a) -> int:
         res["files"] = files + ["compare.json", "compare_report.md"]
         (tmp / "compare.json").write_text(to_json(res) + "\n")
         (tmp / "compare_report.md").write_text(report.markdown(res))
+    from pathlib import Path
+    for old in Path(a.out).glob("render_*.png"):     # renders of an earlier run
+        if old.name not in res["files"]:
+            old.unlink()
     b = res["bound"]["withheld"]["output"]
     print(f"compare: withheld Eq. (1) output error max {b['max']:.3g}, p95 {b['p95']:.3g}, "
           f"rms {b['rms']:.3g} ({b['rms_relative']:.1%} of the FEM output RMS); "

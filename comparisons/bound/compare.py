@@ -102,7 +102,7 @@ SOURCES = {
                           lambda lv, dl, cl: np.abs(np.nan_to_num(dl, nan=9)) < 0.1),
     "sleeve": ("sensors facing the sleeve", lambda lv, dl, cl: cl == 2),
     "free": ("free sensors (nothing attached)", lambda lv, dl, cl: cl == 1),
-    "high_inflation": ("sensors of modules at level >= 0.8 (fabric stiffening)",
+    "high_inflation": ("sensors of modules at level >= 0.8",
                        lambda lv, dl, cl: lv >= 0.8),
     "low_inflation": ("sensors of modules at level <= 0.2", lambda lv, dl, cl: lv <= 0.2),
 }
@@ -215,6 +215,9 @@ def run(subset="full", *, h=1.0, workers=2, cache_dir=None, params: Params,
         warnings.simplefilter("ignore", RuntimeWarning)
         cal = calibrate(cal_cfgs, lambda A: fem_q(cal_ids, A), p_km)
         p_cal = with_theta(p_km, [cal.theta[k] for k in FITTED])
+        cal_A = calibrate(cal_cfgs, lambda A: fem_q(cal_ids, A), p_km,
+                          fixed={"A": params.sensor.A})
+        p_cal_A = with_theta(p_km, [cal_A.theta[k] for k in FITTED])
         p_lc, lc_theta = loadcell_params(params, lc)
 
         def spring_q(cfg_list, p, scale):
@@ -222,6 +225,7 @@ def run(subset="full", *, h=1.0, workers=2, cache_dir=None, params: Params,
 
         models = {
             "calibrated": (p_cal, cal.theta["scale"]),
+            "calibrated_A_fixed": (p_cal_A, cal_A.theta["scale"]),
             "defaults": (params, 1.0),
             "loadcell": (p_lc, 1.0),
         }
@@ -233,7 +237,11 @@ def run(subset="full", *, h=1.0, workers=2, cache_dir=None, params: Params,
     ref_cal = {name: fem_q(cal_ids, models[name][0].sensor.A) for name in models}
     qs = list(QUANTITIES)
     hctx = [(i, ctx[i]) for i in held_ids]
-    sources = largest_sources(held_q["calibrated"], ref_held["calibrated"], hctx)
+    # where the gap lies: over the whole envelope (calibration configurations in-sample),
+    # since the withheld families need not contain every kind of sensor neighbourhood
+    actx = [(i, ctx[i]) for i in cal_ids + held_ids]
+    sources = largest_sources(cal_q["calibrated"] + held_q["calibrated"],
+                              ref_cal["calibrated"] + ref_held["calibrated"], actx)
 
     stream.write("compare: extensions ...\n")
     chosen = ext.choose(sources)
@@ -296,6 +304,21 @@ def run(subset="full", *, h=1.0, workers=2, cache_dir=None, params: Params,
     rms_h = {i: float(np.sqrt(np.nanmean(err_map[i] ** 2))) for i in held_ids}
     typical = sorted(held_ids, key=lambda i: rms_h[i])[len(held_ids) // 2]
 
+    top = next((s_ for s_ in sources if s_["name"] in chosen.targets), None)
+
+    def source_rms(hq, rq):
+        if top is None:
+            return None
+        rule = SOURCES[top["name"]][1]
+        out = {}
+        for q in RANKED:
+            e, lv, dl, cl, _ = flat_errors(hq, rq, hctx, q)
+            m = rule(lv, dl, cl)
+            out[q] = error_stats(e[m]) if m.any() else None
+        return out
+    ext_source = {"source": top["name"] if top else None,
+                  "before": source_rms(held_q["calibrated"], ref_held["calibrated"]),
+                  "after": source_rms(held_q["extension"], ref_held["extension"])}
     ext_before = {q: {k: stats["calibrated"][q][k] for k in ("max", "p95", "rms")} for q in qs}
     ext_after = {q: {k: stats["extension"][q][k] for k in ("max", "p95", "rms")} for q in qs}
     res = {
@@ -327,11 +350,16 @@ def run(subset="full", *, h=1.0, workers=2, cache_dir=None, params: Params,
                          "k_internal_max": params.module.k_internal_max,
                          "A": params.sensor.A, "scale": 1.0},
             "loadcell": lc_theta},
+        "calibrated_A_fixed_parameters": {"k_membrane": km_fem, **cal_A.theta,
+                                          "cost": cal_A.cost, "success": cal_A.success,
+                                          "A_fixed_at": params.sensor.A},
         "bound": {"withheld": stats["calibrated"], "uncalibrated": stats["defaults"],
+                  "withheld_A_fixed": stats["calibrated_A_fixed"],
                   "uncalibrated_loadcell": stats["loadcell"], "calibration_set": stats_cal},
         "by_level": by_level, "by_level_difference": by_diff,
         "largest_sources": sources,
         "extension": {"name": ex["name"], "description": ex["description"],
+                      "on_its_source": ext_source,
                       "targets": ex["targets"], "parameters": ex["theta"],
                       "withheld_before": ext_before, "withheld_after": ext_after,
                       "rms_change": {q: (ext_after[q]["rms"] / ext_before[q]["rms"] - 1)

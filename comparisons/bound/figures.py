@@ -108,20 +108,26 @@ def render_side_by_side(path, x, network, output, fem_npz, *, title=""):
     fem = pv.PolyData(fp, np.column_stack([np.full(len(d["triangles"]), 3),
                                            d["triangles"]]).ravel())
     fem.cell_data["max principal strain"] = d["max_principal_strain"]
+    lo, hi = float(np.min(output)), float(np.max(output))
+    mid = 0.5 * (lo + hi)
+    if hi - lo < 0.02 * abs(mid):        # near-uniform output: show +-1 % around it
+        lo, hi = mid - 0.01 * abs(mid), mid + 0.01 * abs(mid)
+    flo, fhi = np.percentile(d["max_principal_strain"], [1, 99])
     pl = pv.Plotter(off_screen=True, shape=(1, 2), window_size=[1800, 850])
     try:
         pl.set_background("white")
         pl.subplot(0, 0)
-        pl.add_mesh(tri, scalars="sensor output", cmap="viridis",
+        pl.add_mesh(tri, scalars="sensor output", cmap="viridis", clim=[lo, hi],
                     scalar_bar_args={"title": "spring: Eq. 1 output", "color": "black"})
         pl.add_mesh(lines, color="black", line_width=1.0)
         pl.add_text(f"spring model  {title}", font_size=10, color="black")
         pl.view_xy()
         pl.enable_parallel_projection()
         pl.subplot(0, 1)
-        pl.add_mesh(fem, scalars="max principal strain", cmap="magma",
+        pl.add_mesh(fem, scalars="max principal strain", cmap="magma", clim=[flo, fhi],
                     scalar_bar_args={"title": "FEM: max principal strain", "color": "black"})
-        pl.add_text("FEM reference", font_size=10, color="black")
+        pl.add_text("FEM reference (colour range: 1st-99th percentile)", font_size=10,
+                    color="black")
         pl.view_xy()
         pl.enable_parallel_projection()
         pl.screenshot(str(path))

@@ -39,7 +39,9 @@ def markdown(res: dict) -> str:
     L += ["## Parameters", "",
           "| model | k_membrane | k_internal_min | k_internal_max | A | scale |",
           "|---|---|---|---|---|---|"]
-    for name, p in (("calibrated", cp), ("defaults", res["uncalibrated_parameters"]["defaults"]),
+    for name, p in (("calibrated", cp),
+                    (f"calibrated, A fixed", res["calibrated_A_fixed_parameters"]),
+                    ("defaults", res["uncalibrated_parameters"]["defaults"]),
                     ("load cell", res["uncalibrated_parameters"]["loadcell"])):
         L.append(f"| {name} | {_f(p['k_membrane'])} | {_f(p['k_internal_min'])} | "
                  f"{_f(p['k_internal_max'])} | {_f(p['A'])} | {_f(p['scale'])} |")
@@ -47,7 +49,8 @@ def markdown(res: dict) -> str:
           f"only, quantities {', '.join(cp['fitted_quantities'])} (each error divided by its "
           f"reference RMS); {cp['nfev']} evaluations, success {cp['success']}.", ""]
     L += ["## Withheld error per quantity", ""]
-    L += _stats_table(b, [("calibrated", "withheld"), ("defaults", "uncalibrated"),
+    L += _stats_table(b, [("calibrated", "withheld"), ("A fixed", "withheld_A_fixed"),
+                          ("defaults", "uncalibrated"),
                           ("load cell", "uncalibrated_loadcell"),
                           ("calibrated, calibration set", "calibration_set")])
     L += ["", "Per sensor class (calibrated, withheld; max / rms, n):", "",
@@ -79,7 +82,8 @@ def markdown(res: dict) -> str:
     L += ["", "## Where the gap lies", "",
           "Sources ranked by excess normalised squared error (sum over the category's sensors "
           "of e^2 minus the mean, e = error / reference RMS, averaged over membrane strain, hoop "
-          "force, contact force and output), withheld set:", ""]
+          "force, contact force and output), over all configurations (calibrated model; "
+          "in-sample for the calibration ones):", ""]
     for k, src in enumerate(res["largest_sources"], 1):
         ob = src["errors"].get("output", {})
         L.append(f"{k}. **{src['name']}**: {src['description']}; {src['share_of_sq_error']:.0%} of "
@@ -96,6 +100,20 @@ def markdown(res: dict) -> str:
         bf, af = e["withheld_before"][q], e["withheld_after"][q]
         L.append(f"| {q} | {_f(bf['rms'])} | {_f(af['rms'])} | {_f(e['rms_change'][q], '+.1%')} "
                  f"| {_f(bf['max'])} | {_f(af['max'])} |")
+    es = e.get("on_its_source") or {}
+    if es.get("source"):
+        L += ["", f"On its target source `{es['source']}` (withheld sensors in that category, "
+              "RMS before -> after):", ""]
+        for q in ("membrane_strain", "hoop_force", "contact_force", "output"):
+            bq, aq = (es["before"] or {}).get(q), (es["after"] or {}).get(q)
+            if bq and aq:
+                L.append(f"- {q}: {_f(bq['rms'])} -> {_f(aq['rms'])} (max {_f(bq['max'])} -> "
+                         f"{_f(aq['max'])})")
+    L += ["", "Other candidates (withheld RMS after, same calibration):", ""]
+    for n, c in res.get("extension_candidates", {}).items():
+        L.append(f"- `{n}`: " + ", ".join(f"{q} {_f(c['withheld_after'][q]['rms'])}"
+                                          for q in ("membrane_strain", "hoop_force",
+                                                    "contact_force", "output")))
     L += ["", "## Figures", ""]
     for f in res.get("files", []):
         if f.endswith(".png"):

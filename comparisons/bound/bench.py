@@ -1,0 +1,45 @@
+"""Benchmark of the full comparison, cold: ``python -m comparisons.bound.bench [--workers 2]``.
+
+Runs the FEM sweep into an empty temporary cache (so every FEM run is computed), then the
+calibration and statistics, and prints the wall time of each part, the per-configuration FEM
+times and the load average (the 2 cores may be shared). Target (issue 5): <= 30 min cold.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--subset", default="full", choices=["full", "ci"])
+    ap.add_argument("--mesh-size", type=float, default=1.0)
+    a = ap.parse_args(argv)
+    from spring_model.params import default_params, default_params_text
+    from . import compare
+    load0 = os.getloadavg()
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="foamsim-bench-cache-") as cache:
+        res = compare.run(a.subset, h=a.mesh_size, workers=a.workers, cache_dir=cache,
+                          params=default_params(), params_text=default_params_text())
+    total = time.perf_counter() - t0
+    secs = np.array([r["seconds"] for r in res["fem"]["runs"].values()])
+    print(f"compare benchmark ({a.subset}, h = {a.mesh_size} mm, {a.workers} workers), cold cache")
+    print(f"  FEM runs computed      {len(res['fem']['computed']) + 1:5d} (+ load cell, + h/2 run)")
+    print(f"  FEM sweep wall time    {res['fem']['sweep_seconds']:8.1f} s")
+    print(f"  per-run FEM time       median {np.median(secs):.1f} s, max {secs.max():.1f} s, "
+          f"sum {secs.sum():.0f} s")
+    print(f"  total wall time        {total:8.1f} s  (target <= 1800 s: "
+          f"{'met' if total <= 1800 else 'MISSED'})")
+    print(f"  load average           {load0[0]:.2f} at start, {os.getloadavg()[0]:.2f} at end")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
