@@ -43,13 +43,17 @@ def _csv(res) -> str:
     qs = [q for q in QUANTITIES if q not in ("radius", "rel_position")]
     w.writerow(["config", "set", "module", "sensor", "class", "level", "level_difference"]
                + [f"{q}_{s}" for q in qs for s in ("spring", "fem", "error")] + ["position_error_mm"])
-    for k, cid in enumerate(A["held_ids"]):
-        m, r, ctx = A["held_q"]["calibrated"][k], A["ref_held"]["calibrated"][k], A["ctx"][cid]
+    rows = [(cid, "calibration", m, r) for cid, m, r in
+            zip(A["cal_ids"], A["cal_q"]["calibrated"], A["ref_cal"]["calibrated"])]
+    rows += [(cid, "withheld", m, r) for cid, m, r in
+             zip(A["held_ids"], A["held_q"]["calibrated"], A["ref_held"]["calibrated"])]
+    for cid, which, m, r in rows:
+        ctx = A["ctx"][cid]
         pe = entry_errors(m["rel_position"], r["rel_position"])
         M = ctx["level"].shape[0]
         for i in range(M):
             for j in range(6):
-                row = [cid, "withheld", i, j, CLASSES[ctx["sensor_class"][i, j]],
+                row = [cid, which, i, j, CLASSES[ctx["sensor_class"][i, j]],
                        f"{ctx['level'][i, j]:.4f}", f"{ctx['level_difference'][i, j]:.4f}"]
                 for q in qs:
                     a, b = m[q][i, j], r[q][i, j]

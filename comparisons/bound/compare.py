@@ -376,5 +376,6 @@ def run(subset="full", *, h=1.0, workers=2, cache_dir=None, params: Params,
     }
     res["_arrays"] = {"err_map": err_map, "recs": recs, "nets": nets, "by_id": by_id,
                       "fields": sw["fields"], "held_q": held_q, "ref_held": ref_held,
-                      "held_ids": held_ids, "ctx": ctx, "params": p_cal}
+                      "held_ids": held_ids, "ctx": ctx, "params": p_cal,
+                      "cal_q": cal_q, "ref_cal": ref_cal, "cal_ids": cal_ids}
     return res
