@@ -5,7 +5,7 @@ parent never imports dolfinx, runs stay isolated (a crash fails one configuratio
 sweep) and ``workers`` of them run at once. Results are cached as
 ``<cache>/<key>.json`` (the fem.json record) and ``<key>.npz`` (the deformed mesh and its
 maximum principal strain, for renders), keyed by a hash of the configuration, the mesh size,
-the parameter file text and the code version (a hash of the FEM and mesh sources), so a
+the parameters the FEM reads ([module], [sleeve]) and the code version (a hash of the FEM and mesh sources), so a
 rerun computes only what changed. Files are written to temporaries and renamed.
 """
 from __future__ import annotations
@@ -44,9 +44,18 @@ def code_version() -> str:
     return h.hexdigest()[:16]
 
 
+def fem_relevant(params_text: str) -> str:
+    """The part of a parameter file the FEM reads: the [module] and [sleeve] tables (r_min,
+    the free radius r*(s) for the sleeve's rest length, the sleeve stiffness and rest
+    perimeter), as parsed values, so that changing e.g. [sensor] reuses the cache."""
+    from spring_model.params import params_from_dict, tomllib
+    p = params_from_dict(tomllib.loads(params_text), "parameters")
+    return json.dumps({"module": asdict(p.module), "sleeve": asdict(p.sleeve)}, sort_keys=True)
+
+
 def job_key(config: Config, h: float, params_text: str, version: str) -> str:
-    blob = json.dumps({"config": asdict(config), "h": float(h), "params": params_text,
-                       "code": version}, sort_keys=True)
+    blob = json.dumps({"config": asdict(config), "h": float(h),
+                       "params": fem_relevant(params_text), "code": version}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:20]
 
 

@@ -110,7 +110,10 @@ def test_sweep_caches_by_configuration_and_reports_failures(tmp_path):
     # the key changes with the mesh size and the parameters, not with the call
     k = job_key(c, 2.0, text, "v")
     assert k == job_key(c, 2.0, text, "v")
-    assert k != job_key(c, 1.0, text, "v") and k != job_key(c, 2.0, text + "#", "v")
+    assert k != job_key(c, 1.0, text, "v")
+    assert k != job_key(c, 2.0, text.replace("k_membrane = 1.0", "k_membrane = 1.5"), "v")
+    assert k == job_key(c, 2.0, text.replace('weighting = "linear"', 'weighting = "local"'),
+                        "v")                       # the FEM does not read [sensor]
     assert not list(tmp_path.glob(".*"))         # no temporary files left behind
 
 
