@@ -63,9 +63,10 @@ MARGIN_FLOOR_TRANSVERSE = 1e-5
 # REFRESH_CG iterations: the last steps then take few CG iterations, and its margins (the
 # last step's block change x REFRESH_GAMMA x the gradient's reduction, a prediction of the
 # remaining steps' changes) let it certify the answer without another factorisation.
-REFRESH_GTOL = 1e4
+REFRESH_GTOL = 1e3   # 1e4 (two steps before the end) left the answer uncovered at 1e5 modules
 REFRESH_CG = 8
 REFRESH_GAMMA = 10.0
+REFRESH_MIN_DOFS = 20000   # below, CG iterations are cheap: the last factorisation certifies
 NESDIS_MIN_DOFS = 200000
 
 
@@ -286,6 +287,7 @@ class FastSolver:
         E, g, H, l = st.E, st.g, st.H, st.l
         prev_blocks = None
         gprev = last_cg = 0
+        refreshed = False
         history = [E]
         lam = 0.0
         delta = self.max_strain
@@ -305,14 +307,25 @@ class FastSolver:
             if stale:       # the CG stalled last step: a fresh preconditioner, true H if PD
                 self._factor_true(st, sc)
                 stale = False
-            elif (self.factor is not None and self._cert_blocks is None and lam == 0.0
-                  and prev_blocks is not None and last_cg >= REFRESH_CG
+            elif (not refreshed and pat.size > REFRESH_MIN_DOFS and self.factor is not None
+                  and self._cert_blocks is None
+                  and lam == 0.0 and prev_blocks is not None and last_cg >= REFRESH_CG
                   and gnorm <= REFRESH_GTOL * gtol):
                 # a PSD-model preconditioner near the end: refresh it by a certificate
+                refreshed = True
                 shrink = min(1.0, REFRESH_GAMMA * gnorm / gprev)
-                self.factor = self._cert_blocks = None
-                self._factor_true(st, sc, (st.blocks - prev_blocks) * shrink,
-                                  uniform=False)
+                if not self._factor_true(st, sc, (st.blocks - prev_blocks) * shrink,
+                                         uniform=False):
+                    # H is indefinite here (near a saddle): keep following the trust-region
+                    # CG, which can leave it along negative curvature, on a fresh PSD model
+                    # (slightly shifted: it is a preconditioner only, never a certificate)
+                    Hc = physics.hessian(x, net, sc, pat, psd=True)
+                    sc_ = float(np.abs(Hc.diagonal()).mean()) or 1.0
+                    for shift in (1e-8, 1e-6, 1e-4):
+                        self.factor = self._factor(Hc + (shift * sc_) * eye)
+                        if self.factor is not None:
+                            break
+                    Hc = None
             scale = float(np.abs(H.diagonal()).mean()) or 1.0
             Hc = None
             for _ in range(80):
