@@ -73,6 +73,7 @@ def bench_209(repeats: int = 5, params=None) -> dict:
         # back to the base state, as before a consensus step
         solve_equilibrium(net, s0, params, x0=base.x, workspace=ws)
     out["fast_warm"] = float(np.median(ts))
+    out["fast_warm_mean"] = float(np.mean(ts))
     out["fast_warm_iterations"] = float(np.median(iters))
     out["fast_warm_factorisations"] = float(np.mean(nfac))
     out["fast_warm_cg"] = float(np.mean(ncg))
@@ -87,6 +88,7 @@ def bench_209(repeats: int = 5, params=None) -> dict:
         r = solve_equilibrium(net, s, params, x0=r.x, workspace=wsw)
         tw.append(time.perf_counter() - t)
     out["fast_walk"] = float(np.median(tw))
+    out["fast_walk_mean"] = float(np.mean(tw))
     out["fast_walk_factorisations"] = (wsw.factorisations - f0) / len(steps)
     out["trf_warm"], _ = _median_time(
         lambda i: solve_equilibrium(net, steps[i], params, x0=base.x, solver="trf"),
@@ -145,9 +147,10 @@ def main(args) -> int:
     print(f"{'warm':12}{b['fast_warm'] * 1e3:10.2f}ms{b['trf_warm'] * 1e3:10.1f}ms"
           f"{b['ratio_warm']:10.1f}   (fast: {b['fast_warm_iterations']:.0f} Newton steps, "
           f"{b['fast_warm_factorisations']:.2f} factorisations, {b['fast_warm_cg']:.1f} CG "
-          f"iterations per solve)")
+          f"iterations per solve; mean {b['fast_warm_mean'] * 1e3:.2f} ms)")
     print(f"{'walk':12}{b['fast_walk'] * 1e3:10.2f}ms{'':12}{b['ratio_walk']:10.1f}   "
-          f"(fast: {b['fast_walk_factorisations']:.2f} factorisations per solve)")
+          f"(fast: {b['fast_walk_factorisations']:.2f} factorisations per solve; mean "
+          f"{b['fast_walk_mean'] * 1e3:.2f} ms)")
     print(f"load average {b['load_average']}")
     sizes = [int(s) for s in args.sizes.split(",") if s.strip()] if args.sizes else []
     large = []

@@ -233,6 +233,7 @@ class FastSolver:
         # scales of the certificate margins' uniform and targeted parts (shrink on failure)
         self.margin = 1.0 if self.pattern.size <= MARGIN_UNIFORM_MAX_DOFS else 0.0
         self.gamma = MARGIN_GAMMA
+        self.two_factors = self.pattern.size <= MARGIN_UNIFORM_MAX_DOFS
         self._answer_blocks = None  # blocks at the last certified answer
         self.factorisations = 0  # numeric factorisations so far (for the benchmark)
         self.certified_by_kept_factor = 0  # answers certified without a new factorisation
@@ -448,28 +449,40 @@ class FastSolver:
 
     def _factor_true(self, st: physics.State, sc: physics.SpringConstants, D=None,
                      uniform: bool = True) -> bool:
-        """Factorise M = H(x) - T, T the margins (a sum of per-spring PSD blocks), and keep
-        it as the certificate and preconditioner if M is positive definite (every pivot
-        checked); H(x) = M + T is then positive definite too, and so is the Hessian of every
-        later state whose spring blocks exceed M's by PSD amounts (``_covers``), which
-        certifies nearby answers (warm solves) without refactorising. Margins tried in turn:
-        uniform (while on), targeted at the reference change D, none (M = H(x)); a failed
-        kind shrinks for the workspace. False: H(x) is not positive definite (no factor
-        kept)."""
+        """Certify H(x) by pivot-checked factorisations, and keep a verified matrix M <= H(x)
+        (M = H(x) - T, T the margins: a sum of per-spring PSD blocks): the Hessian of every
+        later state whose spring blocks exceed M's by PSD amounts is then positive definite
+        too (``_covers``), which certifies nearby answers (warm solves) without
+        refactorising. Margins tried in turn: uniform (while on), targeted at the reference
+        change D, none (M = H(x)); a failed kind shrinks for the workspace.
+
+        Small networks (``two_factors``): H(x) is factorised first (the certificate of x
+        and the preconditioner: exact, so warm CG steps are short), then M only to verify
+        it (its factor is dropped). Large ones: one factorisation, of M, serves as both
+        (half the time and memory). False: H(x) is not positive definite (no factor kept)."""
         self.factor = self._cert_blocks = None   # free the old factor first (memory)
+        if self.two_factors:
+            F = self._factor(st.H)
+            if F is None:
+                return False
+            self.factor, self._cert_blocks = F, st.blocks
         for kind in ("uniform", "targeted"):
             if kind == "uniform" and (self.margin <= 0 or not uniform) or kind == "targeted" and (
                     D is None or self.gamma <= 0):
                 continue
             Mb = st.blocks - self._margins(st, sc, D, uniform=kind == "uniform")
-            F = self._factor(physics.assemble_blocks(self.pattern, Mb))
-            if F is not None:
-                self.factor, self._cert_blocks = F, Mb
+            FM = self._factor(physics.assemble_blocks(self.pattern, Mb))
+            if FM is not None:
+                if not self.two_factors:
+                    self.factor = FM
+                self._cert_blocks = Mb
                 return True
             if kind == "uniform":
                 self.margin = self.margin / 4 if self.margin > 0.01 else 0.0
             else:
                 self.gamma /= 2
+        if self.two_factors:
+            return True
         F = self._factor(st.H)
         if F is None:
             return False
