@@ -20,7 +20,10 @@ Acceptance rules (all must hold for the candidate added to the current set S):
   gap(S) = mean held-out MSE(S) - noise_floor**2, and gap(S) > 0;
 - ``above the noise``: mean reduction >= MIN_NOISE_FRACTION x noise_floor**2 and
   >= MIN_REDUCTION_ABS;
-- ``transfers``: the effect's signed amplitude (drift rate) has one sign in every fold.
+- ``transfers``: the effect's signed amplitude (drift rate) has one sign in every fold;
+- ``significant``: the fold-pooled reduction is significant against a seeded block
+  bootstrap of the trials' noise (``null_noise``, ``significance``), z >= the normal
+  quantile of BOOT_FAMILY_ALPHA / (candidates tested in the step).
 The candidate passing them with the largest mean reduction is added; selection stops when
 none passes. Nothing accepted -> ``selected_effects = []`` (reported as ``none``).
 
