@@ -316,9 +316,10 @@ class FastSolver:
                 refreshed = True
                 shrink = min(1.0, REFRESH_GAMMA * gnorm / gprev)
                 if not self._factor_true(st, sc, (st.blocks - prev_blocks) * shrink,
-                                         uniform=False):
-                    # H is indefinite here (near a saddle): keep following the trust-region
-                    # CG, which can leave it along negative curvature, on a fresh PSD model
+                                         uniform=False, fallback=False):
+                    # H - T is not positive definite (H near a saddle, or the margins too
+                    # big): keep following the trust-region CG, which can leave a saddle
+                    # along negative curvature, on a fresh PSD model
                     # (slightly shifted: it is a preconditioner only, never a certificate)
                     Hc = physics.hessian(x, net, sc, pat, psd=True)
                     sc_ = float(np.abs(Hc.diagonal()).mean()) or 1.0
@@ -448,7 +449,7 @@ class FastSolver:
         return bool(((cxx >= 0) & (cyy >= 0) & (cxx * cyy >= cxy * cxy)).all())
 
     def _factor_true(self, st: physics.State, sc: physics.SpringConstants, D=None,
-                     uniform: bool = True) -> bool:
+                     uniform: bool = True, fallback: bool = True) -> bool:
         """Certify H(x) by pivot-checked factorisations, and keep a verified matrix M <= H(x)
         (M = H(x) - T, T the margins: a sum of per-spring PSD blocks): the Hessian of every
         later state whose spring blocks exceed M's by PSD amounts is then positive definite
@@ -459,7 +460,8 @@ class FastSolver:
         Small networks (``two_factors``): H(x) is factorised first (the certificate of x
         and the preconditioner: exact, so warm CG steps are short), then M only to verify
         it (its factor is dropped). Large ones: one factorisation, of M, serves as both
-        (half the time and memory). False: H(x) is not positive definite (no factor kept)."""
+        (half the time and memory). False: H(x) is not positive definite (no factor kept),
+        or, without ``fallback``, M was not (H(x) itself then not tried)."""
         self.factor = self._cert_blocks = None   # free the old factor first (memory)
         if self.two_factors:
             F = self._factor(st.H)
@@ -483,6 +485,8 @@ class FastSolver:
                 self.gamma /= 2
         if self.two_factors:
             return True
+        if not fallback:
+            return False
         F = self._factor(st.H)
         if F is None:
             return False
