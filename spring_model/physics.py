@@ -209,21 +209,25 @@ def evaluate(x, network: Network, sc: SpringConstants, pattern: HessianPattern):
     return st.E, st.g, st.H, st.l, st.gfull
 
 
-@dataclass(frozen=True)
 class State:
     """Everything the Newton solver needs at one point x, from one pass over the springs.
 
-    E [N mm]; g (F,) reduced gradient; gfull (2 N,); H reduced Hessian (CSC); l (S,)
-    lengths; blocks (3 S,) per-spring Hessian blocks (Kxx | Kxy | Kyy), so that
-    H = scatter @ blocks; nx, ny (S,) unit spring directions (0 for zero-length springs)."""
-    E: float
-    g: np.ndarray
-    gfull: np.ndarray
-    H: sp.csc_matrix
-    l: np.ndarray
-    blocks: np.ndarray
-    nx: np.ndarray
-    ny: np.ndarray
+    E [N mm]; g (F,) reduced gradient; gfull (2 N,); H reduced Hessian (CSC, assembled on
+    first use); l (S,) lengths; blocks (3 S,) per-spring Hessian blocks (Kxx | Kxy | Kyy),
+    so that H = scatter @ blocks; nx, ny (S,) unit spring directions (0 for zero-length
+    springs)."""
+    __slots__ = ("E", "g", "gfull", "l", "blocks", "nx", "ny", "_pattern", "_H")
+
+    def __init__(self, E, g, gfull, l, blocks, nx, ny, pattern):
+        self.E, self.g, self.gfull, self.l = E, g, gfull, l
+        self.blocks, self.nx, self.ny = blocks, nx, ny
+        self._pattern, self._H = pattern, None
+
+    @property
+    def H(self) -> sp.csc_matrix:
+        if self._H is None:
+            self._H = assemble_blocks(self._pattern, self.blocks)
+        return self._H
 
 
 def evaluate_state(x, network: Network, sc: SpringConstants, pattern: HessianPattern) -> State:
@@ -252,8 +256,7 @@ def evaluate_state(x, network: Network, sc: SpringConstants, pattern: HessianPat
     gfull = _matvec(pattern.incidence, np.concatenate([c * dx, c * dy]))
     wx = w * dx
     blocks = np.concatenate([wx * dx + c, wx * dy, w * dy * dy + c])
-    return State(E=E, g=gfull[pattern.free], gfull=gfull, H=assemble_blocks(pattern, blocks),
-                 l=l, blocks=blocks, nx=nx, ny=ny)
+    return State(E, gfull[pattern.free], gfull, l, blocks, nx, ny, pattern)
 
 
 def assemble_blocks(pattern: HessianPattern, blocks) -> sp.csc_matrix:

@@ -285,7 +285,7 @@ class FastSolver:
         eye = sp.identity(pat.size, format="csc")
         x = x0.copy()
         st = physics.evaluate_state(x, net, sc, pat)
-        E, g, H, l = st.E, st.g, st.H, st.l
+        E, g, l = st.E, st.g, st.l
         prev_blocks = None
         gprev = last_cg = 0
         refreshed = False
@@ -328,7 +328,8 @@ class FastSolver:
                         if self.factor is not None:
                             break
                     Hc = None
-            scale = float(np.abs(H.diagonal()).mean()) or 1.0
+            H = st.H
+            scale = None   # of the LM damping, when needed
             Hc = None
             for _ in range(80):
                 tr_step, on_boundary = False, False
@@ -341,6 +342,7 @@ class FastSolver:
                 else:
                     if Hc is None:
                         Hc = physics.hessian(x, net, sc, pat, psd=True)
+                        scale = float(np.abs(H.diagonal()).mean()) or 1.0
                     self.factor = self._cert_blocks = None      # one factor alive at a time
                     F = self.factor = self._factor(Hc + ((lam + 1e-12) * scale) * eye)
                     if F is None:
@@ -386,7 +388,7 @@ class FastSolver:
                                        f"(max |dE/dx| = {gnorm:.2e} N)")
             prev_blocks, gprev = st.blocks, gnorm
             x, st = y, sy
-            E, g, H, l = st.E, st.g, st.H, st.l
+            E, g, l = st.E, st.g, st.l
             history.append(E)
         raise ConvergenceError(f"no convergence in {max_iterations} Newton steps "
                                f"(max |dE/dx| = {gnorm:.2e} N > gtol = {gtol:g} N)")
