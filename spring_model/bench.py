@@ -114,7 +114,8 @@ def _large_child(n, q):
         q.put({"modules": lay.n_modules, "layout": lay.name, "dofs": 2 * net.n_nodes - 3,
                "build_network": t1 - t0, "solve_cold": t2 - t1,
                "iterations": res.iterations, "factorisations": ws.factorisations,
-               "cg_iterations": ws.cg_iterations, "load_average": _load(), "gradient_norm": res.gradient_norm,
+               "cg_iterations": ws.cg_iterations, "load_average": _load(),
+               "gradient_norm": res.gradient_norm,
                "in_regime": res.in_regime,
                "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024})
     except Exception as e:  # reported in the table, never hidden

@@ -11,11 +11,13 @@ Two solvers, one contract (``solve_equilibrium``):
 Both stop when max |dE/dx| <= gtol over the unknowns, checked on the energy gradient after
 the solve, and both accept the answer only if the reduced Hessian there is positive definite;
 otherwise ``ConvergenceError``. ``trf`` checks it by a Cholesky factorisation at the answer.
-``fast`` certifies it by a factorisation of M = H(x*) - T with every pivot checked (T a sum
-of small per-spring PSD margin blocks, so H(x*) = M + T is positive definite), and the
-same verified M then certifies later answers x whose per-spring Hessian blocks exceed M's
-by PSD amounts (H(x) = M + PSD): warm solves after small level steps need no new
-factorisation. Where the margins do not fit, the factorisation is of H(x*) itself.
+``fast`` certifies it by pivot-checked factorisations (every pivot > 1e-10 of the largest):
+of H(x*) itself (small networks; that factor is kept as the exact preconditioner) and of
+M = H(x*) - T, T a sum of small per-spring PSD margin blocks (large networks: M's factor
+alone, which proves H(x*) = M + T positive definite, and preconditions). The verified M then
+certifies later answers x whose per-spring Hessian blocks exceed M's by PSD amounts, checked
+spring by spring (H(x) = M + PSD): warm solves after small level steps need no new
+factorisation. Where no margins fit, M = H(x*).
 """
 from __future__ import annotations
 
@@ -51,8 +53,9 @@ SOLVERS = ("fast", "trf")
 MARGIN_AXIAL = 0.1
 MARGIN_TRANSVERSE = 0.01
 MARGIN_UNIFORM_MAX_DOFS = 20000
-# Targeted margins, once the uniform ones are off: MARGIN_GAMMA x (|D_e| + 0.1 |D_e|_2 I), D_e the change of spring e's block
-# since the previous certified answer (the drift of one warm step), else over the last step.
+# Targeted margins, once the uniform ones are off (and for a first, cold answer):
+# MARGIN_GAMMA x (|D_e| + 0.1 |D_e|_2 I), D_e the change of spring e's block since the
+# previous certified answer (the drift of one warm step), else over the last Newton step.
 MARGIN_GAMMA = 2.0
 # ... on top of a floor k_e (1e-5 I + (1e-3 - 1e-5) n n^T): on a 10^4-module sheet the last
 # Newton step changes some springs that the previous one left alone
