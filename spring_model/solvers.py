@@ -53,7 +53,7 @@ SOLVERS = ("fast", "trf")
 MARGIN_AXIAL = 0.1
 MARGIN_TRANSVERSE = 0.01
 MARGIN_UNIFORM_MAX_DOFS = 20000
-# Targeted margins, once the uniform ones are off (and for a first, cold answer):
+# Targeted margins, when the uniform ones are off or do not fit (H - T not positive definite):
 # MARGIN_GAMMA x (|D_e| + 0.1 |D_e|_2 I), D_e the change of spring e's block since the
 # previous certified answer (the drift of one warm step), else over the last Newton step.
 MARGIN_GAMMA = 2.0
