@@ -177,15 +177,25 @@ class LinearAlgebra:
         if self.backend == "cholmod" and not HAVE_CHOLMOD:
             raise InputError("backend cholmod: scikit-sparse is not installed")
         self._symbolic = None
+        self._pattern = None   # (indptr, indices) of the analysed matrix
 
     def factor_spd(self, H: sp.csc_matrix):
         """A factor of H if H is positive definite, else None."""
         if self.backend == "cholmod":
+            if self._symbolic is not None and not (
+                    H.indices is self._pattern[1] or (
+                        np.array_equal(H.indptr, self._pattern[0])
+                        and np.array_equal(H.indices, self._pattern[1]))):
+                # CHOLMOD's numeric factorisation assumes the analysed pattern: entries
+                # outside it are not factorised (a wrong factor, or a wrong "not positive
+                # definite"), so another pattern is analysed afresh
+                self._symbolic = None
             if self._symbolic is None:
                 # nested dissection beats AMD's fill (and so factor and solve times) on
                 # large sheets (-23 % at 3e5 dofs); its analysis costs ~1 s per 1e5 dofs
                 order = "nesdis" if H.shape[0] > NESDIS_MIN_DOFS else "default"
                 self._symbolic = _cholmod_analyze(H, ordering_method=order)
+                self._pattern = (H.indptr, H.indices)
             try:
                 f = self._symbolic.cholesky(H)
             except CholmodNotPositiveDefiniteError:
@@ -229,6 +239,10 @@ class FastSolver:
         fixed[[2 * a, 2 * a + 1, 2 * self.far + 1]] = True
         self.pattern = physics.hessian_pattern(network, np.flatnonzero(~fixed))
         self.linalg = LinearAlgebra(backend)
+        pat = self.pattern     # data slot of every diagonal entry (each column has one)
+        cols = np.repeat(np.arange(pat.size), np.diff(pat.indptr))
+        self._diag = np.flatnonzero(pat.indices == cols)
+        assert len(self._diag) == pat.size
         self.factor = None  # last Cholesky factor: the preconditioner of the next solve
         # Per-spring Hessian blocks (3 S,) of the matrix M that ``factor`` factorises, when
         # M was verified positive definite (every pivot checked); None for a PSD-model factor.
@@ -285,7 +299,6 @@ class FastSolver:
         factorisation at the answer, which is then kept as certificate and preconditioner."""
         net, pat = self.network, self.pattern
         free = pat.free
-        eye = sp.identity(pat.size, format="csc")
         x = x0.copy()
         st = physics.evaluate_state(x, net, sc, pat)
         E, g, l = st.E, st.g, st.l
@@ -327,7 +340,7 @@ class FastSolver:
                     Hc = physics.hessian(x, net, sc, pat, psd=True)
                     sc_ = float(np.abs(Hc.diagonal()).mean()) or 1.0
                     for shift in (1e-8, 1e-6, 1e-4):
-                        self.factor = self._factor(Hc + (shift * sc_) * eye)
+                        self.factor = self._factor(self._shifted(Hc, shift * sc_))
                         if self.factor is not None:
                             break
                     Hc = None
@@ -347,7 +360,7 @@ class FastSolver:
                         Hc = physics.hessian(x, net, sc, pat, psd=True)
                         scale = float(np.abs(H.diagonal()).mean()) or 1.0
                     self.factor = self._cert_blocks = None      # one factor alive at a time
-                    F = self.factor = self._factor(Hc + ((lam + 1e-12) * scale) * eye)
+                    F = self.factor = self._factor(self._shifted(Hc, (lam + 1e-12) * scale))
                     if F is None:
                         lam = max(4 * lam, 1e-8)
                         continue
@@ -395,6 +408,14 @@ class FastSolver:
             history.append(E)
         raise ConvergenceError(f"no convergence in {max_iterations} Newton steps "
                                f"(max |dE/dx| = {gnorm:.2e} N > gtol = {gtol:g} N)")
+
+    def _shifted(self, A: sp.csc_matrix, shift: float) -> sp.csc_matrix:
+        """A + shift I on the fixed pattern. (``A + shift * eye`` would drop A's explicit
+        zeros, e.g. the xy entries of axis-aligned springs on the lattice, and so change the
+        sparsity pattern that the symbolic factorisation was analysed for.)"""
+        B = A.copy()
+        B.data[self._diag] += shift
+        return B
 
     @staticmethod
     def _cg_rtol(g, gnorm: float, gtol: float) -> float:

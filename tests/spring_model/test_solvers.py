@@ -2,6 +2,7 @@
 import warnings
 
 import numpy as np
+import scipy.sparse as sp
 import pytest
 
 from spring_model import layout as L
@@ -310,3 +311,44 @@ def test_certificate_margins_cover_only_psd_changes():
     skew = st.blocks.copy()
     skew[S + 3] += 10.0                          # a large Kxy change is indefinite
     assert not ws._covers(skew)
+
+
+def test_factorisation_follows_the_matrix_pattern():
+    # CHOLMOD's numeric factorisation assumes the analysed pattern; a matrix whose pattern
+    # differs (here: analysed without some off-diagonal entries, as `A + shift * I` drops
+    # explicit zeros) must be analysed afresh: the supernodal factorisation (this size and
+    # up) reported such a positive definite H "not positive definite" (cold 5k-module sheets
+    # ended as false saddles).
+    lay = L.sheet(24, 20)
+    net = build_network(lay)
+    lv = np.full(lay.n_modules, 0.5)
+    res = solve_equilibrium(net, lv, PARAMS)
+    sc = P.spring_constants(net, lv, PARAMS)
+    H = P.hessian(res.x, net, sc, P.hessian_pattern(net))
+    C = sp.triu(H, 1).tocoo()
+    k = np.flatnonzero(C.data != 0)[::7]
+    A = H.tolil()
+    A[C.row[k], C.col[k]] = 0.0
+    A[C.col[k], C.row[k]] = 0.0
+    A = A.tocsc()
+    A.eliminate_zeros()
+    rhs = np.ones(H.shape[0])
+    for b in ["superlu"] + (["cholmod"] if HAVE_CHOLMOD else []):
+        la = LinearAlgebra(b)
+        la.factor_spd(A + 10 * abs(H).max() * sp.identity(H.shape[0], format="csc"))
+        F = la.factor_spd(H)
+        assert F is not None and np.allclose(H @ F.solve(rhs), rhs, atol=1e-8)
+
+
+def test_shifted_model_keeps_the_pattern():
+    # explicit zeros in the Hessian (the xy entries of axis-aligned springs) stay stored
+    lay = L.sheet(4, 3)
+    net = build_network(lay)
+    ws = FastSolver(net)
+    sc = P.spring_constants(net, np.full(lay.n_modules, 0.5), PARAMS)
+    x = ws.to_internal(lattice_positions(net, 40.0))
+    Hc = P.hessian(x, net, sc, ws.pattern, psd=True)
+    Hc.data[np.flatnonzero(Hc.indices != np.repeat(np.arange(Hc.shape[0]), np.diff(Hc.indptr)))[:6]] = 0.0
+    B = ws._shifted(Hc, 2.0)
+    assert np.array_equal(B.indices, ws.pattern.indices)
+    assert np.allclose((B - Hc).toarray(), 2.0 * np.eye(ws.pattern.size))
