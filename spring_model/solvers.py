@@ -71,6 +71,15 @@ REFRESH_CG = 8
 REFRESH_GAMMA = 10.0
 REFRESH_MIN_DOFS = 20000   # below, CG iterations are cheap: the last factorisation certifies
 NESDIS_MIN_DOFS = 200000
+# Saddle escape (FastSolver._escape): a stationary point whose Hessian is not certified is
+# searched for a direction of negative curvature (dense eigh up to ESCAPE_DENSE_MAX dofs,
+# else LOBPCG preconditioned by the PSD model's factor); a Rayleigh quotient below
+# ESCAPE_CURVATURE x the largest diagonal entry of H counts as negative (a singular mode, a
+# mechanism, stays at round-off, ~1e-12 of it); at most MAX_ESCAPES per solve.
+MAX_ESCAPES = 10
+ESCAPE_DENSE_MAX = 1500
+ESCAPE_CURVATURE = -1e-9
+ESCAPE_LOBPCG_ITERATIONS = 80
 
 
 @dataclass(frozen=True)
@@ -88,6 +97,8 @@ class EquilibriumResult:
     boundary_active : the strain-limiting boundary springs were on
     perimeter : outer membrane perimeter [mm]
     energy_history : energy after each accepted step (fast), for the monotonicity check
+    saddle_escapes : negative-curvature steps the fast solver took out of saddles (each
+        lowers the energy; the answer is still a certified minimum)
     """
     x: np.ndarray
     energy: float
@@ -101,6 +112,7 @@ class EquilibriumResult:
     boundary_active: bool
     perimeter: float
     energy_history: tuple = field(default=(), repr=False)
+    saddle_escapes: int = 0
 
 
 def lattice_guess(network: Network, levels, params: Params) -> np.ndarray:
@@ -229,9 +241,11 @@ class FastSolver:
     answer is then rotated into the public gauge (anchor edge at 0 deg) exactly.
     """
 
-    def __init__(self, network: Network, backend: str | None = None, max_strain: float = 0.5):
+    def __init__(self, network: Network, backend: str | None = None, max_strain: float = 0.5,
+                 max_escapes: int = MAX_ESCAPES):
         self.network = network
         self.max_strain = max_strain
+        self.max_escapes = max_escapes
         a = network.anchor
         ref = lattice_positions(network, 1.0)
         self.far = int(np.argmax(np.linalg.norm(ref - ref[a], axis=1)))
@@ -255,6 +269,7 @@ class FastSolver:
         self.factorisations = 0  # numeric factorisations so far (for the benchmark)
         self.certified_by_kept_factor = 0  # answers certified without a new factorisation
         self.cg_iterations = 0
+        self.saddle_escapes = 0  # negative-curvature steps out of saddles so far
         self._capped = network.kind != LINK
         ends = self.pattern.ends[:, self._capped]
         self._cap_ends = ends
@@ -309,16 +324,31 @@ class FastSolver:
         lam = 0.0
         delta = self.max_strain
         stale = False
+        escapes = 0
         eps = np.finfo(float).eps
         for it in range(max_iterations + 1):
             gnorm = float(np.abs(g).max()) if len(g) else 0.0
             if gnorm <= gtol:
-                if not self._certify(st, sc, prev_blocks):
+                if self._certify(st, sc, prev_blocks):
+                    return x, E, it, st.gfull, tuple(history)
+                # Not certified: a saddle (escape along negative curvature and go on), or a
+                # singular Hessian (a mechanism), or out of escapes: an error.
+                esc = (self._escape(x, st, sc, delta=self.max_strain)
+                       if escapes < self.max_escapes and it < max_iterations else None)
+                if esc is None:
+                    more = (f" ({escapes} saddle escapes before)" if escapes else "")
                     raise ConvergenceError(
                         f"stationary point after {it} Newton steps (max |dE/dx| = {gnorm:.2e} N) "
                         "is not a minimum: the reduced Hessian is not positive definite (a saddle, or "
-                        "a floppy mechanism such as a module held by a single shared node)")
-                return x, E, it, st.gfull, tuple(history)
+                        "a floppy mechanism such as a module held by a single shared node)" + more)
+                escapes += 1
+                self.saddle_escapes += 1
+                prev_blocks, gprev = st.blocks, gnorm
+                x, st = esc
+                E, g, l = st.E, st.g, st.l
+                history.append(E)
+                lam, delta, stale, refreshed = 0.0, self.max_strain, False, False
+                continue
             if it == max_iterations:
                 break
             if stale:       # the CG stalled last step: a fresh preconditioner, true H if PD
@@ -337,13 +367,7 @@ class FastSolver:
                     # big): keep following the trust-region CG, which can leave a saddle
                     # along negative curvature, on a fresh PSD model
                     # (slightly shifted: it is a preconditioner only, never a certificate)
-                    Hc = physics.hessian(x, net, sc, pat, psd=True)
-                    sc_ = float(np.abs(Hc.diagonal()).mean()) or 1.0
-                    for shift in (1e-8, 1e-6, 1e-4):
-                        self.factor = self._factor(self._shifted(Hc, shift * sc_))
-                        if self.factor is not None:
-                            break
-                    Hc = None
+                    self.factor = self._psd_model_factor(x, sc)
             H = st.H
             scale = None   # of the LM damping, when needed
             Hc = None
@@ -408,6 +432,90 @@ class FastSolver:
             history.append(E)
         raise ConvergenceError(f"no convergence in {max_iterations} Newton steps "
                                f"(max |dE/dx| = {gnorm:.2e} N > gtol = {gtol:g} N)")
+
+    def _psd_model_factor(self, x, sc: physics.SpringConstants):
+        """A factor of the PSD model Hessian (compressed springs' transverse stiffness clamped
+        at 0), slightly shifted (a preconditioner only, never a certificate); None if even
+        the largest shift fails."""
+        Hc = physics.hessian(x, self.network, sc, self.pattern, psd=True)
+        s = float(np.abs(Hc.diagonal()).mean()) or 1.0
+        for shift in (1e-8, 1e-6, 1e-4):
+            F = self._factor(self._shifted(Hc, shift * s))
+            if F is not None:
+                return F
+        return None
+
+    def _negative_curvature(self, x, st: physics.State, sc: physics.SpringConstants):
+        """A unit direction v over the unknowns with v.H v < ESCAPE_CURVATURE max(diag H),
+        and its Rayleigh quotient; None if none is found. Dense eigh on small networks; on
+        large ones LOBPCG for the lowest eigenpairs, preconditioned by the PSD model's factor
+        (the model exceeds H by the compressed springs' transverse terms, exactly what makes
+        H indefinite), which is kept as the next steps' preconditioner."""
+        H = st.H
+        n = H.shape[0]
+        if n == 0:
+            return None
+        thr = ESCAPE_CURVATURE * float(np.abs(H.diagonal()).max())
+        if n <= ESCAPE_DENSE_MAX:
+            import scipy.linalg as sla
+            _, V = sla.eigh(H.toarray(), subset_by_index=[0, min(1, n - 1)])
+            cands = list(V.T)
+        else:
+            self.factor = self._cert_blocks = None
+            F = self.factor = self._psd_model_factor(x, sc)
+            M = None if F is None else spla.LinearOperator((n, n), matvec=F.solve, dtype=float)
+            A = spla.LinearOperator((n, n), matvec=lambda v: physics.sym_matvec(H, v),
+                                    dtype=float)
+            X = np.random.default_rng(0).standard_normal((n, 3))
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # "did not converge": only the sign matters
+                _, V = spla.lobpcg(A, X, M=M, largest=False, tol=1e-4,
+                                   maxiter=ESCAPE_LOBPCG_ITERATIONS)
+            cands = list(np.asarray(V).T)
+        best = None
+        for v in cands:
+            nv = math.sqrt(v @ v)
+            if nv == 0 or not np.isfinite(nv):
+                continue
+            v = v / nv
+            q = float(v @ physics.sym_matvec(H, v))
+            if q < thr and (best is None or q < best[1]):
+                best = (v, q)
+        return best
+
+    def _escape(self, x, st: physics.State, sc: physics.SpringConstants, delta: float):
+        """A step out of the saddle ``st``: along a direction v of negative curvature, of
+        either sign, as long as strain(tau v) <= delta allows, halved until the energy falls
+        beyond its round-off and by at least 1e-4 of the quadratic model's prediction (the
+        model falls along v: g.v ~ 0, v.H v < 0). Returns the new (x, State), or None."""
+        nc = self._negative_curvature(x, st, sc)
+        if nc is None:
+            return None
+        v, q = nc
+        if st.g @ v > 0:
+            v = -v
+        l = st.l
+        tau = self._to_boundary(l, np.zeros_like(v), v, delta)
+        noise = 1e3 * np.finfo(float).eps * abs(st.E)
+        free = self.pattern.free
+        for _ in range(60):
+            best = None
+            for sgn in (1.0, -1.0):
+                p = sgn * tau * v
+                pred = -(st.g @ p + 0.5 * q * tau * tau)
+                y = x.reshape(-1).copy()
+                y[free] += p
+                y = y.reshape(-1, 2)
+                sy = physics.evaluate_state(y, self.network, sc, self.pattern)
+                if sy.E < st.E - noise and st.E - sy.E >= 1e-4 * pred and (
+                        best is None or sy.E < best[1].E):
+                    best = (y, sy)
+            if best is not None:
+                return best
+            tau *= 0.5
+            if tau * float(np.abs(v).max()) < 1e-12 * float(l.min()):
+                break
+        return None
 
     def _shifted(self, A: sp.csc_matrix, shift: float) -> sp.csc_matrix:
         """A + shift I on the fixed pattern. (``A + shift * eye`` would drop A's explicit
@@ -659,6 +767,7 @@ def solve_equilibrium(network: Network, levels, params: Params, x0=None, *,
         raise InputError("workspace was built for another network")
     t0 = time.perf_counter()
     x = apply_gauge(x0, network)
+    esc0 = workspace.saddle_escapes if solver == "fast" else 0
     seen = set()
     for _ in range(20):
         sc = physics.spring_constants(network, levels, params, boundary_active=active)
@@ -715,4 +824,6 @@ def solve_equilibrium(network: Network, levels, params: Params, x0=None, *,
     return EquilibriumResult(x=x, energy=E, converged=True, in_regime=ok, regime_messages=msgs,
                              iterations=iters, seconds=seconds, gradient_norm=gnorm,
                              solver=solver, boundary_active=active, perimeter=per,
-                             energy_history=hist)
+                             energy_history=hist,
+                             saddle_escapes=(workspace.saddle_escapes - esc0
+                                             if solver == "fast" else 0))

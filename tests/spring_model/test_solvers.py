@@ -102,15 +102,72 @@ def test_energy_never_increases_and_warm_start_is_cheap():
     assert np.abs(lw / la - 1).max() < 1e-6
 
 
+LINE_SADDLE = np.array([0.0, 30, 20, -20, -30, -20, 20])     # single module on the x axis
+
+
+def _line_start():
+    x0 = np.zeros((7, 2))
+    x0[:, 0] = LINE_SADDLE
+    return x0
+
+
+def _record_saddles(ws):
+    """Wrap ws._escape to record the energy of every saddle it leaves."""
+    seen, escape = [], ws._escape
+
+    def spy(x, st, sc, delta):
+        seen.append((st.E, np.linalg.eigvalsh(st.H.toarray()).min()))
+        return escape(x, st, sc, delta)
+    ws._escape = spy
+    return seen
+
+
+def _assert_certified_minimum(res, net, levels, params=PARAMS):
+    sc = P.spring_constants(net, levels, params)
+    pat = P.hessian_pattern(net)
+    g = P.gradient(res.x, net, sc).reshape(-1)[pat.free]
+    assert np.abs(g).max() <= params.solver.gtol
+    assert np.linalg.eigvalsh(P.hessian(res.x, net, sc, pat).toarray()).min() > 0
+    h = np.array(res.energy_history)
+    assert (np.diff(h) <= 1e3 * np.finfo(float).eps * np.abs(h[:-1])).all()
+
+
 def test_saddle_start_is_not_reported_converged():
     # Every node on the x axis: by symmetry no step leaves the line, so a solver finds the
-    # 1-D stationary point, where the 2-D Hessian is indefinite. It must refuse it.
+    # 1-D stationary point, where the 2-D Hessian is indefinite. trf must refuse it; fast
+    # without saddle escapes too.
     net = build_network(L.single())
-    x0 = np.zeros((7, 2))
-    x0[1:, 0] = [30, 20, -20, -30, -20, 20]
-    for solver in ("fast", "trf"):
-        with pytest.raises(ConvergenceError, match="not a minimum|saddle"):
-            solve_equilibrium(net, [0.5], PARAMS, x0=x0, solver=solver)
+    with pytest.raises(ConvergenceError, match="not a minimum|saddle"):
+        solve_equilibrium(net, [0.5], PARAMS, x0=_line_start(), solver="trf")
+    with pytest.raises(ConvergenceError, match="not a minimum|saddle"):
+        solve_equilibrium(net, [0.5], PARAMS, x0=_line_start(),
+                          workspace=FastSolver(net, max_escapes=0))
+
+
+@pytest.mark.parametrize("dense", [True, False])
+def test_fast_solver_escapes_a_saddle_to_a_certified_minimum(dense, monkeypatch):
+    # From the line saddle (single module; hex7 with LOBPCG preconditioned by the PSD model's
+    # factor instead of a dense eigensolver) the fast solver steps along negative curvature
+    # and goes on to a certified minimum of lower energy: here the folded module (every
+    # spring near its rest length, centre outside its hexagon), reported out of regime.
+    from spring_model import solvers as S
+    if dense:
+        net, levels = build_network(L.single()), [0.5]
+        x0 = _line_start()
+    else:
+        monkeypatch.setattr(S, "ESCAPE_DENSE_MAX", 0)
+        lay = L.hex7()
+        net, levels = build_network(lay), np.full(7, 0.5)
+        x0 = lattice_positions(net, 38.0) * np.array([1.0, 0.0])
+    ws = FastSolver(net)
+    saddles = _record_saddles(ws)
+    with pytest.warns(RuntimeWarning, match="regime"):
+        res = solve_equilibrium(net, levels, PARAMS, x0=x0, workspace=ws)
+    assert res.saddle_escapes == len(saddles) >= 1
+    assert saddles[0][1] < 0                          # it was a saddle
+    assert res.energy < min(E for E, _ in saddles)
+    _assert_certified_minimum(res, net, levels)
+    assert not res.in_regime and "outside their hexagon" in res.regime_messages[-1]
 
 
 def test_hub_pushed_outside_its_rim_is_never_a_silent_answer():
@@ -278,21 +335,23 @@ def test_answers_certified_by_the_kept_factor_are_minima():
 
 def test_kept_certificate_does_not_cover_a_saddle():
     # A workspace holding a verified factor from a good solve must not certify a point whose
-    # Hessian is indefinite (every node on a line, as in the saddle test above); from there
-    # without the kept factor (dropped by the failed certificate) the solve is refused.
+    # Hessian is indefinite (every node on a line, as in the saddle test above); the failed
+    # certificate drops the kept factor.
     net = build_network(L.single())
     ws = FastSolver(net)
     solve_equilibrium(net, [0.5], PARAMS, workspace=ws)
     assert ws._cert_blocks is not None
-    x0 = np.zeros((7, 2))
-    x0[1:, 0] = [30, 20, -20, -30, -20, 20]
+    x0 = _line_start()
     sc = P.spring_constants(net, [0.5], PARAMS)
     st = P.evaluate_state(ws.to_internal(x0), net, sc, ws.pattern)
     assert np.linalg.eigvalsh(st.H.toarray()).min() < 0
     assert not ws._covers(st.blocks)
     assert not ws._certify(st, sc) and ws.factor is None
-    with pytest.raises(ConvergenceError, match="not a minimum|saddle"):
-        solve_equilibrium(net, [0.5], PARAMS, x0=x0, workspace=ws)
+    # the solve from there does not stop at the saddle: it escapes to a certified minimum
+    with pytest.warns(RuntimeWarning, match="regime"):
+        res = solve_equilibrium(net, [0.5], PARAMS, x0=x0, workspace=ws)
+    assert res.saddle_escapes >= 1
+    _assert_certified_minimum(res, net, [0.5])
 
 
 def test_certificate_margins_cover_only_psd_changes():
