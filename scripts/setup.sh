@@ -7,9 +7,13 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
+# libopenblas0-serial: Debian's optimised BLAS/LAPACK in place of the reference BLAS, through
+# the alternatives system (numpy, scipy, CHOLMOD, PETSc/MUMPS all use it); single-threaded, so
+# the FEM sweep's parallel processes and MPI ranks do not oversubscribe the cores. Measured:
+# 10k-module cold spring solve 3.0-3.6 s -> 2.1-2.2 s, hex7 FEM 7.1 s -> 6.2 s.
 APT_PKGS=(python3-dolfinx python3-gmsh python3-meshio python3-scipy python3-pytest
           python3-venv python3-dev python3-matplotlib libsuitesparse-dev gcc
-          libegl1 libegl-mesa0 libgl1-mesa-dri)
+          libegl1 libegl-mesa0 libgl1-mesa-dri libopenblas0-serial)
 
 missing=()
 for p in "${APT_PKGS[@]}"; do
