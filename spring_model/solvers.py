@@ -456,13 +456,15 @@ class FastSolver:
         if n == 0:
             return None
         thr = ESCAPE_CURVATURE * float(np.abs(H.diagonal()).max())
+        # the next steps' preconditioner: with it, the trust-region CG follows the negative
+        # curvature on (LM steps on the PSD model alone took ~3x the Newton steps on hex7)
+        self.factor = self._cert_blocks = None
+        F = self.factor = self._psd_model_factor(x, sc)
         if n <= ESCAPE_DENSE_MAX:
             import scipy.linalg as sla
             _, V = sla.eigh(H.toarray(), subset_by_index=[0, min(1, n - 1)])
             cands = list(V.T)
         else:
-            self.factor = self._cert_blocks = None
-            F = self.factor = self._psd_model_factor(x, sc)
             M = None if F is None else spla.LinearOperator((n, n), matvec=F.solve, dtype=float)
             A = spla.LinearOperator((n, n), matvec=lambda v: physics.sym_matvec(H, v),
                                     dtype=float)

@@ -111,14 +111,15 @@ def _line_start():
     return x0
 
 
-def _record_saddles(ws):
-    """Wrap ws._escape to record the energy of every saddle it leaves."""
-    seen, escape = [], ws._escape
+def _record_saddles(monkeypatch):
+    """Wrap FastSolver._escape to record the energy and lowest Hessian eigenvalue of every
+    saddle it leaves (on the class: no reference cycle through a workspace)."""
+    seen, escape = [], FastSolver._escape
 
-    def spy(x, st, sc, delta):
+    def spy(self, x, st, sc, delta):
         seen.append((st.E, np.linalg.eigvalsh(st.H.toarray()).min()))
-        return escape(x, st, sc, delta)
-    ws._escape = spy
+        return escape(self, x, st, sc, delta)
+    monkeypatch.setattr(FastSolver, "_escape", spy)
     return seen
 
 
@@ -160,7 +161,7 @@ def test_fast_solver_escapes_a_saddle_to_a_certified_minimum(dense, monkeypatch)
         net, levels = build_network(lay), np.full(7, 0.5)
         x0 = lattice_positions(net, 38.0) * np.array([1.0, 0.0])
     ws = FastSolver(net)
-    saddles = _record_saddles(ws)
+    saddles = _record_saddles(monkeypatch)
     with pytest.warns(RuntimeWarning, match="regime"):
         res = solve_equilibrium(net, levels, PARAMS, x0=x0, workspace=ws)
     assert res.saddle_escapes == len(saddles) >= 1
@@ -168,6 +169,28 @@ def test_fast_solver_escapes_a_saddle_to_a_certified_minimum(dense, monkeypatch)
     assert res.energy < min(E for E, _ in saddles)
     _assert_certified_minimum(res, net, levels)
     assert not res.in_regime and "outside their hexagon" in res.regime_messages[-1]
+
+
+def test_cold_start_at_a_buckling_saddle_escapes(monkeypatch):
+    # Stiff membranes with a short rest length crush a deflated 2 x 2 sheet: the symmetric
+    # lattice (the cold start) is stationary, and each hub, squeezed by six internal springs
+    # below half their rest length, is unstable (negative curvature: it buckles). The fast
+    # solver leaves that saddle to a certified minimum of lower energy (outside the regime,
+    # as the crushed lattice is too, and said so).
+    lay = L.sheet(2, 2)
+    net = build_network(lay)
+    p = PARAMS.replace(module={"k_membrane": 50.0, "membrane_rest_length": 10.0})
+    levels = np.zeros(lay.n_modules)
+    saddles = _record_saddles(monkeypatch)
+    with pytest.warns(RuntimeWarning, match="regime"):
+        res = solve_equilibrium(net, levels, p)
+    assert res.saddle_escapes == len(saddles) >= 1 and saddles[0][1] < 0
+    assert res.energy < saddles[0][0]
+    _assert_certified_minimum(res, net, levels, p)
+    assert not res.in_regime
+    # without escapes it is refused, as before
+    with pytest.raises(ConvergenceError, match="not a minimum"):
+        solve_equilibrium(net, levels, p, workspace=FastSolver(net, max_escapes=0))
 
 
 def test_hub_pushed_outside_its_rim_is_never_a_silent_answer():
@@ -261,7 +284,9 @@ def test_out_of_regime_warns():
 
 def test_unstable_lattice_is_detected_as_a_saddle():
     # Stiff short membranes crush two joined modules to r* = 20.4 mm; the symmetric lattice
-    # there is stationary (gradient ~1e-13) but its Hessian is indefinite: it would buckle.
+    # there is stationary (gradient ~1e-13), but the two modules share one node: the reduced
+    # Hessian is singular (a hinge, lowest eigenvalue ~1e-14, no negative curvature to escape
+    # along), so it is refused, escapes or not.
     net = build_network(L.sheet(2, 1))
     p = PARAMS.replace(module={"k_membrane": 50.0, "membrane_rest_length": 20.0})
     with pytest.raises(ConvergenceError, match="saddle"):
