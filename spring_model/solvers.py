@@ -18,6 +18,13 @@ alone, which proves H(x*) = M + T positive definite, and preconditions). The ver
 certifies later answers x whose per-spring Hessian blocks exceed M's by PSD amounts, checked
 spring by spring (H(x) = M + PSD): warm solves after small level steps need no new
 factorisation. Where no margins fit, M = H(x*).
+A stationary point that fails the certificate is searched for negative curvature (dense eigh
+on small networks, LOBPCG preconditioned by the PSD model's factor on large ones); if found,
+``fast`` steps along it (either sign, inside the strain trust region, the energy must fall)
+and Newton goes on (``saddle_escapes`` in the result; at most ``max_escapes`` per solve).
+Without negative curvature (a singular Hessian: a mechanism) or out of escapes, it raises.
+Every matrix handed to the factorisation has the workspace's fixed sparsity pattern (CHOLMOD's
+numeric factorisation assumes the analysed pattern; see ``LinearAlgebra.factor_spd``).
 """
 from __future__ import annotations
 
@@ -311,7 +318,9 @@ class FastSolver:
         the preconditioner; a CG that stalls refreshes it. The answer is accepted only when
         its reduced Hessian is certified positive definite (``_certify``): by the kept
         verified matrix M (H = M + PSD, checked spring by spring) or by a new pivot-checked
-        factorisation at the answer, which is then kept as certificate and preconditioner."""
+        factorisation at the answer, which is then kept as certificate and preconditioner.
+        A stationary point that is not certified is left along negative curvature when there
+        is some (``_escape``, at most ``max_escapes`` times), else refused."""
         net, pat = self.network, self.pattern
         free = pat.free
         x = x0.copy()
@@ -336,7 +345,9 @@ class FastSolver:
                 esc = (self._escape(x, st, sc, delta=self.max_strain)
                        if escapes < self.max_escapes and it < max_iterations else None)
                 if esc is None:
-                    more = (f" ({escapes} saddle escapes before)" if escapes else "")
+                    more = (f" (still a saddle after {escapes} escapes, the cap)"
+                            if escapes >= self.max_escapes > 0 else
+                            f" ({escapes} saddle escapes before)" if escapes else "")
                     raise ConvergenceError(
                         f"stationary point after {it} Newton steps (max |dE/dx| = {gnorm:.2e} N) "
                         "is not a minimum: the reduced Hessian is not positive definite (a saddle, or "
