@@ -115,7 +115,7 @@ def _large_child(n, q):
                "build_network": t1 - t0, "solve_cold": t2 - t1,
                "iterations": res.iterations, "factorisations": ws.factorisations,
                "cg_iterations": ws.cg_iterations, "load_average": _load(),
-               "gradient_norm": res.gradient_norm,
+               "gradient_norm": res.gradient_norm, "saddle_escapes": res.saddle_escapes,
                "in_regime": res.in_regime,
                "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024})
     except Exception as e:  # reported in the table, never hidden
@@ -168,6 +168,8 @@ def main(args) -> int:
             print(f"{r['modules']:9d}{r['layout']:>16}{r['dofs']:10d}{r['solve_cold']:9.2f}s"
                   f"{r['iterations']:7d}{r['factorisations']:8d}{r['cg_iterations']:5d}"
                   f"{r['peak_rss_mb']:9.0f}MB{r['load_average']:>17}", flush=True)
+            if r["saddle_escapes"]:
+                print(f"{'':9}(left {r['saddle_escapes']} saddles along negative curvature)")
     if args.out:
         atomic_write_text(args.out, to_json({"sheet209": b, "large": large}))
     return 0
