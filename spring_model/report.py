@@ -17,6 +17,7 @@ def module_radii(x: np.ndarray, network: Network) -> np.ndarray:
 def equilibrium_record(network: Network, levels, res: EquilibriumResult,
                        rd: SensorReadings) -> dict:
     """``foamsim solve`` JSON: energy [N mm], seconds (the solve alone), gradient_norm [N],
+    saddle_escapes (negative-curvature steps the fast solver took out of saddles),
     and per module id, row, level, center [mm], radius [mm], sensors (output, membrane_strain)."""
     x = res.x
     radii = module_radii(x, network)
@@ -38,6 +39,7 @@ def equilibrium_record(network: Network, levels, res: EquilibriumResult,
         "converged": res.converged, "in_regime": res.in_regime,
         "regime_messages": list(res.regime_messages), "iterations": res.iterations,
         "seconds": res.seconds, "gradient_norm": res.gradient_norm,
+        "saddle_escapes": int(res.saddle_escapes),
         "boundary_active": res.boundary_active, "perimeter": res.perimeter,
         "n_nodes": network.n_nodes, "n_springs": network.n_springs, "modules": mods,
     }

@@ -20,8 +20,9 @@ def test_solve_writes_the_documented_json(tmp_path):
     assert run(["solve", "--layout", "sheet:4x3", "--setpoints", "bent", "--out", str(out)]) == 0
     r = json.loads(out.read_text())
     for key in ("energy", "converged", "in_regime", "iterations", "seconds", "gradient_norm",
-                "modules"):
+                "saddle_escapes", "modules"):
         assert key in r
+    assert r["saddle_escapes"] == 0          # the bent sheet's lattice start is no saddle
     m = r["modules"][5]
     assert m["id"] == 5 and m["row"] == 1 and m["level"] == pytest.approx(2 / 3)
     assert len(m["center"]) == 2 and m["radius"] > 27
