@@ -30,16 +30,24 @@ def sheet_mesh_arrays(x, network, output):
     return points, faces, values, edges
 
 
+def sheet_polydata(x, network, output, name="output"):
+    """pyvista meshes of ``sheet_mesh_arrays``: the coloured triangles (point data ``name``)
+    and the membrane segments."""
+    import pyvista as pv
+    points, faces, values, edges = sheet_mesh_arrays(x, network, output)
+    tri = pv.PolyData(points, np.column_stack([np.full(len(faces), 3), faces]).ravel())
+    tri.point_data[name] = values
+    lines = pv.PolyData(points, lines=np.column_stack([np.full(len(edges), 2), edges]).ravel())
+    return tri, lines
+
+
 def render_sheet(path, x, network, output, *, title="", clim=None,
                  window_size=(1400, 900), label="sensor output [sim. units]"):
     """Write a PNG of the collective at positions x (N, 2) coloured by ``output`` (M, 6)."""
     os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
     import pyvista as pv
     pv.OFF_SCREEN = True
-    points, faces, values, edges = sheet_mesh_arrays(x, network, output)
-    tri = pv.PolyData(points, np.column_stack([np.full(len(faces), 3), faces]).ravel())
-    tri.point_data["output"] = values
-    lines = pv.PolyData(points, lines=np.column_stack([np.full(len(edges), 2), edges]).ravel())
+    tri, lines = sheet_polydata(x, network, output)
     pl = pv.Plotter(off_screen=True, window_size=list(window_size))
     try:
         pl.set_background("white")

@@ -65,7 +65,8 @@ def binned(errs, key_values, bins) -> list:
     for lo, hi in zip(bins[:-1], bins[1:]):
         m = (key_values >= lo) & (key_values < hi)
         st = error_stats(errs[m]) if m.any() else {"max": None, "p95": None, "rms": None, "n": 0}
-        out.append({"lo": round(float(lo), 3), "hi": round(float(min(hi, 1.0) if hi > 1 else hi), 3),
+        # the outer edges sit just beyond +-1 so that level 1 falls inside; reported as +-1
+        out.append({"lo": round(max(float(lo), -1.0), 3), "hi": round(min(float(hi), 1.0), 3),
                     **st})
     return out
 
@@ -252,7 +253,7 @@ def run(subset="full", *, h=1.0, workers=2, cache_dir=None, params: Params,
             ex = ext.calibrate_candidate(cand, cal_cfgs, lambda A: fem_q(cal_ids, A), p_km,
                                          cal.theta)
             pe = ex["params"]
-            hq = ext.evaluator(held_cfgs, pe).quantities(pe, scale=ex["theta"]["scale"])
+            hq = SpringEvaluator(held_cfgs, pe).quantities(pe, scale=ex["theta"]["scale"])
             rq = fem_q(held_ids, pe.sensor.A)
             cands[cand.name] = (ex, summary(stats_by_class(hq, rq, qs)), hq, rq)
     ex = cands[chosen.name][0]
@@ -298,10 +299,8 @@ def run(subset="full", *, h=1.0, workers=2, cache_dir=None, params: Params,
     fem_all = ref_cal["calibrated"] + ref_held["calibrated"]
     err_map = {i: entry_errors(m["output"], r["output"]) for i, m, r in
                zip(all_ids, spring_all, fem_all)}
-    worst = max(held_ids, key=lambda i: float(np.sqrt(np.nanmean(
-        entry_errors(held_q["calibrated"][held_ids.index(i)]["output"],
-                     ref_held["calibrated"][held_ids.index(i)]["output"]) ** 2))))
     rms_h = {i: float(np.sqrt(np.nanmean(err_map[i] ** 2))) for i in held_ids}
+    worst = max(held_ids, key=rms_h.get)
     typical = sorted(held_ids, key=lambda i: rms_h[i])[len(held_ids) // 2]
 
     top = next((s_ for s_ in sources if s_["name"] in chosen.targets), None)

@@ -21,7 +21,7 @@ from typing import Callable
 
 from spring_model.params import Params
 
-from .calibrate import FITTED, SpringEvaluator, calibrate, with_theta
+from .calibrate import FITTED, calibrate, with_theta
 
 
 @dataclass(frozen=True)
@@ -49,10 +49,6 @@ CANDIDATES = (
               "k_link", 20.0, lambda p, v: p.replace(attachment={"k_link": v}),
               lambda p: p.replace(attachment={"mode": "link"})),
 )
-
-
-def evaluator(configs, params: Params) -> SpringEvaluator:
-    return SpringEvaluator(configs, params)
 
 
 def calibrate_candidate(cand: Candidate, cal_configs, reference, params_km: Params,

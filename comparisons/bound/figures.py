@@ -97,12 +97,9 @@ def render_side_by_side(path, x, network, output, fem_npz, *, title=""):
     """Spring network coloured by sensor output | FEM max principal strain (deformed mesh)."""
     os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
     import pyvista as pv
-    from spring_model.render import sheet_mesh_arrays
+    from spring_model.render import sheet_polydata
     pv.OFF_SCREEN = True
-    points, faces, values, edges = sheet_mesh_arrays(x, network, output)
-    tri = pv.PolyData(points, np.column_stack([np.full(len(faces), 3), faces]).ravel())
-    tri.point_data["sensor output"] = values
-    lines = pv.PolyData(points, lines=np.column_stack([np.full(len(edges), 2), edges]).ravel())
+    tri, lines = sheet_polydata(x, network, output, "sensor output")
     d = np.load(fem_npz)
     fp = np.column_stack([d["points"], np.zeros(len(d["points"]))])
     fem = pv.PolyData(fp, np.column_stack([np.full(len(d["triangles"]), 3),
