@@ -28,10 +28,16 @@ FITTED = ("k_internal_min", "k_internal_max", "A", "scale")
 # Contact forces are compared, not fitted: the spring model's are 3-8x the FEM's wherever
 # neighbours differ (one stiff internal spring sets both the free radius and the squeeze
 # stiffness), and fitting them traded the geometry away (withheld radius RMS 3.2 mm instead
-# of 0.05 mm with the defaults; measured 2026-12-13). What users read (geometry, strain,
-# membrane force, Eq. 1 output) is what the calibration serves.
+# of 0.05 mm with the defaults; `foamsim compare` at commit be92faf). What users read
+# (geometry, strain, membrane force, Eq. 1 output) is what the calibration serves.
 QUANTITIES_FITTED = ("radius", "rel_position", "membrane_strain", "hoop_force", "output")
 GEOMETRIC = ("radius", "rel_position")   # normalised by the RMS inflation r - r_min
+# The fit differentiates the equilibria by finite differences (relative step DIFF_STEP in log
+# parameters), so the solves must be far tighter than the parameter file's gtol (1e-5 N):
+# with it, a warm solve after a 1e-6 step could return its start unchanged (gradient already
+# below gtol), a zero derivative that left r_max stuck at its start.
+EVAL_GTOL = 1e-9     # [N]
+DIFF_STEP = 1e-4
 
 
 def with_theta(params: Params, theta) -> Params:
@@ -41,7 +47,8 @@ def with_theta(params: Params, theta) -> Params:
 
 
 class SpringEvaluator:
-    """Spring-model quantities of many configurations, warm-started across parameter sets."""
+    """Spring-model quantities of many configurations, warm-started across parameter sets,
+    solved to EVAL_GTOL."""
 
     def __init__(self, configs: list[Config], params: Params):
         self.configs = configs
@@ -58,9 +65,10 @@ class SpringEvaluator:
         out = []
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
+            tight = params.replace(solver={"gtol": EVAL_GTOL})
             for i, c in enumerate(self.configs):
                 lv = np.array(c.levels)
-                r = solve_equilibrium(self.nets[i], lv, params, x0=self.x[i], workspace=self.ws[i])
+                r = solve_equilibrium(self.nets[i], lv, tight, x0=self.x[i], workspace=self.ws[i])
                 self.x[i] = r.x
                 q = spring_quantities(r.x, self.nets[i], lv, params)
                 q["output"] = scale * q["output"]
@@ -125,7 +133,7 @@ def calibrate(configs: list[Config], reference, params: Params, theta0=None,
         return np.concatenate([((np.ravel(m[q]) - np.ravel(r[q])) / norms[q])[mk[q]]
                                for m, r, mk in zip(qs, ref, masks) for q in QUANTITIES_FITTED])
 
-    res = least_squares(resid, np.log(t0[free]), method="trf", x_scale=1.0, diff_step=1e-6,
+    res = least_squares(resid, np.log(t0[free]), method="trf", x_scale=1.0, diff_step=DIFF_STEP,
                         xtol=1e-10, ftol=1e-12, gtol=1e-10, max_nfev=200)
     th = full(res.x)
     return Calibration(theta=dict(zip(names, map(float, th))), cost=float(res.cost),
