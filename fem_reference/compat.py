@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 import dolfinx
 from dolfinx import fem, geometry, plot
+from dolfinx import mesh as dmesh
 
 VERSION = tuple(int(x) for x in dolfinx.__version__.split(".")[:2])
 NEW = VERSION >= (0, 8)
@@ -16,6 +17,33 @@ if NEW:
 else:
     from petsc4py import PETSc
     ScalarType = PETSc.ScalarType
+
+
+def prepare_topology(msh):
+    """Build entity->cell connectivity for every entity dimension.
+
+    0.5.2 computed it on demand; 0.9 raises ("Missing dims 0->2") in
+    ``locate_dofs_topological`` and facet look-ups unless it exists. Harmless on 0.5.2.
+    """
+    tdim = msh.topology.dim
+    for d in range(tdim):
+        msh.topology.create_connectivity(d, tdim)
+    return msh
+
+
+def model_to_mesh(model, comm, rank: int = 0, gdim: int = 2):
+    """(mesh, cell_tags, facet_tags) from a gmsh model, ghosted across shared facets.
+
+    0.5.2 ghosts shared facets by default; 0.9 defaults to no ghosts, and then refuses the
+    interior-facet (dS) integrals of the sensor arcs on facets between processes.
+    """
+    from dolfinx.io import gmshio
+    if NEW:
+        part = dmesh.create_cell_partitioner(dmesh.GhostMode.shared_facet)
+        msh, ct, ft = gmshio.model_to_mesh(model, comm, rank, gdim=gdim, partitioner=part)
+    else:
+        msh, ct, ft = gmshio.model_to_mesh(model, comm, rank, gdim=gdim)
+    return prepare_topology(msh), ct, ft
 
 
 def vector_space(msh, degree: int, family: str = "Lagrange"):

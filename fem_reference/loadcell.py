@@ -79,7 +79,7 @@ def membrane_strip(params=None, *, material=Material(), wall=2.0, n=8, stretch=1
     msh = mesh.create_rectangle(comm, [np.array([0.0, 0.0]), np.array([L0, wall])],
                                 [max(4, int(n * L0 / wall / 4)), n // 2],
                                 mesh.CellType.triangle)
-    msh.topology.create_connectivity(1, 2)   # 0.9's locate_entities_boundary needs it
+    compat.prepare_topology(msh)
     V = compat.vector_space(msh, 2)
     u = fem.Function(V)
     v = ufl.TestFunction(V)
@@ -123,12 +123,13 @@ def membrane_strip(params=None, *, material=Material(), wall=2.0, n=8, stretch=1
 
 
 def loadcell_fem(levels, params=None, *, h=1.0, max_compression=4.0, n_steps=4,
-                 comm=MPI.COMM_WORLD, material=Material()) -> dict:
+                 comm=MPI.COMM_WORLD, material=Material(), mesh_file=None) -> dict:
     """Virtual Fig. 2e in the FEM: k(s) of a module per level and k_m of a membrane strip.
 
     Returns {"levels", "k_module" [N/mm], "compression" [mm], "force" [N] (per level),
     "free_width" [mm] (per level), "k_membrane" [N/mm], "k_membrane_initial" [N/mm],
-    "strip": {"elongation", "force", "rest_length"}}.
+    "strip": {"elongation", "force", "rest_length"}}. ``mesh_file``: a .msh of the single
+    module at mesh size h, read instead of meshing.
     """
     from spring_model.errors import InputError
     from spring_model.layout import single
@@ -141,7 +142,7 @@ def loadcell_fem(levels, params=None, *, h=1.0, max_compression=4.0, n_steps=4,
     if not (0 < max_compression < params.module.r_min):
         raise InputError(f"max_compression = {max_compression}: expected 0 < it < r_min")
     model = build_model(single(), h=h, params=params, comm=comm, plates=True,
-                        material=material)
+                        material=material, mesh_file=mesh_file)
     deltas = np.linspace(0, max_compression, n_steps + 1)[1:]
     ks, forces, widths = [], [], []
     for s in s_all:

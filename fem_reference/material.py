@@ -16,7 +16,8 @@ Parameter sources
 - mu = 0.03 MPa: initial shear modulus of Ecoflex 00-50 (Smooth-On datasheet: 100 %
   modulus 0.083 MPa; published fits of its neo-Hookean shear modulus 0.025-0.035 MPa).
 - nu = 0.45: a compressible stand-in for the nearly incompressible silicone (keeps P2
-  displacement elements free of locking; the verified reference in ENVIRONMENT.md uses it).
+  displacement elements free of locking; checked against the Lame and finite-strain ring
+  solutions in tests/fem_reference/test_fem_closed_forms.py).
 - k_f = 0.1 MPa, beta = 0.35 [ours]: the embedded spandex/latex fabric smeared over the
   wall thickness. The paper gives no fabric data; k_f is the order that makes the fabric
   carry ~2/3 of the membrane's small-strain stiffness, beta was fitted for the linearity

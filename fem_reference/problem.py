@@ -23,6 +23,7 @@ import math
 import os
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from mpi4py import MPI
@@ -45,14 +46,22 @@ QDEG = 4                      # quadrature degree for every form
 F_CAV, F_ARC, F_OUT = 1, 2, 3  # combined facet markers: cavity, sensor arcs, other outer
 
 
-def load_mesh(spec: MeshSpec, comm=MPI.COMM_WORLD):
-    """Build (or reuse) the cached .msh on rank 0 and distribute it: (mesh, cell_tags, facet_tags)."""
-    from dolfinx.io import gmshio
+def load_mesh(spec: MeshSpec, comm=MPI.COMM_WORLD, mesh_file=None):
+    """Build (or reuse) the cached .msh on rank 0 and distribute it: (mesh, cell_tags, facet_tags).
+
+    ``mesh_file``: read this .msh instead (it must have been meshed from ``spec``, e.g. a
+    file shipped with the tests so that two gmsh versions see the same mesh).
+    """
+    from meshes.builder import build_mesh, _ensure_gmsh
     path, err = None, None
     if comm.rank == 0:
         try:
-            from meshes.builder import build_mesh, _ensure_gmsh
-            path = str(build_mesh(spec))
+            if mesh_file is not None:
+                path = str(mesh_file)
+                if not Path(path).is_file():
+                    raise InputError(f"mesh file {path!r}: no such file (expected a gmsh .msh)")
+            else:
+                path = str(build_mesh(spec))
         except InputError as e:
             err = str(e)
     path, err = comm.bcast((path, err), root=0)
@@ -64,7 +73,7 @@ def load_mesh(spec: MeshSpec, comm=MPI.COMM_WORLD):
         gmsh.model.add("foamsim_read")
         gmsh.merge(path)
     try:
-        msh, ct, ft = gmshio.model_to_mesh(gmsh.model, comm, 0, gdim=2)
+        msh, ct, ft = compat.model_to_mesh(gmsh.model, comm, 0, gdim=2)
     finally:
         if comm.rank == 0:
             gmsh.model.remove()
@@ -92,11 +101,11 @@ class Model:
 
     def __init__(self, spec: MeshSpec, *, material: Material = Material(), params=None,
                  comm=MPI.COMM_WORLD, plates: bool = False, options: Options = Options(),
-                 contact: bool | None = None, sleeve_stretch: float = 1.0):
+                 contact: bool | None = None, sleeve_stretch: float = 1.0, mesh_file=None):
         t0 = time.perf_counter()
         self.spec, self.material, self.comm, self.options = spec, material, comm, options
         self.M = spec.n_modules
-        self.msh, self.ct, self.ft = load_mesh(spec, comm)
+        self.msh, self.ct, self.ft = load_mesh(spec, comm, mesh_file)
         msh = self.msh
         tdim = 2
         msh.topology.create_connectivity(tdim - 1, tdim)

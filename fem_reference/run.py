@@ -61,7 +61,7 @@ def _check_connected(spec):
 
 def build_model(layout: Layout | str, *, sleeve=False, h=DEFAULT_H, params=None,
                 comm=MPI.COMM_WORLD, material=Material(), plates=False, options=Options(),
-                contact=None, sleeve_rest_level=None, **mesh_kw) -> Model:
+                contact=None, sleeve_rest_level=None, mesh_file=None, **mesh_kw) -> Model:
     from spring_model.params import load_params
     if isinstance(layout, str):
         layout = parse_layout(layout)
@@ -72,7 +72,7 @@ def build_model(layout: Layout | str, *, sleeve=False, h=DEFAULT_H, params=None,
     from .problem import sleeve_rest_stretch
     lam_g = sleeve_rest_stretch(spec, params, sleeve_rest_level) if spec.has_sleeve() else 1.0
     return Model(spec, material=material, params=params, comm=comm, plates=plates,
-                 options=options, contact=contact, sleeve_stretch=lam_g)
+                 options=options, contact=contact, sleeve_stretch=lam_g, mesh_file=mesh_file)
 
 
 def record(model: Model, levels, *, steps, iterations, seconds) -> dict:
@@ -110,14 +110,15 @@ def record(model: Model, levels, *, steps, iterations, seconds) -> dict:
 
 def run_configuration(layout, levels, *, sleeve=False, h=DEFAULT_H, params=None,
                       comm=MPI.COMM_WORLD, options=Options(), material=Material(),
-                      contact=None, sleeve_rest_level=None):
+                      contact=None, sleeve_rest_level=None, mesh_file=None):
     """Mesh, inflate to ``levels`` and post-process. Returns (record, model).
 
     ``contact``: None (default) = penalty contact with a sleeve, and without a sleeve only
     when the contact-free solution shows overlap (then it is solved again with contact);
     True / False force it on / off. ``sleeve_rest_level``: level(s) at which the sleeve is at
     rest (spring-model ``network_for(initial_levels)``); default 0 (deflated lattice);
-    ``[sleeve] rest_perimeter`` > 0 in the parameters overrides it.
+    ``[sleeve] rest_perimeter`` > 0 in the parameters overrides it. ``mesh_file``: a .msh
+    meshed from this configuration's spec, read instead of meshing (see ``Model``).
     Raises InputError for bad input (levels outside [0, 1], a failed mesh) and
     ConvergenceError when Newton fails after step cutting.
     """
@@ -127,14 +128,14 @@ def run_configuration(layout, levels, *, sleeve=False, h=DEFAULT_H, params=None,
     s = check_levels(levels, layout.n_modules)
     model = build_model(layout, sleeve=sleeve, h=h, params=params, comm=comm,
                         options=options, material=material, contact=contact,
-                        sleeve_rest_level=sleeve_rest_level)
+                        sleeve_rest_level=sleeve_rest_level, mesh_file=mesh_file)
     steps, its = model.solve(s)
     rec = record(model, s, steps=steps, iterations=its, seconds=0.0)
     if contact is None and model.contact is None and not rec["overlap_valid"]:
         # membranes overlap without contact: solve again with penalty contact
         model = build_model(layout, sleeve=sleeve, h=h, params=params, comm=comm,
                             options=options, material=material, contact=True,
-                            sleeve_rest_level=sleeve_rest_level)
+                            sleeve_rest_level=sleeve_rest_level, mesh_file=mesh_file)
         steps, its = model.solve(s)
         rec = record(model, s, steps=steps, iterations=its, seconds=0.0)
     rec["seconds"] = comm.allreduce(time.perf_counter() - t0, op=MPI.MAX)

@@ -1,4 +1,5 @@
-"""Two MPI ranks give the serial answer to 1e-8."""
+"""Two MPI ranks give the serial answer to 1e-10 (on dolfinx 0.5.2 and 0.9 alike: 0.9 needs
+the shared-facet ghosting of ``compat.model_to_mesh`` for the sensor arcs' dS integrals)."""
 import json
 import os
 import shutil
@@ -41,8 +42,7 @@ def test_two_ranks_equal_serial(tmp_path, case):
     script = tmp_path / "run.py"
     script.write_text(SCRIPT % (layout, levels, sleeve))
     out = tmp_path / "fem2.json"
-    env = {**os.environ, "OMPI_MCA_btl": "self,vader,sm"}
-    env.pop("OMPI_MCA_btl")
+    env = dict(os.environ)
     cmd = [mpirun, "--allow-run-as-root", "--oversubscribe", "-n", "2", sys.executable, "-m",
            "mpi4py", str(script), str(out)]
     p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
@@ -53,5 +53,5 @@ def test_two_ranks_equal_serial(tmp_path, case):
     assert ser["dofs"] == par["dofs"]
     d = np.abs(_flat(ser) - _flat(par)).max()
     print(f"max |serial - 2 ranks| = {d:.2e}")
-    assert d < 1e-8
-    assert abs(ser["max_overlap"] - par["max_overlap"]) < 1e-8
+    assert d < 1e-10
+    assert abs(ser["max_overlap"] - par["max_overlap"]) < 1e-10
