@@ -50,3 +50,9 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ scripts/setup.sh -n
 else
   echo "setup: venv up to date"
 fi
+# Which sparse Cholesky the fast spring solver will use (foamsim bench prints it too).
+if .venv/bin/python -c "import sksparse.cholmod" 2>/dev/null; then
+  echo "setup: fast solver linear algebra: CHOLMOD (scikit-sparse)"
+else
+  echo "setup: fast solver linear algebra: SuperLU fallback (scikit-sparse not importable)"
+fi
