@@ -39,8 +39,9 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ scripts/setup.sh -n
   echo "setup: pip install pyvista vtk scikit-sparse, and foamsim (editable)"
   .venv/bin/pip install -q --disable-pip-version-check -c .venv/constraints.txt pyvista vtk
   # CHOLMOD (scikit-sparse, built against Debian's SuiteSparse) makes the fast solver several
-  # times faster on large sheets; without it the solver falls back to SuperLU.
-  if ! .venv/bin/pip install -q --disable-pip-version-check -c .venv/constraints.txt scikit-sparse; then
+  # times faster on large sheets; without it the solver falls back to SuperLU. < 0.5: 0.5
+  # replaced the analyze()/factor API the solver uses (it is what pip picks on Debian 13).
+  if ! .venv/bin/pip install -q --disable-pip-version-check -c .venv/constraints.txt "scikit-sparse<0.5"; then
     echo "setup: WARNING: scikit-sparse failed to build; the fast solver will use SuperLU" >&2
   fi
   .venv/bin/pip install -q --disable-pip-version-check -c .venv/constraints.txt -e .
@@ -51,8 +52,8 @@ else
   echo "setup: venv up to date"
 fi
 # Which sparse Cholesky the fast spring solver will use (foamsim bench prints it too).
-if .venv/bin/python -c "import sksparse.cholmod" 2>/dev/null; then
+if .venv/bin/python -c "import sys, spring_model.solvers as s; sys.exit(not s.HAVE_CHOLMOD)"; then
   echo "setup: fast solver linear algebra: CHOLMOD (scikit-sparse)"
 else
-  echo "setup: fast solver linear algebra: SuperLU fallback (scikit-sparse not importable)"
+  echo "setup: WARNING: fast solver linear algebra: SuperLU fallback (CHOLMOD not usable)" >&2
 fi
