@@ -15,7 +15,7 @@ from pathlib import Path
 from .errors import InputError
 
 WEIGHTINGS = ("linear", "unweighted", "local")
-COMPRESSIONS = ("vector", "magnitude")
+COMPRESSIONS = ("vector", "magnitude", "squeeze")
 ATTACHMENTS = ("shared", "link")
 
 

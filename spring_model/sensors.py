@@ -13,9 +13,19 @@ the sleeve, the sleeve's pull takes beta's place (sum over the two sleeve spring
 f (unit vector from the other end to v), the same sign convention as beta's term); with
 nothing attached the compression term is 0 (paper: "A ... is zero if no neighbor is present").
 
-compression = "vector" adds the two force vectors as Eq. (1) is written: at an equilibrium
-node this is minus the net membrane pull on the node, so equal squeezes cancel and it
-measures the imbalance. "magnitude" adds |k_i (l - r)| of both sides: the squeeze itself.
+Three readings of the compression term (``[sensor] compression``):
+
+- "vector" adds the two force vectors as Eq. (1) is written: at an equilibrium node this is
+  minus the net membrane pull on the node, so equal squeezes cancel and it measures the
+  imbalance, which a deflating neighbour raises as much as an inflating one.
+- "magnitude" adds |k_i (l - r)| of both sides: the two internal springs' loads, whatever
+  their sign.
+- "squeeze" is A max(q, 0), q the normal squeeze: the force F_o that whatever is attached at
+  the node (the neighbour's internal and membrane springs in shared mode, the magnet link,
+  the sleeve springs) exerts on it, along the module's outward normal n there, compression
+  positive: q = -F_o . n. n bisects the outward normals of the module's two membrane edges
+  at the node. A neighbour pulling the node outwards (q < 0) adds nothing; with nothing
+  attached q = 0. The FEM comparison measures the same normal force.
 """
 from __future__ import annotations
 
@@ -45,6 +55,8 @@ class SensorReadings:
     stretch : (M, 6, 2) stretch term vector [N]
     compression : (M, 6, 2) compression term vector [N] (vector mode; zero rows where free)
     compression_magnitude : (M, 6) |compression term| as used in ``output``
+    squeeze : (M, 6) normal squeeze q [N] (compression > 0; 0 where nothing is attached),
+        whatever the compression mode
     membrane_strain : (M, 6) mean engineering strain of the two membrane springs at the node
     module_strain : (M,) mean output of each module's 6 sensors (the paper's epsilon_i)
     """
@@ -52,6 +64,7 @@ class SensorReadings:
     stretch: np.ndarray
     compression: np.ndarray
     compression_magnitude: np.ndarray
+    squeeze: np.ndarray
     membrane_strain: np.ndarray
     module_strain: np.ndarray
 
@@ -71,6 +84,40 @@ def stretch_term(edge_tension: np.ndarray, P: np.ndarray, weighting: str) -> np.
     u = _unit(np.roll(P, -1, axis=1) - P)
     v = _unit(np.roll(P, 1, axis=1) - P)
     return ccw[..., None] * u + cw[..., None] * v
+
+
+def outward_normals(P: np.ndarray) -> np.ndarray:
+    """Unit outward normals (M, 6, 2) at the perimeter nodes P (M, 6, 2) of CCW hexagons: the
+    normalised sum of the outward normals of the two membrane edges at each node (the radial
+    direction of a regular hexagon; it stays outward at a reflex node)."""
+    t_in = _unit(P - np.roll(P, 1, axis=1))       # edge j-1 -> j
+    t_out = _unit(np.roll(P, -1, axis=1) - P)     # edge j -> j+1
+    n = np.stack([t_in[..., 1] + t_out[..., 1], -(t_in[..., 0] + t_out[..., 0])], axis=-1)
+    return _unit(n)
+
+
+def normal_squeeze(x: np.ndarray, network: Network, f: np.ndarray) -> np.ndarray:
+    """q (M, 6) [N]: minus the outward-normal component of the force that the springs not
+    belonging to the module (neighbour's internal and membrane springs, links, sleeve) exert
+    on its sensor node, at positions x (N, 2) and spring tensions f (S,) [N]. A module owns its
+    internal and membrane springs and the boundary springs on its membrane edges."""
+    a, b = network.springs[:, 0], network.springs[:, 1]
+    e = _unit(x[b] - x[a])
+    pull = f[:, None] * e                          # force on a; -pull on b
+    total = np.zeros_like(x)
+    np.add.at(total, a, pull)
+    np.add.at(total, b, -pull)
+    own = -pull[network.internal]                  # internal spring centre -> node (end b)
+    own = own + pull[network.membrane]             # edge j: node j -> j+1 (end a)
+    own = own - np.roll(pull[network.membrane], 1, axis=1)   # edge j-1: node j-1 -> j (end b)
+    if len(network.boundary):
+        m, j = np.divmod(network.outer_edges - network.membrane[0, 0], 6)
+        bd = np.zeros(network.membrane.shape + (2,))
+        bd[m, j] = pull[network.boundary]
+        own = own + bd - np.roll(bd, 1, axis=1)
+    F_other = total[network.perimeter] - own
+    n = outward_normals(x[network.perimeter])
+    return -np.einsum("mjk,mjk->mj", F_other, n)
 
 
 def sensor_readings(x: np.ndarray, network: Network, levels, params: Params) -> SensorReadings:
@@ -103,8 +150,11 @@ def sensor_readings(x: np.ndarray, network: Network, levels, params: Params) -> 
         f_beta[network.on_sleeve] = node_term[network.perimeter[network.on_sleeve]]
     attached = has_nb | network.on_sleeve
     comp_vec = sp.A * (f_int + f_beta) * attached[..., None]
+    q = normal_squeeze(x, network, f) * attached
     if sp.compression == "vector":
         comp_mag = np.linalg.norm(comp_vec, axis=-1)
+    elif sp.compression == "squeeze":
+        comp_mag = sp.A * np.maximum(q, 0.0)
     else:
         comp_mag = sp.A * (np.linalg.norm(f_int, axis=-1) + np.linalg.norm(f_beta, axis=-1))
         comp_mag = comp_mag * attached
@@ -113,5 +163,6 @@ def sensor_readings(x: np.ndarray, network: Network, levels, params: Params) -> 
     strain_e = l[network.membrane] / sc.l0[network.membrane] - 1.0
     membrane_strain = 0.5 * (strain_e + np.roll(strain_e, 1, axis=1))
     return SensorReadings(output=output, stretch=stretch, compression=comp_vec,
-                          compression_magnitude=comp_mag, membrane_strain=membrane_strain,
+                          compression_magnitude=comp_mag, squeeze=q,
+                          membrane_strain=membrane_strain,
                           module_strain=output.mean(axis=1))

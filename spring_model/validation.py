@@ -144,7 +144,7 @@ def run_validation(params, protocol=None, *, A_values=A_VALUES, progress=False) 
              for w in WEIGHTINGS for c in COMPRESSIONS}
     A = params.sensor.A
     default_c = params.sensor.compression
-    other_c = [c for c in COMPRESSIONS if c != default_c][0]
+    other_cs = [c for c in COMPRESSIONS if c != default_c]
     traces = {}
 
     def variants_for(c):
@@ -158,12 +158,13 @@ def run_validation(params, protocol=None, *, A_values=A_VALUES, progress=False) 
         return out
 
     variants = variants_for(default_c)
-    variants[f"compression_{other_c}"] = variants_for(other_c)
+    for oc in other_cs:
+        variants[f"compression_{oc}"] = variants_for(oc)
     sweep = {"A": list(A_values)}
     keys = ("inflate_excess", "deflate_excess", "ratio_deflate_over_inflate",
             "average_up_during_inflation", "average_down_after_deflation",
             "facing_sensor_rises", "others_flat_or_fall", "all_criteria")
-    for c in (default_c, other_c):
+    for c in (default_c, *other_cs):
         tab = {}
         for w in WEIGHTINGS:
             st, cp = parts[(w, c)]
@@ -181,9 +182,9 @@ def run_validation(params, protocol=None, *, A_values=A_VALUES, progress=False) 
     sweep["default_compression"] = default_c
     dv = variants[params.sensor.weighting]
     ratio_ours = {w: variants[w]["ratio_deflate_over_inflate"] for w in WEIGHTINGS}
-    ratio_ours.update({f"compression_{other_c}_{w}":
-                       variants[f"compression_{other_c}"][w]["ratio_deflate_over_inflate"]
-                       for w in WEIGHTINGS})
+    ratio_ours.update({f"compression_{oc}_{w}":
+                       variants[f"compression_{oc}"][w]["ratio_deflate_over_inflate"]
+                       for oc in other_cs for w in WEIGHTINGS})
     comparison = {
         "ours_default_variant": {
             "weighting": params.sensor.weighting, "compression": default_c, "A": A,

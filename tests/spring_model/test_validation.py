@@ -22,8 +22,10 @@ def record():
 
 def test_record_has_the_documented_keys(record):
     v = record["variants"]
-    assert set(v) == {"linear", "unweighted", "local", "compression_magnitude"}
-    for rec in [v["linear"], v["unweighted"], v["local"], *v["compression_magnitude"].values()]:
+    assert set(v) == {"linear", "unweighted", "local", "compression_magnitude",
+                      "compression_squeeze"}
+    for rec in [v["linear"], v["unweighted"], v["local"], *v["compression_magnitude"].values(),
+                *v["compression_squeeze"].values()]:
         for k in ("inflate_excess", "deflate_excess", "per_sensor",
                   "average_up_during_inflation", "average_down_after_deflation",
                   "facing_sensor_rises", "others_flat_or_fall"):
