@@ -120,18 +120,26 @@ def normal_squeeze(x: np.ndarray, network: Network, f: np.ndarray) -> np.ndarray
     return -np.einsum("mjk,mjk->mj", F_other, n)
 
 
-def sensor_readings(x: np.ndarray, network: Network, levels, params: Params) -> SensorReadings:
-    """Eq. (1) at every sensor of every module, at positions x (N, 2) and levels (M,)."""
-    sp = params.sensor
+@dataclass(frozen=True)
+class _Terms:
+    """Everything Eq. (1) needs at one state, before a weighting or a reading is chosen."""
+    edge_tension: np.ndarray      # (M, 6) k_m (l - l_rest) of membrane edge j [N]
+    P: np.ndarray                 # (M, 6, 2) sensor positions [mm]
+    f_int: np.ndarray             # (M, 6, 2) own internal-spring force vectors [N]
+    f_beta: np.ndarray            # (M, 6, 2) the attached body's (neighbour's or sleeve's)
+    attached: np.ndarray          # (M, 6) bool
+    squeeze: np.ndarray           # (M, 6) normal squeeze q [N]
+    membrane_strain: np.ndarray   # (M, 6)
+
+
+def _terms(x, network: Network, levels, params: Params) -> _Terms:
     km = params.module.k_membrane
     sc = spring_constants(network, levels, params)
     f = spring_forces(x, network, sc)                        # tension [N]
     _, l = spring_geometry(x, network)
     P = x[network.perimeter]                                  # (M, 6, 2)
     C = x[network.centre]                                     # (M, 2)
-
     ext = l[network.membrane] - sc.l0[network.membrane]       # (M, 6) edge j: node j -> j+1
-    stretch = stretch_term(km * ext, P, sp.weighting)
 
     # Internal-spring force vectors k_i (l - r) lhat at each sensor, per module.
     lhat = _unit(P - C[:, None, :])
@@ -149,20 +157,39 @@ def sensor_readings(x: np.ndarray, network: Network, levels, params: Params) -> 
         np.add.at(node_term, s[:, 0], -fs)    # at a: f * unit(a - b)
         f_beta[network.on_sleeve] = node_term[network.perimeter[network.on_sleeve]]
     attached = has_nb | network.on_sleeve
-    comp_vec = sp.A * (f_int + f_beta) * attached[..., None]
-    q = normal_squeeze(x, network, f) * attached
-    if sp.compression == "vector":
-        comp_mag = np.linalg.norm(comp_vec, axis=-1)
-    elif sp.compression == "squeeze":
-        comp_mag = sp.A * np.maximum(q, 0.0)
-    else:
-        comp_mag = sp.A * (np.linalg.norm(f_int, axis=-1) + np.linalg.norm(f_beta, axis=-1))
-        comp_mag = comp_mag * attached
-    output = np.linalg.norm(stretch, axis=-1) + comp_mag
-
     strain_e = l[network.membrane] / sc.l0[network.membrane] - 1.0
-    membrane_strain = 0.5 * (strain_e + np.roll(strain_e, 1, axis=1))
+    return _Terms(edge_tension=km * ext, P=P, f_int=f_int, f_beta=f_beta, attached=attached,
+                  squeeze=normal_squeeze(x, network, f) * attached,
+                  membrane_strain=0.5 * (strain_e + np.roll(strain_e, 1, axis=1)))
+
+
+def _compression(t: _Terms, mode: str, A: float) -> np.ndarray:
+    """|compression term| (M, 6) of Eq. (1) in reading ``mode``."""
+    if mode == "vector":
+        return A * np.linalg.norm(t.f_int + t.f_beta, axis=-1) * t.attached
+    if mode == "squeeze":
+        return A * np.maximum(t.squeeze, 0.0)
+    return A * (np.linalg.norm(t.f_int, axis=-1) + np.linalg.norm(t.f_beta, axis=-1)) * t.attached
+
+
+def sensor_readings(x: np.ndarray, network: Network, levels, params: Params) -> SensorReadings:
+    """Eq. (1) at every sensor of every module, at positions x (N, 2) and levels (M,)."""
+    sp = params.sensor
+    t = _terms(x, network, levels, params)
+    stretch = stretch_term(t.edge_tension, t.P, sp.weighting)
+    comp_vec = sp.A * (t.f_int + t.f_beta) * t.attached[..., None]
+    comp_mag = _compression(t, sp.compression, sp.A)
+    output = np.linalg.norm(stretch, axis=-1) + comp_mag
     return SensorReadings(output=output, stretch=stretch, compression=comp_vec,
-                          compression_magnitude=comp_mag, squeeze=q,
-                          membrane_strain=membrane_strain,
+                          compression_magnitude=comp_mag, squeeze=t.squeeze,
+                          membrane_strain=t.membrane_strain,
                           module_strain=output.mean(axis=1))
+
+
+def sensor_parts(x: np.ndarray, network: Network, levels, params: Params):
+    """Eq. (1)'s two parts for every reading at once: ({weighting: |stretch| (M, 6)},
+    {compression: |compression term| at A = 1 (M, 6)}); output = |stretch| + A part."""
+    from .params import COMPRESSIONS
+    t = _terms(x, network, levels, params)
+    st = {w: np.linalg.norm(stretch_term(t.edge_tension, t.P, w), axis=-1) for w in SIGMA}
+    return st, {c: _compression(t, c, 1.0) for c in COMPRESSIONS}
