@@ -55,6 +55,21 @@ class Contact:
             d = d[d < n_owned]
             local.append((sid, slave, d))
         self.local = local
+        # global block index -> (module, arc j) for the nodes of every sensor arc
+        arcs = []
+        for i in range(model.M):
+            for j in range(6):
+                fac = fi[(fk == ARC0 + j) & (fm == i)].astype(np.int32)
+                d = fem.locate_dofs_topological(V, 1, fac)
+                d = d[d < n_owned]
+                arcs.append((i, j, imap.local_to_global(d.astype(np.int32))))
+        all_arcs = comm.gather(arcs, root=0)
+        self.arc_of = {}
+        if comm.rank == 0:
+            for part in all_arcs:
+                for i, j, g in part:
+                    for gg in g.tolist():
+                        self.arc_of[int(gg)] = (i, j)
         # rank 0 gets (sid, slave, global block index, reference coords)
         mine = [(sid, slave, imap.local_to_global(d.astype(np.int32)), X[d])
                 for sid, slave, d in local]
@@ -86,6 +101,10 @@ class Contact:
                 self.trib[i] = np.array([by_dof[g] for g in gi_s.tolist()])
         self.active = 0
         self.max_penetration = 0.0
+        self.arc_forces = np.zeros((model.M, 6, 2))   # [N per mm depth], rank 0, last add_to
+        # total normal penalty force on each module [N per mm depth], rank 0, last add_to:
+        # column 0 from other modules, column 1 from the sleeve
+        self.module_forces = np.zeros((model.M, 2))
 
     def _positions(self):
         """Rank 0: {key: deformed coords in received order}."""
@@ -104,6 +123,8 @@ class Contact:
         pos = self._positions()
         rows_r, vals_r, trip = [], [], []
         n_active, worst = 0, 0.0
+        arc_f = np.zeros((self.model.M, 6, 2))
+        mod_f = np.zeros((self.model.M, 2))
         if self.comm.rank == 0:
             M = self.model.M
             polys = {}
@@ -160,6 +181,15 @@ class Contact:
                         else:
                             Fd, Kd = kap * (dpen - DELTA / 2), kap
                         f = -Fd * Ls[s]                       # dE/dg
+                        if k == M:
+                            mod_f[i, 1] += -f
+                        else:
+                            mod_f[i, 0] += -f
+                            mod_f[k, 0] += -f
+                        for wi, ni in zip(w, nodes):          # force on node: -f w n
+                            arc = self.arc_of.get(int(ni))    # None: not on a sensor arc
+                            if arc is not None:
+                                arc_f[arc] -= f * wi * n
                         for wi, ni in zip(w, nodes):
                             for c in range(2):
                                 rows_r.append(2 * ni + c)
@@ -171,6 +201,7 @@ class Contact:
                                         trip.append((2 * ni + c, 2 * nj + d,
                                                      Kd * Ls[s] * wi * wj * n[c] * n[d]))
         self.active, self.max_penetration = self.comm.bcast((n_active, worst), root=0)
+        self.arc_forces, self.module_forces = arc_f, mod_f
         if self.comm.rank == 0 and rows_r:
             R.setValues(np.array(rows_r, dtype=PETSc.IntType), np.array(vals_r),
                         addv=PETSc.InsertMode.ADD_VALUES)

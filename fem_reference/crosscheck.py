@@ -30,7 +30,8 @@ LEVEL = 0.5
 LOADCELL = {"levels": [0.25, 0.5, 0.75], "max_compression": 3.0, "n_steps": 3}
 CASES = {"hex7": False, "hex7_sleeve": True}   # name -> sleeve
 DATA = Path(__file__).resolve().parent.parent / "tests" / "fem_reference" / "data"
-SENSOR_KEYS = ("membrane_strain", "surface_strain", "hoop_force", "contact_force")
+SENSOR_KEYS = ("membrane_strain", "surface_strain", "hoop_force", "contact_force",
+               "squeeze_force")
 
 
 def versions() -> dict:
@@ -76,6 +77,7 @@ def _summary(rec: dict) -> dict:
     out = {k: [[s[k] for s in m["sensors"]] for m in mods] for k in SENSOR_KEYS}
     out["radius"] = [m["radius"] for m in mods]
     out["pressure"] = [m["pressure"] for m in mods]
+    out["sleeve_contact_force"] = [m["sleeve_contact_force"] for m in mods]
     out["dofs"] = rec["dofs"]
     return out
 

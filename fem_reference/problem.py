@@ -214,6 +214,9 @@ class Model:
             Pi += self.kappa / 2 * (gR ** 2 + gL ** 2) * ds((F_ARC, F_OUT))
             self.plate_force_form = compat.form(self.kappa * gR * ds((F_ARC, F_OUT)),
                                                 {"quadrature_degree": QDEG})
+            # x force of the plates on the outer surface, per cell next to it [N/mm depth]
+            # (the arcs' cells are the sensor sectors, so grouping by cell tag gives per arc)
+            self.plate_arc_form = compat.form(self.kappa * (gL - gR) * q * ds(F_ARC))
         R = ufl.derivative(Pi, self.u, v) + self.p_c * ufl.inner(nJ, v) * ds(F_CAV)
         self.R_form = compat.form(R)
         self.J_form = compat.form(ufl.derivative(R, self.u, du))

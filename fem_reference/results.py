@@ -9,6 +9,12 @@ Sensor values at arc j of module i (all at the arc tagged ``arc_tag(i, j)``):
 - contact_force: at a bonded sensor, the normal force the patch carries (compression > 0),
   -DEPTH * patch_width * mean over the patch of (P d) . n, d / n the reference / deformed
   patch axis [N]; 0 where nothing is bonded.
+- squeeze_force: the normal squeeze, the whole normal force transmitted through the sensor
+  between the module and whatever touches it, compression > 0 [N]: contact_force plus the
+  penalty contact forces on the arc's nodes (other modules, the sleeve's inner surface) plus
+  the load-cell plates' pressure on the arc, each projected on the arc's outward normal
+  (the normal of the chord between the arc's deformed end points). The spring model's
+  counterpart is ``spring_model.sensors.normal_squeeze``.
 Module centre and radius: centroid of the deformed outer boundary polygon, and the mean
 distance of the outer boundary from it (arc-length weighted) [mm].
 Overlap: the largest depth by which an outer-boundary node of one module lies inside the
@@ -63,8 +69,59 @@ def sensor_values(model) -> dict:
         contact[i, j] = f
         if k >= 0:
             contact[k, (j + 3) % 6] = f
+    squeeze = contact.copy()
+    extra = _arc_forces(model, key, nkey)          # (M, 6, 2) [N], rank-independent
+    if extra is not None:
+        n = arc_normals(model)
+        squeeze -= np.einsum("mjk,mjk->mj", extra, n)
     return {"membrane_strain": strain, "surface_strain": surface, "hoop_force": hoop,
-            "contact_force": contact}
+            "contact_force": contact, "squeeze_force": squeeze}
+
+
+def penalty_contact_forces(model) -> np.ndarray:
+    """(M, 2) total normal penalty-contact force on each module [N]: column 0 from other
+    modules' outer surfaces, column 1 from the sleeve's inner surface (zeros without contact).
+    Most of the sleeve's contact lies between the bonded sensor points, outside every arc."""
+    if model.contact is None:
+        return np.zeros((model.M, 2))
+    f = model.comm.bcast(model.contact.module_forces if model.comm.rank == 0 else None, root=0)
+    return DEPTH * f
+
+
+def _arc_forces(model, key, nkey):
+    """Forces on each sensor arc from penalty contact and plates (M, 6, 2) [N], or None."""
+    M = model.M
+    out = np.zeros((M, 6, 2))
+    have = False
+    if model.contact is not None:
+        f = model.comm.bcast(model.contact.arc_forces if model.comm.rank == 0 else None, root=0)
+        out += DEPTH * f
+        have = True
+    if getattr(model, "plates", False):
+        fx = model._sum_by(model._cell_sums(model.plate_arc_form), key, nkey)
+        for i in range(M):
+            for j in range(6):
+                out[i, j, 0] += DEPTH * fx[base(i) + SECTOR0 + j]
+        have = True
+    return out if have else None
+
+
+def arc_normals(model) -> np.ndarray:
+    """(M, 6, 2) deformed outward unit normals of the sensor arcs: the chord between each arc's
+    deformed end points, rotated clockwise (the boundary runs counter-clockwise)."""
+    polys = outer_polygons(model)
+    res = None
+    if model.comm.rank == 0:
+        half = math.radians(model.spec.sensor_arc_deg) / 2
+        cref = model.spec.centres_mm()
+        res = np.zeros((model.M, 6, 2))
+        for i, (ref, cur) in enumerate(polys[:model.M]):
+            a = _boundary_points(ref, cur, cref[i], model.spec.r_out, -half)
+            b = _boundary_points(ref, cur, cref[i], model.spec.r_out, half)
+            t = b - a
+            n = np.column_stack([t[:, 1], -t[:, 0]])
+            res[i] = n / np.linalg.norm(n, axis=1)[:, None]
+    return model.comm.bcast(res, root=0)
 
 
 def outer_polygons(model):
@@ -142,13 +199,19 @@ def _sensor_points(ref, cur, centre, r_out):
     """Deformed positions (6, 2) of the outer-surface points at reference angles 60 deg x j:
     the reference point plus the boundary displacement interpolated linearly in reference
     angle (periodic; bridges the gap the bonded patch leaves in the outer boundary)."""
+    return _boundary_points(ref, cur, centre, r_out, 0.0)
+
+
+def _boundary_points(ref, cur, centre, r_out, offset):
+    """Deformed positions (6, 2) of the outer-surface points at reference angles
+    60 deg x j + offset [rad] (interpolated as in ``_sensor_points``)."""
     th = np.arctan2(ref[:, 1] - centre[1], ref[:, 0] - centre[0])
     o = np.argsort(th)
     th, du = th[o], (cur - ref)[o]
     thp = np.concatenate([th - 2 * np.pi, th, th + 2 * np.pi])
     dup = np.vstack([du, du, du])
-    tj = np.radians(60.0 * np.arange(6))
-    tj = np.where(tj > np.pi, tj - 2 * np.pi, tj)
+    tj = np.radians(60.0 * np.arange(6)) + offset
+    tj = np.mod(tj + np.pi, 2 * np.pi) - np.pi
     d = np.column_stack([np.interp(tj, thp, dup[:, 0]), np.interp(tj, thp, dup[:, 1])])
     return centre + r_out * np.column_stack([np.cos(tj), np.sin(tj)]) + d
 

@@ -24,7 +24,8 @@ from spring_model.layout import Layout, check_levels, parse_layout
 from .convergence import error_estimate
 from .material import Material
 from .problem import Model, Options
-from .results import OVERLAP_TOL, geometry_and_overlap, sensor_values
+from .results import (OVERLAP_TOL, geometry_and_overlap, penalty_contact_forces,
+                      sensor_values)
 
 DEFAULT_H = 1.0   # default mesh size [mm] (h_contact = 0.35 h)
 
@@ -78,18 +79,21 @@ def build_model(layout: Layout | str, *, sleeve=False, h=DEFAULT_H, params=None,
 def record(model: Model, levels, *, steps, iterations, seconds) -> dict:
     """The result record of a solved model (every rank gets the same dict)."""
     sv = sensor_values(model)
+    pc = penalty_contact_forces(model)
     cs, rs, ov, sp = geometry_and_overlap(model, with_sensors=True)
     mods = []
     for i in range(model.M):
         mods.append({
             "id": i, "level": float(levels[i]), "center": [float(cs[i, 0]), float(cs[i, 1])],
             "radius": float(rs[i]), "pressure": float(model.p[i]),
+            "module_contact_force": float(pc[i, 0]), "sleeve_contact_force": float(pc[i, 1]),
             "sensors": [{"index": j,
                          "position": [float(sp[i, j, 0]), float(sp[i, j, 1])],
                          "membrane_strain": float(sv["membrane_strain"][i, j]),
                          "surface_strain": float(sv["surface_strain"][i, j]),
                          "hoop_force": float(sv["hoop_force"][i, j]),
-                         "contact_force": float(sv["contact_force"][i, j])} for j in range(6)],
+                         "contact_force": float(sv["contact_force"][i, j]),
+                         "squeeze_force": float(sv["squeeze_force"][i, j])} for j in range(6)],
         })
     return {
         "converged": True, "dofs": int(model.dofs), "seconds": float(seconds),

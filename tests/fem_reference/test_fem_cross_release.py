@@ -77,3 +77,14 @@ def test_fresh_mesh_within_mesh_error(here, case):
           f"{a['dofs']} vs {b['dofs']}; strain |diff| {d} (2 e(h) = {2 * e:.1e}); "
           f"force relative diff {f}")
     assert max(d.values()) <= 2 * e
+
+
+def test_sleeve_contact_is_reported(here):
+    """The sleeve's penalty contact on the outer modules is reported per module; it acts
+    between the bonded sensor points, so the sensor arcs' squeeze holds only the patches."""
+    r = here["shipped"]["hex7_sleeve"]
+    sc = np.array(r["sleeve_contact_force"])
+    extra = np.array(r["squeeze_force"]) - np.array(r["contact_force"])
+    print(f"sleeve penalty contact per module {np.round(sc, 3)} N; arc squeeze beyond the "
+          f"patches: max {np.abs(extra).max():.2e} N")
+    assert sc[0] == 0 and np.all(sc[1:] > 0.5)
