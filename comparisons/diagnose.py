@@ -44,6 +44,7 @@ from scipy.optimize import least_squares
 
 from spring_model.errors import InputError
 from spring_model.events import event_excess
+from spring_model.records import to_json
 
 from . import effects as fx
 from .logs import R0_SECONDS, SensorLogs, normalise
@@ -506,8 +507,27 @@ def localisation(base, data: Data, scale, windows, protocol) -> dict:
             "residual_rms": rms, "event_metric": events}
 
 
-def diagnose(logs: SensorLogs, protocol, params, *, candidates=fx.NAMES) -> dict:
-    """The diagnosis record (diagnosis.json) plus private arrays under ``_plot``."""
+@dataclass(frozen=True)
+class Diagnosis:
+    """A diagnosis: ``record`` is the content of diagnosis.json; beside it the arrays the
+    figures need: base (the simulated protocol), data (the normalised logs), scale [% of R0
+    per simulator unit] and final (T, C) the simulation with the accepted effects."""
+    record: dict
+    base: object
+    data: Data
+    scale: float
+    final: np.ndarray
+
+    def to_json(self) -> str:
+        return to_json(self.record)
+
+
+def diagnose(logs: SensorLogs, protocol, params, *, candidates=fx.NAMES,
+             progress=None) -> Diagnosis:
+    """Diagnose the gap between ``logs`` and the simulated ``protocol``.
+
+    progress : optional callback ``progress(stage, done, total, note)``, once per candidate
+        effect evaluated over the leave-one-trial-out folds."""
     t_start = time.perf_counter()
     norm = normalise(logs)
     base, _, _ = simulate_base(protocol, params, logs.channels)
@@ -530,7 +550,10 @@ def diagnose(logs: SensorLogs, protocol, params, *, candidates=fx.NAMES) -> dict
         gap = float(cur_mse.mean() - s2)
         alpha = BOOT_FAMILY_ALPHA / len(remaining)
         trials_here = {}
-        for e in remaining:
+        for i_e, e in enumerate(remaining):
+            if progress is not None:
+                progress(f"diagnose step {len(steps) + 1}", i_e, len(remaining),
+                         f"{len(folds)} folds: {e}")
             fits, mse = _cv(model, cur + (e,), folds, cur_fits)
             red = cur_mse - mse
             eff = model.cat[e]
@@ -651,6 +674,5 @@ def diagnose(logs: SensorLogs, protocol, params, *, candidates=fx.NAMES) -> dict
         "samples_outside_protocol": data.n_outside,
         "seconds": seconds,
     }
-    rec["_plot"] = {"base": base, "data": data, "scale": scale,
-                    "final": model.predict(final.effects, final.x)}
-    return rec
+    return Diagnosis(record=rec, base=base, data=data, scale=scale,
+                     final=model.predict(final.effects, final.x))

@@ -22,10 +22,14 @@ from pathlib import Path
 import numpy as np
 
 from spring_model.errors import InputError
+from spring_model.textfile import read_text
 
 HEADER = ("trial", "time_s", "module", "sensor", "resistance")
 R0_SECONDS = 5.0          # [s] the paper's normalisation window, samples with t <= 5 s
 MIN_TRIALS = 2
+# Largest log file read: parsing takes ~23x the file size in memory (measured: a 50 MB log,
+# 1.15 GB peak RSS), so 128 MiB stays within ~3 GB; larger logs are refused up front.
+MAX_LOG_BYTES = 128 * 2 ** 20
 MIN_R0_SAMPLES = 2
 N_SENSORS = 6
 _SHOW = 5                 # offending lines listed in an error message
@@ -154,12 +158,7 @@ def parse_logs(text: str, n_modules: int, source: str = "logs") -> SensorLogs:
 def read_logs(path: str | Path, n_modules: int) -> SensorLogs:
     """Read and validate a log CSV file (see the module docstring)."""
     p = Path(path)
-    if not p.is_file():
-        raise InputError(f"--data {p}: file not found")
-    try:
-        text = p.read_text()
-    except UnicodeDecodeError:
-        raise InputError(f"--data {p}: not a text file; expected CSV") from None
+    text = read_text(p, "log file", max_bytes=MAX_LOG_BYTES)
     return parse_logs(text, n_modules, source=str(p))
 
 

@@ -77,10 +77,10 @@ def parse_effects(text: str) -> tuple:
     names = tuple(n.strip() for n in text.split(","))
     for n in names:
         if n not in NAMES:
-            raise InputError(f"--effects {text!r}: unknown effect {n!r}; expected 'none' or "
+            raise InputError(f"effects {text!r}: unknown effect {n!r}; expected 'none' or "
                              f"a comma-separated list of {', '.join(NAMES)}")
     if len(set(names)) != len(names):
-        raise InputError(f"--effects {text!r}: an effect is repeated; expected each once")
+        raise InputError(f"effects {text!r}: an effect is repeated; expected each once")
     return names
 
 
@@ -93,12 +93,12 @@ def parse_overrides(items) -> tuple:
             eff, par = key.split(".")
             v = float(val)
         except ValueError:
-            raise InputError(f"--set {it!r}: expected EFFECT.PARAM=NUMBER") from None
+            raise InputError(f"override {it!r}: expected EFFECT.PARAM=NUMBER") from None
         if eff not in RANGES or (par not in RANGES[eff] and not par.startswith("gain_")):
-            raise InputError(f"--set {it!r}: unknown parameter; expected one of "
+            raise InputError(f"override {it!r}: unknown parameter; expected one of "
                              + ", ".join(f"{e}.{p}" for e in RANGES for p in RANGES[e]))
         if not np.isfinite(v):
-            raise InputError(f"--set {it!r}: expected a finite number")
+            raise InputError(f"override {it!r}: expected a finite number")
         out.append((eff, par, v))
     return tuple(out)
 
@@ -159,21 +159,43 @@ def _transient(t, events, amp, rise, decay):
     return out
 
 
-def make_surrogate(protocol, params, spec: SurrogateSpec):
+MAX_TRIALS = 100        # surrogate trials per data set (each a full protocol simulation)
+
+
+def check_spec(spec: SurrogateSpec, *, limits: bool = True) -> None:
+    """Refuse a spec naming the field and the value (InputError); ``limits`` False lifts
+    MAX_TRIALS."""
+    for name, v in (("noise", spec.noise), ("ar_noise", spec.ar_noise)):
+        if not (np.isfinite(v) and v >= 0):
+            raise InputError(f"{name} = {v!r}: expected a noise sd >= 0 (% of R0)")
+    if not (np.isfinite(spec.ar_rho) and 0 <= spec.ar_rho < 1):
+        raise InputError(f"ar_rho = {spec.ar_rho!r}: expected 0 <= rho < 1")
+    if spec.trials < 2:
+        raise InputError(f"trials = {spec.trials}: expected at least 2")
+    if limits and spec.trials > MAX_TRIALS:
+        raise InputError(f"trials = {spec.trials}: expected at most {MAX_TRIALS}")
+    if spec.seed < 0:
+        raise InputError(f"seed = {spec.seed}: expected an integer >= 0")
+    if not (np.isfinite(spec.scale_factor) and spec.scale_factor > 0):
+        raise InputError(f"scale_factor = {spec.scale_factor!r}: expected a finite number > 0")
+    if not (np.isfinite(spec.leak_exponent) and spec.leak_exponent > 0):
+        raise InputError(f"leak_exponent = {spec.leak_exponent!r}: expected a finite "
+                         "number > 0")
+    if spec.drift_form not in ("exponential", "linear"):
+        raise InputError(f"drift_form = {spec.drift_form!r}: expected exponential or linear")
+    if spec.effect_trials is not None:
+        bad = [k for k in spec.effect_trials if not 0 <= k < spec.trials]
+        if bad:
+            raise InputError(f"effect_trials {bad[0]}: expected trial ids 0..{spec.trials - 1}")
+
+
+def make_surrogate(protocol, params, spec: SurrogateSpec, *, limits: bool = True):
     """Returns (csv text, record): the data set and its truth (effects, parameters, R0)."""
     from spring_model.actuation import simulate
     from spring_model.network import network_for
     from spring_model.protocol import check_protocol
     from spring_model.validation import active_and_facing
-    for name, v in (("--noise", spec.noise), ("--ar-noise", spec.ar_noise)):
-        if not (np.isfinite(v) and v >= 0):
-            raise InputError(f"{name} {v!r}: expected a noise sd >= 0 (% of R0)")
-    if not (np.isfinite(spec.ar_rho) and 0 <= spec.ar_rho < 1):
-        raise InputError(f"--ar-rho {spec.ar_rho!r}: expected 0 <= rho < 1")
-    if spec.trials < 2:
-        raise InputError(f"--trials {spec.trials}: expected at least 2")
-    if spec.drift_form not in ("exponential", "linear"):
-        raise InputError(f"--drift-form {spec.drift_form!r}: expected exponential or linear")
+    check_spec(spec, limits=limits)
     rng = np.random.default_rng(spec.seed)
     layout = check_protocol(protocol)
     s0 = protocol.levels(layout, params)
@@ -218,9 +240,6 @@ def make_surrogate(protocol, params, spec: SurrogateSpec):
 
     t, y, scale = signal(truth)
     if spec.effect_trials is not None:
-        bad = [k for k in spec.effect_trials if not 0 <= k < spec.trials]
-        if bad:
-            raise InputError(f"--effect-trials {bad[0]}: expected trial ids 0..{spec.trials - 1}")
         y_bare = signal({})[1]
     r0 = R0_NOMINAL * rng.uniform(0.7, 1.3, len(channels))
     trials = tuple(range(spec.trials))

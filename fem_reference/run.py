@@ -1,18 +1,11 @@
-"""Run one FEM configuration and write its outputs (fem.json, fem.xdmf/.h5, fem_strain.png).
-
-``run_configuration`` returns a result record (a plain dict, the content of fem.json) and
-the solved Model; ``write_outputs`` writes into a temporary directory beside ``out`` and
-moves the files into place only when everything was written, so a failure leaves no
-partial result files.
+"""Run one FEM configuration: ``run_configuration`` returns the result record (a plain dict,
+the content of fem.json) and the solved Model; ``deformed_strain_field`` gives the raw arrays
+of the deformed mesh for a render. Writing files (fem.json, XDMF, PNG) is the application's
+job (``foamsim.fem_output``).
 """
 from __future__ import annotations
 
-import json
-import os
-import shutil
-import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 from mpi4py import MPI
@@ -29,9 +22,13 @@ from .results import OVERLAP_TOL, geometry_and_overlap, sensor_values
 DEFAULT_H = 1.0   # default mesh size [mm] (h_contact = 0.35 h)
 
 
+H_RANGE = (0.05, 2.0)   # admitted mesh sizes [mm]
+
+
 def _check_h(h):
-    if not (isinstance(h, (int, float)) and np.isfinite(h) and 0.05 <= h <= 2.0):
-        raise InputError(f"--mesh-size {h!r}: expected a mesh size in [0.05, 2] mm")
+    if not (isinstance(h, (int, float)) and np.isfinite(h) and H_RANGE[0] <= h <= H_RANGE[1]):
+        raise InputError(f"mesh size h = {h!r}: expected a mesh size in "
+                         f"[{H_RANGE[0]}, {H_RANGE[1]}] mm")
     return float(h)
 
 
@@ -60,9 +57,13 @@ def _check_connected(spec):
 
 
 def build_model(layout: Layout | str, *, sleeve=False, h=DEFAULT_H, params=None,
-                comm=MPI.COMM_WORLD, material=Material(), plates=False, options=Options(),
+                comm=MPI.COMM_WORLD, material=None, plates=False, options=None,
                 contact=None, sleeve_rest_level=None, **mesh_kw) -> Model:
+    """The Model of ``layout`` (not yet solved). material / options: None = the defaults
+    (``Material()``, ``Options()``), made fresh per call."""
     from spring_model.params import load_params
+    material = Material() if material is None else material
+    options = Options() if options is None else options
     if isinstance(layout, str):
         layout = parse_layout(layout)
     params = params if params is not None else load_params(None)
@@ -109,8 +110,8 @@ def record(model: Model, levels, *, steps, iterations, seconds) -> dict:
 
 
 def run_configuration(layout, levels, *, sleeve=False, h=DEFAULT_H, params=None,
-                      comm=MPI.COMM_WORLD, options=Options(), material=Material(),
-                      contact=None, sleeve_rest_level=None):
+                      comm=MPI.COMM_WORLD, options=None, material=None,
+                      contact=None, sleeve_rest_level=None, progress=None):
     """Mesh, inflate to ``levels`` and post-process. Returns (record, model).
 
     ``contact``: None (default) = penalty contact with a sleeve, and without a sleeve only
@@ -118,20 +119,31 @@ def run_configuration(layout, levels, *, sleeve=False, h=DEFAULT_H, params=None,
     True / False force it on / off. ``sleeve_rest_level``: level(s) at which the sleeve is at
     rest (spring-model ``network_for(initial_levels)``); default 0 (deflated lattice);
     ``[sleeve] rest_perimeter`` > 0 in the parameters overrides it.
+    progress : optional callback ``progress(stage, done, total, note)`` at the stages (mesh
+        and model, inflation, post-processing; a contact re-solve). Per load step progress
+        needs a callback in ``Model.solve`` (fem_reference/problem.py).
     Raises InputError for bad input (levels outside [0, 1], a failed mesh) and
     ConvergenceError when Newton fails after step cutting.
     """
+    def note(text):
+        if progress is not None and comm.rank == 0:
+            progress("fem", None, None, text)
     t0 = time.perf_counter()
     if isinstance(layout, str):
         layout = parse_layout(layout)
     s = check_levels(levels, layout.n_modules)
+    note(f"{layout.name}: mesh and model (h = {h} mm)")
     model = build_model(layout, sleeve=sleeve, h=h, params=params, comm=comm,
                         options=options, material=material, contact=contact,
                         sleeve_rest_level=sleeve_rest_level)
+    note(f"{layout.name}: {model.dofs} dofs, inflating ({time.perf_counter() - t0:.1f} s)")
     steps, its = model.solve(s)
+    note(f"{layout.name}: {steps} load steps, {its} Newton iterations; post-processing "
+         f"({time.perf_counter() - t0:.1f} s)")
     rec = record(model, s, steps=steps, iterations=its, seconds=0.0)
     if contact is None and model.contact is None and not rec["overlap_valid"]:
         # membranes overlap without contact: solve again with penalty contact
+        note(f"{layout.name}: membranes overlap; solving again with contact")
         model = build_model(layout, sleeve=sleeve, h=h, params=params, comm=comm,
                             options=options, material=material, contact=True,
                             sleeve_rest_level=sleeve_rest_level)
@@ -141,7 +153,13 @@ def run_configuration(layout, levels, *, sleeve=False, h=DEFAULT_H, params=None,
     return rec, model
 
 
-def _png_data(model, emax):
+def deformed_strain_field(model: Model, emax):
+    """Raw arrays of the deformed mesh and a cell field, gathered on rank 0 (as dolfinx's
+    ``plot.vtk_mesh`` gives raw arrays; wrapping them for rendering is the caller's job).
+
+    emax : a DG0 function on ``model.msh`` (e.g. ``max_principal_strain`` of
+        ``results.fields``). Returns (points (N, 2) deformed [mm], triangles (T, 3) int,
+        values (T,)) on rank 0, None on the other ranks."""
     from . import compat
     from dolfinx import fem
     V1 = compat.vector_space(model.msh, 1)
@@ -161,43 +179,3 @@ def _png_data(model, emax):
         vv.append(v)
         off += len(X)
     return np.vstack(pts), np.vstack(tris), np.concatenate(vv)
-
-
-def write_outputs(rec: dict, model: Model, out, *, png=True):
-    """Write fem.json, fem.xdmf (+ .h5) and fem_strain.png into ``out`` (all or nothing)."""
-    from dolfinx.io import XDMFFile
-    from . import compat
-    from .results import fields
-    comm = model.comm
-    out = Path(out)
-    tmp = None
-    if comm.rank == 0:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent)
-    tmp = Path(comm.bcast(tmp, root=0))
-    ok = False
-    try:
-        fs = fields(model)
-        with XDMFFile(comm, str(tmp / "fem.xdmf"), "w") as f:
-            f.write_mesh(model.msh)
-            for fn in fs:
-                f.write_function(fn)
-        compat.fix_xdmf_namespace(tmp / "fem.xdmf", comm)
-        emax = [f for f in fs if f.name == "max_principal_strain"][0]
-        data = _png_data(model, emax) if png else None
-        if comm.rank == 0:
-            if png:
-                from .render import render_strain_png
-                render_strain_png(*data, tmp / "fem_strain.png")
-            (tmp / "fem.json").write_text(json.dumps(rec, indent=1) + "\n")
-        ok = True
-    finally:
-        ok = comm.allreduce(ok, op=MPI.LAND)
-        if comm.rank == 0:
-            if ok:
-                out.mkdir(parents=True, exist_ok=True)
-                for p in tmp.iterdir():
-                    os.replace(p, out / p.name)
-            shutil.rmtree(tmp, ignore_errors=True)
-        comm.Barrier()
-    return out

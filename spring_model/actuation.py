@@ -4,8 +4,8 @@ and the sensors are logged (time x module x sensor)."""
 from __future__ import annotations
 
 import csv
+import io
 import math
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,6 +17,10 @@ from .network import Network
 from .params import Params
 from .sensors import sensor_readings
 from .solvers import FastSolver, solve_equilibrium
+from .textfile import read_text
+
+MAX_STEPS = 1_000_000          # time steps of one simulation
+MAX_STEP_VALUES = 20_000_000   # time steps x modules kept in the log (12 floats each)
 
 
 @dataclass(frozen=True)
@@ -31,6 +35,7 @@ class Schedule:
 def make_schedule(commands, n_modules: int) -> Schedule:
     """From (time_s, module, target_level) triples; module may be -1 for all."""
     rows = sorted(((float(t), int(m), float(s)) for t, m, s in commands), key=lambda r: r[0])
+    seen = {}
     for t, m, s in rows:
         if not math.isfinite(t) or t < 0:
             raise InputError(f"schedule time {t!r}: expected a finite time >= 0 s")
@@ -38,6 +43,12 @@ def make_schedule(commands, n_modules: int) -> Schedule:
             raise InputError(f"schedule module {m}: expected -1 (all) or 0..{n_modules - 1}")
         if not (math.isfinite(s) and 0 <= s <= 1):
             raise InputError(f"schedule target level {s!r}: expected a level in [0, 1]")
+        for mm in (range(n_modules) if m < 0 else (m,)):
+            if (t, mm) in seen:
+                raise InputError(f"schedule: two commands for module {mm} at time {t:g} s "
+                                 f"(targets {seen[(t, mm)]:g} and {s:g}); expected at most one "
+                                 "per module and time")
+            seen[(t, mm)] = s
     arr = np.array(rows, dtype=float).reshape(-1, 3)
     return Schedule(time=arr[:, 0], module=arr[:, 1].astype(int), target=arr[:, 2])
 
@@ -45,26 +56,23 @@ def make_schedule(commands, n_modules: int) -> Schedule:
 def read_schedule(path: str | Path, n_modules: int) -> Schedule:
     """CSV with header ``time_s,module,target_level``; module ``*`` or -1 means all."""
     p = Path(path)
-    if not p.is_file():
-        raise InputError(f"--schedule {p}: file not found")
-    with p.open(newline="") as f:
-        rd = csv.reader(f)
-        header = [h.strip() for h in next(rd, [])]
-        if header != ["time_s", "module", "target_level"]:
-            raise InputError(f"--schedule {p}: header {','.join(header)!r}; expected "
-                             "'time_s,module,target_level'")
-        cmds = []
-        for n, line in enumerate(rd, start=2):
-            if not line or all(not c.strip() for c in line):
-                continue
-            if len(line) != 3:
-                raise InputError(f"--schedule {p} line {n}: {len(line)} fields; expected 3")
-            try:
-                m = -1 if line[1].strip() == "*" else int(line[1])
-                cmds.append((float(line[0]), m, float(line[2])))
-            except ValueError:
-                raise InputError(f"--schedule {p} line {n}: {','.join(line)!r}; expected "
-                                 "numbers (module an integer or *)") from None
+    rd = csv.reader(io.StringIO(read_text(p, "schedule file"), newline=""))
+    header = [h.strip() for h in next(rd, [])]
+    if header != ["time_s", "module", "target_level"]:
+        raise InputError(f"schedule file {p}: header {','.join(header)!r}; expected "
+                         "'time_s,module,target_level'")
+    cmds = []
+    for n, line in enumerate(rd, start=2):
+        if not line or all(not c.strip() for c in line):
+            continue
+        if len(line) != 3:
+            raise InputError(f"schedule file {p} line {n}: {len(line)} fields; expected 3")
+        try:
+            m = -1 if line[1].strip() == "*" else int(line[1])
+            cmds.append((float(line[0]), m, float(line[2])))
+        except ValueError:
+            raise InputError(f"schedule file {p} line {n}: {','.join(line)!r}; expected "
+                             "numbers (module an integer or *)") from None
     return make_schedule(cmds, n_modules)
 
 
@@ -89,6 +97,19 @@ def step_levels(levels, targets, dt: float, params: Params):
     return levels + np.clip(targets - levels, -down, up)
 
 
+def check_steps(duration: float, dt: float, n_modules: int, *, limits: bool = True) -> int:
+    """The number of time steps of a ``duration`` [s] at ``dt`` [s], refused (InputError)
+    above MAX_STEPS steps or MAX_STEP_VALUES steps x modules unless ``limits`` is False."""
+    if not (math.isfinite(duration) and duration >= 0):
+        raise InputError(f"duration = {duration!r}: expected a finite time >= 0 s")
+    n = duration / dt
+    if limits and (n > MAX_STEPS or n * n_modules > MAX_STEP_VALUES):
+        raise InputError(f"duration = {duration:g} s at dt = {dt:g} s: {n:.3g} time steps "
+                         f"x {n_modules} modules; expected at most {MAX_STEPS} steps and "
+                         f"{MAX_STEP_VALUES} steps x modules")
+    return int(round(n))
+
+
 def settle_time(schedule: Schedule, initial, params: Params) -> float:
     """Time by which every command has been carried out, plus 1 s."""
     span = params.module.r_max - params.module.r_min
@@ -100,36 +121,40 @@ def settle_time(schedule: Schedule, initial, params: Params) -> float:
 @dataclass(frozen=True)
 class SimulationLog:
     """time : (T,) [s]; levels : (T, M); output : (T, M, 6) sensor outputs (simulator
-    units); membrane_strain : (T, M, 6); x : (T, N, 2) positions [mm] or None."""
+    units); membrane_strain : (T, M, 6); x : (T, N, 2) positions [mm] or None;
+    in_regime : (T,) bool, each step's ``EquilibriumResult.in_regime``."""
     time: np.ndarray
     levels: np.ndarray
     output: np.ndarray
     membrane_strain: np.ndarray
     x: np.ndarray | None
     solve_seconds: float
+    in_regime: np.ndarray | None = None
 
 
 def simulate(network: Network, params: Params, initial_levels, schedule: Schedule,
              duration: float | None = None, *, solver: str = "fast", keep_positions=False,
-             progress: bool = False, level_hook=None) -> SimulationLog:
+             progress=None, level_hook=None, limits: bool = True) -> SimulationLog:
     """Run the schedule from the equilibrium at ``initial_levels``.
 
     level_hook : optional f(t, levels) -> levels applied after each rate step. The next rate
         step drives every level back toward its commanded target, so a hook that models a
         leak (a closed valve losing air) must keep its own state and override the level of
         the sealed module on every call (see comparisons/surrogate.py), not just nudge it.
+    progress : optional callback ``progress(stage, done, total, note)``, called every ~5 %
+        of the time steps.
+    limits : refuse more than MAX_STEPS time steps or MAX_STEP_VALUES steps x modules
+        (``check_steps``); False lifts them.
     """
     lv = check_levels(initial_levels, network.n_modules).copy()
     dt = params.actuation.dt
     if duration is None:
         duration = settle_time(schedule, lv, params)
-    if not (math.isfinite(duration) and duration >= 0):
-        raise InputError(f"--duration {duration!r}: expected a time >= 0 s")
-    n_steps = int(round(duration / dt))
+    n_steps = check_steps(duration, dt, network.n_modules, limits=limits)
     ws = FastSolver(network) if solver == "fast" else None
     targets = lv.copy()
     res = solve_equilibrium(network, lv, params, solver=solver, workspace=ws)
-    ts, L, O, S, X = [], [], [], [], []
+    ts, L, O, S, X, R = [], [], [], [], [], []
     solve_s = res.seconds
     for k in range(n_steps + 1):
         t = k * dt
@@ -146,15 +171,14 @@ def simulate(network: Network, params: Params, initial_levels, schedule: Schedul
         L.append(lv.copy())
         O.append(rd.output)
         S.append(rd.membrane_strain)
+        R.append(res.in_regime)
         if keep_positions:
             X.append(res.x)
-        if progress and (k % max(1, n_steps // 20) == 0 or k == n_steps):
-            print(f"\rsimulate: t = {t:7.2f} / {n_steps * dt:.2f} s", end="", file=sys.stderr)
-    if progress:
-        print(file=sys.stderr)
+        if progress is not None and (k % max(1, n_steps // 20) == 0 or k == n_steps):
+            progress("simulate", k, n_steps, f"t = {t:.2f} / {n_steps * dt:.2f} s")
     return SimulationLog(time=np.array(ts), levels=np.array(L), output=np.array(O),
                          membrane_strain=np.array(S), x=np.array(X) if keep_positions else None,
-                         solve_seconds=solve_s)
+                         solve_seconds=solve_s, in_regime=np.array(R, dtype=bool))
 
 
 def log_csv_text(log: SimulationLog, trial: int = 0) -> str:

@@ -16,9 +16,9 @@ the drift accumulates. The load average is printed: timings on a shared machine 
 """
 from __future__ import annotations
 
-import json
 import multiprocessing as mp
 import os
+import queue
 import resource
 import time
 import warnings
@@ -31,7 +31,7 @@ from .params import default_params
 from .solvers import HAVE_CHOLMOD, FastSolver, solve_equilibrium
 
 
-def _load() -> str:
+def load_average() -> str:
     return " ".join(f"{v:.2f}" for v in os.getloadavg())
 
 
@@ -114,7 +114,7 @@ def _large_child(n, q):
         q.put({"modules": lay.n_modules, "layout": lay.name, "dofs": 2 * net.n_nodes - 3,
                "build_network": t1 - t0, "solve_cold": t2 - t1,
                "iterations": res.iterations, "factorisations": ws.factorisations,
-               "cg_iterations": ws.cg_iterations, "load_average": _load(),
+               "cg_iterations": ws.cg_iterations, "load_average": load_average(),
                "gradient_norm": res.gradient_norm, "saddle_escapes": res.saddle_escapes,
                "in_regime": res.in_regime,
                "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024})
@@ -123,55 +123,37 @@ def _large_child(n, q):
                "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024})
 
 
-def bench_large(n: int) -> dict:
+def bench_large(n: int, timeout: float = 3600.0) -> dict:
+    """The cold solve of an about-square sheet of ``n`` modules in a child process (its own
+    peak RSS). A child that dies (a crash, an out-of-memory kill) or runs past ``timeout``
+    seconds is reported in the row ("error"), never waited on forever; if the caller is
+    interrupted the child is killed."""
+    if not (isinstance(n, int) and n >= 1):
+        raise ValueError(f"n = {n!r}: expected a module count >= 1")
     ctx = mp.get_context("fork")
     q = ctx.Queue()
-    p = ctx.Process(target=_large_child, args=(n, q))
+    p = ctx.Process(target=_large_child, args=(n, q), daemon=True)
     p.start()
-    r = q.get()
-    p.join()
-    return r
-
-
-def main(args) -> int:
-    from .io import atomic_write_text, to_json
-    warnings.simplefilter("ignore", RuntimeWarning)
-    print(f"foamsim bench: linear algebra {'CHOLMOD' if HAVE_CHOLMOD else 'SuperLU'}; "
-          f"medians of whole solve calls; load average {_load()}", flush=True)
-    b = bench_209(args.repeats)
-    b["load_average"] = _load()
-    print(f"\n209-module sheet (19x11 bent, {b['nodes']} nodes, {b['springs']} springs), "
-          f"gtol = {b['gtol']:g} N")
-    print(f"{'':12}{'fast':>12}{'trf':>12}{'trf/fast':>10}")
-    print(f"{'cold':12}{b['fast_cold'] * 1e3:10.1f}ms{b['trf_cold'] * 1e3:10.1f}ms"
-          f"{b['ratio_cold']:10.1f}")
-    print(f"{'warm':12}{b['fast_warm'] * 1e3:10.2f}ms{b['trf_warm'] * 1e3:10.1f}ms"
-          f"{b['ratio_warm']:10.1f}   (fast: {b['fast_warm_iterations']:.0f} Newton steps, "
-          f"{b['fast_warm_factorisations']:.2f} factorisations, {b['fast_warm_cg']:.1f} CG "
-          f"iterations per solve; mean {b['fast_warm_mean'] * 1e3:.2f} ms)")
-    print(f"{'walk':12}{b['fast_walk'] * 1e3:10.2f}ms{'':12}{b['ratio_walk']:10.1f}   "
-          f"(fast: {b['fast_walk_factorisations']:.2f} factorisations per solve; mean "
-          f"{b['fast_walk_mean'] * 1e3:.2f} ms)")
-    print(f"load average {b['load_average']}")
-    sizes = [int(s) for s in args.sizes.split(",") if s.strip()] if args.sizes else []
-    large = []
-    if sizes:
-        print(f"\nfast solver, cold, seeded random levels in [0.2, 0.8]")
-        print(f"{'modules':>9}{'layout':>16}{'dofs':>10}{'solve':>10}{'steps':>7}{'factor.':>8}"
-              f"{'CG':>5}{'peak RSS':>11}{'load':>17}")
-    for n in sizes:
-        r = bench_large(n)
-        large.append(r)
-        if "error" in r:
-            print(f"{r['modules']:9d}{r['layout']:>16}  FAILED: {r['error']}")
-        else:
-            print(f"{r['modules']:9d}{r['layout']:>16}{r['dofs']:10d}{r['solve_cold']:9.2f}s"
-                  f"{r['iterations']:7d}{r['factorisations']:8d}{r['cg_iterations']:5d}"
-                  f"{r['peak_rss_mb']:9.0f}MB{r['load_average']:>17}", flush=True)
-            if r["saddle_escapes"]:
-                print(f"{'':9}(left {r['saddle_escapes']} saddles along negative curvature)")
-    if args.out:
-        atomic_write_text(args.out, to_json({"sheet209": b, "large": large}))
-    return 0
-
-
+    t0 = time.monotonic()
+    try:
+        while True:
+            try:
+                return q.get(timeout=0.5)
+            except queue.Empty:
+                pass
+            if not p.is_alive():
+                try:                   # a result put just before the child exited
+                    return q.get(timeout=0.5)
+                except queue.Empty:
+                    code = p.exitcode
+                    why = (f"killed by signal {-code}" if code is not None and code < 0
+                           else f"exit status {code}")
+                    return {"modules": n, "layout": f"~{n} modules",
+                            "error": f"worker died without a result ({why})"}
+            if time.monotonic() - t0 > timeout:
+                return {"modules": n, "layout": f"~{n} modules",
+                        "error": f"worker stopped after {timeout:g} s (timeout)"}
+    finally:
+        if p.is_alive():
+            p.kill()
+        p.join()

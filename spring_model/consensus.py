@@ -24,8 +24,8 @@ Random numbers (sensor noise, choice of stuck modules) come only from seeded gen
 """
 from __future__ import annotations
 
+import functools
 import math
-import sys
 import time
 import warnings
 from dataclasses import dataclass
@@ -34,6 +34,8 @@ import numpy as np
 
 from .errors import ConvergenceError, InputError
 from .layout import bent_levels, check_levels
+from .network import Network
+from .records import to_json
 from .sensors import sensor_readings
 from .solvers import FastSolver, solve_equilibrium
 
@@ -119,9 +121,12 @@ def _angle(a, b):
 def _row_triples(rows):
     """Index arrays for the centre lines: consecutive (a, b, c) module triples in a row, the
     row of each triple, and the first / last segment (a, b) of every row with >= 3 modules."""
-    key = ("triples", rows.tobytes())
-    if key in _ROW_CACHE:
-        return _ROW_CACHE[key]
+    return _row_triples_cached(np.asarray(rows, dtype=np.int64).tobytes())
+
+
+@functools.lru_cache(maxsize=8)      # one entry per sheet shape in use; bounded
+def _row_triples_cached(key: bytes):
+    rows = np.frombuffer(key, dtype=np.int64)
     tri, trow, ends = [], [], []
     for r in range(int(rows.max()) + 1):
         ids = np.flatnonzero(rows == r)
@@ -133,11 +138,9 @@ def _row_triples(rows):
         ends.append((ids[0], ids[1], ids[-2], ids[-1]))
     out = (np.array(tri, dtype=np.int64).reshape(-1, 3), np.array(trow, dtype=np.int64),
            np.array(ends, dtype=np.int64).reshape(-1, 4))
-    _ROW_CACHE[key] = out
+    for a in out:
+        a.setflags(write=False)
     return out
-
-
-_ROW_CACHE: dict = {}
 
 
 def bend_metrics(x, network) -> dict:
@@ -184,17 +187,16 @@ def bend_metrics(x, network) -> dict:
 
 # --------------------------------------------------------------------------- runs
 RETRY_FACTOR = 5     # a warm solve that fails is retried once with 5x the Newton step cap
-_RETRIES = {"count": 0}
 
 
-def _solve_with_retry(network, s, params, x0, ws):
-    """Warm solve; on ConvergenceError retry once from the same start with RETRY_FACTOR x
-    ``[solver] max_iterations`` (a snap-through near a bifurcation can need ~270 damped Newton
-    steps where the default cap is 200). Retries are counted in ``_RETRIES``."""
+def _solve_with_retry(network, s, params, x0, ws, on_retry):
+    """Warm solve; on ConvergenceError call ``on_retry()`` and retry once from the same start
+    with RETRY_FACTOR x ``[solver] max_iterations`` (a snap-through near a bifurcation can
+    need ~270 damped Newton steps where the default cap is 200)."""
     try:
         return solve_equilibrium(network, s, params, x0=x0, workspace=ws)
     except ConvergenceError:
-        _RETRIES["count"] += 1
+        on_retry()
         more = params.replace(solver={"max_iterations":
                                       RETRY_FACTOR * params.solver.max_iterations})
         return solve_equilibrium(network, s, more, x0=x0, workspace=ws)
@@ -229,19 +231,12 @@ class ConsensusRun:
     solver_retries: int = 0
 
 
-def _progress(label, k, n, d):
-    if label:
-        frac = k / max(n, 1)
-        bar = "#" * int(30 * frac)
-        print(f"\r{label} [{bar:<30}] {k}/{n} disagreement {d:.3g}", end="", file=sys.stderr)
-
-
 def run_consensus(network, params, levels0, law: str, *, alpha: float | None = None,
                   eps_star: float | None = None, max_iterations: int = MAX_ITERATIONS,
                   stop_fraction: float = STOP_FRACTION, noise: float = 0.0, stuck=(),
                   seed: int = SEED, workspace: FastSolver | None = None, x0=None,
                   diverge_factor: float | None = None, catch_failures: bool = False,
-                  retry: bool = True, progress: str | None = None) -> ConsensusRun:
+                  retry: bool = True, progress=None, label: str = "consensus") -> ConsensusRun:
     """Iterate a feedback law from ``levels0`` until the stopping rule.
 
     noise : sd of white Gaussian noise added to every sensor output each iteration before
@@ -251,6 +246,9 @@ def run_consensus(network, params, levels0, law: str, *, alpha: float | None = N
     catch_failures : a ConvergenceError ends the run (reason ``solver failed``) instead of
         propagating.
     retry : retry a failed warm solve once with RETRY_FACTOR x the Newton step cap.
+    progress : optional callback ``progress(label, done, total, note)``, every 25 iterations.
+    The workspace's kept factor and margins carry over between iterations (see
+    ``FastSolver``): they change how fast each warm solve is, not which minimum it certifies.
     """
     if law not in LAWS:
         raise InputError(f"law {law!r}: expected one of {', '.join(LAWS)}")
@@ -267,14 +265,17 @@ def run_consensus(network, params, levels0, law: str, *, alpha: float | None = N
     stuck_mask = np.zeros(m, dtype=bool)
     stuck_mask[list(stuck)] = True
     rng = np.random.default_rng(seed)
-    retries0 = _RETRIES["count"]
+    retries = [0]
+
+    def count_retry():
+        retries[0] += 1
     nb = np.asarray(network.neighbour)
     ws = workspace if workspace is not None else FastSolver(network)
     t0 = time.perf_counter()
-    n_out = 0
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", RuntimeWarning)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)     # counted from in_regime
         res = solve_equilibrium(network, s, params, x0=x0, workspace=ws)
+        n_out = int(not res.in_regime)
         rd = sensor_readings(res.x, network, s, params)
         x_init, out_init = res.x, rd.output
         eps = rd.module_strain
@@ -290,14 +291,17 @@ def run_consensus(network, params, levels0, law: str, *, alpha: float | None = N
                 rd.output + noise * rng.standard_normal(rd.output.shape)).mean(axis=1)
             s = consensus_step(s, feedback(law, meas, nb, eps_star), alpha, stuck=stuck_mask)
             try:
-                res = (_solve_with_retry(network, s, params, res.x, ws) if retry else
-                       solve_equilibrium(network, s, params, x0=res.x, workspace=ws))
+                if retry:
+                    res = _solve_with_retry(network, s, params, res.x, ws, count_retry)
+                else:
+                    res = solve_equilibrium(network, s, params, x0=res.x, workspace=ws)
             except ConvergenceError:
                 if not catch_failures:
                     raise
                 reason = "solver failed"
                 k -= 1
                 break
+            n_out += not res.in_regime
             rd = sensor_readings(res.x, network, s, params)
             eps = rd.module_strain
             d = float(eps.std())
@@ -308,18 +312,16 @@ def run_consensus(network, params, levels0, law: str, *, alpha: float | None = N
             B.append(b["bend_angle_deg"])
             K.append(b["mean_curvature"])
             R.append(b["row_chord_angle_deg"])
-            if progress and (k % 25 == 0):
-                _progress(progress, k, max_iterations, d)
+            if progress is not None and k % 25 == 0:
+                progress(label, k, max_iterations, f"disagreement {d:.3g}")
             if d < stop_fraction * d0:
                 reason = "disagreement below stop fraction"
                 break
             if diverge_factor is not None and d > diverge_factor * d0:
                 reason = "diverged"
                 break
-        n_out = sum(1 for w in caught if "regime" in str(w.message))
-    if progress:
-        _progress(progress, k, max_iterations, D[-1])
-        print(f" ({reason})", file=sys.stderr)
+    if progress is not None:
+        progress(label, None, None, f"{k} iterations, disagreement {D[-1]:.3g} ({reason})")
     S = np.array(S)
     return ConsensusRun(
         law=law, alpha=alpha, eps_star=eps_star, noise=float(noise), stuck=stuck, seed=seed,
@@ -328,7 +330,7 @@ def run_consensus(network, params, levels0, law: str, *, alpha: float | None = N
         bend_angle_deg=np.array(B), mean_curvature=np.array(K),
         row_chord_angle_deg=np.array(R), mean_strain=S.mean(axis=1), x_initial=x_init,
         x_final=res.x, output_initial=out_init, output_final=rd.output,
-        steps_out_of_regime=n_out, solver_retries=_RETRIES["count"] - retries0)
+        steps_out_of_regime=int(n_out), solver_retries=retries[0])
 
 
 def block_changes(run: ConsensusRun, block: int = BLOCK) -> tuple[np.ndarray, np.ndarray,
@@ -445,7 +447,8 @@ def strain_jacobian(network, params, levels, x0, workspace, h: float = 1e-5,
 
 
 def iteration_spectrum(J, layout, law: str) -> dict:
-    """Eigenvalues nu of K J (K = L or diag(deg)), the critical alpha and a rho(alpha) map."""
+    """Eigenvalues nu of K J (K = L or diag(deg)) under ``nu`` (an array, not in the JSON
+    record) and the critical alpha with summary numbers."""
     nb, mask, deg = contact_graph(layout)
     Kmat = laplacian(layout) if law == "communication" else np.diag(deg.astype(float))
     nu = np.linalg.eigvals(Kmat @ J)
@@ -463,11 +466,11 @@ def iteration_spectrum(J, layout, law: str) -> dict:
             "trivial_eigenvalue": None if trivial is None else abs(trivial),
             "J_asymmetry": float(np.abs(J - J.T).max() / np.abs(J).max()),
             "J_diag_mean": float(np.diag(J).mean()),
-            "_nu": nu}
+            "nu": nu}
 
 
 def spectral_radius(spec: dict, alpha: float) -> float:
-    return float(np.abs(1 - alpha * spec["_nu"]).max())
+    return float(np.abs(1 - alpha * spec["nu"]).max())
 
 
 def observed_rate(disagreement, window: int = 20) -> float | None:
@@ -482,10 +485,28 @@ def observed_rate(disagreement, window: int = 20) -> float | None:
 
 
 # --------------------------------------------------------------------------- the experiment
+@dataclass(frozen=True)
+class ConsensusExperiment:
+    """The consensus experiment: ``record`` is the content of consensus.json; beside it the
+    runs and arrays behind the figures. runs: {law: ConsensusRun}; network: the sheet;
+    spectra: {law: (M-1 or M,) complex eigenvalues nu of K J} (alpha sweep only);
+    robustness_disagreement: {law: [(K+1,) disagreement per robustness case]}."""
+    record: dict
+    runs: dict
+    network: Network
+    spectra: dict
+    robustness_disagreement: dict
+
+    def to_json(self) -> str:
+        return to_json(self.record)
+
+
 def run_experiment(params, *, cols=19, rows=11, max_iterations=MAX_ITERATIONS,
                    alphas=ALPHA_SWEEP, noise_levels=NOISE_LEVELS, stuck_counts=STUCK_COUNTS,
-                   seed=SEED, sweep=True, robustness=True, progress=True) -> dict:
-    """Both laws on the bent sheet, the alpha sweep and the robustness runs."""
+                   seed=SEED, sweep=True, robustness=True, progress=None) -> ConsensusExperiment:
+    """Both laws on the bent sheet, the alpha sweep and the robustness runs.
+
+    progress : optional callback ``progress(stage, done, total, note)``."""
     from .layout import sheet
     from .network import network_for
     lay = sheet(cols, rows)
@@ -496,14 +517,13 @@ def run_experiment(params, *, cols=19, rows=11, max_iterations=MAX_ITERATIONS,
         warnings.simplefilter("ignore", RuntimeWarning)
         x_bent = solve_equilibrium(net, s0, params, workspace=ws).x
     alpha = params.consensus.alpha
-    lbl = (lambda s: s) if progress else (lambda s: None)  # noqa: E731
     comm = run_consensus(net, params, s0, "communication", alpha=alpha, x0=x_bent,
                          workspace=ws, max_iterations=max_iterations,
-                         progress=lbl("consensus communication "))
+                         progress=progress, label="consensus communication")
     eps_star = float(comm.mean_strain[-1])
     prop = run_consensus(net, params, s0, "proprioceptive", alpha=alpha, eps_star=eps_star,
                          x0=x_bent, workspace=ws, max_iterations=max_iterations,
-                         progress=lbl("consensus proprioceptive"))
+                         progress=progress, label="consensus proprioceptive")
     laws = {"communication": run_summary(comm), "proprioceptive": run_summary(prop)}
     laws["communication"]["claims"] = claims_for(laws["communication"])
     laws["proprioceptive"]["claims"] = claims_for(laws["proprioceptive"], laws["communication"])
@@ -527,19 +547,20 @@ def run_experiment(params, *, cols=19, rows=11, max_iterations=MAX_ITERATIONS,
         "proprioceptive_change_non_monotonic": laws["proprioceptive"]["claims"][
             "change_in_average_strain_non_monotonic"]["value"],
     }
+    spectra, rob_d = {}, {}
     if sweep:
-        rec["alpha_sweep"] = alpha_sweep(net, params, s0, x_bent, ws, runs, eps_star, alphas,
-                                         seed=seed, progress=progress)
-        if progress:
-            print("alpha bound check in magnitude compression mode", file=sys.stderr)
+        rec["alpha_sweep"], spectra = alpha_sweep(net, params, s0, x_bent, ws, runs, eps_star,
+                                                  alphas, seed=seed, progress=progress)
+        if progress is not None:
+            progress("alpha bound check", None, None, "magnitude compression mode")
         rec["alpha_sweep"]["magnitude_mode_check"] = bound_check(net, params, s0, x_bent, ws,
                                                                  seed=seed)
     if robustness:
-        rec["robustness"] = robustness_runs(net, params, s0, x_bent, ws, runs, eps_star,
-                                            noise_levels, stuck_counts, seed, progress=progress)
-    rec["_runs"] = runs
-    rec["_network"] = net
-    return rec
+        rec["robustness"], rob_d = robustness_runs(net, params, s0, x_bent, ws, runs, eps_star,
+                                                   noise_levels, stuck_counts, seed,
+                                                   progress=progress)
+    return ConsensusExperiment(record=rec, runs=runs, network=net, spectra=spectra,
+                               robustness_disagreement=rob_d)
 
 
 def step_rate(levels, window: int = 10) -> float | None:
@@ -559,18 +580,21 @@ def step_rate(levels, window: int = 10) -> float | None:
 
 
 def alpha_sweep(net, params, s0, x_bent, ws, runs, eps_star, alphas, *, max_iterations=600,
-                local_iterations=100, perturbation=1e-4, seed=SEED, progress=True) -> dict:
+                local_iterations=100, perturbation=1e-4, seed=SEED,
+                progress=None) -> tuple[dict, dict]:
     """For each law and alpha: (a) a run from the bent start to the stopping rule (cap
     ``max_iterations``); (b) a local-stability run: from that law's alpha = 0.001 end state
     with seeded level perturbations of sd ``perturbation``, ``local_iterations`` steps with no
     stopping rule, and the observed growth factor of the level step per iteration (> 1:
-    diverging). The prediction: J at the same end state, rho(T) = max |1 - alpha nu|."""
+    diverging). The prediction: J at the same end state, rho(T) = max |1 - alpha nu|.
+    Returns (the ``alpha_sweep`` record, {law: eigenvalues nu})."""
     out = {"alphas": list(alphas), "max_iterations": max_iterations,
            "local_iterations": local_iterations, "perturbation": perturbation,
            "diverge_factor": DIVERGE_FACTOR,
            "observed_rate": "growth of |s_{k+1} - s_k| per iteration, mean of the last 10 "
                             "local steps over the first 10 (step_rate)"}
     rng = np.random.default_rng(seed)
+    nus = {}
     sweep_params = params
     out["newton_cap"] = params.solver.max_iterations
     for law in LAWS:
@@ -611,16 +635,15 @@ def alpha_sweep(net, params, s0, x_bent, ws, runs, eps_star, alphas, *, max_iter
                          "seconds": r.seconds + rl.seconds,
                          "solver_retries": r.solver_retries + rl.solver_retries,
                          "steps_out_of_regime": r.steps_out_of_regime})
-            if progress:
-                print(f"\ralpha sweep {law:<14} [{'#' * (k + 1):<{len(alphas)}}] alpha {a:g}: "
-                      f"{r.stop_reason} after {r.iterations}, local rate "
-                      f"{'-' if obs is None else f'{obs:.4f}'}   ", end="", file=sys.stderr)
-        if progress:
-            print(file=sys.stderr)
+            if progress is not None:
+                progress(f"alpha sweep {law}", k + 1, len(alphas),
+                         f"alpha {a:g}: {r.stop_reason} after {r.iterations}, local rate "
+                         f"{'-' if obs is None else f'{obs:.4f}'}")
+        nus[law] = spec["nu"]
         out[law] = {
             "alpha_crit_predicted": spec["alpha_crit"],
             "alpha_crit_observed": _crossing(rows),
-            "spectrum": {k: v for k, v in spec.items() if not k.startswith("_")},
+            "spectrum": {k: v for k, v in spec.items() if k != "nu"},
             "jacobian_seconds": jac_s,
             "linearised_at": "final state of the alpha = 0.001 run",
             "largest_alpha_converging_from_bent": max(
@@ -628,9 +651,8 @@ def alpha_sweep(net, params, s0, x_bent, ws, runs, eps_star, alphas, *, max_iter
             "smallest_alpha_failing_from_bent": min(
                 (r["alpha"] for r in rows if not r["converged_from_bent"]), default=None),
             "runs": rows,
-            "_nu": spec["_nu"],
         }
-    return out
+    return out, nus
 
 
 BOUND_CHECK_FACTORS = (0.8, 0.95, 1.05, 1.25)
@@ -666,7 +688,7 @@ def bound_check(net, params, s0, x_bent, ws, *, compression="magnitude",
     return {"compression": compression, "law": law, "eps_star": es,
             "communication_iterations": comm.iterations, "law_iterations": base.iterations,
             "alpha_crit_predicted": spec["alpha_crit"],
-            "spectrum": {k: v for k, v in spec.items() if not k.startswith("_")},
+            "spectrum": {k: v for k, v in spec.items() if k != "nu"},
             "runs": rows, "all_agree": all(r["agrees"] for r in rows)}
 
 
@@ -684,8 +706,9 @@ def _crossing(rows):
 
 
 def robustness_runs(net, params, s0, x_bent, ws, runs, eps_star, noise_levels, stuck_counts,
-                    seed, *, progress=True) -> dict:
-    """White sensor noise and stuck modules; each capped at 1.5x the clean run's iterations."""
+                    seed, *, progress=None) -> tuple[dict, dict]:
+    """White sensor noise and stuck modules; each capped at 1.5x the clean run's iterations.
+    Returns (the ``robustness`` record, {law: [disagreement array per case]})."""
     rng = np.random.default_rng(seed)
     m = net.n_modules
     stuck_sets = {n: tuple(sorted(int(i) for i in rng.choice(m, size=n, replace=False)))
@@ -693,6 +716,7 @@ def robustness_runs(net, params, s0, x_bent, ws, runs, eps_star, noise_levels, s
     out = {"seed": seed, "noise_unit": "per-sensor sd [sensor units], white, each iteration",
            "stuck_modules": {str(n): list(v) for n, v in stuck_sets.items()},
            "stuck_note": "stuck modules keep their initial (bent) level"}
+    curves = {}
     for law in LAWS:
         base = runs[law]
         cap = max(200, int(1.5 * base.iterations))
@@ -722,261 +746,10 @@ def robustness_runs(net, params, s0, x_bent, ws, runs, eps_star, noise_levels, s
                         "final_mean_strain": float(r.mean_strain[-1]),
                         "solver_retries": r.solver_retries,
                         "steps_out_of_regime": r.steps_out_of_regime,
-                        "seconds": r.seconds, "_disagreement": r.disagreement})
-            if progress:
-                print(f"\rrobustness {law:<14} [{'#' * (k + 1):<{len(cases)}}] {kind} {v}",
-                      end="", file=sys.stderr)
-        if progress:
-            print(file=sys.stderr)
+                        "seconds": r.seconds})
+            curves.setdefault(law, []).append(r.disagreement)
+            if progress is not None:
+                progress(f"robustness {law}", k + 1, len(cases), f"{kind} {v}")
         rows["runs"] = res
         out[law] = rows
-    return out
-
-
-# --------------------------------------------------------------------------- output
-def _strip(o):
-    if isinstance(o, dict):
-        return {k: _strip(v) for k, v in o.items() if not str(k).startswith("_")}
-    if isinstance(o, list):
-        return [_strip(v) for v in o]
-    return o
-
-
-def public(rec: dict) -> dict:
-    return _strip(rec)
-
-
-def plot_fig5b(path, rec):
-    from .plotting import _plt
-    plt = _plt()
-    runs, net = rec["_runs"], rec["_network"]
-    rows = net.layout.rows
-    cmap = plt.get_cmap("viridis")
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5), dpi=120, sharey=True)
-    for ax, law in zip(axes, LAWS):
-        r = runs[law]
-        it = np.arange(len(r.strain))
-        for i in range(net.n_modules):
-            ax.plot(it, r.strain[:, i], color=cmap(rows[i] / max(rows.max(), 1)), lw=0.5)
-        ax.set_title(f"{law} (Eq. {2 if law == 'communication' else 3}), "
-                     f"{r.iterations} iterations", fontsize=10)
-        ax.set_xlabel("iteration")
-        if law == "proprioceptive":
-            ax.axhline(r.eps_star, color="r", ls=":", lw=1, label=f"eps* = {r.eps_star:.3f}")
-            ax.legend(fontsize=8)
-    axes[0].set_ylabel("module strain eps_i [sensor units]")
-    sm = plt.cm.ScalarMappable(cmap=cmap, norm=plt.Normalize(0, rows.max()))
-    fig.colorbar(sm, ax=axes, label="row")
-    fig.savefig(path)
-    plt.close(fig)
-
-
-def plot_fig5c(path, rec):
-    from .plotting import _plt
-    plt = _plt()
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4), dpi=120)
-    for law, c in zip(LAWS, ("C0", "C1")):
-        bc = rec[law]["block_change"]
-        axes[0].plot(bc["iteration"], bc["mean_change"], c, marker=".", ms=3, lw=1, label=law)
-        axes[1].semilogy(bc["iteration"], bc["mean_abs_change"], c, lw=1, label=law)
-    axes[0].axhline(0, color="k", lw=0.5)
-    axes[0].set_ylabel(f"mean change of eps over {BLOCK} iterations")
-    axes[1].set_ylabel(f"mean |change of eps_i| over {BLOCK} iterations")
-    for ax in axes:
-        ax.set_xlabel("iteration")
-        ax.set_xscale("symlog", linthresh=50)
-        ax.legend(fontsize=8)
-    fig.suptitle("Fig. 5c: change in average strain every 4 iterations", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-
-
-def plot_convergence(path, rec):
-    from .plotting import _plt
-    plt = _plt()
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4), dpi=120)
-    for law, c in zip(LAWS, ("C0", "C1")):
-        h = rec[law]["history"]
-        d = np.array(h["disagreement"])
-        axes[0].semilogy(d / d[0], c, label=law)
-        axes[1].plot(h["bend_angle_deg"], c, label=law)
-    axes[0].axhline(STOP_FRACTION, color="k", ls=":", lw=1, label="stop (1 %)")
-    axes[0].axhline(0.5, color="grey", ls=":", lw=1, label="half")
-    axes[0].set_ylabel("disagreement / initial")
-    axes[1].set_ylabel("bend angle [deg]")
-    for ax in axes:
-        ax.set_xlabel("iteration")
-        ax.set_xscale("symlog", linthresh=50)
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-
-
-def plot_alpha_sweep(path, rec):
-    from .plotting import _plt
-    plt = _plt()
-    sw = rec["alpha_sweep"]
-    fig, axes = plt.subplots(2, 2, figsize=(12, 7.5), dpi=120)
-    for i, law in enumerate(LAWS):
-        d = sw[law]
-        a = np.array([r["alpha"] for r in d["runs"]])
-        obs = np.array([np.nan if r["observed_local_rate"] is None else r["observed_local_rate"]
-                        for r in d["runs"]])
-        conv = np.array([r["converged_from_bent"] for r in d["runs"]])
-        ag = np.linspace(0, a.max() * 1.05, 300)
-        rho = [float(np.abs(1 - x * d["_nu"]).max()) for x in ag]
-        ax = axes[0, i]
-        ax.plot(ag, rho, "k-", lw=1, label="predicted spectral radius rho(T)")
-        ax.plot(a, obs, "ro", ms=4, label="observed local growth per iteration")
-        ax.axvline(d["alpha_crit_predicted"], color="b", ls=":",
-                   label=f"predicted alpha_crit = {d['alpha_crit_predicted']:.4g}")
-        oc = d["alpha_crit_observed"]
-        if oc:
-            ax.axvline(oc["alpha"], color="r", ls=":", label=f"observed = {oc['alpha']:.4g}")
-        ax.axhline(1, color="grey", lw=0.5)
-        ax.set_ylim(0.8, 1.5)
-        ax.set_ylabel("growth factor per iteration")
-        ax.set_title(law, fontsize=10)
-        ax.legend(fontsize=7)
-        ax = axes[1, i]
-        its = np.array([r["iterations"] for r in d["runs"]])
-        ax.semilogy(a[conv], its[conv], "go", label="reached 1 % from bent")
-        ax.semilogy(a[~conv], its[~conv], "rx", label="did not (cap / diverged / solver)")
-        ax.axvline(d["alpha_crit_predicted"], color="b", ls=":")
-        ax.set_xlabel("alpha [level / sensor unit]")
-        ax.set_ylabel("iterations")
-        ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-
-
-def plot_robustness(path, rec):
-    from .plotting import _plt
-    plt = _plt()
-    rb = rec["robustness"]
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2), dpi=120)
-    for ax, law in zip(axes, LAWS):
-        for k, r in enumerate(rb[law]["runs"]):
-            d = r["_disagreement"]
-            ls = "-" if r["kind"] == "noise" else "--"
-            ax.semilogy(d / d[0], ls, color=f"C{k}", lw=1,
-                        label=f"{r['kind']} {r['value']}: bend {r['final_bend']:+.2f} deg")
-        clean = rec["_runs"][law].disagreement
-        ax.semilogy(clean / clean[0], "k-", lw=2, label="clean")
-        ax.axhline(STOP_FRACTION, color="k", ls=":", lw=1)
-        ax.set_title(f"{law}: noise (sd per sensor) and stuck modules", fontsize=10)
-        ax.set_xlabel("iteration")
-        ax.set_ylabel("disagreement / initial")
-        ax.legend(fontsize=6)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-
-
-def write_outputs(tmp, rec, *, render=True) -> list[str]:
-    """consensus.json, the figures and (with ``render``) the pyvista renders, into ``tmp``."""
-    from .io import to_json
-    (tmp / "consensus.json").write_text(to_json(public(rec)))
-    runs = rec["_runs"]
-    np.savez_compressed(tmp / "consensus_history.npz", rows=rec["_network"].layout.rows,
-                        **{f"{law}_{k}": getattr(runs[law], k) for law in LAWS
-                           for k in ("strain", "levels", "disagreement", "bend_angle_deg",
-                                     "mean_curvature")},
-                        **{f"{law}_x_final": runs[law].x_final for law in LAWS},
-                        x_initial=runs["communication"].x_initial)
-    figs = ["fig5b_strain.png", "fig5c_block_change.png", "consensus_convergence.png"]
-    plot_fig5b(tmp / figs[0], rec)
-    plot_fig5c(tmp / figs[1], rec)
-    plot_convergence(tmp / figs[2], rec)
-    if "alpha_sweep" in rec:
-        plot_alpha_sweep(tmp / "alpha_sweep.png", rec)
-        figs.append("alpha_sweep.png")
-    if "robustness" in rec:
-        plot_robustness(tmp / "robustness.png", rec)
-        figs.append("robustness.png")
-    if render:
-        from .render import render_sheet
-        runs, net = rec["_runs"], rec["_network"]
-        allv = np.concatenate([runs[l].output_initial.ravel() for l in LAWS] +
-                              [runs[l].output_final.ravel() for l in LAWS])
-        clim = (float(allv.min()), float(allv.max()))
-        r = runs["communication"]
-        render_sheet(tmp / "render_initial.png", r.x_initial, net, r.output_initial,
-                     title="initial: bent sheet (row i at level (i+1)/11)", clim=clim)
-        figs.append("render_initial.png")
-        for law in LAWS:
-            r = runs[law]
-            render_sheet(tmp / f"render_final_{law}.png", r.x_final, net, r.output_final,
-                         title=f"final: {law}, {r.iterations} iterations", clim=clim)
-            figs.append(f"render_final_{law}.png")
-            render_sheet(tmp / f"render_final_{law}_own_scale.png", r.x_final, net,
-                         r.output_final, title=f"final: {law} (own colour scale)")
-            figs.append(f"render_final_{law}_own_scale.png")
-    return figs
-
-
-def summary_lines(rec) -> list[str]:
-    lines = ["| law | iterations | seconds | disagreement initial -> final | bend [deg] "
-             "initial -> final | iterations to half | straightens | non-monotonic change |",
-             "|---|---|---|---|---|---|---|---|"]
-    for law in LAWS:
-        s = rec[law]
-        c = s["claims"]
-        lines.append(
-            f"| {law} | {s['iterations']} | {s['seconds']:.2f} | "
-            f"{s['initial_disagreement']:.3f} -> {s['final_disagreement']:.4f} | "
-            f"{s['initial_bend']:+.2f} -> {s['final_bend']:+.3f} | "
-            f"{s['iterations_to_half_disagreement']} | {c['straightens']['value']} "
-            f"(bend ratio {c['straightens_bend']['final_over_initial']:.3g}) | "
-            f"{c['change_in_average_strain_non_monotonic']['value']} |")
-    return lines
-
-
-def add_parser(subparsers):
-    p = subparsers.add_parser(
-        "consensus", help="strain consensus on the bent sheet (Fig. 5), alpha sweep, robustness",
-        description="Run the communication (Eq. 2) and proprioceptive (Eq. 3) laws on the bent "
-                    "sheet; writes consensus.json, Fig. 5b/5c plots, pyvista renders, and the "
-                    "alpha sweep and robustness results into --out.")
-    p.add_argument("--out", required=True, help="output directory")
-    p.add_argument("--params", default=None, help="parameter TOML (default: built-in)")
-    p.add_argument("--sheet", default="19x11", help="CxR sheet size (default 19x11)")
-    p.add_argument("--max-iterations", type=int, default=MAX_ITERATIONS,
-                   help=f"iteration cap per law (default {MAX_ITERATIONS})")
-    p.add_argument("--seed", type=int, default=SEED, help=f"RNG seed (default {SEED})")
-    p.add_argument("--no-sweep", action="store_true", help="skip the alpha sweep")
-    p.add_argument("--no-robustness", action="store_true", help="skip the robustness runs")
-    p.add_argument("--no-render", action="store_true", help="skip the pyvista renders")
-    p.set_defaults(func=run)
-    return p
-
-
-def parse_sheet(spec: str):
-    try:
-        c, r = (int(v) for v in spec.lower().split("x"))
-    except ValueError:
-        raise InputError(f"--sheet {spec}: expected CxR with whole numbers, e.g. 19x11") from None
-    if c < 3 or r < 2:
-        raise InputError(f"--sheet {spec}: expected at least 3 columns and 2 rows")
-    return c, r
-
-
-def run(args) -> int:
-    from .io import staged_dir
-    from .params import load_params
-    params = load_params(args.params)
-    c, r = parse_sheet(args.sheet)
-    if args.max_iterations < 1:
-        raise InputError(f"--max-iterations {args.max_iterations}: expected >= 1")
-    rec = run_experiment(params, cols=c, rows=r, max_iterations=args.max_iterations,
-                         seed=args.seed, sweep=not args.no_sweep,
-                         robustness=not args.no_robustness)
-    with staged_dir(args.out) as tmp:
-        write_outputs(tmp, rec, render=not args.no_render)
-    print("\n".join(summary_lines(rec)))
-    print(f"consensus: both laws {rec['seconds_both_laws']:.2f} s -> {args.out}/consensus.json",
-          file=sys.stderr)
-    return 0
+    return out, curves

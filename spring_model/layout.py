@@ -15,6 +15,7 @@ Conventions fixed for every foamsim package:
 from __future__ import annotations
 
 import csv
+import io
 import math
 import re
 from dataclasses import dataclass
@@ -24,6 +25,10 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .errors import InputError
+from .textfile import read_text
+
+MAX_MODULES = 1_100_000       # layouts up to 1.1 million modules (a 1000 x 1000 sheet fits)
+MAX_COORDINATE = 1e6          # |centre coordinate| [lattice units]
 
 SQRT3 = math.sqrt(3.0)
 DIRECTIONS = np.array([[math.cos(math.pi / 3 * j), math.sin(math.pi / 3 * j)] for j in range(6)])
@@ -59,13 +64,19 @@ def _freeze(*arrays):
         a.setflags(write=False)
 
 
-def from_centres(name: str, centres, rows=None) -> Layout:
-    """Build a layout from centres in lattice units; finds contacts, refuses overlaps."""
+def from_centres(name: str, centres, rows=None, *, max_modules: int | None = MAX_MODULES) -> Layout:
+    """Build a layout from centres in lattice units; finds contacts, refuses overlaps.
+    max_modules : refuse more modules (None: no limit)."""
     c = np.asarray(centres, dtype=float)
     if c.ndim != 2 or c.shape[1] != 2 or len(c) == 0:
         raise InputError(f"layout {name}: centres have shape {c.shape}; expected (M, 2), M >= 1")
     if not np.isfinite(c).all():
         raise InputError(f"layout {name}: centres contain NaN or infinity; expected finite numbers")
+    if np.abs(c).max() > MAX_COORDINATE:
+        raise InputError(f"layout {name}: centre coordinate {np.abs(c).max():.3g}; expected "
+                         f"|x|, |y| <= {MAX_COORDINATE:g} lattice units")
+    if max_modules is not None and len(c) > max_modules:
+        raise InputError(f"layout {name}: {len(c)} modules; expected at most {max_modules}")
     m = len(c)
     nb = -np.ones((m, 6), dtype=np.int64)
     if m > 1:
@@ -103,59 +114,67 @@ def hex7() -> Layout:
     return from_centres("hex7", c)
 
 
-def sheet(cols: int, rows: int) -> Layout:
-    """C x R sheet, row-major from the bottom row; odd rows shifted right by 1/2 spacing."""
+def sheet(cols: int, rows: int, *, max_modules: int | None = MAX_MODULES) -> Layout:
+    """C x R sheet, row-major from the bottom row; odd rows shifted right by 1/2 spacing.
+    max_modules : refuse larger sheets before building them (None: no limit)."""
     if cols < 1 or rows < 1:
         raise InputError(f"sheet:{cols}x{rows}: expected at least 1 column and 1 row")
+    if max_modules is not None and cols * rows > max_modules:
+        raise InputError(f"sheet:{cols}x{rows}: {cols * rows} modules; expected at most "
+                         f"{max_modules}")
     i, r = np.meshgrid(np.arange(cols), np.arange(rows))
     x = i.ravel() + 0.5 * (r.ravel() % 2)
     y = r.ravel() * SQRT3 / 2
-    return from_centres(f"sheet:{cols}x{rows}", np.column_stack([x, y]), rows=r.ravel())
+    return from_centres(f"sheet:{cols}x{rows}", np.column_stack([x, y]), rows=r.ravel(),
+                        max_modules=None)
 
 
 def square_sheet(n_modules: int) -> Layout:
     """About-square sheet of about n modules (equal width and height in mm)."""
     rows = max(1, round(math.sqrt(n_modules * SQRT3 / 2)))
     cols = max(1, math.ceil(n_modules / rows))
-    return sheet(cols, rows)
+    return sheet(cols, rows, max_modules=None)
 
 
-def read_layout_file(path: str | Path) -> Layout:
+def read_layout_file(path: str | Path, *, max_modules: int | None = MAX_MODULES) -> Layout:
     p = Path(path)
-    if not p.is_file():
-        raise InputError(f"--layout {p}: not single, hex7, sheet:CxR or an existing file")
-    with p.open(newline="") as f:
-        rd = csv.reader(f)
-        header = [h.strip() for h in next(rd, [])]
-        if header not in (["x", "y"], ["x", "y", "row"]):
-            raise InputError(f"--layout {p}: header {','.join(header)!r}; expected 'x,y' or 'x,y,row'")
-        cen, rows = [], []
-        for n, line in enumerate(rd, start=2):
-            if not line or all(not s.strip() for s in line):
-                continue
-            if len(line) != len(header):
-                raise InputError(f"--layout {p} line {n}: {len(line)} fields; expected {len(header)}")
-            try:
-                cen.append([float(line[0]), float(line[1])])
-                if len(header) == 3:
-                    rows.append(int(line[2]))
-            except ValueError:
-                raise InputError(f"--layout {p} line {n}: {','.join(line)!r}; expected numbers") from None
-    return from_centres(str(p), cen, rows if rows else None)
+    if not p.exists():
+        raise InputError(f"layout {str(p)!r}: not single, hex7, sheet:CxR or an existing file")
+    rd = csv.reader(io.StringIO(read_text(p, "layout file"), newline=""))
+    header = [h.strip() for h in next(rd, [])]
+    if header not in (["x", "y"], ["x", "y", "row"]):
+        raise InputError(f"layout file {p}: header {','.join(header)!r}; expected 'x,y' or "
+                         "'x,y,row'")
+    cen, rows = [], []
+    for n, line in enumerate(rd, start=2):
+        if not line or all(not s.strip() for s in line):
+            continue
+        if len(line) != len(header):
+            raise InputError(f"layout file {p} line {n}: {len(line)} fields; expected "
+                             f"{len(header)}")
+        try:
+            cen.append([float(line[0]), float(line[1])])
+            if len(header) == 3:
+                rows.append(int(line[2]))
+        except ValueError:
+            raise InputError(f"layout file {p} line {n}: {','.join(line)!r}; expected "
+                             "numbers") from None
+    return from_centres(str(p), cen, rows if rows else None, max_modules=max_modules)
 
 
-def parse_layout(spec: str) -> Layout:
-    """``single`` | ``hex7`` | ``sheet:CxR`` | path to a layout CSV."""
+def parse_layout(spec: str, *, max_modules: int | None = MAX_MODULES) -> Layout:
+    """``single`` | ``hex7`` | ``sheet:CxR`` | path to a layout CSV.
+    max_modules : refuse layouts with more modules, before building them (None: no limit)."""
     if spec == "single":
         return single()
     if spec == "hex7":
         return hex7()
     m = re.fullmatch(r"sheet:(\d+)x(\d+)", spec)
     if m:
-        return sheet(int(m.group(1)), int(m.group(2)))
+        return sheet(int(m.group(1)), int(m.group(2)), max_modules=max_modules)
     if spec.startswith("sheet:"):
-        raise InputError(f"--layout {spec}: expected sheet:CxR with whole numbers, e.g. sheet:19x11")
-    return read_layout_file(spec)
+        raise InputError(f"layout {spec}: expected sheet:CxR with whole numbers, e.g. sheet:19x11")
+    return read_layout_file(spec, max_modules=max_modules)
 
 
 def bent_levels(layout: Layout):
@@ -165,7 +184,7 @@ def bent_levels(layout: Layout):
     radius; we shift by one row so every row is inflated and the top row is at level 1.
     """
     if layout.n_rows == 0:
-        raise InputError(f"--setpoints bent: layout {layout.name} has no rows; expected a sheet")
+        raise InputError(f"setpoints 'bent': layout {layout.name} has no rows; expected a sheet")
     return (layout.rows + 1) / layout.n_rows
 
 
@@ -175,22 +194,28 @@ def parse_setpoints(spec: str, layout: Layout) -> np.ndarray:
         levels = bent_levels(layout)
     else:
         try:
-            levels = np.full(layout.n_modules, float(spec))
+            value = float(spec)
         except ValueError:
+            value = None
+        if value is not None:
+            levels = np.full(layout.n_modules, value)
+        else:
             p = Path(spec)
-            if not p.is_file():
-                raise InputError(f"--setpoints {spec}: expected a level in [0, 1], 'bent' or a file")
+            if not p.exists():
+                raise InputError(f"setpoints {spec!r}: expected a level in [0, 1], 'bent' or a "
+                                 "file")
             vals = []
-            for n, line in enumerate(p.read_text().splitlines(), start=1):
+            for n, line in enumerate(read_text(p, "setpoints file").splitlines(), start=1):
                 s = line.split("#")[0].strip()
                 if not s:
                     continue
                 try:
                     vals.append(float(s))
                 except ValueError:
-                    raise InputError(f"--setpoints {p} line {n}: {s!r}; expected a level") from None
+                    raise InputError(f"setpoints file {p} line {n}: {s!r}; expected a "
+                                     "level") from None
             if len(vals) != layout.n_modules:
-                raise InputError(f"--setpoints {p}: {len(vals)} levels; expected one per module "
+                raise InputError(f"setpoints file {p}: {len(vals)} levels; expected one per module "
                                  f"({layout.n_modules})")
             levels = np.array(vals)
     return check_levels(levels, layout.n_modules)

@@ -70,9 +70,9 @@ def module_force_curve(level: float, params: Params, max_compression: float = 4.
 def loadcell_spring(levels, params: Params, max_compression: float = 4.0, n_steps: int = 8):
     s = np.asarray(levels, dtype=float).ravel()
     if not len(s) or np.any(~np.isfinite(s) | (s < 0) | (s > 1)):
-        raise InputError(f"--levels {s.tolist()}: expected levels in [0, 1]")
+        raise InputError(f"levels {s.tolist()}: expected levels in [0, 1]")
     if not 0 < max_compression < params.module.r_min:
-        raise InputError(f"--max-compression {max_compression}: expected 0 < delta < r_min")
+        raise InputError(f"max_compression = {max_compression}: expected 0 < delta < r_min")
     curves = [module_force_curve(v, params, max_compression, n_steps) for v in s]
     k = [float(np.polyfit(d, f, 1)[0]) for d, f in curves]
     return {"model": "spring", "levels": s.tolist(), "k_module": k,

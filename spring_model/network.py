@@ -149,7 +149,7 @@ def _sleeve_selection(layout: Layout, pid, lm, lj, pos) -> np.ndarray:
         on_hull = np.ones(len(p), dtype=bool)
     sel = np.flatnonzero(cand & on_hull)
     if len(sel) < 3:
-        raise InputError(f"--sleeve: layout {layout.name} has {len(sel)} outer sensor nodes on "
+        raise InputError(f"sleeve: layout {layout.name} has {len(sel)} outer sensor nodes on "
                          "its hull; expected at least 3")
     return sel
 

@@ -144,6 +144,9 @@ def _make(table: str, d: dict):
                                      else _number(w("membrane_rest_length"), mrl, positive=True))
         if m["r_max"] <= m["r_min"]:
             raise InputError(f"[module] r_max = {m['r_max']}: expected > r_min = {m['r_min']}")
+        if m["k_internal_min"] > m["k_internal_max"]:
+            raise InputError(f"[module] k_internal_min = {m['k_internal_min']}: expected <= "
+                             f"k_internal_max = {m['k_internal_max']} (k_i rises with level)")
         return ModuleParams(**m)
     if table == "sensor":
         return SensorParams(A=_number(w("A"), d["A"], nonneg=True),
@@ -216,12 +219,11 @@ def load_params(path: str | Path | None) -> Params:
     if path is None:
         return default_params()
     p = Path(path)
+    from .textfile import read_text
     try:
-        raw = tomllib.loads(p.read_text())
-    except FileNotFoundError:
-        raise InputError(f"--params {p}: file not found") from None
+        raw = tomllib.loads(read_text(p, "parameter file"))
     except tomllib.TOMLDecodeError as e:
-        raise InputError(f"--params {p}: malformed TOML ({e})") from None
+        raise InputError(f"parameter file {p}: malformed TOML ({e})") from None
     return params_from_dict(raw, str(p))
 
 

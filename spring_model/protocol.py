@@ -264,15 +264,14 @@ def load_protocol(spec: str | Path) -> Protocol:
     if str(spec) in BUILTIN:
         return BUILTIN[str(spec)]()
     p = Path(spec)
-    if not p.is_file():
-        raise InputError(f"--protocol {spec}: not a built-in protocol "
+    if not p.exists():
+        raise InputError(f"protocol {str(spec)!r}: not a built-in protocol "
                          f"({', '.join(BUILTIN)}) or an existing file")
+    from .textfile import read_text
     try:
-        raw = tomllib.loads(p.read_text())
+        raw = tomllib.loads(read_text(p, "protocol file"))
     except tomllib.TOMLDecodeError as e:
-        raise InputError(f"--protocol {p}: malformed TOML ({e})") from None
-    except UnicodeDecodeError:
-        raise InputError(f"--protocol {p}: not a text file; expected TOML") from None
+        raise InputError(f"protocol file {p}: malformed TOML ({e})") from None
     return protocol_from_dict(raw, str(p), base_dir=str(p.parent))
 
 
@@ -310,7 +309,7 @@ def protocol_to_toml(p: Protocol) -> str:
     return "\n".join(out) + "\n"
 
 
-def run_protocol(p: Protocol, params, *, progress: bool = False, keep_positions: bool = True):
+def run_protocol(p: Protocol, params, *, progress=None, keep_positions: bool = True):
     """Simulate the protocol; returns (network, initial levels, SimulationLog)."""
     from .actuation import simulate
     from .network import network_for

@@ -246,6 +246,23 @@ class FastSolver:
     reduced Hessian (eigenvalue ~ k r^2 / (N L^2)), which Newton resolves only in several
     steps; the long chord removes it. The energy is invariant under rigid motions, so the
     answer is then rotated into the public gauge (anchor edge at 0 deg) exactly.
+
+    Adaptive state: what carries over from one solve to the next (``adaptive_state()``):
+    - ``factor``: the last numeric factorisation, the preconditioner of the next solve's CG
+      steps; with ``_cert_blocks`` (the spring blocks of the verified matrix M it factorises)
+      it certifies a later answer without a new factorisation when every block exceeds M's.
+    - ``_answer_blocks``: the blocks at the last certified answer; the targeted margins of
+      the next certificate are the drift from them.
+    - ``margin`` and ``gamma``: the scales of the uniform and targeted certificate margins.
+      They start at 1 and MARGIN_GAMMA and shrink (margin / 4, gamma / 2) each time a margin
+      kind fails to factorise, for the rest of the workspace's life.
+    - counters (``factorisations``, ``certified_by_kept_factor``, ``cg_iterations``,
+      ``saddle_escapes``): statistics only.
+    None of it changes which equilibrium is accepted: every answer meets gtol on the energy
+    gradient and is certified a minimum. It changes the path (preconditioner, which
+    factorisations happen), so two workspaces with different histories return answers that
+    agree to the solver tolerance, not bit for bit. ``reset()`` returns the workspace to its
+    fresh state; a reset workspace gives bit-for-bit the answer of a new one.
     """
 
     def __init__(self, network: Network, backend: str | None = None, max_strain: float = 0.5,
@@ -259,27 +276,42 @@ class FastSolver:
         fixed = np.zeros(2 * network.n_nodes, dtype=bool)
         fixed[[2 * a, 2 * a + 1, 2 * self.far + 1]] = True
         self.pattern = physics.hessian_pattern(network, np.flatnonzero(~fixed))
-        self.linalg = LinearAlgebra(backend)
+        self.backend = backend
         pat = self.pattern     # data slot of every diagonal entry (each column has one)
         cols = np.repeat(np.arange(pat.size), np.diff(pat.indptr))
         self._diag = np.flatnonzero(pat.indices == cols)
         assert len(self._diag) == pat.size
+        self.two_factors = self.pattern.size <= MARGIN_UNIFORM_MAX_DOFS
+        self.reset()
+        self._capped = network.kind != LINK
+        ends = self.pattern.ends[:, self._capped]
+        self._cap_ends = ends
+
+    def reset(self) -> None:
+        """Forget every adaptive state (class docstring): the next solve behaves as in a new
+        workspace (the pattern and the symbolic analysis are rebuilt on first use)."""
+        self.linalg = LinearAlgebra(self.backend)
         self.factor = None  # last Cholesky factor: the preconditioner of the next solve
         # Per-spring Hessian blocks (3 S,) of the matrix M that ``factor`` factorises, when
         # M was verified positive definite (every pivot checked); None for a PSD-model factor.
         self._cert_blocks = None
         # scales of the certificate margins' uniform and targeted parts (shrink on failure)
-        self.margin = 1.0 if self.pattern.size <= MARGIN_UNIFORM_MAX_DOFS else 0.0
+        self.margin = 1.0 if self.two_factors else 0.0
         self.gamma = MARGIN_GAMMA
-        self.two_factors = self.pattern.size <= MARGIN_UNIFORM_MAX_DOFS
         self._answer_blocks = None  # blocks at the last certified answer
         self.factorisations = 0  # numeric factorisations so far (for the benchmark)
         self.certified_by_kept_factor = 0  # answers certified without a new factorisation
         self.cg_iterations = 0
         self.saddle_escapes = 0  # negative-curvature steps out of saddles so far
-        self._capped = network.kind != LINK
-        ends = self.pattern.ends[:, self._capped]
-        self._cap_ends = ends
+
+    def adaptive_state(self) -> dict:
+        """The state that carries over to the next solve (class docstring), as numbers."""
+        return {"has_factor": self.factor is not None,
+                "factor_certifies": self._cert_blocks is not None,
+                "has_answer_blocks": self._answer_blocks is not None,
+                "margin": self.margin, "gamma": self.gamma,
+                "factorisations": self.factorisations,
+                "certified_by_kept_factor": self.certified_by_kept_factor}
 
     def _strain_ratio(self, l, p) -> float:
         """max over springs of |change of the spring vector| / length, for a step p."""
@@ -757,13 +789,15 @@ def solve_equilibrium(network: Network, levels, params: Params, x0=None, *,
 
     x0 : (N, 2) start [mm]; default the lattice at the mean free radius. It is rotated
         about the anchor so that the anchor edge lies at 0 deg.
-    workspace : a ``FastSolver`` for this network, reused across calls (warm solves).
+    workspace : a ``FastSolver`` for this network, reused across calls (warm solves); its
+        adaptive state (``FastSolver``) changes the path, not the accepted minimum; the
+        answer agrees with a fresh workspace's to the tolerance.
     boundary_active : starting state of the strain-limiting boundary springs (default off);
         the active set is then iterated to consistency.
     Raises ConvergenceError when no verified minimum is found; warns when not in regime.
     """
     if solver not in SOLVERS:
-        raise InputError(f"--solver {solver}: expected one of {', '.join(SOLVERS)}")
+        raise InputError(f"solver {solver!r}: expected one of {', '.join(SOLVERS)}")
     levels = check_levels(levels, network.n_modules)
     if x0 is None:
         x0 = lattice_guess(network, levels, params)

@@ -16,16 +16,19 @@ every boolean; see docs/experiments.md):
 """
 from __future__ import annotations
 
-import sys
 import time
 import warnings
+from dataclasses import dataclass
 
 import numpy as np
 
 from .errors import InputError
 from .events import event_excess
 from .params import COMPRESSIONS, WEIGHTINGS
+from .network import Network
+from .params import Params
 from .protocol import load_protocol, run_protocol
+from .records import to_json
 from .sensors import sensor_readings
 
 OTHERS_FRACTION = 0.10       # "flat or falling": inflation excess < 10 % of the facing sensor's
@@ -38,12 +41,18 @@ PAPER = {"simulator": {"inflate": 12.7, "deflate": -33.0, "unit": "simulator uni
          "hardware": {"inflate": 18.0, "deflate": -8.0, "unit": "% of R0"}}
 
 
-def _event(protocol, name):
+def protocol_event(protocol, name):
+    """The protocol's event called ``name`` (InputError if it has none)."""
     for e in protocol.events:
         if e.name == name:
             return e
     raise InputError(f"protocol {protocol.name}: no event named {name!r}; validate needs "
                      "'inflate' and 'deflate' events")
+
+
+def check_validation_protocol(protocol):
+    """The (inflate, deflate) events a validation protocol needs (InputError without)."""
+    return protocol_event(protocol, "inflate"), protocol_event(protocol, "deflate")
 
 
 def active_and_facing(protocol, net):
@@ -125,17 +134,34 @@ def evaluate(t, out, inflate, deflate, facing: int) -> dict:
     }
 
 
-def run_validation(params, protocol=None, *, A_values=A_VALUES, progress=False) -> dict:
+@dataclass(frozen=True)
+class ValidationResult:
+    """The validation experiment: ``record`` is the content of validation.json; the arrays
+    behind the figures beside it. traces: {(weighting, compression): (T, 6) listener
+    outputs at A as run}; levels (T, M); x (T, N, 2) [mm]; network and params as run."""
+    record: dict
+    traces: dict
+    levels: np.ndarray
+    x: np.ndarray
+    network: Network
+    params: Params
+
+    def to_json(self) -> str:
+        return to_json(self.record)
+
+
+def run_validation(params, protocol=None, *, A_values=A_VALUES,
+                   progress=None) -> ValidationResult:
     """Simulate the protocol once and evaluate every sensor variant and the A sweep.
 
-    Returns the ``validation.json`` record plus private arrays under ``_traces``."""
+    progress : optional callback ``progress(stage, done, total, note)`` (time steps)."""
     protocol = protocol or load_protocol("validation7")
-    inflate, deflate = _event(protocol, "inflate"), _event(protocol, "deflate")
+    inflate, deflate = check_validation_protocol(protocol)
     t0 = time.perf_counter()
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", RuntimeWarning)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)   # counted from in_regime below
         net, s0, log = run_protocol(protocol, params, progress=progress)
-    n_out = sum(1 for w in caught if "regime" in str(w.message))
+    n_out = int((~log.in_regime).sum())
     sim_s = time.perf_counter() - t0
     active, facing = active_and_facing(protocol, net)
     L = protocol.listener
@@ -216,187 +242,6 @@ def run_validation(params, protocol=None, *, A_values=A_VALUES, progress=False) 
         "simulation": {"steps": len(t), "dt": params.actuation.dt, "seconds": sim_s,
                        "solve_seconds": log.solve_seconds,
                        "steps_out_of_regime": n_out},
-        "_traces": traces, "_levels": log.levels, "_x": log.x, "_network": net,
-        "_params": params,
     }
-    return record
-
-
-def public(record: dict) -> dict:
-    return {k: v for k, v in record.items() if not k.startswith("_")}
-
-
-def traces_csv(record: dict) -> str:
-    """All variants' listener traces: time_s,weighting,compression,sensor,value (A as run)."""
-    t = record["listener_trace"]["time"]
-    lines = ["time_s,weighting,compression,sensor,value"]
-    for (w, c), out in record["_traces"].items():
-        for k, tk in enumerate(t):
-            for j in range(out.shape[1]):
-                lines.append(f"{tk:.4f},{w},{c},{j},{out[k, j]:.10g}")
-    return "\n".join(lines) + "\n"
-
-
-def plot_fig4b(path, record, weighting=None, compression=None, ax=None):
-    """Fig. 4b: the listener's six sensors (facing sensor red), the average thick black,
-    the pre-event fits of the average dotted over their windows."""
-    from .plotting import _plt
-    plt = _plt()
-    weighting = weighting or record["params"]["weighting"]
-    compression = compression or record["params"]["compression"]
-    out = record["_traces"][(weighting, compression)]
-    t = np.asarray(record["listener_trace"]["time"])
-    key = weighting if compression == record["params"]["compression"] else None
-    v = (record["variants"][key] if key else
-         record["variants"][f"compression_{compression}"][weighting])
-    own = ax is None
-    if own:
-        fig, ax = plt.subplots(figsize=(8, 4.5), dpi=130)
-    face = record["facing_sensor"]
-    others = iter(["C0", "C1", "C2", "C4", "C6", "C8"])     # no red but the facing sensor
-    for j in range(out.shape[1]):
-        ax.plot(t, out[:, j], color="red" if j == face else next(others),
-                lw=1.6 if j == face else 1,
-                label=f"sensor {j}" + (" (facing active)" if j == face else ""))
-    avg = out.mean(axis=1)
-    ax.plot(t, avg, color="k", lw=3, label="average")
-    for name in ("inflate", "deflate"):
-        e = record["events"][name]
-        f = v["fit"][name]
-        tt = np.linspace(e["time_s"] - 2.0, e["window_end_s"], 50)
-        ax.plot(tt, f["intercept"] + f["slope"] * (tt - e["time_s"]), "k:", lw=1.5)
-        ax.axvline(e["time_s"], color="grey", lw=0.8, ls="--")
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel("sensor output [sim. units]")
-    ax.set_title(f"{weighting} / {compression}, A = {record['params']['A']}: inflate "
-                 f"{v['inflate_excess']:+.2f}, deflate {v['deflate_excess']:+.2f}", fontsize=9)
-    if own:
-        ax.legend(ncol=4, fontsize=7, loc="upper left")
-        fig.tight_layout()
-        fig.savefig(path)
-        plt.close(fig)
-
-
-def plot_variants(path, record):
-    from .plotting import _plt
-    plt = _plt()
-    comps = [record["params"]["compression"]] + [
-        c for c in COMPRESSIONS if c != record["params"]["compression"]]
-    fig, axes = plt.subplots(len(comps), 3, figsize=(15, 7), dpi=110, sharex=True)
-    for i, c in enumerate(comps):
-        for k, w in enumerate(WEIGHTINGS):
-            plot_fig4b(None, record, w, c, ax=axes[i, k])
-    axes[0, 0].legend(ncol=2, fontsize=6, loc="upper left")
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-
-
-def plot_A_sweep(path, record):
-    from .plotting import _plt
-    plt = _plt()
-    sw = record["A_sweep"]
-    A = np.array(sw["A"])
-    comps = [k for k in sw if k not in ("A", "default_compression")]
-    fig, axes = plt.subplots(2, len(comps), figsize=(12, 7), dpi=110, squeeze=False)
-    for i, c in enumerate(comps):
-        for k, w in enumerate(WEIGHTINGS):
-            d = sw[c][w]
-            ok = np.array(d["all_criteria"])
-            ax = axes[0, i]
-            ax.plot(A, d["inflate_excess"], f"C{k}-", label=f"{w} inflate")
-            ax.plot(A, d["deflate_excess"], f"C{k}--", label=f"{w} deflate")
-            ax.plot(A[ok], np.array(d["inflate_excess"])[ok], f"C{k}o", ms=4)
-            ax2 = axes[1, i]
-            r = np.array([np.nan if v is None else v for v in d["worst_other_over_facing"]])
-            ax2.plot(A, r, f"C{k}-", label=w)
-        axes[0, i].axhline(0, color="k", lw=0.5)
-        axes[0, i].axvline(PAPER_A, color="grey", ls=":")
-        cname = c.split("_", 1)[1] if c.startswith("compression_") else c
-        axes[0, i].set_title(f"compression: {cname} (dots: all four criteria true)", fontsize=9)
-        axes[0, i].set_ylabel("excess of the average [sim. units]")
-        axes[1, i].axhline(OTHERS_FRACTION, color="k", ls=":", lw=1)
-        axes[1, i].axvline(PAPER_A, color="grey", ls=":")
-        axes[1, i].set_ylabel("max other / facing sensor (inflation excess)")
-        axes[1, i].set_xlabel("A")
-        axes[1, i].set_ylim(-2, 2)
-        axes[0, i].legend(fontsize=7)
-        axes[1, i].legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-
-
-def summary_lines(record) -> list[str]:
-    lines = ["| variant | inflate excess | deflate excess | ratio | avg up | avg down | "
-             "facing rises | others flat/fall (worst other/facing) |", "|---|---|---|---|---|---|---|---|"]
-    items = [(f"{w}/{record['params']['compression']}", record["variants"][w]) for w in WEIGHTINGS]
-    oc = [k for k in record["variants"] if k.startswith("compression_")][0]
-    items += [(f"{w}/{oc.split('_', 1)[1]}", record["variants"][oc][w]) for w in WEIGHTINGS]
-    for name, v in items:
-        r = v["ratio_deflate_over_inflate"]
-        wr = v["numbers"]["worst_other_over_facing"]
-        lines.append(f"| {name} | {v['inflate_excess']:+.3f} | {v['deflate_excess']:+.3f} | "
-                     f"{r:+.3f} | {v['average_up_during_inflation']} | "
-                     f"{v['average_down_after_deflation']} | {v['facing_sensor_rises']} "
-                     f"({v['numbers']['facing_sensor_inflate_excess']:+.3f}) | "
-                     f"{v['others_flat_or_fall']} ({wr:+.2f}) |")
-    return lines
-
-
-RENDER_TIME_S = 45.0   # the cluster render (cf. Fig. 1b): active module fully inflated
-
-
-def write_outputs(tmp, record, *, render=True) -> list[str]:
-    """Write validation.json, the CSV and figures (and, with ``render``, a pyvista render of
-    the cluster at RENDER_TIME_S, cf. Fig. 1b) into ``tmp``; returns the figure names."""
-    from .io import to_json
-    (tmp / "validation.json").write_text(to_json(public(record)))
-    (tmp / "listener_traces.csv").write_text(traces_csv(record))
-    plot_fig4b(tmp / "fig4b_listener.png", record)
-    plot_variants(tmp / "validation_variants.png", record)
-    plot_A_sweep(tmp / "validation_A_sweep.png", record)
-    figs = ["fig4b_listener.png", "validation_variants.png", "validation_A_sweep.png"]
-    if render:
-        from .render import render_sheet
-        t = np.asarray(record["listener_trace"]["time"])
-        k = int(np.argmin(np.abs(t - RENDER_TIME_S)))
-        net, x, lv = record["_network"], record["_x"][k], record["_levels"][k]
-        params = record["_params"]
-        out = sensor_readings(x, net, lv, params).output
-        render_sheet(tmp / "render_cluster.png", x, net, out, window_size=(900, 800),
-                     title=f"t = {t[k]:.1f} s: module {record['active_module']} inflated "
-                           f"(level {lv[record['active_module']]:.2f})")
-        figs.append("render_cluster.png")
-    return figs
-
-
-def add_parser(subparsers):
-    p = subparsers.add_parser(
-        "validate", help="the paper's 7-module validation sequence (Fig. 4b) and criteria",
-        description="Simulate the validation protocol, evaluate the event metric for every "
-                    "sensor variant and an A sweep; writes validation.json, "
-                    "listener_traces.csv and figures into --out.")
-    p.add_argument("--out", required=True, help="output directory")
-    p.add_argument("--params", default=None, help="parameter TOML (default: built-in)")
-    p.add_argument("--no-render", action="store_true", help="skip the pyvista render")
-    p.add_argument("--protocol", default="validation7",
-                   help="validation7 (built in) or a protocol TOML file (see docs/experiments.md)")
-    p.set_defaults(func=run)
-    return p
-
-
-def run(args) -> int:
-    from .io import staged_dir
-    from .params import load_params
-    params = load_params(args.params)
-    protocol = load_protocol(args.protocol)
-    rec = run_validation(params, protocol, progress=True)
-    with staged_dir(args.out) as tmp:
-        write_outputs(tmp, rec, render=not getattr(args, "no_render", False))
-    print("\n".join(summary_lines(rec)))
-    c = rec["paper_ratio_comparison"]
-    print(f"validate: ratio deflate/inflate ours {c['ours_default_variant']['ratio']:+.3f}, "
-          f"paper simulator {c['paper_simulator']['ratio']:+.3f}, hardware "
-          f"{c['paper_hardware']['ratio']:+.3f} -> {args.out}/validation.json", file=sys.stderr)
-    return 0
+    return ValidationResult(record=record, traces=traces, levels=log.levels, x=log.x,
+                            network=net, params=params)

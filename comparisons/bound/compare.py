@@ -15,20 +15,21 @@ Pipeline (pure functions on records; files only in ``write_outputs``):
 """
 from __future__ import annotations
 
-import sys
 import time
 import warnings
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
 from spring_model.layout import parse_layout
 from spring_model.network import network_for
 from spring_model.params import Params
+from spring_model.records import to_json
 
 from . import extension as ext
 from .calibrate import FITTED, QUANTITIES_FITTED, SpringEvaluator, calibrate, with_theta
 from .configs import Config, envelope, split
+from .fem_sweep import raise_failures
 from .metrics import entry_errors, error_stats, stats_by_class
 from .quantities import CLASSES, QUANTITIES, UNITS, fem_quantities, sensor_classes
 
@@ -46,7 +47,7 @@ def select_configs(subset: str) -> list[Config]:
         return cfgs
     if subset == "ci":
         return [c for c in cfgs if c.id in CI_IDS]
-    raise ValueError(f"--subset {subset!r}: expected 'full' or 'ci'")
+    raise ValueError(f"subset = {subset!r}: expected 'full' or 'ci'")
 
 
 # ---------------------------------------------------------------- per-sensor context
@@ -175,25 +176,45 @@ def disc_error(rec_h, rec_fine, network, params, order) -> dict:
     return out
 
 
+@dataclass(frozen=True)
+class ComparisonResult:
+    """``record``: the content of compare.json; ``arrays``: what the figures, the per-sensor
+    CSV and the renders need (per-configuration errors, quantities, networks, contexts, the
+    calibrated parameters, paths of the cached FEM fields)."""
+    record: dict
+    arrays: dict
+
+    def to_json(self) -> str:
+        return to_json(self.record)
+
+
 def run(subset="full", *, h=1.0, workers=2, cache_dir=None, params: Params,
-        params_text: str, stream=sys.stderr, renders=True) -> dict:
-    """Everything compare.json holds, plus in-memory arrays under "_arrays" for the figures."""
+        params_text: str, progress=None, renders=True) -> ComparisonResult:
+    """The comparison: FEM sweep (cached), calibration, bound on the withheld set.
+
+    progress : optional callback ``progress(stage, done, total, note)`` (the FEM sweep's
+        runs, then the calibration and extension stages).
+    Raises ConvergenceError when an FEM run found no verified equilibrium, RuntimeError
+    when one failed otherwise (the failing configurations named)."""
+    def note(stage, text):
+        if progress is not None:
+            progress(stage, None, None, text)
     from .fem_sweep import run_sweep
     t0 = time.perf_counter()
     cfgs = select_configs(subset)
     sp = split(cfgs)
     by_id = {c.id: c for c in cfgs}
     lc_cfg = Config("loadcell", "loadcell", "single", LOADCELL_LEVELS, False)
-    stream.write(f"compare: {len(cfgs)} configurations ({len(sp.calibration)} calibration, "
-                 f"{len(sp.withheld)} withheld), mesh {h} mm, {workers} workers\n")
+    note("compare", f"{len(cfgs)} configurations ({len(sp.calibration)} calibration, "
+                    f"{len(sp.withheld)} withheld), mesh {h} mm, {workers} workers")
     sw = run_sweep([lc_cfg] + cfgs, h=h, params_text=params_text, cache_dir=cache_dir,
-                   workers=workers, stream=stream)
+                   workers=workers, progress=progress)
     disc_cfg = by_id.get(DISC_CONFIG)
     sw_fine = run_sweep([disc_cfg], h=h / 2, params_text=params_text, cache_dir=cache_dir,
-                        workers=1, stream=stream) if disc_cfg else None
-    if sw["failed"]:
-        bad = ", ".join(f"{k}: {v}" for k, v in sw["failed"].items())
-        raise RuntimeError(f"FEM failed for {len(sw['failed'])} configuration(s): {bad}")
+                        workers=1, progress=progress) if disc_cfg else None
+    for r in (sw, sw_fine):
+        if r is not None and r["failed"]:
+            raise_failures(r)
     recs = sw["records"]
     lc = recs["loadcell"]
 
@@ -211,7 +232,7 @@ def run(subset="full", *, h=1.0, workers=2, cache_dir=None, params: Params,
     km_fem = float(lc["k_membrane"])
     p_km = params.replace(module={"k_membrane": km_fem})
 
-    stream.write("compare: calibrating on the calibration set ...\n")
+    note("compare", "calibrating on the calibration set")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         cal = calibrate(cal_cfgs, lambda A: fem_q(cal_ids, A), p_km)
@@ -244,7 +265,7 @@ def run(subset="full", *, h=1.0, workers=2, cache_dir=None, params: Params,
     sources = largest_sources(cal_q["calibrated"] + held_q["calibrated"],
                               ref_cal["calibrated"] + ref_held["calibrated"], actx)
 
-    stream.write("compare: extensions ...\n")
+    note("compare", "extensions")
     chosen = ext.choose(sources)
     cands = {}
     with warnings.catch_warnings():
@@ -257,7 +278,6 @@ def run(subset="full", *, h=1.0, workers=2, cache_dir=None, params: Params,
             rq = fem_q(held_ids, pe.sensor.A)
             cands[cand.name] = (ex, summary(stats_by_class(hq, rq, qs)), hq, rq)
     ex = cands[chosen.name][0]
-    p_ext = ex["params"]
     held_q["extension"], ref_held["extension"] = cands[chosen.name][2], cands[chosen.name][3]
 
     stats = {name: summary(stats_by_class(held_q[name], ref_held[name], qs)) for name in held_q}
@@ -373,8 +393,8 @@ def run(subset="full", *, h=1.0, workers=2, cache_dir=None, params: Params,
         "renders": {"worst": worst, "typical": typical},
         "seconds": time.perf_counter() - t0,
     }
-    res["_arrays"] = {"err_map": err_map, "recs": recs, "nets": nets, "by_id": by_id,
-                      "fields": sw["fields"], "held_q": held_q, "ref_held": ref_held,
-                      "held_ids": held_ids, "ctx": ctx, "params": p_cal,
-                      "cal_q": cal_q, "ref_cal": ref_cal, "cal_ids": cal_ids}
-    return res
+    arrays = {"err_map": err_map, "recs": recs, "nets": nets, "by_id": by_id,
+              "fields": sw["fields"], "held_q": held_q, "ref_held": ref_held,
+              "held_ids": held_ids, "ctx": ctx, "params": p_cal,
+              "cal_q": cal_q, "ref_cal": ref_cal, "cal_ids": cal_ids}
+    return ComparisonResult(record=res, arrays=arrays)

@@ -4,7 +4,8 @@ SPEC: JSON {"config": Config fields, "h": mesh size, "params_text": parameter TO
 of family ``loadcell`` runs ``loadcell_fem`` at its levels instead (no npz).
 Writes OUT.npz (deformed points, triangles, max principal strain per cell) and then OUT.json
 (the fem.json record), each through a temporary file; OUT.json appearing marks success.
-Exit 1 with the error on stderr otherwise.
+Exit 3 (no verified equilibrium), 2 (bad input) or 1 (anything else) with the error on
+stderr otherwise.
 """
 from __future__ import annotations
 
@@ -17,10 +18,9 @@ import tempfile
 def main(argv):
     spec_path, out = argv
     spec = json.loads(open(spec_path).read())
-    import fem_reference.render  # noqa: F401  (VTK before dolfinx: ENVIRONMENT.md)
     from mpi4py import MPI
     import numpy as np
-    from fem_reference.run import _png_data, run_configuration
+    from fem_reference.run import deformed_strain_field, run_configuration
     from fem_reference.results import fields
     from spring_model.params import params_from_dict, tomllib
 
@@ -39,9 +39,9 @@ def main(argv):
                                    comm=MPI.COMM_SELF,
                                    sleeve_rest_level=np.array(rest, float) if c["sleeve"] else None)
     emax = [f for f in fields(model) if f.name == "max_principal_strain"][0]
-    pts, tris, vals = _png_data(model, emax)
+    pts, tris, vals = deformed_strain_field(model, emax)
     d = os.path.dirname(out)
-    fd, tmp = tempfile.mkstemp(dir=d, suffix=".npz")
+    fd, tmp = tempfile.mkstemp(dir=d, prefix=os.path.basename(out) + ".", suffix=".tmp.npz")
     os.close(fd)
     np.savez_compressed(tmp, points=pts, triangles=tris, max_principal_strain=vals)
     os.replace(tmp, out + ".npz")
@@ -52,7 +52,8 @@ def main(argv):
 
 def _write_json(rec, out):
     import numpy as np
-    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(out), suffix=".json")
+    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(out), prefix=os.path.basename(out) + ".",
+                               suffix=".tmp.json")
     with os.fdopen(fd, "w") as f:
         f.write(json.dumps(rec, indent=1,
                            default=lambda o: o.tolist() if isinstance(o, np.ndarray) else
@@ -61,8 +62,9 @@ def _write_json(rec, out):
 
 
 if __name__ == "__main__":
+    from spring_model.errors import ConvergenceError, InputError
     try:
         sys.exit(main(sys.argv[1:]))
     except Exception as e:          # one line for the sweep's failure table
-        print(f"{type(e).__name__}: {e}", file=sys.stderr)
-        sys.exit(1)
+        print(f"{type(e).__name__}: {' '.join(str(e).split())}", file=sys.stderr)
+        sys.exit(3 if isinstance(e, ConvergenceError) else 2 if isinstance(e, InputError) else 1)

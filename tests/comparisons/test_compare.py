@@ -120,7 +120,7 @@ def test_sweep_caches_by_configuration_and_reports_failures(tmp_path):
 @pytest.fixture(scope="module")
 def ci_run(tmp_path_factory, monkeypatch_module):
     """`foamsim compare --subset ci` on a coarse mesh, with a spy on what calibration sees."""
-    import foamsim_cli
+    from foamsim import cli as foamsim_cli
     from comparisons.bound import calibrate as cal_mod
     seen = []
     orig = cal_mod.calibrate
@@ -179,7 +179,7 @@ def test_compare_calibration_never_sees_a_withheld_configuration(ci_run):
 
 
 def test_compare_rejects_bad_input(tmp_path, capsys):
-    import foamsim_cli
+    from foamsim import cli as foamsim_cli
     rc = foamsim_cli.main(["compare", "--workers", "0", "--out", str(tmp_path / "o")])
     assert rc == 2
     assert "--workers 0" in capsys.readouterr().err

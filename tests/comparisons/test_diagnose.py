@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from comparisons.cli import main as cli_main
+from foamsim.cli import main as cli_main
 from comparisons.diagnose import diagnose
 from comparisons.logs import parse_logs
 from comparisons.surrogate import SurrogateSpec, make_surrogate
@@ -19,7 +19,7 @@ PROTOCOL = load_protocol("validation7")
 def _run(effects, seed, noise=0.3, **kw):
     text, truth = make_surrogate(PROTOCOL, PARAMS, SurrogateSpec(effects=effects, seed=seed,
                                                                  noise=noise, **kw))
-    return diagnose(parse_logs(text, 7), PROTOCOL, PARAMS), truth
+    return diagnose(parse_logs(text, 7), PROTOCOL, PARAMS).record, truth
 
 
 def test_surrogate_is_deterministic_per_seed_and_leaves_out_sensor_4():
@@ -37,7 +37,7 @@ def test_surrogate_is_deterministic_per_seed_and_leaves_out_sensor_4():
 
 def test_noise_free_bare_simulator_fits_exactly():
     text, _ = make_surrogate(PROTOCOL, PARAMS, SurrogateSpec(effects=(), seed=0, noise=0.0))
-    rec = diagnose(parse_logs(text, 7), PROTOCOL, PARAMS)
+    rec = diagnose(parse_logs(text, 7), PROTOCOL, PARAMS).record
     assert rec["selected_effects"] == [] and rec["verdict"] == "none"
     assert rec["noise_floor"]["rms_pct_of_R0"] < 1e-6
     assert rec["heldout"]["base_rms"] < 1e-5, rec["heldout"]

@@ -2,14 +2,15 @@
 import numpy as np
 import pytest
 
-from comparisons.cli import main as cli_main
+from foamsim.cli import main as cli_main
 from comparisons.logs import HEADER, normalise, parse_logs
 from spring_model.errors import InputError
 
 H = ",".join(HEADER)
 
 
-def _good(trials=(0, 1), times=np.arange(0, 10, 0.5), channels=((0, 0), (0, 1))):
+def _good(trials=(0, 1), times=None, channels=((0, 0), (0, 1))):
+    times = np.arange(0, 10, 0.5) if times is None else times
     rows = [H]
     for tr in trials:
         for t in times:
@@ -72,7 +73,7 @@ def test_cli_bad_data_exit_2_nothing_written(tmp_path, capsys):
     rc = cli_main(["diagnose", "--data", str(bad), "--out", str(out)])
     assert rc == 2 and not out.exists()
     err = capsys.readouterr().err
-    assert err.startswith("foamsim diagnose: error:") and err.count("\n") == 1
+    assert err.startswith("foamsim: error:") and err.count("\n") == 1
     assert [p.name for p in tmp_path.iterdir()] == ["bad.csv"]
 
 

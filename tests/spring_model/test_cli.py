@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-import foamsim_cli
+from foamsim import cli as foamsim_cli
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -62,7 +62,7 @@ def _toml_with(replace_from, replace_to):
 
 
 @pytest.mark.parametrize("args, msg", [
-    (["--layout", "octagon"], "--layout octagon"),
+    (["--layout", "octagon"], "layout 'octagon'"),
     (["--setpoints", "1.2"], "expected a level in [0, 1]"),
     (["--setpoints", "nan"], "expected a level in [0, 1]"),
     (["--params", "PARAMS:[module\n"], "malformed TOML"),
@@ -78,7 +78,6 @@ def test_bad_input_is_refused(tmp_path, capsys, args, msg):
         spec = args[1][len("PARAMS:"):]
         f = tmp_path / "p.toml"
         if spec.count(":") == 2 and not spec.startswith("["):
-            _, a, b = ("", *spec.split(":", 1)[0:1], spec.split(":", 1)[1])
             frm, to = spec.split(":")[0], spec.split(":")[1]
             f.write_text(_toml_with(frm, to))
         elif ":" in spec and not spec.startswith("["):
@@ -106,10 +105,10 @@ def test_overlapping_layout_file_refused(tmp_path, capsys):
 
 def test_console_script_help_for_every_subcommand():
     exe = Path(sys.executable).with_name("foamsim")
-    cmd = [str(exe)] if exe.exists() else [sys.executable, str(ROOT / "foamsim_cli.py")]
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "foamsim"]
     out = subprocess.run(cmd + ["--help"], capture_output=True, text=True, check=True).stdout
-    names = ("solve", "simulate", "bench", "params", "demo", "validate", "consensus",
-             "loadcell", "fem", "diagnose", "surrogate")
+    names = tuple(foamsim_cli.subcommands())
+    assert len(names) == 12
     subs = [s for s in names if s in out]
     assert len(subs) == len(names)
     for s in subs:

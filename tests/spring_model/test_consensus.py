@@ -173,17 +173,13 @@ def test_bad_arguments_are_refused(small_sheet):
         run_consensus(net, P, s0, "proprioceptive", max_iterations=1)
 
 
-def test_consensus_command_writes_json_plots_and_renders(tmp_path):
-    import argparse
+def test_consensus_command_writes_json_plots_and_renders(tmp_path, capsys):
     import json
 
-    from spring_model import consensus
-    ap = argparse.ArgumentParser()
-    consensus.add_parser(ap.add_subparsers())
+    from foamsim.cli import main
     out = tmp_path / "c"
-    a = ap.parse_args(["consensus", "--out", str(out), "--sheet", "6x4", "--no-sweep",
-                       "--no-robustness"])
-    assert a.func(a) == 0
+    assert main(["consensus", "--out", str(out), "--sheet", "6x4", "--no-sweep",
+                 "--no-robustness"]) == 0
     r = json.loads((out / "consensus.json").read_text())
     for law in ("communication", "proprioceptive"):
         for k in ("iterations", "initial_disagreement", "final_disagreement", "initial_bend",
@@ -197,16 +193,16 @@ def test_consensus_command_writes_json_plots_and_renders(tmp_path):
     for f in ("fig5b_strain.png", "fig5c_block_change.png", "render_initial.png",
               "render_final_communication.png", "render_final_proprioceptive.png"):
         assert (out / f).stat().st_size > 1000, f
-    bad = ap.parse_args(["consensus", "--out", str(tmp_path / "d"), "--sheet", "19by11"])
-    with pytest.raises(InputError, match="--sheet 19by11"):
-        bad.func(bad)
+    capsys.readouterr()
+    assert main(["consensus", "--out", str(tmp_path / "d"), "--sheet", "19by11"]) == 2
+    assert "--sheet 19by11" in capsys.readouterr().err
     assert not (tmp_path / "d").exists()
 
 
 def test_importing_spring_model_does_not_import_pyvista():
     import subprocess
     import sys
-    code = ("import sys, spring_model, spring_model.consensus, spring_model.render, "
-            "spring_model.validation, spring_model.main_job; "
+    code = ("import sys, spring_model, spring_model.consensus, spring_model.validation, "
+            "spring_model.actuation, spring_model.bench; "
             "sys.exit('pyvista' in sys.modules or 'matplotlib' in sys.modules)")
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0

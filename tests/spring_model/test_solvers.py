@@ -295,7 +295,7 @@ def test_unstable_lattice_is_detected_as_a_saddle():
 
 def test_bad_solver_inputs():
     net = build_network(L.single())
-    with pytest.raises(InputError, match="--solver"):
+    with pytest.raises(InputError, match="solver 'newton'"):
         solve_equilibrium(net, [0.5], PARAMS, solver="newton")
     with pytest.raises(InputError, match="expected a level"):
         solve_equilibrium(net, [np.nan], PARAMS)
@@ -436,3 +436,28 @@ def test_shifted_model_keeps_the_pattern():
     B = ws._shifted(Hc, 2.0)
     assert np.array_equal(B.indices, ws.pattern.indices)
     assert np.allclose((B - Hc).toarray(), 2.0 * np.eye(ws.pattern.size))
+
+
+def test_workspace_adaptive_state_is_explicit_and_resettable():
+    """A used workspace answers to the tolerance of a fresh one; after reset() bit for bit."""
+    from spring_model.layout import bent_levels
+    lay = L.sheet(6, 4)
+    s0 = bent_levels(lay)
+    net = network_for(lay, PARAMS, s0)
+    ws = FastSolver(net)
+    fresh = ws.adaptive_state()
+    assert fresh["has_factor"] is False and fresh["factorisations"] == 0
+    rng = np.random.default_rng(3)
+    r = solve_equilibrium(net, s0, PARAMS, workspace=ws)
+    for _ in range(5):          # a history: warm solves from other states
+        r = solve_equilibrium(net, np.clip(s0 + rng.uniform(-0.05, 0.05, len(s0)), 0, 1),
+                              PARAMS, x0=r.x, workspace=ws)
+    assert ws.adaptive_state()["has_factor"] is True
+    target = np.clip(s0 + 0.02, 0, 1)
+    used = solve_equilibrium(net, target, PARAMS, workspace=ws)
+    new = solve_equilibrium(net, target, PARAMS, workspace=FastSolver(net))
+    assert np.abs(used.x - new.x).max() < 1e-4
+    ws.reset()
+    assert ws.adaptive_state() == fresh
+    again = solve_equilibrium(net, target, PARAMS, workspace=ws)
+    assert np.array_equal(again.x, new.x)

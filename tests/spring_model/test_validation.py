@@ -1,6 +1,5 @@
 """``foamsim validate``: the record's structure, criteria consistent with their numbers, the
 A sweep equal to direct evaluation, and the command's outputs."""
-import argparse
 import json
 
 import numpy as np
@@ -17,7 +16,7 @@ P = default_params()
 
 @pytest.fixture(scope="module")
 def record():
-    return validation.run_validation(P)
+    return validation.run_validation(P).record
 
 
 def test_record_has_the_documented_keys(record):
@@ -66,11 +65,9 @@ def test_A_sweep_equals_direct_evaluation(record):
 
 
 def test_validate_command_writes_json_and_figures(tmp_path):
-    ap = argparse.ArgumentParser()
-    validation.add_parser(ap.add_subparsers())
+    from foamsim.cli import main
     out = tmp_path / "val"
-    a = ap.parse_args(["validate", "--out", str(out)])
-    assert a.func(a) == 0
+    assert main(["validate", "--out", str(out)]) == 0
     r = json.loads((out / "validation.json").read_text())
     assert "variants" in r and "_traces" not in r
     for f in ("fig4b_listener.png", "validation_variants.png", "validation_A_sweep.png",
@@ -83,9 +80,8 @@ def test_protocol_without_events_is_refused(tmp_path):
                  commands=((1.0, 1, 1.0),), initial_levels=0.5)
     f = tmp_path / "p.toml"
     f.write_text(protocol_to_toml(p))
-    ap = argparse.ArgumentParser()
-    validation.add_parser(ap.add_subparsers())
-    a = ap.parse_args(["validate", "--out", str(tmp_path / "o"), "--protocol", str(f)])
     with pytest.raises(InputError, match="no event named 'inflate'"):
-        a.func(a)
+        validation.check_validation_protocol(p)
+    from foamsim.cli import main
+    assert main(["validate", "--out", str(tmp_path / "o"), "--protocol", str(f)]) == 2
     assert not (tmp_path / "o").exists()

@@ -10,10 +10,11 @@ Layout of ``--out`` (written whole or not at all):
 """
 from __future__ import annotations
 
-import sys
 import time
 
-from .io import staged_dir, to_json
+from spring_model.records import to_json
+
+from .outputs import staged_dir
 
 
 def _claim_line(name, c):
@@ -28,7 +29,7 @@ def _fmt(v):
 
 
 def validation_section(rec, figs, prefix="validation/") -> list[str]:
-    from .validation import summary_lines
+    from .figures_validation import summary_lines
     c = rec["paper_ratio_comparison"]
     o = c["ours_default_variant"]
     lines = ["## Validation sequence (paper Sec. IV-C, Fig. 4b)", "",
@@ -67,7 +68,8 @@ def validation_section(rec, figs, prefix="validation/") -> list[str]:
 
 
 def consensus_section(rec, figs, prefix="consensus/") -> list[str]:
-    from .consensus import LAWS, summary_lines
+    from spring_model.consensus import LAWS
+    from .figures_consensus import summary_lines
     lines = ["## Strain consensus on the 209-module sheet (paper Sec. V, Fig. 5)", "",
              f"Sheet {rec['layout']} initialised bent; alpha = {rec['alpha']} level per sensor "
              f"unit; eps* = {rec['eps_star']:.4f} (final mean strain of the communication run). "
@@ -142,25 +144,28 @@ def consensus_section(rec, figs, prefix="consensus/") -> list[str]:
     return lines
 
 
-def run_main_job(out, params_path=None, *, render=True, include_demo=True) -> int:
-    from . import consensus, validation
-    from .params import load_params
-    params = load_params(params_path)
+def run_main_job(out, params, *, render=True, include_demo=True, progress=None) -> int:
+    from spring_model import consensus, validation
+    from . import figures_consensus, figures_validation
+    from .progress import Progress
+    progress = progress or Progress()
     t_all = time.perf_counter()
     with staged_dir(out) as tmp:
         (tmp / "validation").mkdir()
         (tmp / "consensus").mkdir()
-        print("main job: 1/3 validation sequence", file=sys.stderr)
+        progress("main job", None, None, "1/3 validation sequence")
         t0 = time.perf_counter()
-        vrec = validation.run_validation(params, progress=True)
-        vfigs = validation.write_outputs(tmp / "validation", vrec, render=render)
+        vres = validation.run_validation(params, progress=progress)
+        vrec = vres.record
+        vfigs = figures_validation.write_outputs(tmp / "validation", vres, render=render)
         t_val = time.perf_counter() - t0
-        print(f"main job: validation {t_val:.1f} s; 2/3 consensus", file=sys.stderr)
+        progress("main job", None, None, f"validation {t_val:.1f} s; 2/3 consensus")
         t0 = time.perf_counter()
-        crec = consensus.run_experiment(params, progress=True)
-        cfigs = consensus.write_outputs(tmp / "consensus", crec, render=render)
+        cexp = consensus.run_experiment(params, progress=progress)
+        crec = cexp.record
+        cfigs = figures_consensus.write_outputs(tmp / "consensus", cexp, render=render)
         t_con = time.perf_counter() - t0
-        print(f"main job: consensus {t_con:.1f} s; 3/3 spring-model demo", file=sys.stderr)
+        progress("main job", None, None, f"consensus {t_con:.1f} s; 3/3 spring-model demo")
         lines = ["# foamsim main job", "",
                  "Reproduces the paper's validation sequence (Fig. 4b) and strain consensus "
                  "(Fig. 5) with the spring model, and goes past them (alpha, robustness). "
@@ -170,11 +175,9 @@ def run_main_job(out, params_path=None, *, render=True, include_demo=True) -> in
         lines += validation_section(vrec, vfigs)
         lines += consensus_section(crec, cfigs)
         if include_demo:
-            import contextlib
-            import io
-            from .demo import run_demo
-            with contextlib.redirect_stdout(io.StringIO()):   # it prints its staging path
-                run_demo(tmp / "demo", params_path)
+            from .demo import write_demo
+            (tmp / "demo").mkdir()
+            write_demo(tmp / "demo", params, progress=progress)
             lines += ["## Spring-model demo", "", "See [demo/index.md](demo/index.md).", ""]
         total = time.perf_counter() - t_all
         lines += ["## Timing", "", f"- validation: {t_val:.1f} s",
@@ -201,21 +204,3 @@ def run_main_job(out, params_path=None, *, render=True, include_demo=True) -> in
         (tmp / "index.md").write_text("\n".join(lines) + "\n")
     print(f"main job: {total:.1f} s -> {out}/index.md")
     return 0
-
-
-def add_parser(subparsers, name: str = "demo"):
-    """Register the main job as ``name`` (default ``demo``, what scripts/main.sh calls)."""
-    p = subparsers.add_parser(
-        name, help="the main job: validation, both consensus laws, index.md of every figure",
-        description="Run the validation sequence (Fig. 4b), both consensus laws on the 209 "
-                    "sheet (Fig. 5) with the alpha sweep and robustness runs, and the spring-"
-                    "model demo; write figures, data and index.md into --out.")
-    p.add_argument("--params", default=None, help="parameter TOML (default: built-in)")
-    p.add_argument("--out", default="results", help="output directory (default: results)")
-    p.add_argument("--no-render", action="store_true", help="skip the pyvista renders")
-    p.set_defaults(func=run)
-    return p
-
-
-def run(args) -> int:
-    return run_main_job(args.out, args.params, render=not getattr(args, "no_render", False))

@@ -1,6 +1,6 @@
 """Blind-identification benchmark of ``foamsim diagnose`` on the SYNTHETIC surrogate.
 
-    .venv/bin/python -m comparisons.bench_diagnose --seeds 5 --null-sets 50 --out bench/
+    .venv/bin/python -m foamsim.bench_diagnose --seeds 5 --null-sets 50 --out bench/
 
 For every noise condition and every truth (``none`` and each single effect) ``--seeds``
 surrogate data sets (3 trials each, seeded) are diagnosed without being told the truth; a
@@ -24,10 +24,10 @@ import numpy as np
 from spring_model.params import load_params
 from spring_model.protocol import load_protocol
 
-from .diagnose import diagnose
-from .effects import NAMES
-from .logs import parse_logs
-from .surrogate import SurrogateSpec, make_surrogate
+from comparisons.diagnose import diagnose
+from comparisons.effects import NAMES
+from comparisons.logs import parse_logs
+from comparisons.surrogate import SurrogateSpec, make_surrogate
 
 # (name, white sd, AR(1) sd, rho) [% of R0]
 CONDITIONS = (("white 0.5", 0.5, 0.0, 0.9), ("white 2.0", 2.0, 0.0, 0.9),
@@ -47,7 +47,7 @@ def run_one(protocol, params, effects, seed, cond, **kw):
     text, truth = make_surrogate(protocol, params, SurrogateSpec(
         effects=effects, seed=seed, noise=w, ar_noise=ar, ar_rho=rho, **kw))
     t0 = time.perf_counter()
-    rec = diagnose(parse_logs(text, 7), protocol, params)
+    rec = diagnose(parse_logs(text, 7), protocol, params).record
     return {"truth": _label(effects), "predicted": _label(rec["selected_effects"]),
             "seed": seed, "condition": cond[0], "seconds": time.perf_counter() - t0,
             "shapley": {e: rec["effects"][e]["shapley"] for e in rec["selected_effects"]},

@@ -1,4 +1,4 @@
-"""Benchmark of the full comparison, cold: ``python -m comparisons.bound.bench [--workers 2]``.
+"""Benchmark of the full comparison, cold: ``python -m foamsim.bench_compare [--workers 2]``.
 
 Runs the FEM sweep into an empty temporary cache (so every FEM run is computed), then the
 calibration and statistics, and prints the wall time of each part, the per-configuration FEM
@@ -22,12 +22,12 @@ def main(argv=None) -> int:
     ap.add_argument("--mesh-size", type=float, default=1.0)
     a = ap.parse_args(argv)
     from spring_model.params import default_params, default_params_text
-    from . import compare
+    from comparisons.bound import compare
     load0 = os.getloadavg()
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="foamsim-bench-cache-") as cache:
         res = compare.run(a.subset, h=a.mesh_size, workers=a.workers, cache_dir=cache,
-                          params=default_params(), params_text=default_params_text())
+                          params=default_params(), params_text=default_params_text()).record
     total = time.perf_counter() - t0
     secs = np.array([r["seconds"] for r in res["fem"]["runs"].values()])
     print(f"compare benchmark ({a.subset}, h = {a.mesh_size} mm, {a.workers} workers), cold cache")

@@ -1,11 +1,22 @@
-"""Headless pyvista renders of a collective coloured by sensor output (like the paper's
-Fig. 1b and Fig. 5a). A thin adapter: pyvista is imported inside the functions only, so
-``import spring_model`` never imports it; rendering is off screen (EGL or OSMesa)."""
+"""Headless pyvista renders (a thin adapter, application code): a spring-model collective
+coloured by sensor output (like the paper's Fig. 1b and Fig. 5a) and the FEM's strain field.
+pyvista is imported inside the functions only; rendering is off screen (EGL or OSMesa).
+
+Import order (docs/fem.md, ENVIRONMENT.md): with dolfinx 0.5.2, VTK must be loaded before
+dolfinx in a process that does both; ``import_vtk_first()`` does that."""
 from __future__ import annotations
 
 import os
 
 import numpy as np
+
+
+def import_vtk_first() -> None:
+    """Load pyvista/VTK now (before dolfinx, which loads its libraries with RTLD_GLOBAL on
+    0.5.2: a VTK loaded after it aborts on the first render with a scalar bar)."""
+    os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+    import pyvista
+    pyvista.OFF_SCREEN = True
 
 
 def sheet_mesh_arrays(x, network, output):
@@ -56,7 +67,7 @@ def render_sheet(path, x, network, output, *, title="", clim=None,
                                      "position_x": 0.25, "position_y": 0.03, "width": 0.5,
                                      "height": 0.06})
         pl.add_mesh(lines, color="black", line_width=1.0)
-        from .network import SLEEVE
+        from spring_model.network import SLEEVE
         sl = np.asarray(network.springs)[np.asarray(network.kind) == SLEEVE]
         if len(sl):    # the compliant sleeve, grey
             xs = np.column_stack([np.asarray(x, dtype=float), np.zeros(len(x))])
@@ -67,6 +78,27 @@ def render_sheet(path, x, network, output, *, title="", clim=None,
         pl.view_xy()
         pl.enable_parallel_projection()
         pl.camera.zoom(1.0)
+        pl.screenshot(str(path))
+    finally:
+        pl.close()
+    return path
+
+
+def render_strain_png(points, triangles, values, path, title="max principal strain"):
+    """points (N, 2) deformed [mm], triangles (T, 3) int, values (T,) per cell -> PNG file
+    (the FEM's strain field; raw arrays from ``fem_reference.run.deformed_strain_field``)."""
+    os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+    import pyvista
+    pyvista.OFF_SCREEN = True
+    pts = np.column_stack([points, np.zeros(len(points))])
+    faces = np.column_stack([np.full(len(triangles), 3), triangles]).ravel()
+    grid = pyvista.PolyData(pts, faces)
+    grid.cell_data[title] = np.asarray(values, dtype=float)
+    pl = pyvista.Plotter(off_screen=True, window_size=(1200, 1000))
+    try:
+        pl.add_mesh(grid, scalars=title, cmap="viridis", show_edges=False,
+                    scalar_bar_args={"title": title})
+        pl.view_xy()
         pl.screenshot(str(path))
     finally:
         pl.close()

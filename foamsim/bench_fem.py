@@ -1,6 +1,6 @@
 """Benchmark: the 7-module cluster at the default mesh, 1 and 2 MPI ranks.
 
-    python -m fem_reference.bench [--level 0.5] [--mesh-size 1.0] [--sleeve]
+    python -m foamsim.bench_fem [--level 0.5] [--mesh-size 1.0] [--sleeve]
 
 Prints dofs, wall-clock seconds of ``run_configuration`` (setup + all load steps +
 post-processing; the mesh comes from the cache and forms from the FFCx cache, both warmed
@@ -31,7 +31,7 @@ def _run(level, h, sleeve):
 
 def main(argv=None) -> int:
     import argparse
-    ap = argparse.ArgumentParser(prog="python -m fem_reference.bench")
+    ap = argparse.ArgumentParser(prog="python -m foamsim.bench_fem")
     ap.add_argument("--level", type=float, default=0.5)
     ap.add_argument("--mesh-size", type=float, default=1.0)
     ap.add_argument("--sleeve", action="store_true")
@@ -57,7 +57,7 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as d:
         out = os.path.join(d, "bench.json")
         cmd = [mpirun, "--allow-run-as-root", "--oversubscribe", "-n", "2", sys.executable,
-               "-m", "mpi4py", "-m", "fem_reference.bench", "--level", str(a.level),
+               "-m", "mpi4py", "-m", "foamsim.bench_fem", "--level", str(a.level),
                "--mesh-size", str(a.mesh_size), "--child", out] + (["--sleeve"] if a.sleeve else [])
         # pass Python's snapshot of the environment: the C environment of this (MPI
         # singleton) process holds Open MPI variables that make a nested mpirun fail

@@ -14,8 +14,8 @@ import os
 
 import numpy as np
 
-from .metrics import entry_errors
-from .quantities import CLASSES
+from comparisons.bound.metrics import entry_errors
+from comparisons.bound.quantities import CLASSES
 
 
 def _plt():
@@ -97,7 +97,7 @@ def render_side_by_side(path, x, network, output, fem_npz, *, title=""):
     """Spring network coloured by sensor output | FEM max principal strain (deformed mesh)."""
     os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
     import pyvista as pv
-    from spring_model.render import sheet_polydata
+    from .render import sheet_polydata
     pv.OFF_SCREEN = True
     tri, lines = sheet_polydata(x, network, output, "sensor output")
     d = np.load(fem_npz)

@@ -1,22 +1,19 @@
-"""PNG figures of a diagnosis (a thin adapter: only the command line imports it)."""
+"""PNG figures of a diagnosis (application code, fed by ``comparisons.diagnose``)."""
 from __future__ import annotations
 
 import numpy as np
 
+from comparisons.diagnose import Diagnosis
 
-def _plt():
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    return plt
+from .figures import _plt
 
 
-def plot_channels(path, rec):
+def plot_channels(path, dg: Diagnosis):
     """Real (each trial, thin; their mean, black) vs scaled simulation (paper scale) vs
     simulation with the accepted effects (final fit on all trials), one panel per channel."""
     plt = _plt()
-    P = rec["_plot"]
-    base, data = P["base"], P["data"]
+    rec = dg.record
+    base, data = dg.base, dg.data
     C = len(data.channels)
     fig, axes = plt.subplots(C, 1, figsize=(9, 2.0 * C + 0.6), dpi=110, sharex=True,
                              squeeze=False)
@@ -29,9 +26,9 @@ def plot_channels(path, rec):
             ax.plot(data.t[k][msk], data.y[k][msk], color="0.6", lw=0.5)
             Ys.append(np.interp(base.t, data.t[k][msk], data.y[k][msk]))
         ax.plot(base.t, np.mean(Ys, axis=0), color="k", lw=1.0, label="real (mean of trials)")
-        ax.plot(base.t, P["scale"] * base.d[:, c], color="tab:blue", ls="--", lw=1.0,
+        ax.plot(base.t, dg.scale * base.d[:, c], color="tab:blue", ls="--", lw=1.0,
                 label="simulated (paper scale)")
-        ax.plot(base.t, P["final"][:, c], color="tab:red", lw=1.0,
+        ax.plot(base.t, dg.final[:, c], color="tab:red", lw=1.0,
                 label="simulated + " + ("+".join(sel) if sel else "none"))
         ax.set_ylabel(f"m{m} s{s}\n% of R0")
     axes[0, 0].legend(fontsize=7, loc="upper left")
@@ -43,7 +40,7 @@ def plot_channels(path, rec):
     plt.close(fig)
 
 
-def plot_localisation(path, rec):
+def plot_localisation(path, rec: dict):
     """Heatmap of the residual RMS (real - scaled simulation) per channel and window."""
     plt = _plt()
     loc = rec["localisation"]

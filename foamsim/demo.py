@@ -1,27 +1,25 @@
-"""``foamsim demo``: the main job of the spring model. Writes figures (PNG), their data
-(JSON/CSV) and an index (index.md) with the key numbers."""
+"""The spring-model demo section of the main job (``demo/`` of ``foamsim demo``): figures
+(PNG), their data (JSON/CSV) and an index (index.md) with the key numbers."""
 from __future__ import annotations
 
-import sys
 import warnings
 
 import numpy as np
 
-from .actuation import log_csv_text, make_schedule, simulate
-from .io import staged_dir, to_json
-from .layout import bent_levels, hex7, sheet
-from .network import network_for
-from .params import load_params
-from .report import equilibrium_record
-from .sensors import sensor_readings
-from .solvers import solve_equilibrium
+from spring_model.actuation import log_csv_text, make_schedule, simulate
+from spring_model.layout import bent_levels, hex7, sheet
+from spring_model.network import network_for
+from spring_model.records import to_json
+from spring_model.report import equilibrium_record
+from spring_model.sensors import sensor_readings
+from spring_model.solvers import solve_equilibrium
 
 
-def run_demo(out, params_path=None) -> int:
-    from . import plotting
-    params = load_params(params_path)
+def write_demo(tmp, params, *, progress=None) -> None:
+    """Write the demo into the (staging) directory ``tmp``."""
+    from . import figures as plotting
     lines = ["# foamsim spring-model demo", ""]
-    with staged_dir(out) as tmp, warnings.catch_warnings():
+    with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         # 1. The 209-module sheet, bent (paper Fig. 5a)
         lay = sheet(19, 11)
@@ -33,7 +31,8 @@ def run_demo(out, params_path=None) -> int:
         plotting.plot_network(tmp / "sheet209_bent.png", res.x, net, rd.module_strain,
                               title="209 modules, bent (row i at level (i+1)/11)",
                               label="module strain (mean sensor output)")
-        print(f"demo: 209 sheet solved in {res.seconds * 1e3:.0f} ms", file=sys.stderr)
+        if progress is not None:
+            progress("demo", None, None, f"209 sheet solved in {res.seconds * 1e3:.0f} ms")
         lines += ["## 209-module sheet, bent", "", "![sheet](sheet209_bent.png)", "",
                   f"- solve: {res.iterations} Newton steps, {res.seconds * 1e3:.0f} ms, "
                   f"max|dE/dx| = {res.gradient_norm:.1e} N, in regime: {res.in_regime}",
@@ -43,7 +42,7 @@ def run_demo(out, params_path=None) -> int:
         s7 = np.full(7, 0.5)
         net7 = network_for(hex7(), params, s7, sleeve=True)
         sched = make_schedule([(2.0, 1, 1.0), (8.0, 1, 0.0)], 7)
-        log = simulate(net7, params, s7, sched, duration=14.0, progress=True)
+        log = simulate(net7, params, s7, sched, duration=14.0, progress=progress)
         (tmp / "hex7_log.csv").write_text(log_csv_text(log))
         plotting.plot_sensor_trace(tmp / "hex7_listener.png", log.time, log.output[:, 0, :],
                                    title="centre module's sensors; module 1 inflates at 2 s, "
@@ -54,5 +53,3 @@ def run_demo(out, params_path=None) -> int:
                   f"- listener average: {avg[0]:.3f} at rest, max {avg.max():.3f}, "
                   f"min {avg.min():.3f} (data: hex7_log.csv)", ""]
         (tmp / "index.md").write_text("\n".join(lines) + "\n")
-    print(f"demo: wrote {out}/index.md")
-    return 0

@@ -1,7 +1,7 @@
 """The Markdown report of ``foamsim compare`` (a pure function of compare.json's content)."""
 from __future__ import annotations
 
-from .quantities import CLASSES, QUANTITIES, UNITS
+from comparisons.bound.quantities import CLASSES, QUANTITIES, UNITS
 
 
 def _f(v, spec=".3g"):
@@ -32,7 +32,7 @@ def markdown(res: dict) -> str:
           f"{_f(s['max'])}, RMS {_f(s['rms'])} ({len(res['withheld_configs'])} withheld "
           f"configurations, subset `{res['subset']}`).", ""]
     L += ["## Envelope and split", "",
-          f"Families: " + ", ".join(f"`{k}` ({len(v)})" for k, v in res["families"].items()) + ".",
+          "Families: " + ", ".join(f"`{k}` ({len(v)})" for k, v in res["families"].items()) + ".",
           f"Split rule: `{res['split_rule']}`.", "",
           "Calibration: " + ", ".join(res["calibration_configs"]), "",
           "Withheld: " + ", ".join(res["withheld_configs"]), ""]
@@ -40,7 +40,7 @@ def markdown(res: dict) -> str:
           "| model | k_membrane | k_internal_min | k_internal_max | A | scale |",
           "|---|---|---|---|---|---|"]
     for name, p in (("calibrated", cp),
-                    (f"calibrated, A fixed", res["calibrated_A_fixed_parameters"]),
+                    ("calibrated, A fixed", res["calibrated_A_fixed_parameters"]),
                     ("defaults", res["uncalibrated_parameters"]["defaults"]),
                     ("load cell", res["uncalibrated_parameters"]["loadcell"])):
         L.append(f"| {name} | {_f(p['k_membrane'])} | {_f(p['k_internal_min'])} | "
@@ -92,7 +92,7 @@ def markdown(res: dict) -> str:
                  + ", ".join(f"`{c}`" for c in src["worst_configs"]) + ".")
     e = res["extension"]
     L += ["", f"## Extension: `{e['name']}`", "", e["description"] + ".",
-          f"Fitted: " + ", ".join(f"{k} = {_f(v)}" for k, v in e["parameters"].items()
+          "Fitted: " + ", ".join(f"{k} = {_f(v)}" for k, v in e["parameters"].items()
                                   if isinstance(v, float)) + ".", "",
           "| quantity | withheld RMS before | after | change | max before | after |",
           "|---|---|---|---|---|---|"]

@@ -1,10 +1,10 @@
-"""Matplotlib figures of spring-model results (a thin adapter: nothing imports it but the
-command line; matplotlib is imported here only)."""
+"""Matplotlib figures of spring-model results (application code; matplotlib is imported
+only inside these functions, with the Agg backend)."""
 from __future__ import annotations
 
 import numpy as np
 
-from .network import Network
+from spring_model.network import Network
 
 
 def _plt():

@@ -1,0 +1,4 @@
+"""``python -m foamsim``: the command line."""
+from foamsim.cli import entry
+
+entry()

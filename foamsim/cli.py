@@ -1,0 +1,400 @@
+"""foamsim: spring-network and FEM simulators of Foambot collectives.
+
+The command line (``foamsim COMMAND ...``): the argument tree and the one place where errors
+become exit statuses. Every failure prints one line ``foamsim: error: ...`` on stderr and no
+traceback; nothing is written at the output locations then.
+
+    0    success
+    1    any other failure (an FEM run that crashed, a full disk, an internal error)
+    2    bad input (arguments, files, limits), refused before computing
+    3    a solve found no verified equilibrium (spring model, FEM, compare)
+    130  interrupted by SIGINT (Ctrl-C)
+    143  terminated by SIGTERM
+
+Set ``FOAMSIM_TRACEBACK=1`` to see the traceback of an internal error.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import re
+import signal
+import sys
+
+from spring_model.errors import ConvergenceError, InputError
+
+EXIT_FAILURE, EXIT_INPUT, EXIT_CONVERGENCE = 1, 2, 3
+EXIT_SIGINT, EXIT_SIGTERM = 130, 143
+
+
+class Terminated(BaseException):
+    """SIGTERM, raised where the process is so that ``finally`` blocks (staging directories,
+    worker processes) run before it exits."""
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse, with its errors raised as InputError (one line, the shared mapping)."""
+
+    def error(self, message):
+        # "argument --workers: '0': expected ..." -> "--workers 0: expected ..."
+        m = re.fullmatch(r"argument ([^:]+): '(.*)': (expected .*)", message, flags=re.S)
+        if m:
+            message = f"{m.group(1).split('/')[0]} {m.group(2)}: {m.group(3)}"
+        raise InputError(message)
+
+
+# --------------------------------------------------------------------------- argument types
+def _type(fn, name):
+    def conv(text):
+        try:
+            return fn(text)
+        except InputError as e:
+            raise argparse.ArgumentTypeError(str(e)) from None
+    conv.__name__ = name
+    return conv
+
+
+def finite_float(lo=None, hi=None, *, lo_open=False, what="a number"):
+    """argparse type: a finite float in [lo, hi] (``lo_open``: > lo)."""
+    def fn(text):
+        try:
+            v = float(text)
+        except ValueError:
+            raise InputError(f"{text!r}: expected {what}") from None
+        bad = (not math.isfinite(v) or (lo is not None and (v <= lo if lo_open else v < lo))
+               or (hi is not None and v > hi))
+        if bad:
+            rng = ("" if lo is None and hi is None else
+                   f" in {'(' if lo_open else '['}{'-inf' if lo is None else f'{lo:g}'}, "
+                   f"{'inf' if hi is None else f'{hi:g}'}]")
+            raise InputError(f"{text!r}: expected {what}, finite{rng}")
+        return v
+    return _type(fn, "number")
+
+
+def bounded_int(lo, hi=None, *, what="an integer"):
+    def fn(text):
+        try:
+            v = int(text)
+        except ValueError:
+            raise InputError(f"{text!r}: expected {what}") from None
+        if v < lo or (hi is not None and v > hi):
+            raise InputError(f"{text!r}: expected {what} in [{lo}, "
+                             f"{'inf' if hi is None else hi}]")
+        return v
+    return _type(fn, "integer")
+
+
+def int_list(lo, hi, *, what="integers"):
+    def fn(text):
+        parts = [p.strip() for p in text.split(",")]
+        try:
+            vals = [int(p) for p in parts]
+        except ValueError:
+            raise InputError(f"{text!r}: expected comma-separated {what}") from None
+        bad = [v for v in vals if not lo <= v <= hi]
+        if bad or not vals:
+            raise InputError(f"{text!r}: expected comma-separated {what} in [{lo}, {hi}]")
+        return vals
+    return _type(fn, "list")
+
+
+def non_empty(what):
+    def fn(text):
+        if not text.strip():
+            raise InputError(f"{text!r}: expected {what}")
+        return text
+    return _type(fn, "text")
+
+
+# --------------------------------------------------------------------------- the parser
+SEED_TYPE = bounded_int(0, 2 ** 63 - 1, what="a seed (integer >= 0)")
+
+
+def _common(p):
+    p.add_argument("--layout", default="single", type=non_empty("a layout"),
+                   help="single | hex7 | sheet:CxR | CSV file of centres (x,y in lattice units)")
+    p.add_argument("--params", default=None, help="parameter TOML (default: built-in defaults)")
+    p.add_argument("--solver", default="fast", choices=["fast", "trf"],
+                   help="fast: our Newton solver (default); trf: the paper's least_squares TRF")
+    p.add_argument("--sleeve", action="store_true", help="add the compliant sleeve")
+    _allow_large(p)
+
+
+def _allow_large(p):
+    p.add_argument("--allow-large", action="store_true",
+                   help="lift the size limits (modules, time steps, trials; README, Limits)")
+
+
+def build_parser() -> ArgumentParser:
+    from . import commands as c
+    ap = ArgumentParser(prog="foamsim", description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("solve", help="equilibrium of a layout at given levels",
+                       description="Solve one equilibrium and write its JSON record.")
+    _common(p)
+    p.add_argument("--setpoints", default="0.5",
+                   help="LEVEL in [0, 1] | bent | file with one level per module id")
+    p.add_argument("--out", required=True, help="result JSON path")
+    p.set_defaults(func=c.cmd_solve)
+
+    p = sub.add_parser("simulate", help="actuation over time, sensor log",
+                       description="Run a schedule of timed level commands from the "
+                                   "equilibrium at --initial; writes sensor_log.csv/.npz.")
+    _common(p)
+    p.add_argument("--schedule", required=True,
+                   help="CSV time_s,module,target_level (module * = all)")
+    p.add_argument("--initial", default="0.0", help="initial levels: LEVEL | bent | file")
+    p.add_argument("--duration", type=finite_float(0, what="a duration [s]"), default=None,
+                   help="seconds to simulate (default: until every command is done, + 1 s)")
+    p.add_argument("--out", required=True, help="output directory")
+    p.set_defaults(func=c.cmd_simulate)
+
+    p = sub.add_parser(
+        "demo", help="the main job: validation, both consensus laws, index.md of every figure",
+        description="Run the validation sequence (Fig. 4b), both consensus laws on the 209 "
+                    "sheet (Fig. 5) with the alpha sweep and robustness runs, and the spring-"
+                    "model demo; write figures, data and index.md into --out.")
+    p.add_argument("--params", default=None, help="parameter TOML (default: built-in)")
+    p.add_argument("--out", default="results", help="output directory (default: results)")
+    p.add_argument("--no-render", action="store_true", help="skip the pyvista renders")
+    p.set_defaults(func=c.cmd_demo)
+
+    p = sub.add_parser(
+        "validate", help="the paper's 7-module validation sequence (Fig. 4b) and criteria",
+        description="Simulate the validation protocol, evaluate the event metric for every "
+                    "sensor variant and an A sweep; writes validation.json, "
+                    "listener_traces.csv and figures into --out.")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--params", default=None, help="parameter TOML (default: built-in)")
+    p.add_argument("--no-render", action="store_true", help="skip the pyvista render")
+    p.add_argument("--protocol", default="validation7",
+                   help="validation7 (built in) or a protocol TOML file (see docs/experiments.md)")
+    _allow_large(p)
+    p.set_defaults(func=c.cmd_validate)
+
+    from spring_model.consensus import MAX_ITERATIONS, SEED
+    p = sub.add_parser(
+        "consensus", help="strain consensus on the bent sheet (Fig. 5), alpha sweep, robustness",
+        description="Run the communication (Eq. 2) and proprioceptive (Eq. 3) laws on the bent "
+                    "sheet; writes consensus.json, Fig. 5b/5c plots, pyvista renders, and the "
+                    "alpha sweep and robustness results into --out.")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--params", default=None, help="parameter TOML (default: built-in)")
+    p.add_argument("--sheet", default="19x11", help="CxR sheet size (default 19x11)")
+    p.add_argument("--max-iterations", type=bounded_int(1, what="an iteration cap"),
+                   default=MAX_ITERATIONS,
+                   help=f"iteration cap per law (default {MAX_ITERATIONS})")
+    p.add_argument("--seed", type=SEED_TYPE, default=SEED, help=f"RNG seed (default {SEED})")
+    p.add_argument("--no-sweep", action="store_true", help="skip the alpha sweep")
+    p.add_argument("--no-robustness", action="store_true", help="skip the robustness runs")
+    p.add_argument("--no-render", action="store_true", help="skip the pyvista renders")
+    _allow_large(p)
+    p.set_defaults(func=c.cmd_consensus)
+
+    p = sub.add_parser("loadcell", help="virtual load-cell test (paper Fig. 2e): k per level",
+                       description="Press a module between a wall and a load-cell plate at "
+                                   "several levels (k per level) and pull a membrane (k_m), "
+                                   "in the spring model or the FEM reference.")
+    p.add_argument("--model", choices=["spring", "fem"], default="spring")
+    p.add_argument("--levels", default="0,0.25,0.5,0.75,1", help="comma-separated levels")
+    p.add_argument("--max-compression", type=finite_float(0, lo_open=True, what="a travel [mm]"),
+                   default=4.0, help="plate travel [mm]")
+    p.add_argument("--params", default=None, help="parameter TOML (default: built-in)")
+    p.add_argument("--out", default="loadcell", help="output directory")
+    _allow_large(p)
+    p.set_defaults(func=c.cmd_loadcell)
+
+    p = sub.add_parser(
+        "fem", help="2D hyperelastic FEM reference (dolfinx)",
+        description="Inflate a collective in the plane-strain FEM reference and write "
+                    "fem.json, fem.xdmf/.h5 and fem_strain.png into --out.")
+    p.add_argument("--layout", required=True, type=non_empty("a layout"),
+                   help="single | hex7 | sheet:CxR | FILE")
+    p.add_argument("--setpoints", required=True, help="LEVEL | bent | FILE")
+    p.add_argument("--sleeve", action="store_true", help="add the compliant sleeve")
+    p.add_argument("--mesh-size", type=finite_float(0.05, 2.0, what="a mesh size [mm]"),
+                   default=None, metavar="H",
+                   help="mesh size [mm] in [0.05, 2] (default 1.0; 0.35 H at the contact patches)")
+    p.add_argument("--params", default=None, metavar="FILE", help="parameter TOML file")
+    p.add_argument("--no-png", action="store_true", help="skip the PNG")
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    _allow_large(p)
+    p.set_defaults(func=c.cmd_fem)
+
+    p = sub.add_parser(
+        "diagnose", help="diagnose the sim-to-real gap in sensor logs",
+        description="Localise the gap between measured sensor logs and the simulated "
+                    "protocol, attribute it to catalogued effects by leave-one-trial-out "
+                    "forward selection, and write diagnosis.json and PNGs into --out.")
+    p.add_argument("--data", required=True, metavar="FILE",
+                   help="CSV trial,time_s,module,sensor,resistance (>= 2 trials)")
+    p.add_argument("--protocol", default="validation7", help="validation7 | protocol TOML")
+    p.add_argument("--params", default=None, metavar="FILE", help="parameter TOML")
+    p.add_argument("--effects", default="all",
+                   help="candidate effects: all (default) or a comma-separated subset")
+    p.add_argument("--no-png", action="store_true", help="skip the PNGs")
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    p.set_defaults(func=c.cmd_diagnose)
+
+    p = sub.add_parser(
+        "surrogate", help="SYNTHETIC hardware-like sensor logs (simulator + effects + noise)",
+        description="Write a synthetic data set in the measured-log CSV format: the "
+                    "simulator plus chosen effects (seeded-random or --set parameters), "
+                    "per-sensor R0 offsets, white and AR(1) noise; sensor 4 left out.")
+    p.add_argument("--protocol", default="validation7", help="validation7 | protocol TOML")
+    p.add_argument("--params", default=None, metavar="FILE", help="parameter TOML")
+    p.add_argument("--effects", default="none",
+                   help="none | comma-separated: drift,leak,transient,relaxation,"
+                        "hysteresis,gain")
+    p.add_argument("--seed", type=SEED_TYPE, default=0)
+    p.add_argument("--trials", type=bounded_int(2, what="a number of trials"), default=3)
+    p.add_argument("--noise", type=finite_float(0, what="a noise sd"), default=0.5,
+                   help="white noise sd [%% of R0]")
+    p.add_argument("--ar-noise", type=finite_float(0, what="a noise sd"), default=0.0,
+                   help="AR(1) noise stationary sd [%% of R0]")
+    p.add_argument("--ar-rho", type=finite_float(0, what="an AR(1) coefficient"), default=0.9,
+                   help="AR(1) coefficient in [0, 1)")
+    p.add_argument("--scale-factor", type=finite_float(0, lo_open=True, what="a scale factor"),
+                   default=1.0,
+                   help="x the paper's processing scale (100 / simulated output at rest), > 0")
+    p.add_argument("--drift-form", default="exponential", choices=["exponential", "linear"])
+    p.add_argument("--leak-exponent", type=finite_float(0, lo_open=True, what="an exponent"),
+                   default=1.0, help="leak ds/dt = -lambda s**exponent, exponent > 0")
+    p.add_argument("--set", action="append", default=[], metavar="EFFECT.PARAM=VALUE",
+                   help="fix a true parameter, e.g. leak.lambda_per_s=0.01 (repeatable)")
+    p.add_argument("--effect-trials", default=None, metavar="K[,K...]",
+                   help="only these trials get the effects (the others the bare simulator)")
+    p.add_argument("--truth", default=None, metavar="FILE",
+                   help="also write the truth as JSON here")
+    p.add_argument("--out", required=True, metavar="FILE", help="output CSV")
+    _allow_large(p)
+    p.set_defaults(func=c.cmd_surrogate)
+
+    p = sub.add_parser("compare", help="bound the spring model's sensor error against the FEM",
+                       description="Run the FEM sweep over the envelope (cached), calibrate "
+                                   "the spring model on the calibration set and report its "
+                                   "error on the withheld set.")
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    p.add_argument("--subset", default="full", choices=["full", "ci"],
+                   help="full: the 34-configuration envelope (default); ci: 6 small ones")
+    p.add_argument("--mesh-size", type=finite_float(0.05, 2.0, what="a mesh size [mm]"),
+                   default=1.0, metavar="H", help="FEM mesh size [mm] in [0.05, 2] (default 1.0)")
+    p.add_argument("--workers", type=bounded_int(1, 64, what="a number of processes"),
+                   default=2, help="parallel FEM processes (default 2)")
+    p.add_argument("--cache", default=None, metavar="DIR",
+                   help="FEM result cache (default $FOAMSIM_FEM_CACHE or "
+                        "~/.cache/foamsim/fem_results)")
+    p.add_argument("--params", default=None, metavar="FILE",
+                   help="parameter TOML for both models (default: built-in defaults)")
+    p.add_argument("--no-renders", action="store_true", help="skip the pyvista renders")
+    p.set_defaults(func=c.cmd_compare)
+
+    p = sub.add_parser("params", help="print the documented default parameter file",
+                       description="Print the default parameters (TOML, every key documented).")
+    p.set_defaults(func=c.cmd_params)
+
+    p = sub.add_parser("bench", help="solver benchmark (prints a table)",
+                       description="209-module sheet: fast vs trf, cold and warm; fast solver "
+                                   "on 1e3, 1e4, 1e5 modules. Prints medians and peak memory.")
+    p.add_argument("--sizes", default="1000,10000,100000",
+                   type=int_list(1, 1_100_000, what="module counts"),
+                   help="comma-separated module counts for the large cold solves "
+                        "(each in [1, 1100000])")
+    p.add_argument("--repeats", type=bounded_int(1, 1000, what="a repeat count"), default=5,
+                   help="repetitions for the 209 sheet")
+    p.add_argument("--timeout", type=finite_float(1, what="a time [s]"), default=3600.0,
+                   help="seconds before a large-size worker is stopped and reported")
+    p.add_argument("--out", default=None, help="also write the table as JSON here")
+    p.set_defaults(func=c.cmd_bench)
+    return ap
+
+
+def subcommands(parser: argparse.ArgumentParser | None = None) -> dict:
+    """{name: subparser} of the parser (for the tests and the docs)."""
+    parser = parser or build_parser()
+    for a in parser._actions:
+        if isinstance(a, argparse._SubParsersAction):
+            return dict(a.choices)
+    return {}
+
+
+# --------------------------------------------------------------------------- errors -> exit
+def _rank0() -> bool:
+    mpi = sys.modules.get("mpi4py.MPI")
+    return mpi is None or mpi.COMM_WORLD.rank == 0
+
+
+def _fail(message: str, status: int) -> int:
+    if _rank0():
+        line = " ".join(str(message).split()) or "(no message)"
+        try:
+            sys.stderr.write(f"foamsim: error: {line}\n")
+            sys.stderr.flush()
+        except OSError:
+            pass
+    return status
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated()
+
+
+def main(argv=None) -> int:
+    """Run ``foamsim`` with ``argv`` (default sys.argv[1:]); returns the exit status."""
+    old = None
+    try:
+        old = signal.signal(signal.SIGTERM, _on_sigterm)
+    except ValueError:          # not the main thread: leave signals alone
+        pass
+    try:
+        args = build_parser().parse_args(argv)
+        status = args.func(args)
+        sys.stdout.flush()
+        return status
+    except InputError as e:
+        return _fail(e, EXIT_INPUT)
+    except ConvergenceError as e:
+        return _fail(f"no verified equilibrium: {e}", EXIT_CONVERGENCE)
+    except KeyboardInterrupt:
+        return _fail("interrupted (SIGINT); nothing written", EXIT_SIGINT)
+    except Terminated:
+        return _fail("terminated (SIGTERM); nothing written", EXIT_SIGTERM)
+    except MemoryError:
+        return _fail("out of memory; try a smaller problem", EXIT_FAILURE)
+    except OSError as e:
+        where = f"{e.filename}: " if e.filename else ""
+        if e.filename is None and getattr(sys.stdout, "closed", False) is False:
+            where = "writing output: "
+        _quiet_stdout()
+        return _fail(f"{where}{e.strerror or e}", EXIT_FAILURE)
+    except Exception as e:      # a bug or an unexpected failure: one line, status 1
+        if os.environ.get("FOAMSIM_TRACEBACK"):
+            import traceback
+            traceback.print_exc()
+        return _fail(f"{type(e).__name__}: {e}", EXIT_FAILURE)
+    finally:
+        if old is not None:
+            signal.signal(signal.SIGTERM, old)
+
+
+def _quiet_stdout():
+    """After a failed write to stdout (a full device, a closed pipe), point it at /dev/null
+    so that the interpreter's final flush does not print a second error."""
+    try:
+        fd = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(fd, sys.stdout.fileno())
+        os.close(fd)
+    except (OSError, ValueError, AttributeError):
+        pass
+
+
+def entry() -> None:
+    """Console-script entry point."""
+    sys.exit(main())
+
+
+if __name__ == "__main__":
+    entry()

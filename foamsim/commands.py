@@ -1,0 +1,503 @@
+"""The subcommands: each checks its output locations, then its inputs and limits, before
+computing anything; then calls the library, and writes files and prints. Errors propagate
+to ``foamsim.cli.main``, which turns them into one line and an exit status."""
+from __future__ import annotations
+
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from spring_model.errors import InputError
+
+from .outputs import OutputFile, check_output_dir, staged_dir
+from .progress import Progress
+
+FEM_MAX_MODULES = 64           # FEM layouts (hex7: 72,790 dofs ~6 s; 5x3 sheets ~25 s)
+CONSENSUS_MAX_MODULES = 2000   # consensus sheets (its Jacobian is dense M x M)
+CONSENSUS_MAX_ITERATIONS = 100_000
+LOADCELL_MAX_LEVELS = 101
+
+
+def _warn(text: str) -> None:
+    sys.stderr.write(f"foamsim: warning: {' '.join(text.split())}\n")
+
+
+def _layout(spec: str, allow_large: bool, max_modules: int | None = None):
+    from spring_model.layout import MAX_MODULES, parse_layout
+    lim = None if allow_large else (max_modules or MAX_MODULES)
+    return parse_layout(spec, max_modules=lim)
+
+
+def _params(path):
+    from spring_model.params import load_params
+    return load_params(path)
+
+
+def _warn_regime(res) -> None:
+    if not res.in_regime:
+        _warn("equilibrium outside the model's regime: " + "; ".join(res.regime_messages))
+
+
+# --------------------------------------------------------------------------- spring model
+def cmd_solve(a) -> int:
+    from spring_model import network_for, parse_setpoints, sensor_readings, solve_equilibrium
+    from spring_model.records import to_json
+    from spring_model.report import equilibrium_record
+    out = OutputFile(a.out)
+    params = _params(a.params)
+    layout = _layout(a.layout, a.allow_large)
+    levels = parse_setpoints(a.setpoints, layout)
+    net = network_for(layout, params, levels, sleeve=a.sleeve)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        res = solve_equilibrium(net, levels, params, solver=a.solver)
+    _warn_regime(res)
+    rec = equilibrium_record(net, levels, res, sensor_readings(res.x, net, levels, params))
+    out.write(to_json(rec))
+    print(f"solve: {layout.n_modules} modules, {res.solver}, {res.iterations} iterations, "
+          f"{res.seconds * 1e3:.1f} ms, max|dE/dx| = {res.gradient_norm:.2e} N, "
+          f"in_regime = {res.in_regime} -> {a.out}")
+    return 0
+
+
+def cmd_simulate(a) -> int:
+    from spring_model import network_for, parse_setpoints
+    from spring_model.actuation import (check_steps, log_csv_text, read_schedule, settle_time,
+                                        simulate)
+    check_output_dir(a.out)
+    params = _params(a.params)
+    layout = _layout(a.layout, a.allow_large)
+    levels = parse_setpoints(a.initial, layout)
+    sched = read_schedule(a.schedule, layout.n_modules)
+    duration = a.duration if a.duration is not None else settle_time(sched, levels, params)
+    check_steps(duration, params.actuation.dt, layout.n_modules, limits=not a.allow_large)
+    with staged_dir(a.out) as tmp:
+        net = network_for(layout, params, levels, sleeve=a.sleeve)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            log = simulate(net, params, levels, sched, duration, solver=a.solver,
+                           progress=Progress(), limits=not a.allow_large)
+        n_out = int((~log.in_regime).sum())
+        if n_out:
+            _warn(f"{n_out} of {len(log.time)} steps outside the model's regime")
+        (tmp / "sensor_log.csv").write_text(log_csv_text(log))
+        np.savez_compressed(tmp / "sensor_log.npz", time=log.time, levels=log.levels,
+                            output=log.output, membrane_strain=log.membrane_strain)
+    print(f"simulate: {len(log.time)} steps, solves {log.solve_seconds:.2f} s -> "
+          f"{a.out}/sensor_log.csv, sensor_log.npz")
+    return 0
+
+
+def cmd_params(a) -> int:
+    from spring_model.params import default_params_text
+    sys.stdout.write(default_params_text())
+    return 0
+
+
+def _loadcell_levels(text: str, allow_large: bool) -> list[float]:
+    try:
+        levels = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise InputError(f"--levels {text!r}: expected comma-separated levels in [0, 1]") from None
+    bad = [v for v in levels if not (np.isfinite(v) and 0 <= v <= 1)]
+    if bad:
+        raise InputError(f"--levels {text!r}: level {bad[0]!r}; expected levels in [0, 1]")
+    if not allow_large and len(levels) > LOADCELL_MAX_LEVELS:
+        raise InputError(f"--levels: {len(levels)} levels; expected at most "
+                         f"{LOADCELL_MAX_LEVELS} (--allow-large lifts it)")
+    return levels
+
+
+def cmd_loadcell(a) -> int:
+    """Virtual Fig. 2e: a module between a wall and a load cell, k per level; a membrane."""
+    from spring_model.records import to_json
+    from .figures import plot_loadcell
+    check_output_dir(a.out)
+    params = _params(a.params)
+    levels = _loadcell_levels(a.levels, a.allow_large)
+    if not a.max_compression < params.module.r_min:
+        raise InputError(f"--max-compression {a.max_compression:g}: expected < r_min = "
+                         f"{params.module.r_min:g} mm")
+    with staged_dir(a.out) as tmp:
+        if a.model == "spring":
+            from spring_model.loadcell import loadcell_spring
+            rec = loadcell_spring(levels, params, a.max_compression)
+        else:
+            from .render import import_vtk_first
+            import_vtk_first()
+            from fem_reference.loadcell import loadcell_fem
+            rec = {"model": "fem",
+                   **loadcell_fem(levels, params, max_compression=a.max_compression)}
+        (tmp / "loadcell.json").write_text(to_json(rec))
+        plot_loadcell(tmp / "loadcell.png", rec)
+    print(f"load cell ({a.model} model): module spring constant k against level")
+    print(f"{'level':>8}{'k [N/mm]':>12}")
+    for s, k in zip(rec["levels"], rec["k_module"]):
+        print(f"{s:8.2f}{k:12.4f}")
+    print(f"membrane k_m = {rec['k_membrane']:.4f} N/mm -> {a.out}/loadcell.json, loadcell.png")
+    return 0
+
+
+def cmd_bench(a) -> int:
+    from spring_model.bench import bench_209, bench_large, load_average
+    from spring_model.records import to_json
+    from spring_model.solvers import HAVE_CHOLMOD
+    out = OutputFile(a.out) if a.out is not None else None
+    pr = Progress()
+    warnings.simplefilter("ignore", RuntimeWarning)
+    print(f"foamsim bench: linear algebra {'CHOLMOD' if HAVE_CHOLMOD else 'SuperLU'}; "
+          f"medians of whole solve calls; load average {load_average()}", flush=True)
+    pr("bench", None, None, f"209-module sheet, {a.repeats} repeats")
+    b = bench_209(a.repeats)
+    b["load_average"] = load_average()
+    print(f"\n209-module sheet (19x11 bent, {b['nodes']} nodes, {b['springs']} springs), "
+          f"gtol = {b['gtol']:g} N")
+    print(f"{'':12}{'fast':>12}{'trf':>12}{'trf/fast':>10}")
+    print(f"{'cold':12}{b['fast_cold'] * 1e3:10.1f}ms{b['trf_cold'] * 1e3:10.1f}ms"
+          f"{b['ratio_cold']:10.1f}")
+    print(f"{'warm':12}{b['fast_warm'] * 1e3:10.2f}ms{b['trf_warm'] * 1e3:10.1f}ms"
+          f"{b['ratio_warm']:10.1f}   (fast: {b['fast_warm_iterations']:.0f} Newton steps, "
+          f"{b['fast_warm_factorisations']:.2f} factorisations, {b['fast_warm_cg']:.1f} CG "
+          f"iterations per solve; mean {b['fast_warm_mean'] * 1e3:.2f} ms)")
+    print(f"{'walk':12}{b['fast_walk'] * 1e3:10.2f}ms{'':12}{b['ratio_walk']:10.1f}   "
+          f"(fast: {b['fast_walk_factorisations']:.2f} factorisations per solve; mean "
+          f"{b['fast_walk_mean'] * 1e3:.2f} ms)")
+    print(f"load average {b['load_average']}", flush=True)
+    large = []
+    if a.sizes:
+        print("\nfast solver, cold, seeded random levels in [0.2, 0.8]")
+        print(f"{'modules':>9}{'layout':>16}{'dofs':>10}{'solve':>10}{'steps':>7}{'factor.':>8}"
+              f"{'CG':>5}{'peak RSS':>11}{'load':>17}", flush=True)
+    for i, n in enumerate(a.sizes):
+        pr("bench large sheets", i, len(a.sizes), f"{n} modules (worker process)")
+        r = bench_large(n, timeout=a.timeout)
+        large.append(r)
+        if "error" in r:
+            print(f"{r['modules']:9d}{r['layout']:>16}  FAILED: {r['error']}", flush=True)
+        else:
+            print(f"{r['modules']:9d}{r['layout']:>16}{r['dofs']:10d}{r['solve_cold']:9.2f}s"
+                  f"{r['iterations']:7d}{r['factorisations']:8d}{r['cg_iterations']:5d}"
+                  f"{r['peak_rss_mb']:9.0f}MB{r['load_average']:>17}", flush=True)
+            if r["saddle_escapes"]:
+                print(f"{'':9}(left {r['saddle_escapes']} saddles along negative curvature)")
+    if out is not None:
+        out.write(to_json({"sheet209": b, "large": large}))
+    return 0
+
+
+# --------------------------------------------------------------------------- experiments
+def cmd_validate(a) -> int:
+    from spring_model.actuation import check_steps
+    from spring_model.protocol import check_protocol, load_protocol
+    from spring_model.validation import check_validation_protocol, run_validation
+    from .figures_validation import summary_lines, write_outputs
+    check_output_dir(a.out)
+    params = _params(a.params)
+    protocol = load_protocol(a.protocol)
+    layout = check_protocol(protocol)
+    check_validation_protocol(protocol)
+    check_steps(protocol.duration_s, params.actuation.dt, layout.n_modules,
+                limits=not a.allow_large)
+    with staged_dir(a.out) as tmp:
+        res = run_validation(params, protocol, progress=Progress())
+        write_outputs(tmp, res, render=not a.no_render)
+    rec = res.record
+    print("\n".join(summary_lines(rec)))
+    c = rec["paper_ratio_comparison"]
+    print(f"validate: ratio deflate/inflate ours {c['ours_default_variant']['ratio']:+.3f}, "
+          f"paper simulator {c['paper_simulator']['ratio']:+.3f}, hardware "
+          f"{c['paper_hardware']['ratio']:+.3f} -> {a.out}/validation.json", file=sys.stderr)
+    return 0
+
+
+def parse_sheet(spec: str, allow_large: bool = False):
+    try:
+        c, r = (int(v) for v in spec.lower().split("x"))
+    except ValueError:
+        raise InputError(f"--sheet {spec}: expected CxR with whole numbers, e.g. 19x11") from None
+    if c < 3 or r < 2:
+        raise InputError(f"--sheet {spec}: expected at least 3 columns and 2 rows")
+    if not allow_large and c * r > CONSENSUS_MAX_MODULES:
+        raise InputError(f"--sheet {spec}: {c * r} modules; expected at most "
+                         f"{CONSENSUS_MAX_MODULES} (--allow-large lifts it)")
+    return c, r
+
+
+def cmd_consensus(a) -> int:
+    from spring_model.consensus import run_experiment
+    from .figures_consensus import summary_lines, write_outputs
+    check_output_dir(a.out)
+    params = _params(a.params)
+    c, r = parse_sheet(a.sheet, a.allow_large)
+    if not a.allow_large and a.max_iterations > CONSENSUS_MAX_ITERATIONS:
+        raise InputError(f"--max-iterations {a.max_iterations}: expected at most "
+                         f"{CONSENSUS_MAX_ITERATIONS} (--allow-large lifts it)")
+    with staged_dir(a.out) as tmp:
+        exp = run_experiment(params, cols=c, rows=r, max_iterations=a.max_iterations,
+                             seed=a.seed, sweep=not a.no_sweep,
+                             robustness=not a.no_robustness, progress=Progress())
+        write_outputs(tmp, exp, render=not a.no_render)
+    print("\n".join(summary_lines(exp.record)))
+    print(f"consensus: both laws {exp.record['seconds_both_laws']:.2f} s -> "
+          f"{a.out}/consensus.json", file=sys.stderr)
+    return 0
+
+
+def cmd_demo(a) -> int:
+    from .main_job import run_main_job
+    check_output_dir(a.out)
+    params = _params(a.params)
+    return run_main_job(a.out, params, render=not a.no_render, progress=Progress())
+
+
+# --------------------------------------------------------------------------- FEM
+def cmd_fem(a) -> int:
+    from spring_model.layout import parse_setpoints
+    check_output_dir(a.out)
+    if a.mesh_size is not None and not (np.isfinite(a.mesh_size) and
+                                        0.05 <= a.mesh_size <= 2.0):
+        raise InputError(f"--mesh-size {a.mesh_size!r}: expected a mesh size in [0.05, 2] mm")
+    params = _params(a.params)
+    layout = _layout(a.layout, a.allow_large, FEM_MAX_MODULES)
+    levels = parse_setpoints(a.setpoints, layout)
+    if a.sleeve and layout.n_modules < 2:
+        raise InputError(f"--sleeve with layout {layout.name}: expected at least 2 modules")
+    if not a.no_png:
+        from .render import import_vtk_first
+        import_vtk_first()
+    from mpi4py import MPI
+    from fem_reference.run import DEFAULT_H, run_configuration
+    from .fem_output import write_fem_outputs
+    comm = MPI.COMM_WORLD
+    rank0 = comm.rank == 0
+    h = DEFAULT_H if a.mesh_size is None else a.mesh_size
+    with _fem_staged(a.out, comm) as tmp:
+        rec, model = run_configuration(layout, levels, sleeve=a.sleeve, h=h, params=params,
+                                       comm=comm, progress=Progress() if rank0 else None)
+        write_fem_outputs(rec, model, tmp, png=not a.no_png)
+    if rank0:
+        ok = ("" if rec["overlap_valid"] else
+              f" (INVALID: membranes overlap by {rec['max_overlap']:.3g} mm)")
+        print(f"fem: {rec['layout']}, {rec['dofs']} dofs, {rec['load_steps']} load steps, "
+              f"{rec['seconds']:.1f} s, max overlap {rec['max_overlap']:.3g} mm{ok} -> {a.out}")
+    return 0
+
+
+class _fem_staged:
+    """``staged_dir`` for MPI: rank 0 stages and commits, every rank agrees on the path and
+    on success (an error on any rank leaves nothing at ``out``)."""
+
+    def __init__(self, out, comm):
+        self.out, self.comm = out, comm
+
+    def __enter__(self):
+        from mpi4py import MPI
+        self.MPI = MPI
+        self.cm = staged_dir(self.out) if self.comm.rank == 0 else None
+        tmp = self.cm.__enter__() if self.cm is not None else None
+        return Path(self.comm.bcast(str(tmp) if tmp else None, root=0))
+
+    def __exit__(self, et, ev, tb):
+        ok = self.comm.allreduce(et is None, op=self.MPI.LAND)
+        if self.cm is not None:
+            if ok:
+                self.cm.__exit__(None, None, None)
+            else:
+                err = ev if ev is not None else RuntimeError("FEM failed on another rank")
+                try:
+                    self.cm.__exit__(type(err), err, None)
+                except BaseException:
+                    pass
+        self.comm.Barrier()
+        if not ok and et is None:
+            raise RuntimeError("FEM failed on another MPI rank")
+        return False
+
+
+# --------------------------------------------------------------------------- diagnosis
+def _effects(text: str):
+    from comparisons import effects as fx
+    if text == "all":
+        return fx.NAMES
+    cands = tuple(n.strip() for n in text.split(","))
+    bad = [n for n in cands if n not in fx.NAMES]
+    if bad or not cands:
+        raise InputError(f"--effects {text!r}: expected 'all' or a comma-separated "
+                         f"subset of {', '.join(fx.NAMES)}")
+    return cands
+
+
+def cmd_diagnose(a) -> int:
+    from comparisons.diagnose import diagnose
+    from comparisons.logs import read_logs
+    from spring_model.protocol import check_protocol, load_protocol
+    from spring_model.actuation import check_steps
+    check_output_dir(a.out)
+    params = _params(a.params)
+    protocol = load_protocol(a.protocol)
+    layout = check_protocol(protocol)
+    check_steps(protocol.duration_s, params.actuation.dt, layout.n_modules)
+    cands = _effects(a.effects)
+    logs = read_logs(a.data, layout.n_modules)
+    t_end = max(float(ch.time.max()) for ch in logs.data.values())
+    if t_end > protocol.duration_s:
+        _warn(f"--data {a.data}: samples up to {t_end:g} s, past the protocol's "
+              f"{protocol.duration_s:g} s; those samples are not used (counted in "
+              "diagnosis.json samples_outside_protocol)")
+    with staged_dir(a.out) as tmp:
+        dg = diagnose(logs, protocol, params, candidates=cands, progress=Progress())
+        if not a.no_png:
+            from .figures_diagnosis import plot_channels, plot_localisation
+            plot_channels(tmp / "diagnosis_channels.png", dg)
+            plot_localisation(tmp / "localisation.png", dg.record)
+        (tmp / "diagnosis.json").write_text(dg.to_json())
+    rec = dg.record
+    if rec["samples_outside_protocol"]:
+        _warn(f"{rec['samples_outside_protocol']} samples outside the protocol were dropped")
+    h = rec["heldout"]
+    print(f"diagnose: {len(rec['trials'])} trials, {len(rec['channels'])} channels, noise "
+          f"floor {rec['noise_floor']['rms_pct_of_R0']:.3g} % of R0; selected: "
+          f"{rec['verdict']}; held-out RMS {h['base_rms']:.3g} -> {h['final_rms']:.3g} % of R0; "
+          f"{rec['seconds']:.1f} s -> {a.out}/diagnosis.json")
+    return 0
+
+
+def _trial_list(text):
+    if text is None:
+        return None
+    try:
+        return tuple(int(x) for x in text.split(","))
+    except ValueError:
+        raise InputError(f"--effect-trials {text!r}: expected comma-separated trial ids") from None
+
+
+def cmd_surrogate(a) -> int:
+    from comparisons.surrogate import (SurrogateSpec, check_spec, make_surrogate, parse_effects,
+                                       parse_overrides)
+    from spring_model.protocol import check_protocol, load_protocol
+    from spring_model.records import to_json
+    out = OutputFile(a.out)
+    truth = OutputFile(a.truth, "--truth") if a.truth else None
+    if truth is not None and truth.path.resolve() == out.path.resolve():
+        raise InputError(f"--truth {a.truth}: the same file as --out; expected another path")
+    from spring_model.actuation import check_steps
+    params = _params(a.params)
+    protocol = load_protocol(a.protocol)
+    layout = check_protocol(protocol)
+    check_steps(protocol.duration_s, params.actuation.dt, layout.n_modules,
+                limits=not a.allow_large)
+    spec = SurrogateSpec(effects=parse_effects(a.effects), trials=a.trials, seed=a.seed,
+                         noise=a.noise, ar_noise=a.ar_noise, ar_rho=a.ar_rho,
+                         scale_factor=a.scale_factor, drift_form=a.drift_form,
+                         leak_exponent=a.leak_exponent, overrides=parse_overrides(a.set),
+                         effect_trials=_trial_list(a.effect_trials))
+    check_spec(spec, limits=not a.allow_large)
+    text, rec = make_surrogate(protocol, params, spec, limits=not a.allow_large)
+    if truth is not None:
+        truth.write(to_json(rec))
+    out.write(text)
+    print(f"surrogate (synthetic): {a.trials} trials, effects "
+          f"{','.join(rec['effects']) or 'none'}, seed {a.seed} -> {a.out}")
+    return 0
+
+
+# --------------------------------------------------------------------------- compare
+def cmd_compare(a) -> int:
+    from comparisons.bound import compare
+    from comparisons.bound.fem_sweep import default_cache_dir
+    from spring_model.params import default_params_text
+    from spring_model.textfile import read_text
+    from . import figures_compare as figures
+    from .report_compare import markdown
+    check_output_dir(a.out)
+    cache = Path(a.cache) if a.cache else default_cache_dir()
+    if cache.exists() and not cache.is_dir():
+        raise InputError(f"--cache {str(cache)!r}: exists and is not a directory; expected a "
+                         "directory")
+    params = _params(a.params)
+    text = default_params_text() if a.params is None else read_text(a.params, "parameter file")
+    t0 = time.perf_counter()
+    with staged_dir(a.out) as tmp:
+        res = compare.run(a.subset, h=a.mesh_size, workers=a.workers, cache_dir=cache,
+                          params=params, params_text=text, progress=Progress())
+        rec, A = res.record, res.arrays
+        figures.error_map(tmp / "error_map.png", A["err_map"], A["held_ids"],
+                          norm=_output_norm(A))
+        hctx = [(i, A["ctx"][i]) for i in A["held_ids"]]
+        figures.error_vs_level(tmp / "error_vs_level.png", A["held_q"]["calibrated"],
+                               A["ref_held"]["calibrated"], hctx)
+        figures.bound_bars(tmp / "bound.png", rec["bound"],
+                           ["membrane_strain", "hoop_force", "contact_force", "output"])
+        files = ["error_map.png", "error_vs_level.png", "bound.png", "errors_per_sensor.csv"]
+        if not a.no_renders:
+            files += _renders(tmp, rec, A, figures)
+        (tmp / "errors_per_sensor.csv").write_text(_csv(A))
+        rec["files"] = files + ["compare.json", "compare_report.md"]
+        (tmp / "compare.json").write_text(res.to_json() + "\n")
+        (tmp / "compare_report.md").write_text(markdown(rec))
+    for old in Path(a.out).glob("render_*.png"):     # renders of an earlier run
+        if old.name not in rec["files"] and old.is_file():
+            old.unlink()
+    b = rec["bound"]["withheld"]["output"]
+    print(f"compare: withheld Eq. (1) output error max {b['max']:.3g}, p95 {b['p95']:.3g}, "
+          f"rms {b['rms']:.3g} ({b['rms_relative']:.1%} of the FEM output RMS); "
+          f"{time.perf_counter() - t0:.0f} s -> {a.out}/compare_report.md")
+    return 0
+
+
+def _csv(A) -> str:
+    import csv
+    import io
+    from comparisons.bound.metrics import entry_errors
+    from comparisons.bound.quantities import CLASSES, QUANTITIES
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    qs = [q for q in QUANTITIES if q not in ("radius", "rel_position")]
+    w.writerow(["config", "set", "module", "sensor", "class", "level", "level_difference"]
+               + [f"{q}_{s}" for q in qs for s in ("spring", "fem", "error")]
+               + ["position_error_mm"])
+    rows = [(cid, "calibration", m, r) for cid, m, r in
+            zip(A["cal_ids"], A["cal_q"]["calibrated"], A["ref_cal"]["calibrated"])]
+    rows += [(cid, "withheld", m, r) for cid, m, r in
+             zip(A["held_ids"], A["held_q"]["calibrated"], A["ref_held"]["calibrated"])]
+    for cid, which, m, r in rows:
+        ctx = A["ctx"][cid]
+        pe = entry_errors(m["rel_position"], r["rel_position"])
+        M = ctx["level"].shape[0]
+        for i in range(M):
+            for j in range(6):
+                row = [cid, which, i, j, CLASSES[ctx["sensor_class"][i, j]],
+                       f"{ctx['level'][i, j]:.4f}", f"{ctx['level_difference'][i, j]:.4f}"]
+                for q in qs:
+                    x, y = m[q][i, j], r[q][i, j]
+                    row += [f"{x:.6g}", f"{y:.6g}", f"{x - y:.6g}"]
+                w.writerow(row + [f"{pe[i, j]:.6g}"])
+    return buf.getvalue()
+
+
+def _output_norm(A) -> float:
+    v = np.concatenate([np.ravel(r["output"]) for r in A["ref_held"]["calibrated"]])
+    return float(np.sqrt(np.mean(v ** 2))) or 1.0
+
+
+def _renders(tmp, rec, A, figures) -> list:
+    from comparisons.bound.calibrate import SpringEvaluator
+    out = []
+    for role in ("worst", "typical"):
+        cid = rec["renders"][role]
+        if cid not in A["fields"]:
+            continue
+        cfg = A["by_id"][cid]
+        ev = SpringEvaluator([cfg], A["params"])
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            q = ev.quantities(A["params"])[0]
+        name = f"render_{role}_{cid}.png"
+        figures.render_side_by_side(tmp / name, ev.x[0], ev.nets[0], q["output"],
+                                    A["fields"][cid], title=f"{role} withheld: {cid}")
+        out.append(name)
+    rec["renders"]["files"] = out
+    return out

@@ -1,0 +1,112 @@
+"""The package layers (README, Layout): the library packages never import the application
+package ``foamsim``, never print, parse arguments, plot or render; no private name is used
+across packages; ``spring_model`` imports with numpy and scipy alone."""
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+LIBRARY = ("spring_model", "meshes", "fem_reference", "comparisons")
+APP_ONLY = {"foamsim", "argparse", "matplotlib", "pyvista", "vtk"}
+
+# Known exceptions, each with its reason; the test fails on any other.
+# Files edited elsewhere at the time (Debian 13 work) whose stand-alone ``__main__`` CLIs
+# (argparse, print) are to move to foamsim: the change is requested, not yet made.
+PENDING_ELSEWHERE = {"fem_reference/convergence.py", "fem_reference/gas.py",
+                     "fem_reference/loadcell.py", "fem_reference/problem.py"}
+TRANSITIONAL = {
+    # kept for tests/fem_reference/test_fem_cli_outputs.py until it calls foamsim.cli
+    ("fem_reference/cli.py", "foamsim"),
+    # loads VTK before dolfinx for tests/fem_reference/conftest.py (no rendering in it)
+    ("fem_reference/render.py", "pyvista"),
+} | {(f, "argparse") for f in PENDING_ELSEWHERE}
+PRIVATE_ACROSS = {
+    # fem_reference/problem.py (edited elsewhere) still uses them: to be made public
+    ("fem_reference/problem.py", "meshes.builder", "_hull"),
+    ("fem_reference/problem.py", "meshes.builder", "_ensure_gmsh"),
+}
+PRINTS = PENDING_ELSEWHERE | {
+    "fem_reference/cli.py",              # transitional, see TRANSITIONAL
+    "comparisons/bound/fem_job.py",      # the sweep worker's one-line error for its parent
+}
+ARGV = {"comparisons/bound/fem_job.py"}  # the sweep worker process's entry point
+
+
+def _modules():
+    for pkg in LIBRARY:
+        for p in sorted((ROOT / pkg).rglob("*.py")):
+            rel = str(p.relative_to(ROOT))
+            yield rel, pkg, ast.parse(p.read_text(), rel)
+
+
+def _imports(tree):
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                yield a.name, None
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            for a in node.names:
+                yield node.module, a.name
+
+
+def test_library_never_imports_the_application_layer_or_display_code():
+    bad = []
+    for rel, pkg, tree in _modules():
+        for mod, _ in _imports(tree):
+            top = mod.split(".")[0]
+            if top in APP_ONLY and (rel, top) not in TRANSITIONAL:
+                bad.append(f"{rel}: imports {mod}")
+    assert not bad, bad
+
+
+def test_no_private_name_is_used_across_packages():
+    bad = []
+    for rel, pkg, tree in _modules():
+        for mod, name in _imports(tree):
+            top = mod.split(".")[0]
+            if top in LIBRARY + ("foamsim",) and top != pkg and name and name.startswith("_") \
+                    and (rel, mod, name) not in PRIVATE_ACROSS:
+                bad.append(f"{rel}: from {mod} import {name}")
+    for p in sorted((ROOT / "foamsim").glob("*.py")):
+        for mod, name in _imports(ast.parse(p.read_text())):
+            if mod.split(".")[0] in LIBRARY and name and name.startswith("_"):
+                bad.append(f"foamsim/{p.name}: from {mod} import {name}")
+    assert not bad, bad
+
+
+def test_library_never_prints_or_reads_argv():
+    bad = []
+    for rel, pkg, tree in _modules():
+        for node in ast.walk(tree):
+            if (isinstance(node, ast.Call) and isinstance(node.func, ast.Name)
+                    and node.func.id == "print" and rel not in PRINTS):
+                bad.append(f"{rel}:{node.lineno}: print()")
+            if (isinstance(node, ast.Attribute) and node.attr in ("stdout", "stderr", "argv")
+                    and isinstance(node.value, ast.Name) and node.value.id == "sys"
+                    and rel not in PRINTS | ARGV):
+                bad.append(f"{rel}:{node.lineno}: sys.{node.attr}")
+    assert not bad, bad
+
+
+def test_spring_model_imports_with_numpy_and_scipy_only():
+    blocked = ["dolfinx", "gmsh", "pyvista", "vtk", "petsc4py", "pyamg", "mpi4py",
+               "matplotlib", "meshio", "foamsim"]
+    code = f"""
+import importlib.abc, pkgutil, sys
+BLOCKED = {blocked!r}
+class Block(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in BLOCKED:
+            raise ImportError("blocked: " + name)
+sys.meta_path.insert(0, Block())
+import spring_model
+for m in pkgutil.iter_modules(spring_model.__path__):
+    importlib.import_module("spring_model." + m.name)
+loaded = sorted({{n.split(".")[0] for n in sys.modules}} & set(BLOCKED))
+assert not loaded, loaded
+print("ok", len(list(pkgutil.iter_modules(spring_model.__path__))))
+"""
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.startswith("ok")
