@@ -144,6 +144,66 @@ def consensus_section(rec, figs, prefix="consensus/") -> list[str]:
     return lines
 
 
+# Time budget per section [s] on the 2-core machine (printed in the index beside the time taken)
+BUDGET_S = {"validation": 40, "consensus": 180, "demo": 20, "diagnosis": 40, "total": 300}
+DIAGNOSIS_CASE = {"effects": ("transient", "leak"), "seed": 3, "trials": 3}
+
+
+def diagnosis_section(tmp, params, progress, render_png=True) -> tuple[list[str], dict]:
+    """One sim-to-real diagnosis end to end on SYNTHETIC data: surrogate logs with known
+    effects, then ``diagnose`` blind: where (the largest residual channel and window), which
+    effect (the verdict), how far (held-out RMS before and after)."""
+    from comparisons.diagnose import diagnose
+    from comparisons.logs import parse_logs
+    from comparisons.surrogate import SurrogateSpec, make_surrogate
+    from spring_model.protocol import check_protocol, load_protocol
+    from .figures_diagnosis import plot_channels, plot_localisation
+    protocol = load_protocol("validation7")
+    layout = check_protocol(protocol)
+    spec = SurrogateSpec(effects=DIAGNOSIS_CASE["effects"], seed=DIAGNOSIS_CASE["seed"],
+                         trials=DIAGNOSIS_CASE["trials"])
+    text, truth = make_surrogate(protocol, params, spec)
+    (tmp / "data_synthetic.csv").write_text(text)
+    (tmp / "truth.json").write_text(to_json(truth))
+    dg = diagnose(parse_logs(text, layout.n_modules, source="data_synthetic.csv"), protocol,
+                  params, progress=progress)
+    rec = dg.record
+    (tmp / "diagnosis.json").write_text(dg.to_json())
+    figs = []
+    if render_png:
+        plot_channels(tmp / "diagnosis_channels.png", dg)
+        plot_localisation(tmp / "localisation.png", rec)
+        figs = ["diagnosis_channels.png", "localisation.png"]
+    rms = rec["localisation"]["residual_rms"]
+    where = max(((ch, w, v) for ch, row in rms.items() for w, v in row.items() if v is not None),
+                key=lambda r: r[2])
+    h = rec["heldout"]
+    lines = ["## Sim-to-real diagnosis (synthetic data)", "",
+             f"SYNTHETIC logs from `foamsim surrogate` (protocol `validation7`, true effects "
+             f"{' + '.join(truth['effects'])}, seed {DIAGNOSIS_CASE['seed']}, "
+             f"{DIAGNOSIS_CASE['trials']} trials), diagnosed blind by `foamsim diagnose` "
+             "(docs/diagnosis.md). No real Foambot log has been run.", "",
+             f"- **where**: the largest residual is module {where[0].split('_')[0]} sensor "
+             f"{where[0].split('_')[1]} in window `{where[1]}` ({where[2]:.3g} % of R0 RMS)",
+             f"- **which effect**: {rec['verdict']} (truth: {', '.join(truth['effects'])})",
+             f"- **how far**: held-out residual RMS {h['base_rms']:.3g} -> {h['final_rms']:.3g} "
+             f"% of R0 (noise floor {rec['noise_floor']['rms_pct_of_R0']:.3g} % of R0)", ""]
+    for f in figs:
+        lines += [f"![{f}](diagnosis/{f})", ""]
+    lines += ["Data: `diagnosis/diagnosis.json`, `diagnosis/data_synthetic.csv`, "
+              "`diagnosis/truth.json`.", ""]
+    summary = {"truth": list(truth["effects"]), "verdict": rec["verdict"],
+               "selected_effects": rec["selected_effects"],
+               "where": {"channel": where[0], "window": where[1], "rms_pct_of_R0": where[2]},
+               "heldout_rms": [h["base_rms"], h["final_rms"]]}
+    return lines, summary
+
+
+def _budget_line(name, seconds):
+    b = BUDGET_S[name]
+    return f"- {name}: {seconds:.1f} s (budget {b} s{'' if seconds <= b else ': OVER'})"
+
+
 def run_main_job(out, params, *, render=True, include_demo=True, progress=None) -> int:
     from spring_model import consensus, validation
     from . import figures_consensus, figures_validation
@@ -153,19 +213,24 @@ def run_main_job(out, params, *, render=True, include_demo=True, progress=None) 
     with staged_dir(out) as tmp:
         (tmp / "validation").mkdir()
         (tmp / "consensus").mkdir()
-        progress("main job", None, None, "1/3 validation sequence")
+        (tmp / "diagnosis").mkdir()
+        progress("main job", None, None, "1/4 validation sequence")
         t0 = time.perf_counter()
         vres = validation.run_validation(params, progress=progress)
         vrec = vres.record
         vfigs = figures_validation.write_outputs(tmp / "validation", vres, render=render)
         t_val = time.perf_counter() - t0
-        progress("main job", None, None, f"validation {t_val:.1f} s; 2/3 consensus")
+        progress("main job", None, None, f"validation {t_val:.1f} s; 2/4 consensus")
         t0 = time.perf_counter()
         cexp = consensus.run_experiment(params, progress=progress)
         crec = cexp.record
         cfigs = figures_consensus.write_outputs(tmp / "consensus", cexp, render=render)
         t_con = time.perf_counter() - t0
-        progress("main job", None, None, f"consensus {t_con:.1f} s; 3/3 spring-model demo")
+        progress("main job", None, None, f"consensus {t_con:.1f} s; 3/4 diagnosis")
+        t0 = time.perf_counter()
+        dlines, dsum = diagnosis_section(tmp / "diagnosis", params, progress)
+        t_dia = time.perf_counter() - t0
+        progress("main job", None, None, f"diagnosis {t_dia:.1f} s; 4/4 spring-model demo")
         lines = ["# foamsim main job", "",
                  "Reproduces the paper's validation sequence (Fig. 4b) and strain consensus "
                  "(Fig. 5) with the spring model, and goes past them (alpha, robustness). "
@@ -174,16 +239,26 @@ def run_main_job(out, params, *, render=True, include_demo=True, progress=None) 
                  "docs/experiments.md).", ""]
         lines += validation_section(vrec, vfigs)
         lines += consensus_section(crec, cfigs)
+        lines += dlines
+        t_demo = 0.0
         if include_demo:
             from .demo import write_demo
+            t0 = time.perf_counter()
             (tmp / "demo").mkdir()
             write_demo(tmp / "demo", params, progress=progress)
-            lines += ["## Spring-model demo", "", "See [demo/index.md](demo/index.md).", ""]
+            t_demo = time.perf_counter() - t0
+            lines += ["## Spring-model demo", "",
+                      "See [demo/index.md](demo/index.md) ([html](demo/index.html)).", ""]
         total = time.perf_counter() - t_all
-        lines += ["## Timing", "", f"- validation: {t_val:.1f} s",
-                  f"- consensus (both laws {crec['seconds_both_laws']:.1f} s, alpha sweep, "
-                  f"robustness, figures, renders): {t_con:.1f} s",
-                  f"- whole main job: {total:.1f} s (target <= 300 s)", ""]
+        lines += ["## Timing (time taken and budget per section)", "",
+                  _budget_line("validation", t_val),
+                  _budget_line("consensus", t_con) + f"; both laws "
+                  f"{crec['seconds_both_laws']:.1f} s, the rest alpha sweep, robustness, "
+                  "figures, renders",
+                  _budget_line("diagnosis", t_dia), _budget_line("demo", t_demo),
+                  _budget_line("total", total),
+                  "", "Not yet in the main job: the FEM section (sleeved hex7 renders) and "
+                  "the error bound (`foamsim compare`); see README.", ""]
         summary = {
             "validation": {w: {k: vrec["variants"][w][k] for k in (
                 "inflate_excess", "deflate_excess", "average_up_during_inflation",
@@ -198,9 +273,18 @@ def run_main_job(out, params, *, render=True, include_demo=True, progress=None) 
             "alpha_crit": {law: {"predicted": crec["alpha_sweep"][law]["alpha_crit_predicted"],
                                  "observed": crec["alpha_sweep"][law]["alpha_crit_observed"]}
                            for law in consensus.LAWS} if "alpha_sweep" in crec else None,
-            "seconds": {"validation": t_val, "consensus": t_con, "total": total},
+            "diagnosis": dsum,
+            "seconds": {"validation": t_val, "consensus": t_con, "diagnosis": t_dia,
+                        "demo": t_demo, "total": total},
+            "budget_seconds": BUDGET_S,
         }
+        from .html import markdown_to_html
         (tmp / "summary.json").write_text(to_json(summary))
-        (tmp / "index.md").write_text("\n".join(lines) + "\n")
+        md = "\n".join(lines) + "\n"
+        (tmp / "index.md").write_text(md)
+        (tmp / "index.html").write_text(markdown_to_html(md, "foamsim main job"))
+        if include_demo:
+            dmd = (tmp / "demo" / "index.md").read_text()
+            (tmp / "demo" / "index.html").write_text(markdown_to_html(dmd, "foamsim demo"))
     print(f"main job: {total:.1f} s -> {out}/index.md")
     return 0

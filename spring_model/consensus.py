@@ -104,20 +104,6 @@ def consensus_step(levels, g, alpha: float, *, stuck=None, clip: bool = True) ->
 
 
 # --------------------------------------------------------------------------- bend measures
-def row_lines(x, network):
-    """Centre lines: per row, the (n_r, 2) module centres [mm] in id order (left to right)."""
-    rows = network.layout.rows
-    if (rows < 0).any():
-        raise InputError(f"layout {network.layout.name} has no rows; expected a sheet")
-    C = x[network.centre]
-    return [C[rows == r] for r in range(int(rows.max()) + 1)]
-
-
-def _angle(a, b):
-    """Signed angle from direction a to b [rad] in (-pi, pi]."""
-    return math.atan2(a[0] * b[1] - a[1] * b[0], a[0] * b[0] + a[1] * b[1])
-
-
 def _row_triples(rows):
     """Index arrays for the centre lines: consecutive (a, b, c) module triples in a row, the
     row of each triple, and the first / last segment (a, b) of every row with >= 3 modules."""
@@ -471,17 +457,6 @@ def iteration_spectrum(J, layout, law: str) -> dict:
 
 def spectral_radius(spec: dict, alpha: float) -> float:
     return float(np.abs(1 - alpha * spec["nu"]).max())
-
-
-def observed_rate(disagreement, window: int = 20) -> float | None:
-    """Geometric mean ratio of disagreement per iteration over the last ``window`` steps."""
-    d = np.asarray(disagreement)
-    if len(d) < 2:
-        return None
-    w = min(window, len(d) - 1)
-    if d[-1 - w] <= 0 or d[-1] <= 0:
-        return None
-    return float((d[-1] / d[-1 - w]) ** (1.0 / w))
 
 
 # --------------------------------------------------------------------------- the experiment

@@ -184,3 +184,47 @@ def test_compare_rejects_bad_input(tmp_path, capsys):
     assert rc == 2
     assert "--workers 0" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def _fake_workers(monkeypatch, argv):
+    """Replace the FEM worker command by ``argv``; returns the list of started processes."""
+    import subprocess as sp
+    from comparisons.bound import fem_sweep
+    started = []
+    real = sp.Popen
+
+    def popen(cmd, **kw):
+        p = real(argv, **kw)
+        started.append(p)
+        return p
+    monkeypatch.setattr(fem_sweep.subprocess, "Popen", popen)
+    return started
+
+
+def test_sweep_reports_a_worker_killed_by_a_signal(tmp_path, monkeypatch):
+    _fake_workers(monkeypatch, ["sh", "-c", "kill -9 $$"])
+    c = Config("single_0.4", "test", "single", (0.4,), False)
+    r = run_sweep([c], h=2.0, params_text=default_params_text(), cache_dir=tmp_path,
+                  workers=1, timeout=60)
+    assert r["failed"] == {"single_0.4": "killed by signal 9"} and r["records"] == {}
+    assert not list(tmp_path.glob(".*"))
+
+
+def test_interrupted_sweep_kills_its_workers_and_cleans_up(tmp_path, monkeypatch):
+    import time as _time
+    from comparisons.bound import fem_sweep
+    started = _fake_workers(monkeypatch, ["sleep", "60"])
+
+    class Clock:
+        perf_counter = staticmethod(_time.perf_counter)
+
+        @staticmethod
+        def sleep(s):
+            raise KeyboardInterrupt    # as SIGINT arrives while the workers run
+    monkeypatch.setattr(fem_sweep, "time", Clock)
+    cfgs = [Config(f"single_{v}", "test", "single", (v,), False) for v in (0.3, 0.4)]
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(cfgs, h=2.0, params_text=default_params_text(), cache_dir=tmp_path,
+                  workers=2)
+    assert len(started) == 2 and all(p.poll() is not None for p in started)
+    assert not list(tmp_path.glob(".*")) and not list(tmp_path.glob("*.tmp*"))

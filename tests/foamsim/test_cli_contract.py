@@ -9,14 +9,12 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
 
 from foamsim.cli import main
 from spring_model.errors import ConvergenceError
 
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def _one_line(err):

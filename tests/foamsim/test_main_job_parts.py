@@ -1,0 +1,29 @@
+"""Parts of the main job: the self-contained index.html, the diagnosis section (synthetic
+data diagnosed blind: where, which effect, how far)."""
+import re
+
+from foamsim.html import markdown_to_html
+from foamsim.main_job import diagnosis_section
+from spring_model.params import default_params
+
+
+def test_index_html_is_self_contained_with_relative_links():
+    md = ("# Title\n\nSome **bold** and `code`.\n\n| a | b |\n|---|---|\n| 1 | 2 |\n\n"
+          "- item one\n- item [two](demo/index.html)\n\n![fig](validation/fig4b.png)\n")
+    h = markdown_to_html(md, "t")
+    assert h.startswith("<!DOCTYPE html>") and "<h1>Title</h1>" in h
+    assert "<strong>bold</strong>" in h and "<code>code</code>" in h
+    assert "<th>a</th>" in h and "<td>2</td>" in h and h.count("<li>") == 2
+    assert '<img src="validation/fig4b.png"' in h and '<a href="demo/index.html">' in h
+    srcs = re.findall(r'(?:src|href)="([^"]+)"', h)
+    assert srcs and not [s for s in srcs if "://" in s or s.startswith("/")]
+
+
+def test_diagnosis_section_names_where_which_and_how_far(tmp_path):
+    lines, summary = diagnosis_section(tmp_path, default_params(), None, render_png=False)
+    text = "\n".join(lines)
+    for word in ("**where**", "**which effect**", "**how far**", "SYNTHETIC"):
+        assert word in text
+    assert sorted(summary["selected_effects"]) == ["leak", "transient"] == sorted(summary["truth"])
+    assert summary["heldout_rms"][1] < summary["heldout_rms"][0]
+    assert (tmp_path / "diagnosis.json").stat().st_size > 0
