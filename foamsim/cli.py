@@ -153,13 +153,15 @@ def build_parser() -> ArgumentParser:
     p.set_defaults(func=c.cmd_simulate)
 
     p = sub.add_parser(
-        "demo", help="the main job: validation, both consensus laws, index.md of every figure",
+        "demo", help="the main job: validation, consensus, FEM, a diagnosis; index.md/.html",
         description="Run the validation sequence (Fig. 4b), both consensus laws on the 209 "
-                    "sheet (Fig. 5) with the alpha sweep and robustness runs, and the spring-"
-                    "model demo; write figures, data and index.md into --out.")
+                    "sheet (Fig. 5) with the alpha sweep and robustness runs, the FEM of the "
+                    "sleeved hex7, one diagnosis of synthetic logs and the spring-model demo; "
+                    "write figures, data, index.md and index.html into --out.")
     p.add_argument("--params", default=None, help="parameter TOML (default: built-in)")
     p.add_argument("--out", default="results", help="output directory (default: results)")
     p.add_argument("--no-render", action="store_true", help="skip the pyvista renders")
+    p.add_argument("--no-fem", action="store_true", help="skip the FEM section (dolfinx)")
     p.set_defaults(func=c.cmd_demo)
 
     p = sub.add_parser(

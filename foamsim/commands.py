@@ -250,7 +250,8 @@ def cmd_demo(a) -> int:
     from .main_job import run_main_job
     check_output_dir(a.out)
     params = _params(a.params)
-    return run_main_job(a.out, params, render=not a.no_render, progress=Progress())
+    return run_main_job(a.out, params, render=not a.no_render, include_fem=not a.no_fem,
+                        progress=Progress())
 
 
 # --------------------------------------------------------------------------- FEM

@@ -3,7 +3,9 @@ both consensus laws on the 209-module sheet (Fig. 5) with the alpha sweep and ro
 the existing spring-model demo, and ``index.md`` listing every figure and the key numbers.
 
 Layout of ``--out`` (written whole or not at all):
-    index.md, summary.json
+    index.md, index.html, summary.json
+    fem/          fem.json, fem_sensors.png (sleeved hex7)
+    diagnosis/    diagnosis.json, data_synthetic.csv, truth.json, PNGs
     validation/   validation.json, listener_traces.csv, fig4b_listener.png, ...
     consensus/    consensus.json, fig5b_strain.png, fig5c_block_change.png, renders, ...
     demo/         the spring-model demo (209 sheet solve, 7-module trace)
@@ -145,7 +147,55 @@ def consensus_section(rec, figs, prefix="consensus/") -> list[str]:
 
 
 # Time budget per section [s] on the 2-core machine (printed in the index beside the time taken)
-BUDGET_S = {"validation": 40, "consensus": 180, "demo": 20, "diagnosis": 40, "total": 300}
+# (targets on an idle machine; measured 2026-12-16 with the cores shared: FEM 142 s)
+BUDGET_S = {"validation": 40, "consensus": 150, "demo": 20, "diagnosis": 30, "fem": 90,
+            "total": 300}
+FEM_CASE = {"layout": "hex7", "sleeve": True, "level": 0.5, "h": 1.0}
+
+
+def fem_section(tmp, params, progress, render=True) -> tuple[list[str], dict]:
+    """The FEM reference on the sleeved hex7 cluster at one level: fem.json and a render of
+    the deformed mesh with the sensors coloured by the reported membrane strain."""
+    import numpy as np
+    from .render import import_vtk_first, render_fem_sensors
+    if render:
+        import_vtk_first()               # VTK before dolfinx (dolfinx 0.5.2)
+    from mpi4py import MPI
+    from fem_reference.results import fields
+    from fem_reference.run import deformed_strain_field, run_configuration
+    from spring_model.layout import parse_layout
+    c = FEM_CASE
+    n = parse_layout(c["layout"]).n_modules
+    rec, model = run_configuration(c["layout"], np.full(n, c["level"]), sleeve=c["sleeve"],
+                                   h=c["h"], params=params, comm=MPI.COMM_SELF,
+                                   progress=progress)
+    import json
+    (tmp / "fem.json").write_text(json.dumps(rec, indent=1) + "\n")   # as ``foamsim fem``
+    ms = np.array([[s["membrane_strain"] for s in m["sensors"]] for m in rec["modules"]])
+    figs = []
+    if render:
+        emax = [f for f in fields(model) if f.name == "max_principal_strain"][0]
+        pts, tris, vals = deformed_strain_field(model, emax)
+        xy = np.array([s["position"] for m in rec["modules"] for s in m["sensors"]])
+        render_fem_sensors(tmp / "fem_sensors.png", pts, tris, vals, xy, ms.ravel(),
+                           title=f"FEM: {c['layout']}{' in the sleeve' if c['sleeve'] else ''}"
+                                 f", every module at level {c['level']}, h = {c['h']} mm")
+        figs = ["fem_sensors.png"]
+    lines = [f"## FEM reference ({c['layout']}{', sleeved' if c['sleeve'] else ''})", "",
+             f"`foamsim fem --layout {c['layout']}{' --sleeve' if c['sleeve'] else ''} "
+             f"--setpoints {c['level']}`: plane-strain "
+             f"hyperelastic FEM (docs/fem.md), {rec['dofs']} dofs, {rec['load_steps']} load "
+             f"steps, {rec['seconds']:.1f} s; max membrane overlap {rec['max_overlap']:.3g} mm "
+             f"({'valid' if rec['overlap_valid'] else 'INVALID'}). Sensors (discs) coloured by "
+             "the membrane strain fem.json reports, on a scale spanning the sensors' range; the "
+             "mesh in grey by its maximum principal strain.", "",
+             f"- membrane strain at the sensors: min {ms.min():.4f}, max {ms.max():.4f}; "
+             f"centre module {ms[0].min():.4f} .. {ms[0].max():.4f}", ""]
+    for f in figs:
+        lines += [f"![{f}](fem/{f})", ""]
+    lines += ["Data: `fem/fem.json`.", ""]
+    return lines, {"dofs": rec["dofs"], "seconds": rec["seconds"],
+                   "membrane_strain_range": [float(ms.min()), float(ms.max())]}
 DIAGNOSIS_CASE = {"effects": ("transient", "leak"), "seed": 3, "trials": 3}
 
 
@@ -204,7 +254,8 @@ def _budget_line(name, seconds):
     return f"- {name}: {seconds:.1f} s (budget {b} s{'' if seconds <= b else ': OVER'})"
 
 
-def run_main_job(out, params, *, render=True, include_demo=True, progress=None) -> int:
+def run_main_job(out, params, *, render=True, include_demo=True, include_fem=True,
+                 progress=None) -> int:
     from spring_model import consensus, validation
     from . import figures_consensus, figures_validation
     from .progress import Progress
@@ -214,23 +265,30 @@ def run_main_job(out, params, *, render=True, include_demo=True, progress=None) 
         (tmp / "validation").mkdir()
         (tmp / "consensus").mkdir()
         (tmp / "diagnosis").mkdir()
-        progress("main job", None, None, "1/4 validation sequence")
+        progress("main job", None, None, "1/5 validation sequence")
         t0 = time.perf_counter()
         vres = validation.run_validation(params, progress=progress)
         vrec = vres.record
         vfigs = figures_validation.write_outputs(tmp / "validation", vres, render=render)
         t_val = time.perf_counter() - t0
-        progress("main job", None, None, f"validation {t_val:.1f} s; 2/4 consensus")
+        progress("main job", None, None, f"validation {t_val:.1f} s; 2/5 consensus")
         t0 = time.perf_counter()
         cexp = consensus.run_experiment(params, progress=progress)
         crec = cexp.record
         cfigs = figures_consensus.write_outputs(tmp / "consensus", cexp, render=render)
         t_con = time.perf_counter() - t0
-        progress("main job", None, None, f"consensus {t_con:.1f} s; 3/4 diagnosis")
+        progress("main job", None, None, f"consensus {t_con:.1f} s; 3/5 diagnosis")
         t0 = time.perf_counter()
         dlines, dsum = diagnosis_section(tmp / "diagnosis", params, progress)
         t_dia = time.perf_counter() - t0
-        progress("main job", None, None, f"diagnosis {t_dia:.1f} s; 4/4 spring-model demo")
+        progress("main job", None, None, f"diagnosis {t_dia:.1f} s; 4/5 FEM")
+        t0 = time.perf_counter()
+        flines, fsum = [], None
+        if include_fem:
+            (tmp / "fem").mkdir()
+            flines, fsum = fem_section(tmp / "fem", params, progress, render=render)
+        t_fem = time.perf_counter() - t0
+        progress("main job", None, None, f"FEM {t_fem:.1f} s; 5/5 spring-model demo")
         lines = ["# foamsim main job", "",
                  "Reproduces the paper's validation sequence (Fig. 4b) and strain consensus "
                  "(Fig. 5) with the spring model, and goes past them (alpha, robustness). "
@@ -239,6 +297,7 @@ def run_main_job(out, params, *, render=True, include_demo=True, progress=None) 
                  "docs/experiments.md).", ""]
         lines += validation_section(vrec, vfigs)
         lines += consensus_section(crec, cfigs)
+        lines += flines
         lines += dlines
         t_demo = 0.0
         if include_demo:
@@ -255,10 +314,10 @@ def run_main_job(out, params, *, render=True, include_demo=True, progress=None) 
                   _budget_line("consensus", t_con) + f"; both laws "
                   f"{crec['seconds_both_laws']:.1f} s, the rest alpha sweep, robustness, "
                   "figures, renders",
-                  _budget_line("diagnosis", t_dia), _budget_line("demo", t_demo),
-                  _budget_line("total", total),
-                  "", "Not yet in the main job: the FEM section (sleeved hex7 renders) and "
-                  "the error bound (`foamsim compare`); see README.", ""]
+                  _budget_line("diagnosis", t_dia), _budget_line("fem", t_fem),
+                  _budget_line("demo", t_demo), _budget_line("total", total),
+                  "", "Not yet in the main job: the error bound (`foamsim compare`, README "
+                  "\"How far to trust the spring model\").", ""]
         summary = {
             "validation": {w: {k: vrec["variants"][w][k] for k in (
                 "inflate_excess", "deflate_excess", "average_up_during_inflation",
@@ -274,8 +333,9 @@ def run_main_job(out, params, *, render=True, include_demo=True, progress=None) 
                                  "observed": crec["alpha_sweep"][law]["alpha_crit_observed"]}
                            for law in consensus.LAWS} if "alpha_sweep" in crec else None,
             "diagnosis": dsum,
+            "fem": fsum,
             "seconds": {"validation": t_val, "consensus": t_con, "diagnosis": t_dia,
-                        "demo": t_demo, "total": total},
+                        "fem": t_fem, "demo": t_demo, "total": total},
             "budget_seconds": BUDGET_S,
         }
         from .html import markdown_to_html

@@ -103,3 +103,49 @@ def render_strain_png(points, triangles, values, path, title="max principal stra
     finally:
         pl.close()
     return path
+
+
+def render_fem_sensors(path, points, triangles, cell_values, sensor_xy, sensor_values, *,
+                       title="", field_label="max principal strain",
+                       sensor_label="membrane strain at the sensors", window_size=(1400, 1150)):
+    """The FEM's deformed mesh (points (N, 2) [mm], triangles (T, 3)) in grey shades of a
+    cell field (T,), and the sensors (K, 2) [mm] as discs coloured by the reported sensor
+    measure (K,), on a colour scale spanning the sensors' own range so that their
+    differences show; one colour bar each, placed so that titles and bars fit."""
+    os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+    import pyvista as pv
+    pv.OFF_SCREEN = True
+    pts = np.column_stack([points, np.zeros(len(points))])
+    grid = pv.PolyData(pts, np.column_stack([np.full(len(triangles), 3), triangles]).ravel())
+    grid.cell_data[field_label] = np.asarray(cell_values, dtype=float)
+    s = np.asarray(sensor_values, dtype=float)
+    sp = pv.PolyData(np.column_stack([np.asarray(sensor_xy, float), np.full(len(s), 0.5)]))
+    sp.point_data[sensor_label] = s
+    lo, hi = float(s.min()), float(s.max())
+    pad = 0.02 * (hi - lo or abs(hi) or 1.0)
+    pl = pv.Plotter(off_screen=True, window_size=list(window_size))
+    try:
+        pl.set_background("white")
+        fv = grid.cell_data[field_label]
+        pl.add_mesh(grid, scalars=field_label, cmap="Greys", show_edges=False,
+                    clim=(float(np.percentile(fv, 1)), float(np.percentile(fv, 99))),
+                    scalar_bar_args={"title": f"{field_label} (mesh)", "color": "black",
+                                     "vertical": True, "position_x": 0.86,
+                                     "position_y": 0.25, "width": 0.05, "height": 0.5,
+                                     "title_font_size": 14, "label_font_size": 12})
+        pl.add_mesh(sp, scalars=sensor_label, cmap="viridis", clim=(lo - pad, hi + pad),
+                    render_points_as_spheres=True, point_size=22,
+                    scalar_bar_args={"title": sensor_label, "color": "black",
+                                     "vertical": False, "position_x": 0.2,
+                                     "position_y": 0.03, "width": 0.55, "height": 0.07,
+                                     "title_font_size": 16, "label_font_size": 14,
+                                     "fmt": "%.4f"})
+        if title:
+            pl.add_text(title, position="upper_edge", font_size=12, color="black")
+        pl.view_xy()
+        pl.enable_parallel_projection()
+        pl.camera.zoom(0.85)
+        pl.screenshot(str(path))
+    finally:
+        pl.close()
+    return path

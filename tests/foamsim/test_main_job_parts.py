@@ -27,3 +27,18 @@ def test_diagnosis_section_names_where_which_and_how_far(tmp_path):
     assert sorted(summary["selected_effects"]) == ["leak", "transient"] == sorted(summary["truth"])
     assert summary["heldout_rms"][1] < summary["heldout_rms"][0]
     assert (tmp_path / "diagnosis.json").stat().st_size > 0
+
+
+def test_fem_section_renders_the_sensors_measure(tmp_path, monkeypatch):
+    import json
+
+    from foamsim import main_job
+    monkeypatch.setattr(main_job, "FEM_CASE", {"layout": "sheet:2x1", "sleeve": False,
+                                               "level": 0.5, "h": 1.5})
+    lines, summary = main_job.fem_section(tmp_path, default_params(), None)
+    rec = json.loads((tmp_path / "fem.json").read_text())
+    lo, hi = summary["membrane_strain_range"]
+    ms = [s["membrane_strain"] for m in rec["modules"] for s in m["sensors"]]
+    assert (lo, hi) == (min(ms), max(ms)) and hi > lo
+    assert (tmp_path / "fem_sensors.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert any("fem/fem_sensors.png" in ln for ln in lines)
