@@ -11,15 +11,13 @@ Two parts:
   4.13.1 on Debian 13): different meshes, so the answers may differ by the discretisation
   error, bounded by the FEM's own estimate (``convergence.error_estimate``) on each side.
 
-    python -m fem_reference.crosscheck --out FILE.json [--fresh] [--write-meshes DIR]
+    python -m foamsim.crosscheck_fem --out FILE.json [--fresh] [--write-meshes DIR]
 
 writes the record (with the versions that produced it) that the test compares with the
 committed Debian 12 record ``tests/fem_reference/data/cross_release_debian12.json``.
 """
 from __future__ import annotations
 
-import json
-import sys
 import time
 from pathlib import Path
 
@@ -122,30 +120,3 @@ def relative_difference(a, b) -> float:
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     scale = np.abs(b).max()
     return float(np.abs(a - b).max() / scale) if scale > 0 else float(np.abs(a).max())
-
-
-def main(argv=None) -> int:
-    import argparse
-    ap = argparse.ArgumentParser(prog="python -m fem_reference.crosscheck",
-                                 description="FEM answers on the shipped meshes (and fresh "
-                                             "ones) for the cross-release check")
-    ap.add_argument("--out", required=True, help="JSON file to write")
-    ap.add_argument("--fresh", action="store_true", help="also solve on freshly meshed cases")
-    ap.add_argument("--write-meshes", metavar="DIR",
-                    help="first mesh every case into DIR and solve on those meshes")
-    a = ap.parse_args(argv)
-    mesh_dir = None
-    if a.write_meshes:
-        write_meshes(a.write_meshes)
-        mesh_dir = a.write_meshes
-    rec = run(mesh_dir, fresh=a.fresh, progress=lambda m: print(m, file=sys.stderr, flush=True))
-    out = Path(a.out)
-    tmp = out.with_name(f".{out.name}.tmp")
-    tmp.write_text(json.dumps(rec, indent=1) + "\n")
-    tmp.replace(out)
-    print(f"crosscheck: {out}", file=sys.stderr)
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

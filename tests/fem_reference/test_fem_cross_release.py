@@ -1,7 +1,7 @@
 """The same answers on dolfinx 0.5.2 (Debian 12) and 0.9 (Debian 13).
 
 The reference record was written on Debian 12 by
-``python -m fem_reference.crosscheck --fresh --out tests/fem_reference/data/cross_release_debian12.json``
+``python -m foamsim.crosscheck_fem --fresh --out tests/fem_reference/data/cross_release_debian12.json``
 from the shipped meshes in ``tests/fem_reference/data`` (gmsh 4.8.4). On Debian 12 this test
 checks that nothing drifted; on Debian 13 it is the cross-release check: same mesh ->
 round-off agreement; a fresh mesh from the other gmsh -> agreement within the FEM's own

@@ -3,17 +3,20 @@ both consensus laws on the 209-module sheet (Fig. 5) with the alpha sweep and ro
 the existing spring-model demo, and ``index.md`` listing every figure and the key numbers.
 
 Layout of ``--out`` (written whole or not at all):
-    index.md, summary.json
+    index.md, index.html, summary.json
+    fem/          fem.json, fem_sensors.png (sleeved hex7)
+    diagnosis/    diagnosis.json, data_synthetic.csv, truth.json, PNGs
     validation/   validation.json, listener_traces.csv, fig4b_listener.png, ...
     consensus/    consensus.json, fig5b_strain.png, fig5c_block_change.png, renders, ...
     demo/         the spring-model demo (209 sheet solve, 7-module trace)
 """
 from __future__ import annotations
 
-import sys
 import time
 
-from .io import staged_dir, to_json
+from spring_model.records import to_json
+
+from .outputs import staged_dir
 
 
 def _claim_line(name, c):
@@ -28,7 +31,7 @@ def _fmt(v):
 
 
 def validation_section(rec, figs, prefix="validation/") -> list[str]:
-    from .validation import summary_lines
+    from .figures_validation import summary_lines
     c = rec["paper_ratio_comparison"]
     o = c["ours_default_variant"]
     lines = ["## Validation sequence (paper Sec. IV-C, Fig. 4b)", "",
@@ -67,7 +70,8 @@ def validation_section(rec, figs, prefix="validation/") -> list[str]:
 
 
 def consensus_section(rec, figs, prefix="consensus/") -> list[str]:
-    from .consensus import LAWS, summary_lines
+    from spring_model.consensus import LAWS
+    from .figures_consensus import summary_lines
     lines = ["## Strain consensus on the 209-module sheet (paper Sec. V, Fig. 5)", "",
              f"Sheet {rec['layout']} initialised bent; alpha = {rec['alpha']} level per sensor "
              f"unit; eps* = {rec['eps_star']:.4f} (final mean strain of the communication run). "
@@ -142,25 +146,149 @@ def consensus_section(rec, figs, prefix="consensus/") -> list[str]:
     return lines
 
 
-def run_main_job(out, params_path=None, *, render=True, include_demo=True) -> int:
-    from . import consensus, validation
-    from .params import load_params
-    params = load_params(params_path)
+# Time budget per section [s] on the 2-core machine (printed in the index beside the time taken)
+# (targets on an idle machine; measured 2026-12-16 with the cores shared: FEM 142 s)
+BUDGET_S = {"validation": 40, "consensus": 150, "demo": 20, "diagnosis": 30, "fem": 90,
+            "total": 300}
+FEM_CASE = {"layout": "hex7", "sleeve": True, "level": 0.5, "h": 1.0}
+
+
+def fem_section(tmp, params, progress, render=True) -> tuple[list[str], dict]:
+    """The FEM reference on the sleeved hex7 cluster at one level: fem.json and a render of
+    the deformed mesh with the sensors coloured by the reported membrane strain."""
+    import numpy as np
+    from .render import import_vtk_first, render_fem_sensors
+    if render:
+        import_vtk_first()               # VTK before dolfinx (dolfinx 0.5.2)
+    from mpi4py import MPI
+    from fem_reference.results import fields
+    from fem_reference.run import deformed_strain_field, run_configuration
+    from spring_model.layout import parse_layout
+    c = FEM_CASE
+    n = parse_layout(c["layout"]).n_modules
+    rec, model = run_configuration(c["layout"], np.full(n, c["level"]), sleeve=c["sleeve"],
+                                   h=c["h"], params=params, comm=MPI.COMM_SELF,
+                                   progress=progress)
+    import json
+    (tmp / "fem.json").write_text(json.dumps(rec, indent=1) + "\n")   # as ``foamsim fem``
+    ms = np.array([[s["membrane_strain"] for s in m["sensors"]] for m in rec["modules"]])
+    figs = []
+    if render:
+        emax = [f for f in fields(model) if f.name == "max_principal_strain"][0]
+        pts, tris, vals = deformed_strain_field(model, emax)
+        xy = np.array([s["position"] for m in rec["modules"] for s in m["sensors"]])
+        render_fem_sensors(tmp / "fem_sensors.png", pts, tris, vals, xy, ms.ravel(),
+                           title=f"FEM: {c['layout']}{' in the sleeve' if c['sleeve'] else ''}"
+                                 f", every module at level {c['level']}, h = {c['h']} mm")
+        figs = ["fem_sensors.png"]
+    lines = [f"## FEM reference ({c['layout']}{', sleeved' if c['sleeve'] else ''})", "",
+             f"`foamsim fem --layout {c['layout']}{' --sleeve' if c['sleeve'] else ''} "
+             f"--setpoints {c['level']}`: plane-strain "
+             f"hyperelastic FEM (docs/fem.md), {rec['dofs']} dofs, {rec['load_steps']} load "
+             f"steps, {rec['seconds']:.1f} s; max membrane overlap {rec['max_overlap']:.3g} mm "
+             f"({'valid' if rec['overlap_valid'] else 'INVALID'}). Sensors (discs) coloured by "
+             "the membrane strain fem.json reports, on a scale spanning the sensors' range; the "
+             "mesh in grey by its maximum principal strain.", "",
+             f"- membrane strain at the sensors: min {ms.min():.4f}, max {ms.max():.4f}; "
+             f"centre module {ms[0].min():.4f} .. {ms[0].max():.4f}", ""]
+    for f in figs:
+        lines += [f"![{f}](fem/{f})", ""]
+    lines += ["Data: `fem/fem.json`.", ""]
+    return lines, {"dofs": rec["dofs"], "seconds": rec["seconds"],
+                   "membrane_strain_range": [float(ms.min()), float(ms.max())]}
+DIAGNOSIS_CASE = {"effects": ("transient", "leak"), "seed": 3, "trials": 3}
+
+
+def diagnosis_section(tmp, params, progress, render_png=True) -> tuple[list[str], dict]:
+    """One sim-to-real diagnosis end to end on SYNTHETIC data: surrogate logs with known
+    effects, then ``diagnose`` blind: where (the largest residual channel and window), which
+    effect (the verdict), how far (held-out RMS before and after)."""
+    from comparisons.diagnose import diagnose
+    from comparisons.logs import parse_logs
+    from comparisons.surrogate import SurrogateSpec, make_surrogate
+    from spring_model.protocol import check_protocol, load_protocol
+    from .figures_diagnosis import plot_channels, plot_localisation
+    protocol = load_protocol("validation7")
+    layout = check_protocol(protocol)
+    spec = SurrogateSpec(effects=DIAGNOSIS_CASE["effects"], seed=DIAGNOSIS_CASE["seed"],
+                         trials=DIAGNOSIS_CASE["trials"])
+    text, truth = make_surrogate(protocol, params, spec)
+    (tmp / "data_synthetic.csv").write_text(text)
+    (tmp / "truth.json").write_text(to_json(truth))
+    dg = diagnose(parse_logs(text, layout.n_modules, source="data_synthetic.csv"), protocol,
+                  params, progress=progress)
+    rec = dg.record
+    (tmp / "diagnosis.json").write_text(dg.to_json())
+    figs = []
+    if render_png:
+        plot_channels(tmp / "diagnosis_channels.png", dg)
+        plot_localisation(tmp / "localisation.png", rec)
+        figs = ["diagnosis_channels.png", "localisation.png"]
+    rms = rec["localisation"]["residual_rms"]
+    where = max(((ch, w, v) for ch, row in rms.items() for w, v in row.items() if v is not None),
+                key=lambda r: r[2])
+    h = rec["heldout"]
+    lines = ["## Sim-to-real diagnosis (synthetic data)", "",
+             f"SYNTHETIC logs from `foamsim surrogate` (protocol `validation7`, true effects "
+             f"{' + '.join(truth['effects'])}, seed {DIAGNOSIS_CASE['seed']}, "
+             f"{DIAGNOSIS_CASE['trials']} trials), diagnosed blind by `foamsim diagnose` "
+             "(docs/diagnosis.md). No real Foambot log has been run.", "",
+             f"- **where**: the largest residual is module {where[0].split('_')[0]} sensor "
+             f"{where[0].split('_')[1]} in window `{where[1]}` ({where[2]:.3g} % of R0 RMS)",
+             f"- **which effect**: {rec['verdict']} (truth: {', '.join(truth['effects'])})",
+             f"- **how far**: held-out residual RMS {h['base_rms']:.3g} -> {h['final_rms']:.3g} "
+             f"% of R0 (noise floor {rec['noise_floor']['rms_pct_of_R0']:.3g} % of R0)", ""]
+    for f in figs:
+        lines += [f"![{f}](diagnosis/{f})", ""]
+    lines += ["Data: `diagnosis/diagnosis.json`, `diagnosis/data_synthetic.csv`, "
+              "`diagnosis/truth.json`.", ""]
+    summary = {"truth": list(truth["effects"]), "verdict": rec["verdict"],
+               "selected_effects": rec["selected_effects"],
+               "where": {"channel": where[0], "window": where[1], "rms_pct_of_R0": where[2]},
+               "heldout_rms": [h["base_rms"], h["final_rms"]]}
+    return lines, summary
+
+
+def _budget_line(name, seconds):
+    b = BUDGET_S[name]
+    return f"- {name}: {seconds:.1f} s (budget {b} s{'' if seconds <= b else ': OVER'})"
+
+
+def run_main_job(out, params, *, render=True, include_demo=True, include_fem=True,
+                 progress=None) -> int:
+    from spring_model import consensus, validation
+    from . import figures_consensus, figures_validation
+    from .progress import Progress
+    progress = progress or Progress()
     t_all = time.perf_counter()
     with staged_dir(out) as tmp:
         (tmp / "validation").mkdir()
         (tmp / "consensus").mkdir()
-        print("main job: 1/3 validation sequence", file=sys.stderr)
+        (tmp / "diagnosis").mkdir()
+        progress("main job", None, None, "1/5 validation sequence")
         t0 = time.perf_counter()
-        vrec = validation.run_validation(params, progress=True)
-        vfigs = validation.write_outputs(tmp / "validation", vrec, render=render)
+        vres = validation.run_validation(params, progress=progress)
+        vrec = vres.record
+        vfigs = figures_validation.write_outputs(tmp / "validation", vres, render=render)
         t_val = time.perf_counter() - t0
-        print(f"main job: validation {t_val:.1f} s; 2/3 consensus", file=sys.stderr)
+        progress("main job", None, None, f"validation {t_val:.1f} s; 2/5 consensus")
         t0 = time.perf_counter()
-        crec = consensus.run_experiment(params, progress=True)
-        cfigs = consensus.write_outputs(tmp / "consensus", crec, render=render)
+        cexp = consensus.run_experiment(params, progress=progress)
+        crec = cexp.record
+        cfigs = figures_consensus.write_outputs(tmp / "consensus", cexp, render=render)
         t_con = time.perf_counter() - t0
-        print(f"main job: consensus {t_con:.1f} s; 3/3 spring-model demo", file=sys.stderr)
+        progress("main job", None, None, f"consensus {t_con:.1f} s; 3/5 diagnosis")
+        t0 = time.perf_counter()
+        dlines, dsum = diagnosis_section(tmp / "diagnosis", params, progress)
+        t_dia = time.perf_counter() - t0
+        progress("main job", None, None, f"diagnosis {t_dia:.1f} s; 4/5 FEM")
+        t0 = time.perf_counter()
+        flines, fsum = [], None
+        if include_fem:
+            (tmp / "fem").mkdir()
+            flines, fsum = fem_section(tmp / "fem", params, progress, render=render)
+        t_fem = time.perf_counter() - t0
+        progress("main job", None, None, f"FEM {t_fem:.1f} s; 5/5 spring-model demo")
         lines = ["# foamsim main job", "",
                  "Reproduces the paper's validation sequence (Fig. 4b) and strain consensus "
                  "(Fig. 5) with the spring model, and goes past them (alpha, robustness). "
@@ -169,18 +297,27 @@ def run_main_job(out, params_path=None, *, render=True, include_demo=True) -> in
                  "docs/experiments.md).", ""]
         lines += validation_section(vrec, vfigs)
         lines += consensus_section(crec, cfigs)
+        lines += flines
+        lines += dlines
+        t_demo = 0.0
         if include_demo:
-            import contextlib
-            import io
-            from .demo import run_demo
-            with contextlib.redirect_stdout(io.StringIO()):   # it prints its staging path
-                run_demo(tmp / "demo", params_path)
-            lines += ["## Spring-model demo", "", "See [demo/index.md](demo/index.md).", ""]
+            from .demo import write_demo
+            t0 = time.perf_counter()
+            (tmp / "demo").mkdir()
+            write_demo(tmp / "demo", params, progress=progress)
+            t_demo = time.perf_counter() - t0
+            lines += ["## Spring-model demo", "",
+                      "See [demo/index.md](demo/index.md) ([html](demo/index.html)).", ""]
         total = time.perf_counter() - t_all
-        lines += ["## Timing", "", f"- validation: {t_val:.1f} s",
-                  f"- consensus (both laws {crec['seconds_both_laws']:.1f} s, alpha sweep, "
-                  f"robustness, figures, renders): {t_con:.1f} s",
-                  f"- whole main job: {total:.1f} s (target <= 300 s)", ""]
+        lines += ["## Timing (time taken and budget per section)", "",
+                  _budget_line("validation", t_val),
+                  _budget_line("consensus", t_con) + f"; both laws "
+                  f"{crec['seconds_both_laws']:.1f} s, the rest alpha sweep, robustness, "
+                  "figures, renders",
+                  _budget_line("diagnosis", t_dia), _budget_line("fem", t_fem),
+                  _budget_line("demo", t_demo), _budget_line("total", total),
+                  "", "Not yet in the main job: the error bound (`foamsim compare`, README "
+                  "\"How far to trust the spring model\").", ""]
         summary = {
             "validation": {w: {k: vrec["variants"][w][k] for k in (
                 "inflate_excess", "deflate_excess", "average_up_during_inflation",
@@ -195,27 +332,19 @@ def run_main_job(out, params_path=None, *, render=True, include_demo=True) -> in
             "alpha_crit": {law: {"predicted": crec["alpha_sweep"][law]["alpha_crit_predicted"],
                                  "observed": crec["alpha_sweep"][law]["alpha_crit_observed"]}
                            for law in consensus.LAWS} if "alpha_sweep" in crec else None,
-            "seconds": {"validation": t_val, "consensus": t_con, "total": total},
+            "diagnosis": dsum,
+            "fem": fsum,
+            "seconds": {"validation": t_val, "consensus": t_con, "diagnosis": t_dia,
+                        "fem": t_fem, "demo": t_demo, "total": total},
+            "budget_seconds": BUDGET_S,
         }
+        from .html import markdown_to_html
         (tmp / "summary.json").write_text(to_json(summary))
-        (tmp / "index.md").write_text("\n".join(lines) + "\n")
+        md = "\n".join(lines) + "\n"
+        (tmp / "index.md").write_text(md)
+        (tmp / "index.html").write_text(markdown_to_html(md, "foamsim main job"))
+        if include_demo:
+            dmd = (tmp / "demo" / "index.md").read_text()
+            (tmp / "demo" / "index.html").write_text(markdown_to_html(dmd, "foamsim demo"))
     print(f"main job: {total:.1f} s -> {out}/index.md")
     return 0
-
-
-def add_parser(subparsers, name: str = "demo"):
-    """Register the main job as ``name`` (default ``demo``, what scripts/main.sh calls)."""
-    p = subparsers.add_parser(
-        name, help="the main job: validation, both consensus laws, index.md of every figure",
-        description="Run the validation sequence (Fig. 4b), both consensus laws on the 209 "
-                    "sheet (Fig. 5) with the alpha sweep and robustness runs, and the spring-"
-                    "model demo; write figures, data and index.md into --out.")
-    p.add_argument("--params", default=None, help="parameter TOML (default: built-in)")
-    p.add_argument("--out", default="results", help="output directory (default: results)")
-    p.add_argument("--no-render", action="store_true", help="skip the pyvista renders")
-    p.set_defaults(func=run)
-    return p
-
-
-def run(args) -> int:
-    return run_main_job(args.out, args.params, render=not getattr(args, "no_render", False))
