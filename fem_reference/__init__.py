@@ -1,8 +1,11 @@
 """Plane-strain hyperelastic FEM reference of Foambot collectives (dolfinx).
 
-Import order matters when rendering: import ``fem_reference.render`` (pyvista/VTK) before
-anything that imports dolfinx. This package's ``__init__`` imports neither.
+Import order matters when rendering: in a process that renders with pyvista/VTK, import
+pyvista before anything that imports dolfinx (dolfinx 0.5.2 loads its libraries with
+RTLD_GLOBAL). This package's ``__init__`` imports neither.
 
-Entry points: ``run.run_configuration`` / ``run.write_outputs``, ``cli.add_fem_parser`` /
-``cli.run_fem``, ``loadcell.loadcell_fem``; version differences live in ``compat``.
+Entry points: ``run.run_configuration`` (result record and solved model),
+``run.deformed_strain_field`` (raw arrays for a render), ``loadcell.loadcell_fem``,
+``crosscheck.run``; version differences live in ``compat``. Files are written by the
+application (``foamsim.fem_output``).
 """

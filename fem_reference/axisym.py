@@ -21,9 +21,11 @@ def _dP(lr, lt, m):
     return d11, d12
 
 
-def inflate_to_radius(a: float, b: float, r_b: float, m: Material = Material()):
-    """Gauge pressure p [MPa] and inner radius r(a) [mm] of the ring with outer radius r_b."""
+def inflate_to_radius(a: float, b: float, r_b: float, m: Material | None = None):
+    """Gauge pressure p [MPa] and inner radius r(a) [mm] of the ring with outer radius r_b
+    (``m``: default ``Material()``)."""
     from .material import nominal_stresses
+    m = Material() if m is None else m
     R = np.linspace(a, b, 41)
 
     def rhs(R, y, p):

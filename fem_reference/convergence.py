@@ -1,16 +1,13 @@
 """Observed convergence order of the sensor strains under h, h/2, h/4, and the
 discretisation error at the coarsest (default) mesh by Richardson extrapolation.
 
-    python -m fem_reference.convergence [--layout sheet:2x1] [--level 0.5] [--h 1.0]
+    python -m foamsim.convergence_fem [--layout sheet:2x1] [--level 0.5] [--h 1.0]
 
 prints a JSON record: per-mesh dofs and strains, the observed order per sensor and over
 all sensors (max-norm), and the estimated error of each mesh against the extrapolated
 strains (order 2 assumed for the extrapolation, which the observed orders support).
 """
 from __future__ import annotations
-
-import json
-import sys
 
 import numpy as np
 
@@ -53,19 +50,3 @@ def convergence_study(layout="sheet:2x1", level=0.5, h=1.0, key="membrane_strain
             "error_estimate_max": [float(np.abs(x - ref).max()) for x in e],
             "error_estimate_relative": [float(np.abs(x - ref).max() / np.abs(ref).max())
                                         for x in e]}
-
-
-def main(argv=None):
-    import argparse
-    ap = argparse.ArgumentParser(prog="python -m fem_reference.convergence")
-    ap.add_argument("--layout", default="sheet:2x1")
-    ap.add_argument("--level", type=float, default=0.5)
-    ap.add_argument("--h", type=float, default=1.0)
-    a = ap.parse_args(argv)
-    r = convergence_study(a.layout, a.level, a.h)
-    print(json.dumps({k: v for k, v in r.items() if k != "strains"}, indent=1))
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

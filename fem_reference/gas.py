@@ -59,8 +59,10 @@ def gauge_pressure(n, area, area0):
     return n * P_ATM * area0 / area - P_ATM
 
 
-def freeze_table(levels=np.linspace(0, 1, 21), wall: float = 2.0):
-    """Recompute the table rows at the default parameters (for review, not run time)."""
+def freeze_table(levels=None, wall: float = 2.0):
+    """Recompute the table rows (s, r*, p, n) at the default parameters, at ``levels``
+    (default 0, 0.05, ..., 1), for review, not run time."""
+    levels = np.linspace(0, 1, 21) if levels is None else levels
     from spring_model.params import free_radius, load_params
     from .axisym import inflate_to_radius
     m = load_params(None).module
@@ -71,8 +73,3 @@ def freeze_table(levels=np.linspace(0, 1, 21), wall: float = 2.0):
         p, ra = inflate_to_radius(a, b, rs)
         rows.append((float(s), rs, p, (p + P_ATM) * ra ** 2 / (P_ATM * a ** 2)))
     return rows
-
-
-if __name__ == "__main__":   # pragma: no cover
-    for r in freeze_table():
-        print("(%.2f, %.4f, %.6f, %.10f)," % r)

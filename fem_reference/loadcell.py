@@ -66,7 +66,7 @@ def _module_curve(model, s, deltas, comm):
     return np.array(F), 2 * xr
 
 
-def membrane_strip(params=None, *, material=Material(), wall=2.0, n=8, stretch=1.85,
+def membrane_strip(params=None, *, material=None, wall=2.0, n=8, stretch=1.85,
                    steps=8, comm=MPI.COMM_WORLD):
     """Pull a membrane strip to ``stretch``; returns (elongations [mm], forces [N], L0 [mm])."""
     import ufl
@@ -83,7 +83,7 @@ def membrane_strip(params=None, *, material=Material(), wall=2.0, n=8, stretch=1
     V = compat.vector_space(msh, 2)
     u = fem.Function(V)
     v = ufl.TestFunction(V)
-    m = material
+    m = material if material is not None else Material()
     F = ufl.variable(ufl.Identity(2) + ufl.grad(u))
     W = energy_ufl(F, ufl.as_vector([1.0, 0.0]), m.mu, m.lam, m.k_f, m.beta)
     dx = ufl.Measure("dx", domain=msh, metadata={"quadrature_degree": 4})
@@ -123,7 +123,7 @@ def membrane_strip(params=None, *, material=Material(), wall=2.0, n=8, stretch=1
 
 
 def loadcell_fem(levels, params=None, *, h=1.0, max_compression=4.0, n_steps=4,
-                 comm=MPI.COMM_WORLD, material=Material(), mesh_file=None) -> dict:
+                 comm=MPI.COMM_WORLD, material=None, mesh_file=None) -> dict:
     """Virtual Fig. 2e in the FEM: k(s) of a module per level and k_m of a membrane strip.
 
     Returns {"levels", "k_module" [N/mm], "compression" [mm], "force" [N] (per level),
@@ -160,39 +160,3 @@ def loadcell_fem(levels, params=None, *, h=1.0, max_compression=4.0, n_steps=4,
             "k_membrane_initial": km0,
             "strip": {"elongation": el.tolist(), "force": fs.tolist(), "rest_length": L0},
             "units": {"k": "N/mm", "force": "N", "length": "mm"}, "dofs": int(model.dofs)}
-
-
-def main(argv=None) -> int:
-    """``python -m fem_reference.loadcell [--levels 0,0.25,...] [--mesh-size H] [--params F]``:
-    print k(s) and k_m (the plotting ``foamsim loadcell --model fem`` lives in foamsim_cli)."""
-    import argparse
-    import json
-    import sys
-    from spring_model.errors import ConvergenceError
-    from spring_model.params import load_params
-    ap = argparse.ArgumentParser(prog="python -m fem_reference.loadcell")
-    ap.add_argument("--levels", default="0,0.25,0.5,0.75,1")
-    ap.add_argument("--mesh-size", type=float, default=1.0)
-    ap.add_argument("--params", default=None)
-    ap.add_argument("--json", action="store_true")
-    a = ap.parse_args(argv)
-    try:
-        levels = [float(x) for x in a.levels.split(",")]
-        r = loadcell_fem(levels, load_params(a.params), h=a.mesh_size)
-    except (ValueError, ConvergenceError) as e:   # InputError is a ValueError
-        print(f"loadcell: error: {e}", file=sys.stderr)
-        return 2
-    if MPI.COMM_WORLD.rank == 0:
-        if a.json:
-            print(json.dumps(r))
-        else:
-            print("level  k_module [N/mm]")
-            for s, k in zip(r["levels"], r["k_module"]):
-                print(f"{s:5.2f}  {k:.4f}")
-            print(f"k_membrane {r['k_membrane']:.4f} N/mm (small strain {r['k_membrane_initial']:.4f})")
-    return 0
-
-
-if __name__ == "__main__":
-    import sys
-    sys.exit(main())

@@ -41,7 +41,7 @@ from . import compat
 from .gas import gas_amount
 from .material import DEPTH, P_ATM, Material, energy_ufl
 
-_DEBUG = bool(os.environ.get("FOAMSIM_FEM_DEBUG"))   # print Newton iterations
+_DEBUG = bool(os.environ.get("FOAMSIM_FEM_DEBUG"))   # report every Newton iteration
 QDEG = 4                      # quadrature degree for every form
 F_CAV, F_ARC, F_OUT = 1, 2, 3  # combined facet markers: cavity, sensor arcs, other outer
 
@@ -52,7 +52,7 @@ def load_mesh(spec: MeshSpec, comm=MPI.COMM_WORLD, mesh_file=None):
     ``mesh_file``: read this .msh instead (it must have been meshed from ``spec``, e.g. a
     file shipped with the tests so that two gmsh versions see the same mesh).
     """
-    from meshes.builder import build_mesh, _ensure_gmsh
+    from meshes.builder import build_mesh, ensure_gmsh
     path, err = None, None
     if comm.rank == 0:
         try:
@@ -69,7 +69,7 @@ def load_mesh(spec: MeshSpec, comm=MPI.COMM_WORLD, mesh_file=None):
         raise InputError(err)
     import gmsh
     if comm.rank == 0:
-        _ensure_gmsh()
+        ensure_gmsh()
         gmsh.model.add("foamsim_read")
         gmsh.merge(path)
     try:
@@ -99,10 +99,12 @@ class Model:
     positions) is passed to ``solve``.
     """
 
-    def __init__(self, spec: MeshSpec, *, material: Material = Material(), params=None,
-                 comm=MPI.COMM_WORLD, plates: bool = False, options: Options = Options(),
+    def __init__(self, spec: MeshSpec, *, material: Material | None = None, params=None,
+                 comm=MPI.COMM_WORLD, plates: bool = False, options: Options | None = None,
                  contact: bool | None = None, sleeve_stretch: float = 1.0, mesh_file=None):
         t0 = time.perf_counter()
+        material = Material() if material is None else material
+        options = Options() if options is None else options
         self.spec, self.material, self.comm, self.options = spec, material, comm, options
         self.M = spec.n_modules
         self.msh, self.ct, self.ft = load_mesh(spec, comm, mesh_file)
@@ -333,8 +335,9 @@ class Model:
         self.p_c.x.scatter_forward()
 
     # -- Newton ----------------------------------------------------------------------------
-    def _newton(self, G):
-        """Newton on (u, p) at gas amounts G (M,); returns iterations, raises on failure."""
+    def _newton(self, G, progress=None):
+        """Newton on (u, p) at gas amounts G (M,); returns iterations, raises on failure.
+        ``progress`` (with FOAMSIM_FEM_DEBUG set): called per iteration on rank 0."""
         opt = self.options
         uvec = compat.petsc_vec(self.u)
         du = uvec.duplicate()
@@ -394,10 +397,12 @@ class Model:
                     raise ConvergenceError("non-finite Newton increment")
                 if dnorm > 0.5 * self.spec.r_out:
                     raise ConvergenceError(f"Newton increment {dnorm:.3g} mm too large")
-                if _DEBUG and self.comm.rank == 0:
-                    print(f"  it {it}: |du| {dnorm:.3e} |dp| {np.max(np.abs(dp)):.3e}"
-                          + (f" active {self.contact.active} pen {self.contact.max_penetration:.2e}"
-                             if self.contact is not None else ""), flush=True)
+                if _DEBUG and progress is not None and self.comm.rank == 0:
+                    progress("fem newton", it, opt.max_iterations,
+                             f"|du| {dnorm:.3e} |dp| {np.max(np.abs(dp)):.3e}"
+                             + (f" active {self.contact.active} pen "
+                                f"{self.contact.max_penetration:.2e}"
+                                if self.contact is not None else ""))
                 uvec.axpy(1.0, du)
                 self.u.x.scatter_forward()
                 self.set_pressures(self.p + dp)
@@ -431,13 +436,16 @@ class Model:
         for b, x in zip(rhs, sol):
             self.ksp.solve(b, x)
 
-    def solve(self, levels, *, t_start=0.0, prefix="inflation"):
+    def solve(self, levels, *, t_start=0.0, prefix="inflation", progress=None):
         """Inflate from the current state at load t_start (0: level 0) to ``levels``.
 
         The load parameter t in (0, 1] scales every level (s_i(t) = t s_i); failed steps
         are halved down to ``dt_min``. Returns (load_steps, newton_iterations). Raises
-        ConvergenceError naming the load step and the levels reached.
+        ConvergenceError naming the load step and the levels reached. ``progress``: optional
+        callback ``progress(stage, done, total, note)``, called on rank 0 after every accepted
+        load step and every step cut.
         """
+        say = progress if (progress is not None and self.comm.rank == 0) else None
         s = np.asarray(levels, dtype=float)
         opt = self.options
         G = lambda t: gas_amount(t * s) * P_ATM * self.A0  # noqa: E731
@@ -456,7 +464,7 @@ class Model:
                 self.set_pressures(p_save + w * (p_save - prev[2]))
             try:
                 self.t_load.value = t + dt
-                its = self._newton(G(t + dt))
+                its = self._newton(G(t + dt), say)
             except ConvergenceError as e:
                 u_save.copy(uvec)
                 self.u.x.scatter_forward()
@@ -468,6 +476,8 @@ class Model:
                         f"{prefix}: Newton failed at load step {steps + 1} (t = {t:.4g} -> "
                         f"{t + 2 * dt:.4g}) after step cutting; levels reached "
                         f"{_fmt(t * s)}: {e}") from None
+                if say:
+                    say("fem load step", steps, None, f"step cut at t = {t:.4g}: dt -> {dt:.4g}")
                 continue
             if prev is not None:
                 prev[1].destroy()
@@ -475,6 +485,8 @@ class Model:
             t += dt
             steps += 1
             its_total += its
+            if say:
+                say("fem load step", steps, None, f"t = {t:.4g}, {its} Newton iterations")
             if its <= 6:
                 dt = min(dt * 1.5, opt.dt_max)
         if prev is not None:
@@ -502,8 +514,8 @@ def _fmt(a):
 def _band_tangents(spec: MeshSpec, x: np.ndarray) -> np.ndarray:
     """Unit tangents of the sleeve band at points x (N, 2): perpendicular to the direction
     from the nearest point of the hull of the module centres."""
-    from meshes.builder import _hull
-    hull = _hull(spec.centres_mm())
+    from meshes.builder import convex_hull
+    hull = convex_hull(spec.centres_mm())
     n = len(hull)
     best = np.full(len(x), np.inf)
     q = np.zeros_like(x)

@@ -18,7 +18,8 @@ Sensor values at arc j of module i (all at the arc tagged ``arc_tag(i, j)``):
 Module centre and radius: centroid of the deformed outer boundary polygon, and the mean
 distance of the outer boundary from it (arc-length weighted) [mm].
 Overlap: the largest depth by which an outer-boundary node of one module lies inside the
-deformed outer boundary of another, or outside the sleeve's deformed inner surface [mm]; results with max_overlap > OVERLAP_TOL are marked
+deformed outer boundary of another, or outside the sleeve's deformed inner surface [mm];
+results with max_overlap > OVERLAP_TOL are marked
 ``overlap_valid: false`` (no contact between membranes beside the patches, nor between
 membranes and sleeve, is modelled).
 """
@@ -62,7 +63,6 @@ def sensor_values(model) -> dict:
             surface[i, j] = D[t] / L[t] - 1
             strain[i, j] = S[t] / A[t] - 1
             hoop[i, j] = DEPTH * H[t] / dth
-    nb = np.asarray(model.spec.neighbour)
     for i, j, k in contact_list(model.spec):
         t = base(i) + PATCH0 + j
         f = -DEPTH * model.spec.patch_width * Pf[t] / A[t]

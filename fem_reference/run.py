@@ -142,7 +142,7 @@ def run_configuration(layout, levels, *, sleeve=False, h=DEFAULT_H, params=None,
                         options=options, material=material, contact=contact,
                         sleeve_rest_level=sleeve_rest_level, mesh_file=mesh_file)
     note(f"{layout.name}: {model.dofs} dofs, inflating ({time.perf_counter() - t0:.1f} s)")
-    steps, its = model.solve(s)
+    steps, its = model.solve(s, progress=progress)
     note(f"{layout.name}: {steps} load steps, {its} Newton iterations; post-processing "
          f"({time.perf_counter() - t0:.1f} s)")
     rec = record(model, s, steps=steps, iterations=its, seconds=0.0)
@@ -152,7 +152,7 @@ def run_configuration(layout, levels, *, sleeve=False, h=DEFAULT_H, params=None,
         model = build_model(layout, sleeve=sleeve, h=h, params=params, comm=comm,
                             options=options, material=material, contact=True,
                             sleeve_rest_level=sleeve_rest_level, mesh_file=mesh_file)
-        steps, its = model.solve(s)
+        steps, its = model.solve(s, progress=progress)
         rec = record(model, s, steps=steps, iterations=its, seconds=0.0)
     rec["seconds"] = comm.allreduce(time.perf_counter() - t0, op=MPI.MAX)
     return rec, model

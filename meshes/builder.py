@@ -40,7 +40,7 @@ class MeshError(InputError):
 _GMSH_READY = False
 
 
-def _ensure_gmsh():
+def ensure_gmsh():
     """gmsh 4.8 has no isInitialized(): initialise once per process."""
     global _GMSH_READY
     import gmsh
@@ -61,7 +61,7 @@ def spec_hash(spec: MeshSpec) -> str:
     return hashlib.sha256(json.dumps(key, sort_keys=True, default=list).encode()).hexdigest()[:16]
 
 
-def _hull(c: np.ndarray) -> np.ndarray:
+def convex_hull(c: np.ndarray) -> np.ndarray:
     """Convex hull vertices of points (CCW); collinear/point sets give their extreme points."""
     if len(c) >= 3:
         from scipy.spatial import ConvexHull, QhullError
@@ -144,7 +144,7 @@ def _build_model(spec: MeshSpec):
             objects.append((1, occ.addLine(p0, p1)))
             owner.append(None)
     contacts = contact_list(spec)
-    hull = _hull(c) if spec.has_sleeve() else None
+    hull = convex_hull(c) if spec.has_sleeve() else None
     Rs = R + spec.gap
     patch_centres = []
     for k, (i, j, nb) in enumerate(contacts):
@@ -192,9 +192,7 @@ def _classify(spec: MeshSpec, c, hull, Rs, patch_centres, origin):
     import gmsh
     R, a = spec.r_out, spec.r_in
     half = math.radians(spec.sensor_arc_deg) / 2
-    tol = 1e-6 * R
     groups2, groups1 = {}, {}
-    pc = np.array([m for _, _, m, _ in patch_centres]) if patch_centres else np.zeros((0, 2))
     for _, s in gmsh.model.getEntities(2):
         x = np.array(gmsh.model.occ.getCenterOfMass(2, s)[:2])
         own = origin.get(s)
@@ -318,7 +316,7 @@ def build_mesh(spec: MeshSpec, *, cache: bool = True, path: str | Path | None = 
     if cache and path is None and out.is_file():
         return out
     out.parent.mkdir(parents=True, exist_ok=True)
-    _ensure_gmsh()
+    ensure_gmsh()
     gmsh.option.setNumber("General.Terminal", 0)
     gmsh.model.add(f"foamsim_{spec_hash(spec)}")
     try:

@@ -108,7 +108,7 @@ class MeshSpec:
         if self.sensor_arc_deg >= 50:
             raise InputError(f"mesh sensor_arc_deg = {self.sensor_arc_deg}: expected < 50 deg")
         if self.h > self.wall:
-            raise InputError(f"--mesh-size {self.h}: expected <= wall thickness {self.wall} mm")
+            raise InputError(f"mesh size h = {self.h}: expected <= wall thickness {self.wall} mm")
         if self.order not in (1, 2):
             raise InputError(f"mesh order = {self.order}: expected 1 or 2")
 
@@ -147,7 +147,7 @@ def spec_for_layout(layout: Layout, *, sleeve: bool = False, r_out: float = 27.0
     from spring_model.network import build_network
     if sleeve:
         if layout.n_modules < 2:
-            raise InputError(f"--sleeve with layout {layout.name}: expected at least 2 modules")
+            raise InputError(f"sleeve with layout {layout.name}: expected at least 2 modules")
         gap = kw.get("gap", 1.0)
         on = build_network(layout, sleeve=True, sleeve_radius=r_out + gap / 2).on_sleeve
     else:

@@ -11,23 +11,9 @@ LIBRARY = ("spring_model", "meshes", "fem_reference", "comparisons")
 APP_ONLY = {"foamsim", "argparse", "matplotlib", "pyvista", "vtk"}
 
 # Known exceptions, each with its reason; the test fails on any other.
-# Files edited elsewhere at the time (Debian 13 work) whose stand-alone ``__main__`` CLIs
-# (argparse, print) are to move to foamsim: the change is requested, not yet made.
-PENDING_ELSEWHERE = {"fem_reference/convergence.py", "fem_reference/gas.py",
-                     "fem_reference/loadcell.py", "fem_reference/problem.py"}
-TRANSITIONAL = {
-    # kept for tests/fem_reference/test_fem_cli_outputs.py until it calls foamsim.cli
-    ("fem_reference/cli.py", "foamsim"),
-    # loads VTK before dolfinx for tests/fem_reference/conftest.py (no rendering in it)
-    ("fem_reference/render.py", "pyvista"),
-} | {(f, "argparse") for f in PENDING_ELSEWHERE}
-PRIVATE_ACROSS = {
-    # fem_reference/problem.py (edited elsewhere) still uses them: to be made public
-    ("fem_reference/problem.py", "meshes.builder", "_hull"),
-    ("fem_reference/problem.py", "meshes.builder", "_ensure_gmsh"),
-}
-PRINTS = PENDING_ELSEWHERE | {
-    "fem_reference/cli.py",              # transitional, see TRANSITIONAL
+TRANSITIONAL = set()
+PRIVATE_ACROSS = set()
+PRINTS = {
     "comparisons/bound/fem_job.py",      # the sweep worker's one-line error for its parent
 }
 ARGV = {"comparisons/bound/fem_job.py"}  # the sweep worker process's entry point

@@ -5,9 +5,11 @@ import os
 import tempfile
 from pathlib import Path
 
-import fem_reference.render  # noqa: F401  (pyvista + vtk first)
-import pyvista  # noqa: F401
-import gmsh  # noqa: F401
-import dolfinx  # noqa: F401
+os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+import pyvista  # noqa: E402  (pyvista + vtk first)
+import gmsh  # noqa: E402,F401
+import dolfinx  # noqa: E402,F401
+
+pyvista.OFF_SCREEN = True
 
 os.environ.setdefault("FOAMSIM_MESH_CACHE", str(Path(tempfile.gettempdir()) / "foamsim-test-meshes"))

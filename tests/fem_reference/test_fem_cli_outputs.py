@@ -1,22 +1,23 @@
 """foamsim fem: outputs, one-line errors with exit status 2 and no partial files."""
-import argparse
 import json
 
 import numpy as np
 import pytest
 import pyvista
 
-from fem_reference.cli import add_fem_parser, run_fem
+from foamsim.cli import main as foamsim_main
 from fem_reference.problem import Options
 from fem_reference.run import run_configuration
 from spring_model.errors import ConvergenceError
 
 
+def run_fem(argv):
+    """``foamsim fem ARGV``: its exit status."""
+    return foamsim_main(["fem", *argv])
+
+
 def _args(*argv):
-    ap = argparse.ArgumentParser()
-    sub = ap.add_subparsers()
-    add_fem_parser(sub)
-    return ap.parse_args(["fem", *argv])
+    return list(argv)
 
 
 def test_fem_writes_json_xdmf_png(tmp_path, capsys):
@@ -47,7 +48,7 @@ def test_fem_writes_json_xdmf_png(tmp_path, capsys):
 
 @pytest.mark.parametrize("argv,word", [
     (("--layout", "single", "--setpoints", "1.5"), "level"),
-    (("--layout", "single", "--setpoints", "0.5", "--mesh-size", "5"), "mesh-size"),
+    (("--layout", "single", "--setpoints", "0.5", "--mesh-size", "5"), "mesh"),
     (("--layout", "sheet:0x3", "--setpoints", "0.5"), "sheet"),
     (("--layout", "single", "--setpoints", "0.5", "--sleeve"), "sleeve"),
 ])
@@ -55,7 +56,7 @@ def test_bad_input_exits_2_with_one_line(tmp_path, capsys, argv, word):
     out = tmp_path / "run"
     assert run_fem(_args(*argv, "--out", str(out))) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and err.startswith("foamsim fem: error:") and word in err
+    assert err.count("\n") == 1 and err.startswith("foamsim: error:") and word in err
     assert not out.exists() and not list(tmp_path.iterdir())
 
 

@@ -18,6 +18,5 @@ def test_module_stiffness_rises_with_level_and_strip_is_linear():
         fit = np.polyval(np.polyfit(d, F, 1), d)
         assert np.abs(F - fit).max() < 0.1 * F.max()
     el, fs = np.array(r["strip"]["elongation"]), np.array(r["strip"]["force"])
-    lin = r["k_membrane"] * el
     assert np.abs(fs - np.polyval(np.polyfit(el, fs, 1), el)).max() < 0.03 * fs.max()
     assert 0.2 < r["k_membrane"] < 5

@@ -120,7 +120,7 @@ def test_layout_file(tmp_path):
     assert {t // 1000 - 1 for t in set(ctag.tolist())} == {0, 1, 2}
 
 
-@pytest.mark.parametrize("kw,word", [({"h": 3.0}, "mesh-size"), ({"h": -1.0}, "h"),
+@pytest.mark.parametrize("kw,word", [({"h": 3.0}, "mesh size"), ({"h": -1.0}, "h"),
                                      ({"h": 1.0, "sensor_arc_deg": 5.0}, "sensor_arc_deg")])
 def test_bad_mesh_parameters_raise(kw, word):
     with pytest.raises(InputError, match=word):
