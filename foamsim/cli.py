@@ -177,6 +177,23 @@ def build_parser() -> ArgumentParser:
     _allow_large(p)
     p.set_defaults(func=c.cmd_validate)
 
+    from spring_model import paper_check as pc
+    p = sub.add_parser(
+        "paper-check", help="which reading of the paper's simulator meets its statements",
+        description="Score the paper's statements on its own simulator (Sec. IV-C, V-B) over "
+                    "a seeded design of the mechanical parameters, every compression reading, "
+                    "weighting and A in [0, 3]; writes paper_check.json and figures into --out.")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--params", default=None, help="base parameter TOML (default: built-in)")
+    p.add_argument("--points", type=bounded_int(1, 5000, what="a number of design points"),
+                   default=300, help="Latin-hypercube design points (default 300)")
+    p.add_argument("--refine", type=bounded_int(0, 500, what="a number of refinement steps"),
+                   default=20, help="local refinement steps per reading (default 20)")
+    p.add_argument("--seed", type=SEED_TYPE, default=pc.SEED, help=f"design seed (default {pc.SEED})")
+    p.add_argument("--no-consensus", action="store_true",
+                   help="skip statements (e), (f) (the consensus runs of the best points)")
+    p.set_defaults(func=c.cmd_paper_check)
+
     from spring_model.consensus import MAX_ITERATIONS, SEED
     p = sub.add_parser(
         "consensus", help="strain consensus on the bent sheet (Fig. 5), alpha sweep, robustness",

@@ -213,6 +213,25 @@ def cmd_validate(a) -> int:
     return 0
 
 
+def cmd_paper_check(a) -> int:
+    from spring_model.paper_check import run_paper_check
+    from .figures_paper_check import write_outputs
+    check_output_dir(a.out)
+    params = _params(a.params)
+    with staged_dir(a.out) as tmp:
+        res = run_paper_check(params, n_points=a.points, n_refine=a.refine, seed=a.seed,
+                              consensus=not a.no_consensus, progress=Progress())
+        write_outputs(tmp, res)
+    for c, v in res.verdicts.items():
+        best = res.best[c]
+        print(f"paper-check {c:9s}: (a)+(b)+(c) at linear, A = 1.3 "
+              f"{'possible' if v['a_b_c_at_paper_choice'] else 'not found'}; best point meets "
+              f"{best['meets_of_a_to_c']}/3")
+    print(f"paper-check: {len(res.points)} points in {res.seconds:.0f} s -> "
+          f"{a.out}/paper_check.json", file=sys.stderr)
+    return 0
+
+
 def parse_sheet(spec: str, allow_large: bool = False):
     try:
         c, r = (int(v) for v in spec.lower().split("x"))

@@ -213,10 +213,29 @@ class PaperCheck:
     seconds: float
     points: list = field(repr=False)
 
-    def to_json(self) -> dict:
-        return {"design": self.design, "counts": self.counts, "best": self.best,
-                "default": self.default, "verdicts": self.verdicts, "seconds": self.seconds,
-                "points": self.points}
+    def to_dict(self) -> dict:
+        return _finite({"design": self.design, "counts": self.counts, "best": self.best,
+                        "default": self.default, "verdicts": self.verdicts,
+                        "seconds": self.seconds, "points": self.points})
+
+    def to_json(self) -> str:
+        import json
+        return json.dumps(self.to_dict(), indent=1) + "\n"
+
+
+def _finite(o):
+    """Non-finite floats -> None (JSON has no NaN), recursively."""
+    if isinstance(o, dict):
+        return {k: _finite(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_finite(v) for v in o]
+    if isinstance(o, (float, np.floating)):
+        return float(o) if np.isfinite(o) else None
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.bool_):
+        return bool(o)
+    return o
 
 
 def _at_g(r: PointResult, compression: str) -> dict:
@@ -285,8 +304,8 @@ def _refine(best: PointResult, compression: str, base, protocol, perimeter0, n: 
         else:
             step *= 0.85
         if progress:
-            progress(f"paper-check: refine {compression} {i + 1}/{n}: best meets "
-                     f"{cur_rank[0]}/3 of (a)-(c), margin {cur_rank[1]:+.3f}")
+            progress(f"paper-check refine {compression}", i + 1, n,
+                     f"best meets {cur_rank[0]}/3 of (a)-(c), margin {cur_rank[1]:+.3f}")
     return tried
 
 
@@ -294,17 +313,17 @@ def run_paper_check(base: Params, *, n_points: int = 300, n_refine: int = 20, se
                     consensus: bool = True, progress=None) -> PaperCheck:
     """The study: ``n_points`` seeded Latin-hypercube points, local refinement of the best point
     of every compression mode, consensus statements (e), (f) for those bests under both bent
-    conventions. ``progress``: callable taking one line of text, or None."""
+    conventions. ``progress``: optional callback ``progress(stage, done, total, note)``."""
     from .protocol import load_protocol
     t0 = time.perf_counter()
     protocol = load_protocol("validation7")
     perimeter0 = sleeve_rest_perimeter(protocol, base)
-    say = progress or (lambda m: None)
+    say = progress or (lambda *a, **k: None)
     default = evaluate_point(None, base, protocol, perimeter0)
     results = []
     for i, pt in enumerate(sample_space(n_points, seed)):
         results.append(evaluate_point(pt, base, protocol, perimeter0))
-        say(f"paper-check: design point {i + 1}/{n_points} ({results[-1].seconds:.1f} s)")
+        say("paper-check design", i + 1, n_points, f"{results[-1].seconds:.1f} s per point")
     best = {}
     for c in COMPRESSIONS:
         top = max(results, key=lambda r: paper_choice_margin(r, c))
@@ -320,7 +339,7 @@ def run_paper_check(base: Params, *, n_points: int = 300, n_refine: int = 20, se
             inf = entry["at_paper_choice"]["average_inflate"] or 0.0
             entry["consensus"] = [consensus_statements(params, bent=b, inflate_excess=inf)
                                   for b in ("ours", "paper")]
-            say(f"paper-check: consensus for the best {c} point done")
+            say("paper-check consensus", None, None, f"best {c} point: both laws, both bents")
         best[c] = entry
     counts = _counts(results)
     dflt = {c: _at_g(default, c) for c in COMPRESSIONS}

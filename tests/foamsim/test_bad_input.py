@@ -30,6 +30,7 @@ BASE = {
     "compare": ([], "--out", "dir"),
     "params": ([], None, None),
     "bench": (["--sizes", "1000"], "--out", "file"),
+    "paper-check": (["--points", "2", "--refine", "0", "--no-consensus"], "--out", "dir"),
 }
 WITH_PARAMS = [c for c in BASE if c not in ("params", "bench")]
 WITH_PROTOCOL = ["validate", "diagnose", "surrogate"]
