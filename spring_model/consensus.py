@@ -10,9 +10,14 @@ feedback laws, with eps_i the module strain (mean of its six sensor outputs, Eq.
   Laplacian of the contact graph; without clipping the sum of the levels is invariant.
 - ``proprioceptive`` (Eq. 3): g_ij = eps* - eps_i, so sum_j g_ij = deg_i (eps* - eps_i); eps*
   is the final mean strain of the communication run (the paper's 7.8 is in its own units).
-alpha is in level per sensor unit (the state is the level). The run stops when the
-disagreement (standard deviation of eps over modules) falls below ``STOP_FRACTION`` of its
-initial value, or at ``max_iterations``.
+alpha is in level per sensor unit (the state is the level). A run stops when the
+disagreement (standard deviation of eps over modules) falls below ``stop_fraction`` of its
+initial value, or at ``max_iterations``. The experiment's two law runs stop at
+``LAW_STOP_FRACTION`` (0.1 %), ten times below the claim's threshold (1 %), so that
+"reaches consensus" is not true by construction; iterations to the threshold are reported.
+"Non-monotonic" (Fig. 5c) means a sign change or a rise followed by a fall (or the reverse)
+larger than the series' numerical noise, measured as its change when both laws are rerun at
+gtol / 100.
 
 Linear stability (past the paper): near a fixed point eps(s) ~ eps0 + J (s - s0) with J the
 (M, M) Jacobian d eps / d s (central differences of warm solves), so the iteration matrix is
@@ -40,12 +45,13 @@ from .sensors import sensor_readings
 from .solvers import FastSolver, solve_equilibrium
 
 LAWS = ("communication", "proprioceptive")
-STOP_FRACTION = 0.01          # stop when disagreement < 1 % of its initial value
+STOP_FRACTION = 0.01          # sweep / robustness runs stop when disagreement < 1 % of initial
+LAW_STOP_FRACTION = 0.001     # the two law runs stop at 0.1 %: independent of the 1 % claim
 MAX_ITERATIONS = 5000
 BEND_CLAIM_FRACTION = 0.1     # "straightens": |final bend| <= 0.1 |initial bend| ...
 DISAGREEMENT_CLAIM_FRACTION = 0.01   # ... and final disagreement <= 0.01 x initial
 BLOCK = 4                     # Fig. 5c: change in average strain every 4 iterations
-NONMONOTONIC_TOL = 0.01       # a rise and a fall, each > 1 % of max |block change|
+NOISE_GTOL_FACTOR = 0.01      # the noise reruns solve to gtol x this
 DIVERGE_FACTOR = 1.0          # sweep runs stop as diverged when disagreement > initial
 ALPHA_SWEEP = (0.001, 0.002, 0.004, 0.006, 0.008, 0.009, 0.0095, 0.01, 0.0105, 0.011,
                0.0115, 0.012, 0.013, 0.015, 0.02)
@@ -328,19 +334,36 @@ def block_changes(run: ConsensusRun, block: int = BLOCK) -> tuple[np.ndarray, np
     return idx, dlt.mean(axis=1), np.abs(dlt).mean(axis=1)
 
 
-def non_monotonic(series, tol_fraction: float = NONMONOTONIC_TOL) -> dict:
-    """A series is non-monotonic when it both rises and falls by more than tol x max|series|
-    between consecutive entries."""
+def non_monotonic(series, noise: float = 0.0) -> dict:
+    """Whether a series is non-monotonic beyond its numerical ``noise`` (>= 0): it changes
+    sign (entries > noise and < -noise both occur, in either order), or it has a peak (a
+    rise followed by a fall, each > noise) or a trough (a fall followed by a rise)."""
     y = np.asarray(series, dtype=float)
-    if len(y) < 3:
-        return {"non_monotonic": False, "largest_rise": 0.0, "largest_fall": 0.0,
-                "tolerance": 0.0, "sign_changes": 0}
-    tol = tol_fraction * float(np.abs(y).max())
-    dy = np.diff(y)
+    tol = max(float(noise), 0.0)
+    out = {"non_monotonic": False, "sign_change": False, "largest_peak": 0.0,
+           "largest_trough": 0.0, "noise": tol}
+    if len(y) < 2:
+        return out
     sgn = np.sign(y[np.abs(y) > tol])
-    return {"non_monotonic": bool((dy > tol).any() and (dy < -tol).any()),
-            "largest_rise": float(dy.max()), "largest_fall": float(dy.min()),
-            "tolerance": tol, "sign_changes": int((np.diff(sgn) != 0).sum())}
+    sign_change = bool((np.diff(sgn) != 0).any()) if len(sgn) > 1 else False
+    peak = trough = 0.0
+    if len(y) >= 3:
+        pre_min, pre_max = np.minimum.accumulate(y)[:-2], np.maximum.accumulate(y)[:-2]
+        post_min = np.minimum.accumulate(y[::-1])[::-1][2:]
+        post_max = np.maximum.accumulate(y[::-1])[::-1][2:]
+        mid = y[1:-1]
+        peak = float(np.minimum(mid - pre_min, mid - post_min).max())
+        trough = float(np.minimum(pre_max - mid, post_max - mid).max())
+    out.update(non_monotonic=bool(sign_change or peak > tol or trough > tol),
+               sign_change=sign_change, largest_peak=peak, largest_trough=trough)
+    return out
+
+
+def series_noise(a, b) -> float:
+    """Numerical noise of a series: max |a - b| over their common length (two runs of the
+    same law at gtol and gtol x NOISE_GTOL_FACTOR)."""
+    n = min(len(a), len(b))
+    return float(np.abs(np.asarray(a[:n]) - np.asarray(b[:n])).max()) if n else 0.0
 
 
 def iterations_to_fraction(disagreement, fraction: float) -> int | None:
@@ -381,18 +404,23 @@ def run_summary(run: ConsensusRun) -> dict:
     }
 
 
-def claims_for(summary: dict, other: dict | None = None) -> dict:
-    """The paper's claims, each a boolean with its numbers and fixed threshold."""
+def claims_for(summary: dict, other: dict | None = None, *, noise: float = 0.0) -> dict:
+    """The paper's claims, each a boolean with its numbers and fixed threshold (``noise``:
+    the block-change series' numerical noise, see ``series_noise``)."""
     ib, fb = abs(summary["initial_bend"]), abs(summary["final_bend"])
     idg, fdg = summary["initial_disagreement"], summary["final_disagreement"]
-    nm = non_monotonic(summary["block_change"]["mean_change"])
+    nm = non_monotonic(summary["block_change"]["mean_change"], noise)
     c = {
         "straightens_bend": {"value": fb <= BEND_CLAIM_FRACTION * ib,
                              "final_over_initial": fb / ib if ib else None,
                              "threshold": BEND_CLAIM_FRACTION},
         "reaches_consensus": {"value": fdg <= DISAGREEMENT_CLAIM_FRACTION * idg,
                               "final_over_initial": fdg / idg if idg else None,
-                              "threshold": DISAGREEMENT_CLAIM_FRACTION},
+                              "threshold": DISAGREEMENT_CLAIM_FRACTION,
+                              "iterations_to_threshold": iterations_to_fraction(
+                                  summary["history"]["disagreement"],
+                                  DISAGREEMENT_CLAIM_FRACTION),
+                              "stop_reason": summary["stop_reason"]},
         "change_in_average_strain_non_monotonic": {"value": nm["non_monotonic"], **nm},
     }
     c["straightens"] = {"value": c["straightens_bend"]["value"] and
@@ -492,24 +520,41 @@ def run_experiment(params, *, cols=19, rows=11, max_iterations=MAX_ITERATIONS,
         warnings.simplefilter("ignore", RuntimeWarning)
         x_bent = solve_equilibrium(net, s0, params, workspace=ws).x
     alpha = params.consensus.alpha
-    comm = run_consensus(net, params, s0, "communication", alpha=alpha, x0=x_bent,
-                         workspace=ws, max_iterations=max_iterations,
-                         progress=progress, label="consensus communication")
+
+    def both_laws(p, xb, w, label=""):
+        c = run_consensus(net, p, s0, "communication", alpha=alpha, x0=xb, workspace=w,
+                          max_iterations=max_iterations, stop_fraction=LAW_STOP_FRACTION,
+                          progress=progress, label=f"consensus communication{label}")
+        pr = run_consensus(net, p, s0, "proprioceptive", alpha=alpha,
+                           eps_star=float(c.mean_strain[-1]), x0=xb, workspace=w,
+                           max_iterations=max_iterations, stop_fraction=LAW_STOP_FRACTION,
+                           progress=progress, label=f"consensus proprioceptive{label}")
+        return c, pr
+    comm, prop = both_laws(params, x_bent, ws)
     eps_star = float(comm.mean_strain[-1])
-    prop = run_consensus(net, params, s0, "proprioceptive", alpha=alpha, eps_star=eps_star,
-                         x0=x_bent, workspace=ws, max_iterations=max_iterations,
-                         progress=progress, label="consensus proprioceptive")
+    # the numerical noise of Fig. 5c's series: both laws again at gtol / 100
+    p_fine = params.replace(solver={"gtol": params.solver.gtol * NOISE_GTOL_FACTOR})
+    ws_fine = FastSolver(net)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        x_fine = solve_equilibrium(net, s0, p_fine, workspace=ws_fine).x
+    fine = both_laws(p_fine, x_fine, ws_fine, f" (gtol x {NOISE_GTOL_FACTOR:g})")
     laws = {"communication": run_summary(comm), "proprioceptive": run_summary(prop)}
-    laws["communication"]["claims"] = claims_for(laws["communication"])
-    laws["proprioceptive"]["claims"] = claims_for(laws["proprioceptive"], laws["communication"])
+    noise = {law: series_noise(block_changes(r)[1], block_changes(f)[1])
+             for law, r, f in zip(LAWS, (comm, prop), fine)}
+    laws["communication"]["claims"] = claims_for(laws["communication"],
+                                                 noise=noise["communication"])
+    laws["proprioceptive"]["claims"] = claims_for(laws["proprioceptive"], laws["communication"],
+                                                  noise=noise["proprioceptive"])
     runs = {"communication": comm, "proprioceptive": prop}
     rec = {"layout": lay.name, "initial": "bent (row i at level (i+1)/R)",
            "alpha": alpha, "eps_star": eps_star,
            "eps_star_note": "final mean strain of the communication run (paper: 7.8 in its units)",
-           "stop_rule": {"stop_fraction": STOP_FRACTION, "max_iterations": max_iterations},
+           "stop_rule": {"stop_fraction": LAW_STOP_FRACTION, "max_iterations": max_iterations},
            "thresholds": {"bend_fraction": BEND_CLAIM_FRACTION,
                           "disagreement_fraction": DISAGREEMENT_CLAIM_FRACTION,
-                          "nonmonotonic_tolerance_fraction": NONMONOTONIC_TOL, "block": BLOCK},
+                          "nonmonotonic_noise": noise,
+                          "nonmonotonic_noise_gtol_factor": NOISE_GTOL_FACTOR, "block": BLOCK},
            "seconds_both_laws": comm.seconds + prop.seconds,
            **laws}
     rec["claims"] = {

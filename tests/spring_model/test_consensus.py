@@ -206,3 +206,15 @@ def test_importing_spring_model_does_not_import_pyvista():
             "spring_model.actuation, spring_model.bench; "
             "sys.exit('pyvista' in sys.modules or 'matplotlib' in sys.modules)")
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+
+
+def test_non_monotonic_on_constructed_series():
+    from spring_model.consensus import non_monotonic, series_noise
+    assert non_monotonic([-3, -2, -1, -0.5])["non_monotonic"] is False        # monotone
+    r = non_monotonic([-1.5, -0.4, -0.07, 0.02, 0.03, 0.02], noise=1e-6)      # Fig. 5c-like
+    assert r["non_monotonic"] and r["sign_change"] and r["largest_peak"] == pytest.approx(0.01)
+    assert non_monotonic([1, 3, 2], noise=0.5)["largest_peak"] == pytest.approx(1.0)
+    assert non_monotonic([1, 3, 2], noise=1.5)["non_monotonic"] is False       # within noise
+    assert non_monotonic([3, 1, 2], noise=0.5)["largest_trough"] == pytest.approx(1.0)
+    assert non_monotonic([0.1, -0.1], noise=0.2)["non_monotonic"] is False     # sign in noise
+    assert series_noise([1.0, 2.0, 3.0], [1.0, 2.5]) == pytest.approx(0.5)
