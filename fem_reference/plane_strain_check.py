@@ -37,7 +37,8 @@ MAX_COMPRESSION, N_STEPS = 4.0, 4          # the 2D load cell's travel range [mm
 H_2D = 1.0                                 # 2D mesh size [mm] (the 2D reference default)
 MESHES = ((2, 12, 8), (3, 18, 14))         # (n_r, n_theta, n_z) of the eighth, coarse / fine
 STRIPS_3D = ((27.0, 84.0), (60.0, 20.0))   # (length, width) [mm], thickness = wall
-SENSITIVITY = {"rim_spacing": (74.0,), "rim_radius": (24.0, 26.0), "core_radius": (24.0,)}
+SENSITIVITY = {"rim_spacing": (74.0,), "rim_radius": (24.0, 26.0), "core_radius": (24.0,),
+               "axial_fabric": (1.0,)}   # the last: a model option, not a dimension
 
 SOURCES = ("meshes/module3d.py", "fem_reference/solid3d.py",
            "fem_reference/plane_strain_check.py", "fem_reference/material.py",
@@ -249,7 +250,9 @@ def run_study(*, quick=False, progress=None) -> dict:
                      "k_m_lt_k_2d": [bool(km < k) for k in rec["k_2d"]]})
     rec["k_m_lt_k_i"] = cmp_
     rec["assumptions"] = {
-        **{k: v for k, v in asdict(base).items() if k != "plane_strain"},
+        **{k: v for k, v in asdict(base).items() if k not in ("plane_strain", "axial_fabric")},
+        "axial_fabric": "0: fabric along the hoop only, as in 2D (axial_fabric = 1 in the "
+                        "sensitivity: an axial fabric family of modulus k_f)",
         "sources": {"r_out": "r_min, paper Sec. III (54 mm diameter)",
                     "wall": "2 mm, as the 2D reference [ours]",
                     "rim_spacing": "assumed: free membrane length = module height 84 mm",

@@ -72,6 +72,9 @@ class Geometry3D:
     carries the undeformed membrane) [assumed]; core_radius: rigid core between the rims
     (20 mm: room for pump, valve and battery, 5 mm clear of the membrane) [assumed].
     plane_strain: the guard mode (u_z = 0 everywhere, no rims, half height DEPTH / 2).
+    axial_fabric: a second fabric family along e_z with modulus axial_fabric * k_f (same
+    tension-only law); 0 by default, as the 2D model's fabric is hoop-only (a model option,
+    kept here so the study's sensitivity loop can vary it like the dimensions).
     """
     r_out: float = 27.0
     wall: float = 2.0
@@ -79,6 +82,7 @@ class Geometry3D:
     rim_radius: float = 25.0
     core_radius: float = 20.0
     plane_strain: bool = False
+    axial_fabric: float = 0.0   # axial fabric modulus / k_f (0: hoop only, as 2D) [assumed]
 
     @property
     def r_in(self) -> float:
@@ -96,6 +100,8 @@ class Geometry3D:
         if not (0 < self.core_radius < self.r_in):
             raise InputError(f"core_radius = {self.core_radius} mm: expected 0 < it < "
                              f"r_in = {self.r_in}")
+        if not self.axial_fabric >= 0:
+            raise InputError(f"axial_fabric = {self.axial_fabric}: expected >= 0")
         if not (self.core_radius < self.rim_radius < self.r_out + 5):
             raise InputError(f"rim_radius = {self.rim_radius} mm: expected core_radius < it "
                              f"< r_out + 5")
@@ -210,6 +216,11 @@ class Solid3D:
         rX = ufl.sqrt(X[0] ** 2 + X[1] ** 2)
         a0 = ufl.as_vector([-X[1] / rX, X[0] / rX, 0.0])
         W = energy_3d(Fv, a0, m.mu, m.lam, m.k_f, m.beta)
+        self.kf_axial = fem.Constant(msh, compat.ScalarType(geom.axial_fabric * m.k_f))
+        ez = ufl.as_vector([0.0, 0.0, 1.0])
+        e_ax = ufl.sqrt(ufl.dot(ez, Fv.T * Fv * ez)) - 1                # axial fabric strain
+        W = W + ufl.conditional(ufl.gt(e_ax, 0), self.kf_axial * (e_ax ** 2 / 2
+                                                                  + m.beta * e_ax ** 3 / 3), 0)
         md = {"quadrature_degree": QDEG}
         dx = ufl.Measure("dx", domain=msh, metadata=md)
         ds = ufl.Measure("ds", domain=msh, subdomain_data=self.facets, metadata=md)

@@ -6,7 +6,8 @@
   axisymmetric because the free ring is) and its load-cell k(s) the 2D model's within 2 %;
 - a free-edged 3D strip has the small-strain uniaxial stiffness (E + k_f) w t / L;
 - the clamped model inflates to the target radius, needs less pressure than plane strain
-  (the bulge's meridional tension carries part of it), and a failed solve raises.
+  (the bulge's meridional tension carries part of it), more with an axial fabric, and a
+  failed solve raises.
 """
 import numpy as np
 import pytest
@@ -18,7 +19,7 @@ from fem_reference.material import P_ATM, Material
 from fem_reference.solid3d import (Geometry3D, Options3D, Solid3D, loadcell_3d,
                                    slope_through_origin_fit, strip_3d)
 from meshes.module3d import TubeMesh, chord_volume
-from spring_model.errors import ConvergenceError
+from spring_model.errors import ConvergenceError, InputError
 
 PS = Geometry3D(plane_strain=True)
 PS_MESH = TubeMesh(2, 32, 1)
@@ -89,3 +90,14 @@ def test_unconverged_solve_raises_naming_the_load_step():
                                                                    dt_min=0.2))
     with pytest.raises(ConvergenceError, match="load step"):
         m.inflate_to_radius(40.0)
+
+
+def test_axial_fabric_option_stiffens_the_meridian_and_is_checked():
+    with pytest.raises(InputError, match="axial_fabric"):
+        Geometry3D(axial_fabric=-1.0).check()
+    r = 36.0
+    p0 = Solid3D(Geometry3D(), TubeMesh(2, 6, 4)).inflate_to_radius(r)["pressure"]
+    p1 = Solid3D(Geometry3D(axial_fabric=1.0), TubeMesh(2, 6, 4)).inflate_to_radius(r)["pressure"]
+    print(f"p at r = {r} mm: hoop-only fabric {p0:.4e}, + axial fabric {p1:.4e} MPa")
+    # the axial fabric carries meridional tension of the bulge: more pressure at one radius
+    assert p1 > p0 * 1.005
