@@ -108,7 +108,7 @@ def test_console_script_help_for_every_subcommand():
     cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "foamsim"]
     out = subprocess.run(cmd + ["--help"], capture_output=True, text=True, check=True).stdout
     names = tuple(foamsim_cli.subcommands())
-    assert len(names) == 12
+    assert len(names) == 13      # paper-check added in session 3
     subs = [s for s in names if s in out]
     assert len(subs) == len(names)
     for s in subs:

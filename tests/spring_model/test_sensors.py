@@ -1,6 +1,7 @@
 """Eq. (1) sensor model: the sigma integrals, the rest state, the compression modes."""
 import numpy as np
 import pytest
+from scipy.integrate import trapezoid
 
 from spring_model import layout as L
 from spring_model.network import build_network, lattice_positions
@@ -12,7 +13,7 @@ def test_sigma_integrals():
     # linear weight 1 - d/3 along the membrane, averaged over each edge
     for d, expect in enumerate([5 / 6, 1 / 2, 1 / 6]):
         t = np.linspace(d, d + 1, 100001)
-        assert np.trapz(1 - t / 3, t) == pytest.approx(expect, rel=1e-9)
+        assert trapezoid(1 - t / 3, t) == pytest.approx(expect, rel=1e-9)
         assert SIGMA["linear"][d] == pytest.approx(expect)
     assert list(SIGMA["unweighted"]) == [1, 1, 1]
     assert list(SIGMA["local"]) == [1, 0, 0]
