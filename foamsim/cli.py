@@ -312,7 +312,10 @@ def build_parser() -> ArgumentParser:
     p.set_defaults(func=c.cmd_compare)
 
     p = sub.add_parser("params", help="print the documented default parameter file",
-                       description="Print the default parameters (TOML, every key documented).")
+                       description="Print the default parameters (TOML, every key documented), "
+                                   "or a shipped preset (usable by name in --params).")
+    p.add_argument("--preset", default=None, metavar="NAME",
+                   help="print the preset NAME instead (see spring_model/presets)")
     p.set_defaults(func=c.cmd_params)
 
     p = sub.add_parser("bench", help="solver benchmark (prints a table)",

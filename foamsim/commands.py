@@ -92,8 +92,8 @@ def cmd_simulate(a) -> int:
 
 
 def cmd_params(a) -> int:
-    from spring_model.params import default_params_text
-    sys.stdout.write(default_params_text())
+    from spring_model.params import default_params_text, preset_text
+    sys.stdout.write(default_params_text() if a.preset is None else preset_text(a.preset))
     return 0
 
 

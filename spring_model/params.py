@@ -214,11 +214,31 @@ def default_params() -> Params:
     return params_from_dict(tomllib.loads(default_params_text()), "default_params.toml")
 
 
+def preset_names() -> tuple[str, ...]:
+    """Names of the shipped parameter files (``presets/NAME.toml`` beside this module)."""
+    d = resources.files(__package__).joinpath("presets")
+    return tuple(sorted(f.name[:-5] for f in d.iterdir() if f.name.endswith(".toml")))
+
+
+def preset_text(name: str) -> str:
+    if name not in preset_names():
+        raise InputError(f"parameter preset {name!r}: no such preset; expected one of "
+                         f"{', '.join(preset_names())}")
+    return resources.files(__package__).joinpath("presets", f"{name}.toml").read_text()
+
+
 def load_params(path: str | Path | None) -> Params:
-    """Read and validate a parameter file; ``None`` gives the documented defaults."""
+    """Read and validate a parameter file; ``None`` gives the documented defaults. A bare name
+    (no directory, no suffix) that is not an existing file selects a shipped preset."""
     if path is None:
         return default_params()
     p = Path(path)
+    if str(path) and not p.exists() and p.name == str(path) and not p.suffix:
+        if str(path) in preset_names():
+            text = preset_text(str(path))
+            return params_from_dict(tomllib.loads(text), f"preset {path}")
+        raise InputError(f"parameter file {str(path)!r}: no such file, and not a preset "
+                         f"(expected a TOML path or one of {', '.join(preset_names())})")
     from .textfile import read_text
     try:
         raw = tomllib.loads(read_text(p, "parameter file"))

@@ -69,6 +69,15 @@ class SensorReadings:
     module_strain: np.ndarray
 
 
+def _ahead(a, k: int):
+    """a[:, (j + k) % 6], i.e. np.roll(a, -k, axis=1) over a module's 6 nodes, by indexing
+    (roll's overhead dominates on these small arrays)."""
+    return a[:, _AHEAD[k % 6]]
+
+
+_AHEAD = [(np.arange(6) + k) % 6 for k in range(6)]
+
+
 def _unit(v):
     n = np.linalg.norm(v, axis=-1, keepdims=True)
     return np.divide(v, n, out=np.zeros_like(v), where=n > 0)
@@ -79,10 +88,10 @@ def stretch_term(edge_tension: np.ndarray, P: np.ndarray, weighting: str) -> np.
     j+1), (M, 6) [N], and the sensor positions P (M, 6, 2). The spring model passes
     k_m (l - l_rest); the FEM comparison passes its hoop forces."""
     w = SIGMA[weighting]
-    ccw = sum(w[d] * np.roll(edge_tension, -d, axis=1) for d in range(3))    # edges j..j+2
-    cw = sum(w[d] * np.roll(edge_tension, 1 + d, axis=1) for d in range(3))  # edges j-1..j-3
-    u = _unit(np.roll(P, -1, axis=1) - P)
-    v = _unit(np.roll(P, 1, axis=1) - P)
+    ccw = sum(w[d] * _ahead(edge_tension, d) for d in range(3))    # edges j..j+2
+    cw = sum(w[d] * _ahead(edge_tension, -1 - d) for d in range(3))  # edges j-1..j-3
+    u = _unit(_ahead(P, 1) - P)
+    v = _unit(_ahead(P, -1) - P)
     return ccw[..., None] * u + cw[..., None] * v
 
 
@@ -90,8 +99,8 @@ def outward_normals(P: np.ndarray) -> np.ndarray:
     """Unit outward normals (M, 6, 2) at the perimeter nodes P (M, 6, 2) of CCW hexagons: the
     normalised sum of the outward normals of the two membrane edges at each node (the radial
     direction of a regular hexagon; it stays outward at a reflex node)."""
-    t_in = _unit(P - np.roll(P, 1, axis=1))       # edge j-1 -> j
-    t_out = _unit(np.roll(P, -1, axis=1) - P)     # edge j -> j+1
+    t_in = _unit(P - _ahead(P, -1))       # edge j-1 -> j
+    t_out = _unit(_ahead(P, 1) - P)     # edge j -> j+1
     n = np.stack([t_in[..., 1] + t_out[..., 1], -(t_in[..., 0] + t_out[..., 0])], axis=-1)
     return _unit(n)
 
@@ -109,12 +118,12 @@ def normal_squeeze(x: np.ndarray, network: Network, f: np.ndarray) -> np.ndarray
     np.add.at(total, b, -pull)
     own = -pull[network.internal]                  # internal spring centre -> node (end b)
     own = own + pull[network.membrane]             # edge j: node j -> j+1 (end a)
-    own = own - np.roll(pull[network.membrane], 1, axis=1)   # edge j-1: node j-1 -> j (end b)
+    own = own - _ahead(pull[network.membrane], -1)   # edge j-1: node j-1 -> j (end b)
     if len(network.boundary):
         m, j = np.divmod(network.outer_edges - network.membrane[0, 0], 6)
         bd = np.zeros(network.membrane.shape + (2,))
         bd[m, j] = pull[network.boundary]
-        own = own + bd - np.roll(bd, 1, axis=1)
+        own = own + bd - _ahead(bd, -1)
     F_other = total[network.perimeter] - own
     n = outward_normals(x[network.perimeter])
     return -np.einsum("mjk,mjk->mj", F_other, n)
@@ -160,7 +169,7 @@ def _terms(x, network: Network, levels, params: Params) -> _Terms:
     strain_e = l[network.membrane] / sc.l0[network.membrane] - 1.0
     return _Terms(edge_tension=km * ext, P=P, f_int=f_int, f_beta=f_beta, attached=attached,
                   squeeze=normal_squeeze(x, network, f) * attached,
-                  membrane_strain=0.5 * (strain_e + np.roll(strain_e, 1, axis=1)))
+                  membrane_strain=0.5 * (strain_e + _ahead(strain_e, -1)))
 
 
 def _compression(t: _Terms, mode: str, A: float) -> np.ndarray:

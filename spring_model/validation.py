@@ -111,12 +111,21 @@ def evaluate(t, out, inflate, deflate, facing: int) -> dict:
         "facing_sensor_rises": bool(face > SIGN_THRESHOLD),
         "others_flat_or_fall": bool(all(per_inf[j] < OTHERS_FRACTION * face for j in others)),
     }
+    rest, end = t <= R0_SECONDS + 1e-9, t >= t[-1] - R0_SECONDS - 1e-9
+    face_def = float(per_def[facing])
+    face_end = float(out[end, facing].mean() - out[rest, facing].mean())
     return {
         "inflate_excess": inf_avg, "deflate_excess": def_avg,
         "ratio_deflate_over_inflate": def_avg / inf_avg if inf_avg != 0 else None,
         "per_sensor": {"inflate_excess": per_inf.tolist(), "deflate_excess": per_def.tolist()},
         **crit,
         "all_criteria": all(crit.values()),
+        # Statement (a) of the paper's simulator (Sec. IV-C; issue 12): the facing sensor falls
+        # after the deflation event and ends below rest (last 5 s vs first 5 s).
+        "facing_sensor_falls_after_deflation": bool(face_def < -SIGN_THRESHOLD),
+        "facing_sensor_ends_below_rest": bool(face_end < -SIGN_THRESHOLD),
+        "facing_sensor_up_then_down": bool(face > SIGN_THRESHOLD and face_def < -SIGN_THRESHOLD
+                                           and face_end < -SIGN_THRESHOLD),
         "numbers": {
             "average_inflate_excess": inf_avg, "average_deflate_excess": def_avg,
             "facing_sensor": facing, "facing_sensor_inflate_excess": face,
@@ -124,6 +133,8 @@ def evaluate(t, out, inflate, deflate, facing: int) -> dict:
             "worst_other_sensor": int(worst),
             "worst_other_over_facing": float(per_inf[worst] / face) if face != 0 else None,
             "others_threshold_fraction": OTHERS_FRACTION, "sign_threshold": SIGN_THRESHOLD,
+            "facing_sensor_deflate_excess": face_def,
+            "facing_sensor_end_minus_rest": face_end,
         },
         "percent_of_R0": {"inflate_excess": float(pi.excess), "deflate_excess": float(pd.excess),
                           "inflate_excess_without_sensor4": float(p5i.excess),

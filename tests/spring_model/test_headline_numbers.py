@@ -1,7 +1,10 @@
 """The README's headline figures, pinned: validation +2.48 / -1.02 (listener average,
 linear / vector, A = 1.3) and consensus on the bent 209 sheet: 942 (communication) and 48
 (proprioceptive) iterations to 1 % disagreement, 1411 / 97 to the 0.1 % stop, bend -> -0.051 /
-+0.033 deg; Fig. 5c non-monotonic for the proprioceptive law only."""
++0.033 deg; Fig. 5c non-monotonic for the proprioceptive law only. Per-sensor event excesses of the listener
+in every compression reading are pinned to 0.2 %, so a 2 % change in either term of Eq. (1)
+fails here (scripts/mutation_check.py applies such changes to sensors.py and runs this file)."""
+import numpy as np
 import pytest
 
 from spring_model.consensus import run_experiment
@@ -12,9 +15,47 @@ P = default_params()
 
 
 def test_validation_headline():
-    o = run_validation(P).record["paper_ratio_comparison"]["ours_default_variant"]
+    rec = run_validation(P).record
+    o = rec["paper_ratio_comparison"]["ours_default_variant"]
     assert round(o["inflate_excess"], 2) == 2.48
     assert round(o["deflate_excess"], 2) == -1.02
+    v = rec["variants"]["linear"]
+    assert v["per_sensor"]["inflate_excess"] == pytest.approx(PER_SENSOR["vector"][0], rel=2e-3)
+    assert v["per_sensor"]["deflate_excess"] == pytest.approx(PER_SENSOR["vector"][1], rel=2e-3)
+    assert v["average_at_rest"] == pytest.approx(REST["vector"], rel=2e-3)
+
+
+# Listener (module 0, facing sensor 0) per-sensor excesses, linear weighting, A = 1.3:
+# (inflation event, deflation event), and the listener's average over the first 5 s.
+PER_SENSOR = {
+    "vector": ([7.5375, 2.7439, 0.5446, 0.7832, 0.5446, 2.7439],
+               [-0.6709, -1.8496, -0.3877, -0.9835, -0.3877, -1.8496]),
+    "magnitude": ([15.4628, -8.6957, -1.9243, -1.0900, -1.9243, -8.6957],
+                  [-24.4473, 14.2821, 3.4962, 2.3319, 3.4962, 14.2821]),
+    "squeeze": ([4.0197, 1.1474, 0.2462, 0.4597, 0.2462, 1.1474],
+                [-3.7001, 2.4217, 0.6835, 0.0891, 0.6835, 2.4217]),
+}
+REST = {"vector": 14.1787, "magnitude": 38.7552, "squeeze": 14.1787}
+
+
+def test_per_sensor_excesses_in_every_reading():
+    """One protocol run; every reading evaluated on the same trajectory (the mechanics does
+    not depend on the [sensor] table)."""
+    from spring_model.events import event_excess
+    from spring_model.paper_check import listener_parts
+    from spring_model.protocol import load_protocol, run_protocol
+    protocol = load_protocol("validation7")
+    net, _, log = run_protocol(protocol, P)
+    st, cp = listener_parts(net, log, P, protocol.listener)
+    ev = {e.name: e for e in protocol.events}
+    for mode, (inf, dfl) in PER_SENSOR.items():
+        out = st["linear"] + 1.3 * cp[mode]
+        got = [event_excess(log.time, out, ev[n].time_s, ev[n].window_end_s).excess
+               for n in ("inflate", "deflate")]
+        assert got[0] == pytest.approx(inf, rel=2e-3, abs=2e-4), mode
+        assert got[1] == pytest.approx(dfl, rel=2e-3, abs=2e-4), mode
+        assert out[log.time <= 5 + 1e-9].mean() == pytest.approx(REST[mode], rel=2e-3), mode
+        assert np.isfinite(out).all()
 
 
 def test_consensus_headline():

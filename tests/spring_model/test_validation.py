@@ -87,3 +87,36 @@ def test_protocol_without_events_is_refused(tmp_path):
     from foamsim.cli import main
     assert main(["validate", "--out", str(tmp_path / "o"), "--protocol", str(f)]) == 2
     assert not (tmp_path / "o").exists()
+
+
+def test_claims_on_constructed_traces():
+    """evaluate() on hand-made traces whose verdicts are known: the facing sensor steps +4 at
+    the inflation event and -6 at deflation (ending 2 below rest), the others +0.2 then -0.5."""
+    from types import SimpleNamespace as NS
+
+    from spring_model.validation import evaluate
+    t = np.arange(0, 70.01, 0.1)
+    inf, dfl = NS(time_s=34.0, window_end_s=48.0), NS(time_s=48.0, window_end_s=62.0)
+    out = np.full((len(t), 6), 10.0)
+    up, down = (t > 34) & (t <= 48), t > 48
+    out[up, 0] += 4.0
+    out[down, 0] -= 2.0
+    out[up, 1:] += 0.2
+    out[down, 1:] -= 0.5
+    r = evaluate(t, out, inf, dfl, facing=0)
+    assert r["per_sensor"]["inflate_excess"][0] == pytest.approx(4.0)
+    assert r["per_sensor"]["deflate_excess"][0] == pytest.approx(-6.0)
+    assert r["numbers"]["facing_sensor_end_minus_rest"] == pytest.approx(-2.0)
+    assert r["numbers"]["worst_other_over_facing"] == pytest.approx(0.05)
+    assert r["inflate_excess"] == pytest.approx((4.0 + 5 * 0.2) / 6)
+    assert r["deflate_excess"] == pytest.approx((-6.0 + 5 * -0.7) / 6)
+    assert r["all_criteria"] and r["facing_sensor_up_then_down"]
+    # a neighbour that rises by 0.5 (12.5 % of the facing one) breaks "others flat or fall"
+    out[up, 2] += 0.3
+    r = evaluate(t, out, inf, dfl, facing=0)
+    assert not r["others_flat_or_fall"] and r["numbers"]["worst_other_sensor"] == 2
+    # a facing sensor that ends above rest (the vector reading's deflated neighbour) fails (a)
+    out[down, 0] += 3.0
+    r = evaluate(t, out, inf, dfl, facing=0)
+    assert r["facing_sensor_falls_after_deflation"] and not r["facing_sensor_ends_below_rest"]
+    assert not r["facing_sensor_up_then_down"]
