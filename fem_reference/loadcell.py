@@ -38,7 +38,7 @@ def _module_curve(model, s, deltas, comm):
         cur = polys[0][1]
         ext = (float(cur[:, 0].max()), float(cur[:, 0].min()))
     xr, xl = comm.bcast(ext, root=0)
-    G = gas_amount([s]) * P_ATM * model.A0
+    G = gas_amount([s], model.material, model.spec.wall, model.spec.r_out) * P_ATM * model.A0
     force_form = model.plate_force_form
     F = []
     done = 0.0
@@ -141,7 +141,7 @@ def loadcell_fem(levels, params=None, *, h=1.0, max_compression=4.0, n_steps=4,
         raise InputError(f"load cell levels {s_all.tolist()}: expected levels in [0, 1]")
     if not (0 < max_compression < params.module.r_min):
         raise InputError(f"max_compression = {max_compression}: expected 0 < it < r_min")
-    model = build_model(single(), h=h, params=params, comm=comm, plates=True,
+    model = build_model(single(), h=h, comm=comm, plates=True,
                         material=material, mesh_file=mesh_file)
     deltas = np.linspace(0, max_compression, n_steps + 1)[1:]
     ks, forces, widths = [], [], []

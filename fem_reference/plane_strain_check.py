@@ -161,7 +161,8 @@ def run_study(*, quick=False, progress=None) -> dict:
     """The whole study; returns the JSON record (see module docstring)."""
     from meshes.module3d import TubeMesh
     from .loadcell import membrane_strip
-    from .solid3d import Geometry3D, hardware_radius, loadcell_3d, strip_3d
+    from .hardware import hardware_radius
+    from .solid3d import Geometry3D, loadcell_3d, strip_3d
     t0 = time.perf_counter()
     h0 = code_hash()          # of the sources as they were when the study started
     levels = list(SENS_LEVELS if quick else LEVELS)

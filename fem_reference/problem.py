@@ -39,7 +39,8 @@ from spring_model.layout import DIRECTIONS
 
 from . import compat
 from .gas import gas_amount
-from .material import DEPTH, P_ATM, Material, energy_ufl
+from .hardware import SleeveFabric, hardware_radius
+from .material import P_ATM, Material, energy_ufl
 
 _DEBUG = bool(os.environ.get("FOAMSIM_FEM_DEBUG"))   # report every Newton iteration
 QDEG = 4                      # quadrature degree for every form
@@ -99,12 +100,15 @@ class Model:
     positions) is passed to ``solve``.
     """
 
-    def __init__(self, spec: MeshSpec, *, material: Material | None = None, params=None,
+    def __init__(self, spec: MeshSpec, *, material: Material | None = None,
+                 fabric: SleeveFabric | None = None,
                  comm=MPI.COMM_WORLD, plates: bool = False, options: Options | None = None,
                  contact: bool | None = None, sleeve_stretch: float = 1.0, mesh_file=None):
         t0 = time.perf_counter()
         material = Material() if material is None else material
+        fabric = SleeveFabric() if fabric is None else fabric
         options = Options() if options is None else options
+        self.fabric = fabric
         self.spec, self.material, self.comm, self.options = spec, material, comm, options
         self.M = spec.n_modules
         self.msh, self.ct, self.ft = load_mesh(spec, comm, mesh_file)
@@ -132,10 +136,7 @@ class Model:
         # Cell fields.
         m = material
         cen = spec.centres_mm()
-        if params is not None and spec.has_sleeve():
-            mu_s = sleeve_shear_modulus(spec, params, m)
-        else:
-            mu_s = m.mu
+        mu_s = fabric.mu if spec.has_sleeve() else m.mu
         mu = np.where(is_membrane, m.mu, np.where(is_patch, m.mu * m.patch_factor, mu_s))
         kf = np.where(is_membrane, m.k_f, 0.0)
         c_cell = np.where((mod >= 0)[:, None], cen[np.maximum(mod, 0)], 0.0)
@@ -448,7 +449,8 @@ class Model:
         say = progress if (progress is not None and self.comm.rank == 0) else None
         s = np.asarray(levels, dtype=float)
         opt = self.options
-        G = lambda t: gas_amount(t * s) * P_ATM * self.A0  # noqa: E731
+        n_of = lambda lv: gas_amount(lv, self.material, self.spec.wall, self.spec.r_out)  # noqa: E731
+        G = lambda t: n_of(t * s) * P_ATM * self.A0  # noqa: E731
         uvec = compat.petsc_vec(self.u)
         t, dt = t_start, opt.dt0
         steps, its_total = 0, 0
@@ -532,41 +534,13 @@ def _band_tangents(spec: MeshSpec, x: np.ndarray) -> np.ndarray:
     return np.column_stack([-nrm[:, 1], nrm[:, 0]])
 
 
-def sleeve_rest_stretch(spec: MeshSpec, params, rest_level=None) -> float:
-    """Sleeve growth stretch that gives the FEM sleeve the spring model's rest length.
-
-    The FEM sleeve is meshed around the lattice of spacing 2 r_out + gap, which the spring
-    model's sleeve would have at module radius r_out + gap / 2; the spring sleeve's perimeter
-    scales with the lattice radius. So lam_g = r0 / (r_out + gap / 2), with r0 the mean free
-    radius r*(s) at ``rest_level`` (levels the sleeve rests at; spring-model ``network_for``
-    uses the initial levels), or lam_g = rest_perimeter / P(r_out + gap / 2) when the
-    parameter file sets ``[sleeve] rest_perimeter`` > 0.
-    """
-    from spring_model.network import SLEEVE as SPRING_SLEEVE, build_network
-    from spring_model.params import free_radius
-    from spring_model.layout import from_centres
+def sleeve_rest_stretch(spec: MeshSpec, fabric: SleeveFabric, rest_level=None) -> float:
+    """Sleeve growth stretch lam_g: the band (meshed around the lattice of spacing 2 r_out +
+    gap, i.e. modules of radius R_ref = r_out + gap / 2) is at rest around modules at the
+    hardware radius r(s) of ``rest_level`` (the levels the sleeve rests at; default 0), its
+    perimeter scaling with the lattice radius: lam_g = rest_factor r(s_rest) / R_ref, with the
+    mean r over the modules. Hardware facts and the fabric's own inputs only."""
     R_ref = spec.r_out + spec.gap / 2
-    if params is not None and params.sleeve.rest_perimeter > 0:
-        lay = from_centres(spec.name, spec.centres)
-        net = build_network(lay, sleeve=True, sleeve_radius=R_ref)
-        P_ref = float(np.nansum(net.rest_fixed[net.kind == SPRING_SLEEVE]))
-        return params.sleeve.rest_perimeter / P_ref
-    if params is None:
-        return 1.0
     s0 = 0.0 if rest_level is None else np.asarray(rest_level, dtype=float)
-    r0 = float(np.mean(free_radius(s0, params.module)))
-    return r0 / R_ref
-
-
-def sleeve_shear_modulus(spec: MeshSpec, params, m: Material) -> float:
-    """Sleeve shear modulus [MPa] so that one sleeve segment between two sleeve points has the
-    spring model's sleeve-spring stiffness: E' t_s DEPTH / L = k_s, E' = 2 mu / (1 - nu)
-    (plane-strain axial modulus), L the mean distance between consecutive sleeve points."""
-    on = np.asarray(spec.on_sleeve)
-    pts = (spec.centres_mm()[:, None, :] + spec.r_out * DIRECTIONS[None])[on]
-    cen = pts.mean(axis=0)
-    ang = np.arctan2(pts[:, 1] - cen[1], pts[:, 0] - cen[0])
-    p = pts[np.argsort(ang)]
-    L = np.linalg.norm(np.roll(p, -1, axis=0) - p, axis=1).mean()
-    E = params.sleeve.stiffness * L / (spec.sleeve_thickness * DEPTH)
-    return E * (1 - m.nu) / 2
+    r0 = float(np.mean(hardware_radius(s0, spec.r_out)))
+    return fabric.rest_factor * r0 / R_ref

@@ -15,6 +15,7 @@ from spring_model.errors import InputError
 from spring_model.layout import Layout, check_levels, parse_layout
 
 from .convergence import error_estimate
+from .hardware import R_MIN, SleeveFabric
 from .material import Material
 from .problem import Model, Options
 from .results import (OVERLAP_TOL, geometry_and_overlap, penalty_contact_forces,
@@ -57,23 +58,22 @@ def _check_connected(spec):
                          f"({len(loose)} loose); the FEM needs a connected collective")
 
 
-def build_model(layout: Layout | str, *, sleeve=False, h=DEFAULT_H, params=None,
+def build_model(layout: Layout | str, *, sleeve=False, h=DEFAULT_H, fabric=None,
                 comm=MPI.COMM_WORLD, material=None, plates=False, options=None,
                 contact=None, sleeve_rest_level=None, mesh_file=None, **mesh_kw) -> Model:
-    """The Model of ``layout`` (not yet solved). material / options: None = the defaults
-    (``Material()``, ``Options()``), made fresh per call. ``mesh_file``: see ``Model``."""
-    from spring_model.params import load_params
+    """The Model of ``layout`` (not yet solved). material / fabric / options: None = the
+    defaults (``Material()``, ``hardware.SleeveFabric()``, ``Options()``), made fresh per
+    call. ``mesh_file``: see ``Model``. No spring-model parameter enters (docs/fem.md)."""
     material = Material() if material is None else material
     options = Options() if options is None else options
     if isinstance(layout, str):
         layout = parse_layout(layout)
-    params = params if params is not None else load_params(None)
-    spec = spec_for_layout(layout, sleeve=sleeve, r_out=params.module.r_min, h=_check_h(h),
-                           **mesh_kw)
+    spec = spec_for_layout(layout, sleeve=sleeve, r_out=R_MIN, h=_check_h(h), **mesh_kw)
     _check_connected(spec)
     from .problem import sleeve_rest_stretch
-    lam_g = sleeve_rest_stretch(spec, params, sleeve_rest_level) if spec.has_sleeve() else 1.0
-    return Model(spec, material=material, params=params, comm=comm, plates=plates,
+    fabric = SleeveFabric() if fabric is None else fabric
+    lam_g = sleeve_rest_stretch(spec, fabric, sleeve_rest_level) if spec.has_sleeve() else 1.0
+    return Model(spec, material=material, fabric=fabric, comm=comm, plates=plates,
                  options=options, contact=contact, sleeve_stretch=lam_g, mesh_file=mesh_file)
 
 
@@ -113,7 +113,7 @@ def record(model: Model, levels, *, steps, iterations, seconds) -> dict:
     }
 
 
-def run_configuration(layout, levels, *, sleeve=False, h=DEFAULT_H, params=None,
+def run_configuration(layout, levels, *, sleeve=False, h=DEFAULT_H, fabric=None,
                       comm=MPI.COMM_WORLD, options=None, material=None,
                       contact=None, sleeve_rest_level=None, mesh_file=None, progress=None):
     """Mesh, inflate to ``levels`` and post-process. Returns (record, model).
@@ -121,8 +121,9 @@ def run_configuration(layout, levels, *, sleeve=False, h=DEFAULT_H, params=None,
     ``contact``: None (default) = penalty contact with a sleeve, and without a sleeve only
     when the contact-free solution shows overlap (then it is solved again with contact);
     True / False force it on / off. ``sleeve_rest_level``: level(s) at which the sleeve is at
-    rest (spring-model ``network_for(initial_levels)``); default 0 (deflated lattice);
-    ``[sleeve] rest_perimeter`` > 0 in the parameters overrides it. ``mesh_file``: a .msh
+    rest (at the hardware radius r(s) of those levels, times ``fabric.rest_factor``); default 0
+    (deflated lattice). ``fabric``: the sleeve's material (``hardware.SleeveFabric``).
+    ``mesh_file``: a .msh
     meshed from this configuration's spec, read instead of meshing (see ``Model``).
     progress : optional callback ``progress(stage, done, total, note)`` at the stages (mesh
         and model, inflation, post-processing; a contact re-solve). Per load step progress
@@ -138,7 +139,7 @@ def run_configuration(layout, levels, *, sleeve=False, h=DEFAULT_H, params=None,
         layout = parse_layout(layout)
     s = check_levels(levels, layout.n_modules)
     note(f"{layout.name}: mesh and model (h = {h} mm)")
-    model = build_model(layout, sleeve=sleeve, h=h, params=params, comm=comm,
+    model = build_model(layout, sleeve=sleeve, h=h, fabric=fabric, comm=comm,
                         options=options, material=material, contact=contact,
                         sleeve_rest_level=sleeve_rest_level, mesh_file=mesh_file)
     note(f"{layout.name}: {model.dofs} dofs, inflating ({time.perf_counter() - t0:.1f} s)")
@@ -149,7 +150,7 @@ def run_configuration(layout, levels, *, sleeve=False, h=DEFAULT_H, params=None,
     if contact is None and model.contact is None and not rec["overlap_valid"]:
         # membranes overlap without contact: solve again with penalty contact
         note(f"{layout.name}: membranes overlap; solving again with contact")
-        model = build_model(layout, sleeve=sleeve, h=h, params=params, comm=comm,
+        model = build_model(layout, sleeve=sleeve, h=h, fabric=fabric, comm=comm,
                             options=options, material=material, contact=True,
                             sleeve_rest_level=sleeve_rest_level, mesh_file=mesh_file)
         steps, its = model.solve(s, progress=progress)

@@ -455,11 +455,6 @@ def slope_through_origin_fit(d, F) -> float:
     return float(np.polyfit(d0, F0, 1)[0])
 
 
-def hardware_radius(s, r_min=27.0, r_max=50.0):
-    """r(s) = r_min + s (r_max - r_min) [mm] (paper Sec. III: 54 -> 100 mm diameter)."""
-    return r_min + np.asarray(s, dtype=float) * (r_max - r_min)
-
-
 def loadcell_3d(levels, radii, geom=None, res=None, *, max_compression=4.0,
                 n_steps=4, material=None, progress=None) -> dict:
     """Free inflation to ``radii`` [mm] (one per level) and the load cell at each.

@@ -156,12 +156,16 @@ def build_parser() -> ArgumentParser:
         "demo", help="the main job: validation, consensus, FEM, a diagnosis; index.md/.html",
         description="Run the validation sequence (Fig. 4b), both consensus laws on the 209 "
                     "sheet (Fig. 5) with the alpha sweep and robustness runs, the FEM of the "
-                    "sleeved hex7, one diagnosis of synthetic logs and the spring-model demo; "
+                    "sleeved hex7, the bound (compare, CI subset), one diagnosis of synthetic "
+                    "logs and the spring-model demo; "
                     "write figures, data, index.md and index.html into --out.")
     p.add_argument("--params", default=None, help="parameter TOML (default: built-in)")
     p.add_argument("--out", default="results", help="output directory (default: results)")
     p.add_argument("--no-render", action="store_true", help="skip the pyvista renders")
-    p.add_argument("--no-fem", action="store_true", help="skip the FEM section (dolfinx)")
+    p.add_argument("--no-fem", action="store_true",
+                   help="skip the FEM and bound sections (dolfinx)")
+    p.add_argument("--no-bound", action="store_true",
+                   help="skip the bound section (foamsim compare on the CI subset)")
     p.set_defaults(func=c.cmd_demo)
 
     p = sub.add_parser(
@@ -192,6 +196,9 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--seed", type=SEED_TYPE, default=pc.SEED, help=f"design seed (default {pc.SEED})")
     p.add_argument("--no-consensus", action="store_true",
                    help="skip statements (e), (f) (the consensus runs of the best points)")
+    p.add_argument("--from-json", default=None, metavar="FILE",
+                   help="reuse an earlier run's paper_check.json (design, refinement, "
+                        "consensus); recompute only what it lacks and the figures")
     p.set_defaults(func=c.cmd_paper_check)
 
     from spring_model.consensus import MAX_ITERATIONS, SEED
@@ -237,7 +244,6 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--mesh-size", type=finite_float(0.05, 2.0, what="a mesh size [mm]"),
                    default=None, metavar="H",
                    help="mesh size [mm] in [0.05, 2] (default 1.0; 0.35 H at the contact patches)")
-    p.add_argument("--params", default=None, metavar="FILE", help="parameter TOML file")
     p.add_argument("--no-png", action="store_true", help="skip the PNG")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
     _allow_large(p)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import sys
 import time
 import warnings
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +35,17 @@ def _layout(spec: str, allow_large: bool, max_modules: int | None = None):
 def _params(path):
     from spring_model.params import load_params
     return load_params(path)
+
+
+def _params_text(path) -> str:
+    """The text of the parameter file (or preset) ``_params(path)`` read."""
+    from spring_model.params import default_params_text, preset_names, preset_text
+    from spring_model.textfile import read_text
+    if path is None:
+        return default_params_text()
+    if not Path(path).exists() and str(path) in preset_names():
+        return preset_text(str(path))
+    return read_text(path, "parameter file")
 
 
 def _warn_regime(res) -> None:
@@ -213,14 +225,34 @@ def cmd_validate(a) -> int:
     return 0
 
 
+def _paper_check_from_json(path, params):
+    """An earlier run's paper_check.json; its mechanism traces recomputed if absent."""
+    import json
+
+    from spring_model.paper_check import PaperCheck, mechanisms
+    from spring_model.textfile import read_text
+    try:
+        d = json.loads(read_text(Path(path), "paper-check record"))
+        res = PaperCheck.from_dict(d)
+    except (json.JSONDecodeError, KeyError, TypeError) as e:
+        raise InputError(f"--from-json {path}: not a paper_check.json ({e})") from None
+    if not res.mechanism:
+        Progress()("paper-check mechanism", None, None, "recomputing the mechanism traces")
+        res = replace(res, mechanism=mechanisms(params, res.best))
+    return res
+
+
 def cmd_paper_check(a) -> int:
     from spring_model.paper_check import run_paper_check
     from .figures_paper_check import write_outputs
     check_output_dir(a.out)
     params = _params(a.params)
+    if a.from_json is not None:
+        res = _paper_check_from_json(a.from_json, params)
     with staged_dir(a.out) as tmp:
-        res = run_paper_check(params, n_points=a.points, n_refine=a.refine, seed=a.seed,
-                              consensus=not a.no_consensus, progress=Progress())
+        if a.from_json is None:
+            res = run_paper_check(params, n_points=a.points, n_refine=a.refine, seed=a.seed,
+                                  consensus=not a.no_consensus, progress=Progress())
         write_outputs(tmp, res)
     for c, v in res.verdicts.items():
         best = res.best[c]
@@ -269,8 +301,9 @@ def cmd_demo(a) -> int:
     from .main_job import run_main_job
     check_output_dir(a.out)
     params = _params(a.params)
-    return run_main_job(a.out, params, render=not a.no_render, include_fem=not a.no_fem,
-                        progress=Progress())
+    return run_main_job(a.out, params, params_text=_params_text(a.params),
+                        render=not a.no_render, include_fem=not a.no_fem,
+                        include_bound=not a.no_bound, progress=Progress())
 
 
 # --------------------------------------------------------------------------- FEM
@@ -280,7 +313,6 @@ def cmd_fem(a) -> int:
     if a.mesh_size is not None and not (np.isfinite(a.mesh_size) and
                                         0.05 <= a.mesh_size <= 2.0):
         raise InputError(f"--mesh-size {a.mesh_size!r}: expected a mesh size in [0.05, 2] mm")
-    params = _params(a.params)
     layout = _layout(a.layout, a.allow_large, FEM_MAX_MODULES)
     levels = parse_setpoints(a.setpoints, layout)
     if a.sleeve and layout.n_modules < 2:
@@ -295,7 +327,7 @@ def cmd_fem(a) -> int:
     rank0 = comm.rank == 0
     h = DEFAULT_H if a.mesh_size is None else a.mesh_size
     with _fem_staged(a.out, comm) as tmp:
-        rec, model = run_configuration(layout, levels, sleeve=a.sleeve, h=h, params=params,
+        rec, model = run_configuration(layout, levels, sleeve=a.sleeve, h=h,
                                        comm=comm, progress=Progress() if rank0 else None)
         write_fem_outputs(rec, model, tmp, png=not a.no_png)
     if rank0:
@@ -428,8 +460,6 @@ def cmd_surrogate(a) -> int:
 def cmd_compare(a) -> int:
     from comparisons.bound import compare
     from comparisons.bound.fem_sweep import default_cache_dir
-    from spring_model.params import default_params_text
-    from spring_model.textfile import read_text
     from . import figures_compare as figures
     from .report_compare import markdown
     check_output_dir(a.out)
@@ -438,7 +468,7 @@ def cmd_compare(a) -> int:
         raise InputError(f"--cache {str(cache)!r}: exists and is not a directory; expected a "
                          "directory")
     params = _params(a.params)
-    text = default_params_text() if a.params is None else read_text(a.params, "parameter file")
+    text = _params_text(a.params)
     t0 = time.perf_counter()
     with staged_dir(a.out) as tmp:
         res = compare.run(a.subset, h=a.mesh_size, workers=a.workers, cache_dir=cache,
@@ -447,11 +477,14 @@ def cmd_compare(a) -> int:
         figures.error_map(tmp / "error_map.png", A["err_map"], A["held_ids"],
                           norm=_output_norm(A))
         hctx = [(i, A["ctx"][i]) for i in A["held_ids"]]
-        figures.error_vs_level(tmp / "error_vs_level.png", A["held_q"]["calibrated"],
-                               A["ref_held"]["calibrated"], hctx)
+        figures.error_vs_level(tmp / "error_vs_level.png", A["held_q"], A["ref_held"], hctx)
         figures.bound_bars(tmp / "bound.png", rec["bound"],
-                           ["membrane_strain", "hoop_force", "contact_force", "output"])
-        files = ["error_map.png", "error_vs_level.png", "bound.png", "errors_per_sensor.csv"]
+                           ["membrane_strain", "hoop_force", "stretch_force", "squeeze_force",
+                            "output"])
+        figures.output_by_A(tmp / "output_error_by_A.png", rec["output_error_by_A"],
+                            rec["output_headline"])
+        files = ["error_map.png", "error_vs_level.png", "bound.png", "output_error_by_A.png",
+                 "errors_per_sensor.csv"]
         if not a.no_renders:
             files += _renders(tmp, rec, A, figures)
         (tmp / "errors_per_sensor.csv").write_text(_csv(A))
@@ -461,9 +494,12 @@ def cmd_compare(a) -> int:
     for old in Path(a.out).glob("render_*.png"):     # renders of an earlier run
         if old.name not in rec["files"] and old.is_file():
             old.unlink()
-    b = rec["bound"]["withheld"]["output"]
-    print(f"compare: withheld Eq. (1) output error max {b['max']:.3g}, p95 {b['p95']:.3g}, "
-          f"rms {b['rms']:.3g} ({b['rms_relative']:.1%} of the FEM output RMS); "
+    b, hl = rec["bound"]["withheld"], rec["output_headline"]
+    rel = "n/a" if hl["rms_relative"] is None else f"{hl['rms_relative']:.1%}"
+    print(f"compare: {len(rec['folds'])} leave-one-family-out folds; withheld (max over folds) "
+          f"squeeze force error max {b['squeeze_force']['max']:.3g} N, stretch force "
+          f"{b['stretch_force']['max']:.3g} N; Eq. (1) output ({hl['compression']}, A = "
+          f"{hl['A']:g}) rms {hl['rms']:.3g} ({rel} of the FEM output RMS); "
           f"{time.perf_counter() - t0:.0f} s -> {a.out}/compare_report.md")
     return 0
 
@@ -475,17 +511,16 @@ def _csv(A) -> str:
     from comparisons.bound.quantities import CLASSES, QUANTITIES
     buf = io.StringIO()
     w = csv.writer(buf)
-    qs = [q for q in QUANTITIES if q not in ("radius", "rel_position")]
+    qs = [q for q in QUANTITIES if q not in ("radius", "rel_position", "stretch_force")]
     w.writerow(["config", "set", "module", "sensor", "class", "level", "level_difference"]
                + [f"{q}_{s}" for q in qs for s in ("spring", "fem", "error")]
-               + ["position_error_mm"])
-    rows = [(cid, "calibration", m, r) for cid, m, r in
-            zip(A["cal_ids"], A["cal_q"]["calibrated"], A["ref_cal"]["calibrated"])]
-    rows += [(cid, "withheld", m, r) for cid, m, r in
-             zip(A["held_ids"], A["held_q"]["calibrated"], A["ref_held"]["calibrated"])]
+               + ["position_error_mm", "stretch_force_error_N"])
+    rows = [(cid, f"withheld (fold {A['fold_of'][cid]})", m, r) for cid, m, r in
+            zip(A["held_ids"], A["held_q"], A["ref_held"])]
     for cid, which, m, r in rows:
         ctx = A["ctx"][cid]
         pe = entry_errors(m["rel_position"], r["rel_position"])
+        se = entry_errors(m["stretch_force"], r["stretch_force"])
         M = ctx["level"].shape[0]
         for i in range(M):
             for j in range(6):
@@ -494,12 +529,12 @@ def _csv(A) -> str:
                 for q in qs:
                     x, y = m[q][i, j], r[q][i, j]
                     row += [f"{x:.6g}", f"{y:.6g}", f"{x - y:.6g}"]
-                w.writerow(row + [f"{pe[i, j]:.6g}"])
+                w.writerow(row + [f"{pe[i, j]:.6g}", f"{se[i, j]:.6g}"])
     return buf.getvalue()
 
 
 def _output_norm(A) -> float:
-    v = np.concatenate([np.ravel(r["output"]) for r in A["ref_held"]["calibrated"]])
+    v = np.concatenate([np.ravel(r["output"]) for r in A["ref_held"]])
     return float(np.sqrt(np.mean(v ** 2))) or 1.0
 
 
@@ -511,10 +546,11 @@ def _renders(tmp, rec, A, figures) -> list:
         if cid not in A["fields"]:
             continue
         cfg = A["by_id"][cid]
-        ev = SpringEvaluator([cfg], A["params"])
+        p = A["params_of"][cid]              # its fold's calibrated parameters
+        ev = SpringEvaluator([cfg], p)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
-            q = ev.quantities(A["params"])[0]
+            q = ev.quantities(p)[0]
         name = f"render_{role}_{cid}.png"
         figures.render_side_by_side(tmp / name, ev.x[0], ev.nets[0], q["output"],
                                     A["fields"][cid], title=f"{role} withheld: {cid}")

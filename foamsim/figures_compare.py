@@ -5,6 +5,7 @@
 - ``error_vs_level.png``: output and membrane-strain errors against the module's level and
   the level difference to the neighbour, by sensor class (withheld set).
 - ``bound.png``: withheld RMS and max error per quantity, calibrated vs uncalibrated.
+- ``output_error_by_A.png``: the Eq. (1) output error against A per compression reading.
 - ``render_<id>.png``: the spring network coloured by sensor output beside the FEM's
   maximum principal strain on its deformed mesh (pyvista, off screen).
 """
@@ -88,6 +89,24 @@ def bound_bars(path, bound: dict, quantities):
         a.set_title(q, fontsize=9)
     np.atleast_1d(axes)[0].legend(fontsize=8)
     fig.suptitle("withheld-set error of the spring model vs the FEM")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def output_by_A(path, by_A: dict, headline: dict):
+    """Eq. (1) output error (RMS / RMS of the FEM output) against A for every spring-model
+    reading; the FEM side reads |stretch| + A max(squeeze, 0). Nothing is fitted."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=110)
+    for mode, d in by_A.items():
+        y = [np.nan if v is None else v for v in d["rms_relative"]]
+        ax.plot(d["A"], y, label=mode + (" (default)" if mode == headline["compression"] else ""))
+    ax.axvline(headline["A"], color="k", lw=0.6, ls="--")
+    ax.set_xlabel("A (weight of compression in Eq. 1)")
+    ax.set_ylabel("withheld output error RMS / FEM output RMS")
+    ax.set_title("Eq. (1) output error vs A, every fold's withheld family", fontsize=10)
+    ax.legend(title="spring-model reading", fontsize=8)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)

@@ -15,7 +15,50 @@ def write_outputs(tmp, res: PaperCheck) -> list[str]:
     (tmp / "paper_check.json").write_text(res.to_json())
     plot_counts(tmp / "paper_check_statements.png", res)
     plot_design(tmp / "paper_check_design.png", res)
-    return ["paper_check_statements.png", "paper_check_design.png"]
+    figs = ["paper_check_statements.png", "paper_check_design.png"]
+    if res.mechanism:
+        plot_mechanism(tmp / "paper_check_mechanism.png", res)
+        figs.append("paper_check_mechanism.png")
+    return figs
+
+
+def plot_mechanism(path, res: PaperCheck, A: float = 1.3):
+    """Rows: the default parameters and each reading's best point; columns: the readings.
+    The listener's facing sensor split into Eq. (1)'s parts (|stretch|, linear weighting, and
+    A x compression), and the mean of its other five sensors, each minus its mean over the
+    first 5 s; events shaded. Statement (a) needs the facing total below 0 at the end."""
+    plt = _plt()
+    rows = list(res.mechanism)
+    fig, axes = plt.subplots(len(rows), len(COMPRESSIONS), figsize=(15, 3.0 * len(rows)),
+                             dpi=100, sharex=True, squeeze=False)
+    for i, key in enumerate(rows):
+        m = res.mechanism[key]
+        t = np.asarray(m["time"])
+        rest = t <= 5.0 + 1e-9
+        st_f = np.asarray(m["stretch_linear"]["facing"])
+        st_o = np.asarray(m["stretch_linear"]["others_mean"])
+        for j, c in enumerate(COMPRESSIONS):
+            ax = axes[i, j]
+            cf = A * np.asarray(m["compression_at_A1"][c]["facing"])
+            co = A * np.asarray(m["compression_at_A1"][c]["others_mean"])
+            base = lambda y: y - y[rest].mean()
+            ax.plot(t, base(st_f), color="C0", lw=1, label="facing: |stretch|")
+            ax.plot(t, base(cf), color="C1", lw=1, label=f"facing: {A:g} x compression")
+            ax.plot(t, base(st_f + cf), color="k", lw=1.6, label="facing: output")
+            ax.plot(t, base(st_o + co), color="C2", lw=1.2, ls="--",
+                    label="other five: mean output")
+            ax.axvspan(34, 48, color="C3", alpha=0.07)
+            ax.axvspan(48, 62, color="C0", alpha=0.07)
+            ax.axhline(0, color="0.5", lw=0.6)
+            ax.set_title(f"{key.replace('_', ' ')} point, reading {c}", fontsize=9)
+            if j == 0:
+                ax.set_ylabel("change from rest [sim. units]")
+            if i == len(rows) - 1:
+                ax.set_xlabel("time [s] (inflation 34-48 s, deflation 48-62 s)")
+    axes[0, 0].legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
 
 
 def plot_counts(path, res: PaperCheck):

@@ -30,7 +30,40 @@ def _fmt(v):
     return str(v)
 
 
-def validation_section(rec, figs, prefix="validation/") -> list[str]:
+def reading_rows(rec, label=None) -> list[str]:
+    """Table rows of the paper's statements (a)-(d) (issue 12) for every compression reading
+    of one validation record, at its weighting and A."""
+    from spring_model.paper_check import PAPER_RATIO, RATIO_TOL
+    w = rec["params"]["weighting"]
+    rows = []
+    for key, v in [(rec["params"]["compression"], rec["variants"][w])] + [
+            (k.split("_", 1)[1], rec["variants"][k][w]) for k in rec["variants"]
+            if k.startswith("compression_")]:
+        n = v["numbers"]
+        a = v["facing_sensor_up_then_down"]
+        b = v["average_up_during_inflation"] and v["average_down_after_deflation"]
+        c = v["facing_sensor_rises"] and v["others_flat_or_fall"]
+        r, wo = v["ratio_deflate_over_inflate"], n["worst_other_over_facing"]
+        d = r is not None and abs(r - PAPER_RATIO) <= RATIO_TOL * abs(PAPER_RATIO)
+        yn = lambda x: "yes" if x else "no"
+        tag = f"{label}: " if label else ""
+        dflt = " (default)" if key == rec["params"]["compression"] and not label else ""
+        rows.append(
+            f"| {tag}{key}{dflt} | {n['facing_sensor_inflate_excess']:+.3g} / "
+            f"{n['facing_sensor_deflate_excess']:+.3g} / {n['facing_sensor_end_minus_rest']:+.3g}"
+            f" | {yn(a)} | {v['inflate_excess']:+.3g} / {v['deflate_excess']:+.3g} | {yn(b)} | "
+            f"{'-' if wo is None else f'{wo:.3f}'}"
+            f" | {yn(c)} | {'-' if r is None else f'{r:+.3f}'} | {yn(d)} |")
+    return rows
+
+
+READINGS_HEADER = [
+    "| reading | facing sensor: inflate / deflate excess / end - rest | (a) | average: "
+    "inflate / deflate | (b) | worst other / facing | (c) | ratio | (d) |",
+    "|---|---|---|---|---|---|---|---|---|"]
+
+
+def validation_section(rec, figs, prefix="validation/", preset=None) -> list[str]:
     from .figures_validation import summary_lines
     c = rec["paper_ratio_comparison"]
     o = c["ours_default_variant"]
@@ -58,6 +91,19 @@ def validation_section(rec, figs, prefix="validation/") -> list[str]:
     if len(figs) > 3:
         lines += [f"The cluster with the active module inflated (cf. Fig. 1b): "
                   f"![cluster]({prefix}{figs[3]})", ""]
+    lines += ["The paper's statements about its own simulator (Sec. IV-C; definitions in "
+              "docs/experiments.md, study: `foamsim paper-check`) for every reading of Eq. (1), "
+              f"{rec['params']['weighting']} weighting, A = {rec['params']['A']}: (a) facing "
+              "sensor up after the inflation event, down after deflation, ending below rest; "
+              "(b) listener average up, then down; (c) every other sensor's inflation excess "
+              "< 10 % of the facing one's; (d) ratio = -2.6 +- 10 %.", "", *READINGS_HEADER,
+              *reading_rows(rec)]
+    if preset is not None:
+        name, prec, pfig = preset
+        lines += [*reading_rows(prec, label=f"preset `{name}`"), "",
+                  f"Fig. 4b with the preset `{name}` (`--params {name}`): "
+                  f"![Fig. 4b, preset]({prefix}{pfig})"]
+    lines += [""]
     sw = rec["A_sweep"]
     for comp in [k for k in sw if k not in ("A", "default_compression")]:
         cname = comp.split("_", 1)[1] if comp.startswith("compression_") else comp
@@ -149,7 +195,7 @@ def consensus_section(rec, figs, prefix="consensus/") -> list[str]:
 # Time budget per section [s] on the 2-core machine (printed in the index beside the time taken)
 # (targets on an idle machine; measured 2026-12-16 with the cores shared: FEM 142 s)
 BUDGET_S = {"validation": 40, "consensus": 150, "demo": 20, "diagnosis": 30, "fem": 90,
-            "total": 300}
+            "bound": 60, "total": 300}
 FEM_CASE = {"layout": "hex7", "sleeve": True, "level": 0.5, "h": 1.0}
 
 
@@ -167,7 +213,7 @@ def fem_section(tmp, params, progress, render=True) -> tuple[list[str], dict]:
     c = FEM_CASE
     n = parse_layout(c["layout"]).n_modules
     rec, model = run_configuration(c["layout"], np.full(n, c["level"]), sleeve=c["sleeve"],
-                                   h=c["h"], params=params, comm=MPI.COMM_SELF,
+                                   h=c["h"], comm=MPI.COMM_SELF,
                                    progress=progress)
     import json
     (tmp / "fem.json").write_text(json.dumps(rec, indent=1) + "\n")   # as ``foamsim fem``
@@ -196,6 +242,89 @@ def fem_section(tmp, params, progress, render=True) -> tuple[list[str], dict]:
     lines += ["Data: `fem/fem.json`.", ""]
     return lines, {"dofs": rec["dofs"], "seconds": rec["seconds"],
                    "membrane_strain_range": [float(ms.min()), float(ms.max())]}
+BOUND_CASE = {"subset": "ci", "h": 1.5}
+FULL_COMPARE_JSON = "results/compare/compare.json"    # where README's full `compare` writes
+
+
+def _fold_rows(rec) -> list[str]:
+    rows = ["| withheld family | configs | squeeze max [N] | stretch max [N] | membrane strain "
+            "max | output rms |", "|---|---|---|---|---|---|"]
+    for f in rec["folds"]:
+        b = f["bound"]
+        rows.append(f"| {f['withheld_family']} | {len(f['withheld_configs'])} | "
+                    f"{b['squeeze_force']['max']:.3g} | {b['stretch_force']['max']:.3g} | "
+                    f"{b['membrane_strain']['max']:.3g} | {b['output']['rms']:.3g} |")
+    return rows
+
+
+def _headline(rec) -> str:
+    w, hl = rec["bound"]["withheld"], rec["output_headline"]
+    rel = "n/a" if hl["rms_relative"] is None else f"{hl['rms_relative']:.1%}"
+    return (f"normal squeeze error max {w['squeeze_force']['max']:.3g} N (worst fold "
+            f"`{w['squeeze_force']['worst_fold']}`), stretch term {w['stretch_force']['max']:.3g} "
+            f"N, membrane strain {w['membrane_strain']['max']:.3g}; Eq. (1) output "
+            f"({hl['compression']}, A = {hl['A']:g}) RMS {hl['rms']:.3g} ({rel} of the FEM "
+            f"output's RMS)")
+
+
+def bound_section(tmp, params, params_text, progress, full_json=FULL_COMPARE_JSON,
+                  render_png=True) -> tuple[list[str], dict]:
+    """The error bound: ``foamsim compare`` on the CI subset, run now (its FEM runs come from
+    the shared result cache when present), and the full envelope's result when a run of the
+    current FEM code exists at ``full_json``; each labelled."""
+    import json
+    from pathlib import Path
+    from comparisons.bound import compare
+    from comparisons.bound.fem_sweep import default_cache_dir
+    c = BOUND_CASE
+    res = compare.run(c["subset"], h=c["h"], workers=1, cache_dir=default_cache_dir(),
+                      params=params, params_text=params_text, progress=progress)
+    rec = res.record
+    (tmp / "compare.json").write_text(res.to_json() + "\n")
+    figs = []
+    if render_png:
+        from .figures_compare import bound_bars, output_by_A
+        output_by_A(tmp / "output_error_by_A.png", rec["output_error_by_A"],
+                    rec["output_headline"])
+        bound_bars(tmp / "bound.png", rec["bound"], ["membrane_strain", "hoop_force",
+                                                     "stretch_force", "squeeze_force", "output"])
+        figs = ["output_error_by_A.png", "bound.png"]
+    fem = rec["fem"]
+    lines = ["## How far to trust the spring model (the bound)", "",
+             f"**CI subset, run now**: `foamsim compare --subset {c['subset']} --mesh-size "
+             f"{c['h']}` ({len(rec['configs'])} configurations, one or two per family; "
+             f"{len(fem['computed'])} FEM runs computed now, {len(fem['cached'])} from the "
+             "result cache). Leave-one-family-out: each family is withheld in turn and the spring "
+             "model calibrated on the others (k_internal_min/max only; A never fitted); the "
+             "bound is the max over folds. With one configuration per family this is a smoke "
+             "run of the method, not the published bound.", "",
+             f"- {_headline(rec)}", "", *_fold_rows(rec), ""]
+    for f in figs:
+        lines += [f"![{f}](bound/{f})", ""]
+    full = Path(full_json)
+    summary = {"ci": {"headline": rec["output_headline"],
+                      "squeeze_max": rec["bound"]["withheld"]["squeeze_force"]["max"]},
+               "full": None}
+    try:
+        frec = json.loads(full.read_text()) if full.is_file() else None
+    except (OSError, ValueError):
+        frec = None
+    if (frec and frec.get("subset") == "full" and frec.get("gas_map") == "hardware_radius"
+            and frec.get("fem", {}).get("code_version") == fem["code_version"]):
+        lines += [f"**Full envelope, cached result** (`{full}`, written by an earlier "
+                  "`foamsim compare --out results/compare` with the current FEM code): "
+                  f"{_headline(frec)}.", "", *_fold_rows(frec), ""]
+        summary["full"] = {"path": str(full), "headline": frec["output_headline"]}
+    else:
+        why = ("none found" if frec is None else
+               "it is from another FEM code version or pipeline, so it is not shown")
+        lines += [f"**Full envelope**: no cached result of the current code at `{full}` "
+                  f"({why}); `foamsim compare --out results/compare` makes one (39 FEM runs, "
+                  "cold ~30-45 min on 2 cores).", ""]
+    lines += ["Data: `bound/compare.json`. Method and caveats: docs/compare.md.", ""]
+    return lines, summary
+
+
 DIAGNOSIS_CASE = {"effects": ("transient", "leak"), "seed": 3, "trials": 3}
 
 
@@ -254,9 +383,10 @@ def _budget_line(name, seconds):
     return f"- {name}: {seconds:.1f} s (budget {b} s{'' if seconds <= b else ': OVER'})"
 
 
-def run_main_job(out, params, *, render=True, include_demo=True, include_fem=True,
-                 progress=None) -> int:
+def run_main_job(out, params, *, params_text=None, render=True, include_demo=True,
+                 include_fem=True, include_bound=True, progress=None) -> int:
     from spring_model import consensus, validation
+    from spring_model.params import load_params, preset_names
     from . import figures_consensus, figures_validation
     from .progress import Progress
     progress = progress or Progress()
@@ -265,39 +395,56 @@ def run_main_job(out, params, *, render=True, include_demo=True, include_fem=Tru
         (tmp / "validation").mkdir()
         (tmp / "consensus").mkdir()
         (tmp / "diagnosis").mkdir()
-        progress("main job", None, None, "1/5 validation sequence")
+        progress("main job", None, None, "1/6 validation sequence")
         t0 = time.perf_counter()
         vres = validation.run_validation(params, progress=progress)
         vrec = vres.record
         vfigs = figures_validation.write_outputs(tmp / "validation", vres, render=render)
+        preset = None
+        if "paper" in preset_names():      # the paper-check study's preset, if one is shipped
+            pres = validation.run_validation(load_params("paper"), progress=progress)
+            figures_validation.plot_fig4b(tmp / "validation" / "fig4b_preset_paper.png", pres)
+            (tmp / "validation" / "validation_preset_paper.json").write_text(pres.to_json())
+            preset = ("paper", pres.record, "fig4b_preset_paper.png")
         t_val = time.perf_counter() - t0
-        progress("main job", None, None, f"validation {t_val:.1f} s; 2/5 consensus")
+        progress("main job", None, None, f"validation {t_val:.1f} s; 2/6 consensus")
         t0 = time.perf_counter()
         cexp = consensus.run_experiment(params, progress=progress)
         crec = cexp.record
         cfigs = figures_consensus.write_outputs(tmp / "consensus", cexp, render=render)
         t_con = time.perf_counter() - t0
-        progress("main job", None, None, f"consensus {t_con:.1f} s; 3/5 diagnosis")
+        progress("main job", None, None, f"consensus {t_con:.1f} s; 3/6 diagnosis")
         t0 = time.perf_counter()
         dlines, dsum = diagnosis_section(tmp / "diagnosis", params, progress)
         t_dia = time.perf_counter() - t0
-        progress("main job", None, None, f"diagnosis {t_dia:.1f} s; 4/5 FEM")
+        progress("main job", None, None, f"diagnosis {t_dia:.1f} s; 4/6 FEM")
         t0 = time.perf_counter()
         flines, fsum = [], None
         if include_fem:
             (tmp / "fem").mkdir()
             flines, fsum = fem_section(tmp / "fem", params, progress, render=render)
         t_fem = time.perf_counter() - t0
-        progress("main job", None, None, f"FEM {t_fem:.1f} s; 5/5 spring-model demo")
+        t0 = time.perf_counter()
+        blines, bsum = [], None
+        if include_fem and include_bound:
+            from spring_model.params import default_params_text
+            progress("main job", None, None, f"FEM {t_fem:.1f} s; 5/6 the bound (CI subset)")
+            (tmp / "bound").mkdir()
+            blines, bsum = bound_section(tmp / "bound", params,
+                                         params_text or default_params_text(), progress,
+                                         render_png=render)
+        t_bnd = time.perf_counter() - t0
+        progress("main job", None, None, f"bound {t_bnd:.1f} s; 6/6 spring-model demo")
         lines = ["# foamsim main job", "",
                  "Reproduces the paper's validation sequence (Fig. 4b) and strain consensus "
                  "(Fig. 5) with the spring model, and goes past them (alpha, robustness). "
                  "Every claim is printed true or false with its number; thresholds are fixed in "
                  "code (spring_model/validation.py, spring_model/consensus.py; definitions in "
                  "docs/experiments.md).", ""]
-        lines += validation_section(vrec, vfigs)
+        lines += validation_section(vrec, vfigs, preset=preset)
         lines += consensus_section(crec, cfigs)
         lines += flines
+        lines += blines
         lines += dlines
         t_demo = 0.0
         if include_demo:
@@ -315,9 +462,9 @@ def run_main_job(out, params, *, render=True, include_demo=True, include_fem=Tru
                   f"{crec['seconds_both_laws']:.1f} s, the rest alpha sweep, robustness, "
                   "figures, renders",
                   _budget_line("diagnosis", t_dia), _budget_line("fem", t_fem),
-                  _budget_line("demo", t_demo), _budget_line("total", total),
-                  "", "Not yet in the main job: the error bound (`foamsim compare`, README "
-                  "\"How far to trust the spring model\").", ""]
+                  _budget_line("bound", t_bnd) + " (cold: the CI subset's 7 FEM runs, "
+                  "~5-8 min; cached: the folds' calibrations only)",
+                  _budget_line("demo", t_demo), _budget_line("total", total), ""]
         summary = {
             "validation": {w: {k: vrec["variants"][w][k] for k in (
                 "inflate_excess", "deflate_excess", "average_up_during_inflation",
@@ -334,8 +481,9 @@ def run_main_job(out, params, *, render=True, include_demo=True, include_fem=Tru
                            for law in consensus.LAWS} if "alpha_sweep" in crec else None,
             "diagnosis": dsum,
             "fem": fsum,
+            "bound": bsum,
             "seconds": {"validation": t_val, "consensus": t_con, "diagnosis": t_dia,
-                        "fem": t_fem, "demo": t_demo, "total": total},
+                        "fem": t_fem, "bound": t_bnd, "demo": t_demo, "total": total},
             "budget_seconds": BUDGET_S,
         }
         from .html import markdown_to_html

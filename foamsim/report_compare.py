@@ -22,111 +22,107 @@ def _stats_table(bound: dict, keys) -> list:
 
 def markdown(res: dict) -> str:
     b = res["bound"]
-    cp = res["calibrated_parameters"]
+    hl = res["output_headline"]
     L = ["# Spring model vs FEM reference: error at the sensor nodes", ""]
-    o = b["withheld"]["output"]
-    s = b["withheld"]["membrane_strain"]
-    L += [f"**Bound (withheld set, calibrated spring model):** Eq. (1) output error max "
-          f"{_f(o['max'])}, p95 {_f(o['p95'])}, RMS {_f(o['rms'])} "
-          f"({_f(o.get('rms_relative'), '.1%')} of the FEM output's RMS); membrane strain max "
-          f"{_f(s['max'])}, RMS {_f(s['rms'])} ({len(res['withheld_configs'])} withheld "
-          f"configurations, subset `{res['subset']}`).", ""]
-    L += ["## Envelope and split", "",
+    sq, st = b["withheld"]["squeeze_force"], b["withheld"]["stretch_force"]
+    L += [f"**Bound (leave-one-family-out, max over {len(res['folds'])} folds; subset "
+          f"`{res['subset']}`):** normal squeeze error max {_f(sq['max'])} N (RMS "
+          f"{_f(sq['rms'])} N); stretch-term error max {_f(st['max'])} N (RMS {_f(st['rms'])} N); "
+          f"Eq. (1) output at the default reading ({hl['compression']}, A = {hl['A']:g}) RMS "
+          f"{_f(hl['rms'])} ({_f(hl['rms_relative'], '.1%')} of the FEM output's RMS), max "
+          f"{_f(hl['max'])}. A is not fitted (`A_fitted`: {res['A_fitted']}); the FEM's level -> "
+          f"gas map is `{res['gas_map']}`.", ""]
+    L += ["## Families and folds", "",
           "Families: " + ", ".join(f"`{k}` ({len(v)})" for k, v in res["families"].items()) + ".",
-          f"Split rule: `{res['split_rule']}`.", "",
-          "Calibration: " + ", ".join(res["calibration_configs"]), "",
-          "Withheld: " + ", ".join(res["withheld_configs"]), ""]
-    L += ["## Parameters", "",
-          "| model | k_membrane | k_internal_min | k_internal_max | A | scale |",
-          "|---|---|---|---|---|---|"]
-    for name, p in (("calibrated", cp),
-                    ("calibrated, A fixed", res["calibrated_A_fixed_parameters"]),
-                    ("defaults", res["uncalibrated_parameters"]["defaults"]),
-                    ("load cell", res["uncalibrated_parameters"]["loadcell"])):
-        L.append(f"| {name} | {_f(p['k_membrane'])} | {_f(p['k_internal_min'])} | "
-                 f"{_f(p['k_internal_max'])} | {_f(p['A'])} | {_f(p['scale'])} |")
-    L += ["", f"k_membrane: {cp['k_membrane_source']}. Fitted on the calibration configurations "
-          f"only, quantities {', '.join(cp['fitted_quantities'])} (each error divided by its "
-          f"reference RMS); {cp['nfev']} evaluations, success {cp['success']}.", ""]
-    L += ["## Withheld error per quantity", ""]
-    L += _stats_table(b, [("calibrated", "withheld"), ("A fixed", "withheld_A_fixed"),
-                          ("defaults", "uncalibrated"),
-                          ("load cell", "uncalibrated_loadcell"),
-                          ("calibrated, calibration set", "calibration_set")])
-    L += ["", "Per sensor class (calibrated, withheld; max / rms, n):", "",
+          "Each fold calibrates k_internal_min/max on the other families (k_membrane from the "
+          "FEM membrane pull), ranks the error sources and picks the extension on that "
+          "calibration set, and measures on the family it left out.", "",
+          "| withheld family | configs | k_i min / max | squeeze max [N] | stretch max [N] | "
+          "membrane strain max | output rms | extension |", "|---|---|---|---|---|---|---|---|"]
+    for f in res["folds"]:
+        p, fb = f["calibrated_parameters"], f["bound"]
+        L.append(f"| {f['withheld_family']} | {len(f['withheld_configs'])} | "
+                 f"{_f(p['k_internal_min'])} / {_f(p['k_internal_max'])} | "
+                 f"{_f(fb['squeeze_force']['max'])} | {_f(fb['stretch_force']['max'])} | "
+                 f"{_f(fb['membrane_strain']['max'])} | {_f(fb['output']['rms'])} | "
+                 f"`{f['extension']['name']}` |")
+    L += ["", "Nearest calibration configuration of each withheld one (same layout; max level "
+          "difference over the modules):", ""]
+    for f in res["folds"]:
+        near = ", ".join(f"`{i}` -> `{v['config']}` ({_f(v['max_level_difference'], '.2f')})"
+                         for i, v in f["nearest_calibration"].items())
+        L.append(f"- {f['withheld_family']}: {near}")
+    L += ["", "## Withheld error per quantity", "",
+          "Max over folds (the published bound), the folds pooled, and the uncalibrated models "
+          "on every configuration:", ""]
+    L += _stats_table(b, [("bound (max over folds)", "withheld"), ("pooled", "withheld_pooled"),
+                          ("defaults", "uncalibrated"), ("load cell", "uncalibrated_loadcell")])
+    L += ["", "Per sensor class (pooled withheld; max / rms, n):", "",
           "| quantity | " + " | ".join(CLASSES) + " |", "|---|" + "---|" * len(CLASSES)]
     for q in QUANTITIES:
-        bc = b["withheld"][q]["by_class"]
+        bc = b["withheld_pooled"][q]["by_class"]
         L.append(f"| {q} | " + " | ".join(
             f"{_f(bc[c]['max'])} / {_f(bc[c]['rms'])} ({bc[c]['n']})" for c in CLASSES) + " |")
+    L += ["", "## Eq. (1) output against A, every reading", "",
+          "FEM side: |stretch| + A max(squeeze, 0). Withheld sensors of every fold; RMS / RMS of "
+          "the FEM output:", "", "| A | " + " | ".join(res["output_error_by_A"]) + " |",
+          "|---|" + "---|" * len(res["output_error_by_A"])]
+    modes = list(res["output_error_by_A"])
+    A = res["output_error_by_A"][modes[0]]["A"]
+    for k, a in enumerate(A):
+        if k % 5 == 0 or abs(a - hl["A"]) < 1e-9:
+            L.append(f"| {a:g} | " + " | ".join(
+                _f(res["output_error_by_A"][m]["rms_relative"][k], ".1%") for m in modes) + " |")
     for title, key in (("module level", "by_level"),
                        ("neighbour level minus module level", "by_level_difference")):
-        L += ["", f"Against {title} (calibrated, withheld; output and membrane strain RMS / max, n):",
-              "", "| bin | output | membrane_strain |", "|---|---|---|"]
-        for bo, bs in zip(res[key].get("output", []), res[key].get("membrane_strain", [])):
+        L += ["", f"Against {title} (pooled withheld; squeeze and membrane strain RMS / max, n):",
+              "", "| bin | squeeze_force | membrane_strain |", "|---|---|---|"]
+        for bo, bs in zip(res[key].get("squeeze_force", []), res[key].get("membrane_strain", [])):
             L.append(f"| [{bo['lo']}, {bo['hi']}) | {_f(bo['rms'])} / {_f(bo['max'])} "
                      f"({bo['n']}) | {_f(bs['rms'])} / {_f(bs['max'])} ({bs['n']}) |")
     d = res["fem_discretisation_error"]
     L += ["", "## FEM discretisation error", "",
           f"Estimated at h = {d['h']} mm from h and h/2 on `{d['config']}` (Richardson, observed "
-          f"order {_f(d['order'])}); the refinement study's membrane-strain estimate at h: "
-          f"{_f(d['study']['membrane_strain_abs'])}.", ""]
+          f"order {_f(d['order'])}). {d.get('note', '')}", ""]
     if "quantities" in d:
-        L += ["| quantity | discretisation error (max) | bound (withheld max) | ratio | < 1/5? |",
+        L += ["| quantity | discretisation error (max) | bound | ratio | < 1/5? |",
               "|---|---|---|---|---|"]
         for q, v in d["quantities"].items():
             L.append(f"| {q} | {_f(v['max'])} | {_f(v['bound_max'])} | "
                      f"{_f(v['ratio_to_bound'], '.3f')} | {'yes' if v['below_fifth'] else '**no**'} |")
-        L += ["", "All below a fifth of the bound: " +
-              ("yes." if d["all_below_fifth"] else "**no** (see the rows marked no).")]
-    L += ["", "## Where the gap lies", "",
-          "Sources ranked by excess normalised squared error (sum over the category's sensors "
-          "of e^2 minus the mean, e = error / reference RMS, averaged over membrane strain, hoop "
-          "force, contact force and output), over all configurations (calibrated model; "
-          "in-sample for the calibration ones):", ""]
+    L += ["", "## Where the gap lies", "", res["largest_sources_note"] + ":", ""]
     for k, src in enumerate(res["largest_sources"], 1):
-        ob = src["errors"].get("output", {})
+        sb = src["errors"].get("squeeze_force", {})
         L.append(f"{k}. **{src['name']}**: {src['description']}; {src['share_of_sq_error']:.0%} of "
-                 f"the squared error, mean {src['mean_sq_error_ratio']:.2f} x the average; output "
-                 f"RMS {_f(ob.get('rms'))} vs {_f(ob.get('rms_all'))} overall; worst in "
+                 f"the squared error, mean {src['mean_sq_error_ratio']:.2f} x the average; squeeze "
+                 f"RMS {_f(sb.get('rms'))} vs {_f(sb.get('rms_all'))} N overall; worst in "
                  + ", ".join(f"`{c}`" for c in src["worst_configs"]) + ".")
     e = res["extension"]
-    L += ["", f"## Extension: `{e['name']}`", "", e["description"] + ".",
-          "Fitted: " + ", ".join(f"{k} = {_f(v)}" for k, v in e["parameters"].items()
-                                  if isinstance(v, float)) + ".", "",
-          "| quantity | withheld RMS before | after | change | max before | after |",
+    L += ["", f"## Extension ({e['name']})", "",
+          "Chosen and fitted inside each fold on its calibration set: "
+          + ", ".join(f"{k}: `{v}`" for k, v in e["per_fold"].items()) + ".", "",
+          "| quantity | pooled withheld RMS before | after | change | max before | after |",
           "|---|---|---|---|---|---|"]
     for q in QUANTITIES:
         bf, af = e["withheld_before"][q], e["withheld_after"][q]
         L.append(f"| {q} | {_f(bf['rms'])} | {_f(af['rms'])} | {_f(e['rms_change'][q], '+.1%')} "
                  f"| {_f(bf['max'])} | {_f(af['max'])} |")
-    es = e.get("on_its_source") or {}
-    if es.get("source"):
-        L += ["", f"On its target source `{es['source']}` (withheld sensors in that category, "
-              "RMS before -> after):", ""]
-        for q in ("membrane_strain", "hoop_force", "contact_force", "output"):
-            bq, aq = (es["before"] or {}).get(q), (es["after"] or {}).get(q)
-            if bq and aq:
-                L.append(f"- {q}: {_f(bq['rms'])} -> {_f(aq['rms'])} (max {_f(bq['max'])} -> "
-                         f"{_f(aq['max'])})")
-    L += ["", "Other candidates (withheld RMS after, same calibration):", ""]
-    for n, c in res.get("extension_candidates", {}).items():
-        L.append(f"- `{n}`: " + ", ".join(f"{q} {_f(c['withheld_after'][q]['rms'])}"
-                                          for q in ("membrane_strain", "hoop_force",
-                                                    "contact_force", "output")))
     L += ["", "## Figures", ""]
     for f in res.get("files", []):
         if f.endswith(".png"):
             L.append(f"![{f}]({f})")
     L += ["", "## Reading these numbers", "",
-          "- FEM side: no fitted parameter; the level enters through the FEM's frozen "
-          "level-to-gas table. Spring side: positions, strains and forces of the network.",
+          "- FEM side: no fitted parameter and no spring-model input; the level is the "
+          "hardware's radius r(s) (docs/fem.md). Spring side: positions, strains and forces "
+          "of the network.",
+          "- `squeeze_force`: the normal force transmitted through the sensor between the module "
+          "and its neighbour or the sleeve, compression positive (0 at the spring model's free "
+          "sensors; the FEM's patch, arc and sleeve contact).",
+          "- `stretch_force`: Eq. (1)'s stretch vector on both sides (membrane tension / hoop "
+          "force); the error is the length of the vector difference.",
           "- `internal_force` pairs the spring model's internal-spring compression with the FEM's "
-          "contact force at attached sensors, as the issue asks; the internal spring also carries "
-          "the inflation load (the FEM's gas pressure), so this error is large by construction.",
-          "- `output`: the FEM side is Eq. (1) on FEM forces (edge tension = mean hoop force of "
-          "the two arcs; compression = A |contact force|). In `vector` mode the spring model's "
-          "compression term is the imbalance of two internal-spring forces, not a squeeze.",
+          "patch force at attached sensors; the internal spring also carries the inflation load "
+          "(the FEM's gas pressure), so this error is large by construction.",
           f"- Wall time {res['seconds']:.0f} s; FEM runs computed this time: "
           f"{len(res['fem']['computed'])}, from cache: {len(res['fem']['cached'])}.", ""]
     return "\n".join(L) + "\n"

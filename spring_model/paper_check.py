@@ -86,20 +86,6 @@ def sleeve_rest_perimeter(protocol, params) -> float:
     return float(net.rest_fixed[net.kind == SLEEVE].sum())
 
 
-def listener_parts(net, log, params, listener):
-    """|stretch| per weighting and the compression part at A = 1 per reading, (T, 6) each."""
-    from .sensors import sensor_parts
-    st = {w: [] for w in WEIGHTINGS}
-    cp = {c: [] for c in COMPRESSIONS}
-    for x, lv in zip(log.x, log.levels):
-        s_, c_ = sensor_parts(x, net, lv, params)
-        for w in WEIGHTINGS:
-            st[w].append(s_[w][listener])
-        for c in COMPRESSIONS:
-            cp[c].append(c_[c][listener])
-    return ({w: np.array(v) for w, v in st.items()}, {c: np.array(v) for c, v in cp.items()})
-
-
 def score_traces(t, stretch, comp, A_values, inflate, deflate, facing) -> dict:
     """Statements (a)-(d) for output = stretch + A comp at every A: arrays over A."""
     A = np.asarray(A_values, dtype=float)
@@ -138,7 +124,7 @@ def evaluate_point(point: dict | None, base: Params, protocol, perimeter0: float
     """Simulate the protocol once at ``point`` (None: the base parameters) and score every
     reading on it."""
     from .protocol import run_protocol
-    from .validation import active_and_facing
+    from .validation import active_and_facing, listener_parts
     t0 = time.perf_counter()
     params = base if point is None else point_params(base, point, perimeter0)
     with warnings.catch_warnings():
@@ -202,6 +188,37 @@ def consensus_statements(params: Params, *, bent: str = "ours", max_iterations: 
                              "proprioceptive": prop.stop_reason}}
 
 
+def mechanism(base: Params, point: dict | None, protocol, perimeter0: float) -> dict:
+    """The listener's sensors over the protocol at ``point`` (None: the base parameters), split
+    into Eq. (1)'s parts: |stretch| (linear weighting) and the compression part at A = 1 of
+    every reading, for the facing sensor and as the mean of the other five. Shows why a
+    statement fails (e.g. the stretch part ending above rest after the neighbour deflates)."""
+    from .protocol import run_protocol
+    from .validation import active_and_facing, listener_parts
+    params = base if point is None else point_params(base, point, perimeter0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        net, _, log = run_protocol(protocol, params)
+    active, facing = active_and_facing(protocol, net)
+    st, cp = listener_parts(net, log, params, protocol.listener)
+    others = [j for j in range(6) if j != facing]
+    split = lambda a: {"facing": a[:, facing].tolist(), "others_mean": a[:, others].mean(1).tolist()}
+    return {"point": point or {}, "time": log.time.tolist(), "facing_sensor": facing,
+            "active_level": log.levels[:, active].tolist(), "stretch_linear": split(st["linear"]),
+            "compression_at_A1": {c: split(cp[c]) for c in COMPRESSIONS}}
+
+
+def mechanisms(base: Params, best: dict) -> dict:
+    """``mechanism`` at the base parameters and at each reading's best point."""
+    from .protocol import load_protocol
+    protocol = load_protocol("validation7")
+    perimeter0 = sleeve_rest_perimeter(protocol, base)
+    out = {"default": mechanism(base, None, protocol, perimeter0)}
+    for c, entry in best.items():
+        out[f"best_{c}"] = mechanism(base, entry["point"] or None, protocol, perimeter0)
+    return out
+
+
 @dataclass(frozen=True)
 class PaperCheck:
     """The study's record (``to_json`` gives paper_check.json)."""
@@ -212,11 +229,19 @@ class PaperCheck:
     verdicts: dict
     seconds: float
     points: list = field(repr=False)
+    mechanism: dict = field(default_factory=dict, repr=False)
 
     def to_dict(self) -> dict:
         return _finite({"design": self.design, "counts": self.counts, "best": self.best,
                         "default": self.default, "verdicts": self.verdicts,
-                        "seconds": self.seconds, "points": self.points})
+                        "seconds": self.seconds, "points": self.points,
+                        "mechanism": self.mechanism})
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "PaperCheck":
+        return cls(design=d["design"], counts=d["counts"], best=d["best"], default=d["default"],
+                   verdicts=d["verdicts"], seconds=d["seconds"], points=d["points"],
+                   mechanism=d.get("mechanism", {}))
 
     def to_json(self) -> str:
         import json
@@ -355,5 +380,7 @@ def run_paper_check(base: Params, *, n_points: int = 300, n_refine: int = 20, se
                              "ratio_tolerance": RATIO_TOL, "eps_star": PAPER_EPS_STAR,
                              "eps_star_tolerance": EPS_TOL, "rest_seconds": REST_SECONDS},
               "sleeve_rest_perimeter_default_mm": perimeter0}
+    say("paper-check mechanism", None, None, "the listener's parts at the default and best points")
+    mech = mechanisms(base, best)
     return PaperCheck(design=design, counts=counts, best=best, default=dflt, verdicts=verdicts,
-                      seconds=time.perf_counter() - t0, points=pts)
+                      seconds=time.perf_counter() - t0, points=pts, mechanism=mech)

@@ -217,6 +217,8 @@ def default_params() -> Params:
 def preset_names() -> tuple[str, ...]:
     """Names of the shipped parameter files (``presets/NAME.toml`` beside this module)."""
     d = resources.files(__package__).joinpath("presets")
+    if not d.is_dir():
+        return ()
     return tuple(sorted(f.name[:-5] for f in d.iterdir() if f.name.endswith(".toml")))
 
 

@@ -29,7 +29,7 @@ from .network import Network
 from .params import Params
 from .protocol import load_protocol, run_protocol
 from .records import to_json
-from .sensors import sensor_readings
+from .sensors import sensor_parts
 
 OTHERS_FRACTION = 0.10       # "flat or falling": inflation excess < 10 % of the facing sensor's
 SIGN_THRESHOLD = 0.0         # "up" means excess > 0, "down" excess < 0 (simulator units)
@@ -68,15 +68,19 @@ def active_and_facing(protocol, net):
     return active, int(hit[0])
 
 
-def listener_parts(net, log, params, listener, weighting, compression):
-    """(T, 6) stretch part |stretch| and compression part at A = 1 of the listener's sensors."""
-    p1 = params.replace(sensor={"A": 1.0, "weighting": weighting, "compression": compression})
-    st, cp = [], []
+def listener_parts(net, log, params, listener):
+    """Eq. (1)'s two parts of the listener's sensors over the run, every reading in one pass:
+    ({weighting: |stretch| (T, 6)}, {compression: compression part at A = 1 (T, 6)});
+    output = |stretch| + A x part (sensors.sensor_parts)."""
+    st = {w: [] for w in WEIGHTINGS}
+    cp = {c: [] for c in COMPRESSIONS}
     for x, lv in zip(log.x, log.levels):
-        rd = sensor_readings(x, net, lv, p1)
-        cp.append(rd.compression_magnitude[listener])
-        st.append(rd.output[listener] - rd.compression_magnitude[listener])
-    return np.array(st), np.array(cp)
+        s_, c_ = sensor_parts(x, net, lv, params)
+        for w in WEIGHTINGS:
+            st[w].append(s_[w][listener])
+        for c in COMPRESSIONS:
+            cp[c].append(c_[c][listener])
+    return ({w: np.array(v) for w, v in st.items()}, {c: np.array(v) for c, v in cp.items()})
 
 
 def percent_of_r0(t, out):
@@ -177,8 +181,8 @@ def run_validation(params, protocol=None, *, A_values=A_VALUES,
     active, facing = active_and_facing(protocol, net)
     L = protocol.listener
     t = log.time
-    parts = {(w, c): listener_parts(net, log, params, L, w, c)
-             for w in WEIGHTINGS for c in COMPRESSIONS}
+    st_all, cp_all = listener_parts(net, log, params, L)
+    parts = {(w, c): (st_all[w], cp_all[c]) for w in WEIGHTINGS for c in COMPRESSIONS}
     A = params.sensor.A
     default_c = params.sensor.compression
     other_cs = [c for c in COMPRESSIONS if c != default_c]

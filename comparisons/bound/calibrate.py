@@ -1,8 +1,10 @@
 """Calibrate the spring model's free parameters to a reference on calibration configs only.
 
 Equilibrium depends only on stiffness ratios, so k_membrane stays fixed (from the virtual
-membrane pull); fitted: k_internal_min, k_internal_max, A, and an output scale (reference
-Eq. 1 output ~ scale x spring output). Residuals: each quantity's error divided by that
+membrane pull); fitted: k_internal_min and k_internal_max, spring-model parameters only. A and
+the sensor reading are never fitted (A would enter both sides' Eq. (1) and a fit removes the
+compression term; issue 11): the Eq. (1) output is compared as a function of A instead
+(``compare.output_error_by_A``). Residuals: each quantity's error divided by that
 quantity's RMS over the reference, so strains and forces weigh alike; radius and sensor
 positions (x, y relative to the centre) by the RMS of the radius growth r - r_min, so that
 geometry counts by how far the modules inflate, not by their size. ``contact_force`` and
@@ -24,26 +26,26 @@ from spring_model.solvers import FastSolver, solve_equilibrium
 from .configs import Config
 from .quantities import spring_quantities
 
-FITTED = ("k_internal_min", "k_internal_max", "A", "scale")
+FITTED = ("k_internal_min", "k_internal_max")
 # Contact forces are compared, not fitted: the spring model's are 3-8x the FEM's wherever
 # neighbours differ (one stiff internal spring sets both the free radius and the squeeze
 # stiffness), and fitting them traded the geometry away (withheld radius RMS 3.2 mm instead
 # of 0.05 mm with the defaults; `foamsim compare` at commit be92faf). What users read
 # (geometry, strain, membrane force, Eq. 1 output) is what the calibration serves.
-QUANTITIES_FITTED = ("radius", "rel_position", "membrane_strain", "hoop_force", "output")
+QUANTITIES_FITTED = ("radius", "rel_position", "membrane_strain", "hoop_force")
 GEOMETRIC = ("radius", "rel_position")   # normalised by the RMS inflation r - r_min
 # The fit differentiates the equilibria by finite differences (relative step DIFF_STEP in log
-# parameters), so the solves must be far tighter than the parameter file's gtol (1e-5 N):
-# with it, a warm solve after a 1e-6 step could return its start unchanged (gradient already
-# below gtol), a zero derivative that left r_max stuck at its start.
-EVAL_GTOL = 1e-9     # [N]
+# parameters: forces change by ~1e-4 N), so the solves must be far tighter than the parameter
+# file's gtol (1e-5 N): with it, a warm solve after a small step could return its start
+# unchanged (gradient already below gtol), a zero derivative. 1e-9 N met the float64 floor
+# (7.8e-9 N) of a stiff trial point in the random7 fold (2026-12-16), hence 1e-8 N.
+EVAL_GTOL = 1e-8     # [N]
 DIFF_STEP = 1e-4
 
 
 def with_theta(params: Params, theta) -> Params:
-    kmin, kmax, A, _ = theta
-    return params.replace(module={"k_internal_min": float(kmin), "k_internal_max": float(kmax)},
-                          sensor={"A": float(A)})
+    kmin, kmax = theta
+    return params.replace(module={"k_internal_min": float(kmin), "k_internal_max": float(kmax)})
 
 
 class SpringEvaluator:
@@ -61,7 +63,7 @@ class SpringEvaluator:
             self.ws.append(FastSolver(net))
             self.x.append(None)
 
-    def quantities(self, params: Params, scale: float = 1.0) -> list[dict]:
+    def quantities(self, params: Params) -> list[dict]:
         out = []
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
@@ -70,9 +72,7 @@ class SpringEvaluator:
                 lv = np.array(c.levels)
                 r = solve_equilibrium(self.nets[i], lv, tight, x0=self.x[i], workspace=self.ws[i])
                 self.x[i] = r.x
-                q = spring_quantities(r.x, self.nets[i], lv, params)
-                q["output"] = scale * q["output"]
-                out.append(q)
+                out.append(spring_quantities(r.x, self.nets[i], lv, params))
         return out
 
 
@@ -86,19 +86,16 @@ class Calibration:
 
 
 def calibrate(configs: list[Config], reference, params: Params, theta0=None,
-              fixed: dict | None = None, extra=()) -> Calibration:
-    """Least-squares fit of (k_internal_min, k_internal_max, A, scale) in log space.
+              extra=()) -> Calibration:
+    """Least-squares fit of (k_internal_min, k_internal_max) in log space.
 
-    ``reference``: a list of per-config quantity dicts, or a callable A -> that list (the FEM
-    side's Eq. 1 output depends on A, which stays the same on both sides). ``fixed``: names
-    of FITTED held at the given values instead of fitted. ``extra``: further fitted
+    ``reference``: a list of per-config quantity dicts (QUANTITIES_FITTED), with
+    k_internal_max >= k_internal_min enforced. ``extra``: further fitted
     parameters as (name, setter(params, value) -> params, initial value > 0), e.g. a spring-
     model extension's stiffness. Entries NaN in the reference (undefined there) are skipped.
     """
-    fixed = dict(fixed or {})
     ev = SpringEvaluator(configs, params)
-    ref_of = reference if callable(reference) else (lambda A: reference)
-    ref0 = ref_of(params.sensor.A)
+    ref0 = reference
     masks = [{q: np.isfinite(np.ravel(r[q])) for q in QUANTITIES_FITTED} for r in ref0]
     norms = {q: float(np.sqrt(np.mean(np.concatenate(
         [np.ravel(r[q])[mk[q]] for r, mk in zip(ref0, masks)]) ** 2))) or 1.0
@@ -108,33 +105,30 @@ def calibrate(configs: list[Config], reference, params: Params, theta0=None,
         norms[q] = float(np.sqrt(np.mean(grow ** 2))) or 1.0
     names = FITTED + tuple(e[0] for e in extra)
     t0 = np.array(list(theta0 if theta0 is not None else
-                       [params.module.k_internal_min, params.module.k_internal_max,
-                        max(params.sensor.A, 1e-3), 1.0]) + [e[2] for e in extra], dtype=float)
-    free = [i for i, k in enumerate(names) if k not in fixed]
-
+                       [params.module.k_internal_min, params.module.k_internal_max])
+                  + [e[2] for e in extra], dtype=float)
+    # unknowns: log k_internal_min, log(k_internal_max / k_internal_min) >= 0 (k_i rises with
+    # the level, paper Fig. 2e; the parameter file refuses the reverse), log of each extra
     def full(z):
-        th = t0.copy()
-        for i, k in enumerate(names):
-            if k in fixed:
-                th[i] = fixed[k]
-        th[free] = np.exp(z)
-        return th
+        return np.concatenate([[np.exp(z[0]), np.exp(z[0] + z[1])], np.exp(z[2:])])
 
     def params_of(th):
-        p = with_theta(params, th[:4])
-        for (name, setter, _), v in zip(extra, th[4:]):
+        p = with_theta(params, th[:2])
+        for (name, setter, _), v in zip(extra, th[2:]):
             p = setter(p, float(v))
         return p
 
     def resid(z):
         th = full(z)
-        qs = ev.quantities(params_of(th), scale=th[3])
-        ref = ref_of(th[2])
+        qs = ev.quantities(params_of(th))
         return np.concatenate([((np.ravel(m[q]) - np.ravel(r[q])) / norms[q])[mk[q]]
-                               for m, r, mk in zip(qs, ref, masks) for q in QUANTITIES_FITTED])
+                               for m, r, mk in zip(qs, ref0, masks) for q in QUANTITIES_FITTED])
 
-    res = least_squares(resid, np.log(t0[free]), method="trf", x_scale=1.0, diff_step=DIFF_STEP,
-                        xtol=1e-10, ftol=1e-12, gtol=1e-10, max_nfev=200)
+    z0 = np.concatenate([[np.log(t0[0]), max(np.log(t0[1] / t0[0]), 1e-6)], np.log(t0[2:])])
+    lo = np.full(len(z0), -np.inf)
+    lo[1] = 0.0
+    res = least_squares(resid, z0, bounds=(lo, np.inf), method="trf", x_scale=1.0,
+                        diff_step=DIFF_STEP, xtol=1e-10, ftol=1e-12, gtol=1e-10, max_nfev=200)
     th = full(res.x)
     return Calibration(theta=dict(zip(names, map(float, th))), cost=float(res.cost),
                        nfev=int(res.nfev), success=bool(res.success), message=res.message)

@@ -1,17 +1,20 @@
 """``foamsim compare``: bound the spring model's sensor error against the FEM reference.
 
-Pipeline (pure functions on records; files only in ``write_outputs``):
-1. the envelope (configs.py) and its seeded split; the FEM sweep (fem_sweep.py, cached);
-   the FEM virtual load cell (k_membrane from the membrane pull, k(s) per level); one
-   withheld configuration again at h/2 for the FEM's discretisation error;
-2. FEM quantities with no fitted parameter (quantities.fem_quantities);
-3. spring models: ``defaults`` (the parameter file), ``loadcell`` (k_membrane and a linear
-   fit of k(s) from the FEM load cell), ``calibrated`` (k_membrane from the pull, then
-   k_internal_min/max, A and the output scale fitted on the calibration set only), and the
-   extension (extension.py), calibrated the same way;
-4. error statistics on the withheld set per quantity and sensor class, against inflation
-   level and the level difference to the neighbour; per-sensor error maps; the largest error
-   sources; renders of the worst and a typical withheld configuration.
+Pipeline (pure functions on records; files only in the application layer):
+1. the envelope (configs.py); the FEM sweep (fem_sweep.py, cached); the FEM virtual load cell
+   (k_membrane from the membrane pull, k(s) per level); one configuration again at h/2 for
+   the FEM's discretisation error;
+2. FEM quantities with no fitted parameter (quantities.fem_quantities); the FEM stands on
+   hardware facts only (docs/fem.md);
+3. leave-one-family-out folds (configs.folds): in each, the spring model is calibrated on the
+   other families only (k_membrane from the FEM pull, k_internal_min/max fitted; A and the
+   sensor reading never), the largest error sources are ranked and the extension chosen and
+   fitted on that calibration set, and every quantity's error is measured on the family left
+   out. The published bound per quantity is the maximum over folds;
+4. the Eq. (1) output error as a function of A in [0, 3] for every compression reading
+   (withheld sensors of every fold; the FEM side reads A max(squeeze, 0));
+5. uncalibrated models (the parameter file's defaults, the load cell's k(s)) on every
+   configuration, per-sensor error maps, renders of the worst and a typical withheld one.
 """
 from __future__ import annotations
 
@@ -27,18 +30,23 @@ from spring_model.params import Params
 from spring_model.records import to_json
 
 from . import extension as ext
+from spring_model.params import COMPRESSIONS
+
 from .calibrate import FITTED, QUANTITIES_FITTED, SpringEvaluator, calibrate, with_theta
-from .configs import Config, envelope, split
+from .configs import Config, envelope, folds, nearest_calibration
 from .fem_sweep import raise_failures
 from .metrics import entry_errors, error_stats, stats_by_class
 from .quantities import CLASSES, QUANTITIES, UNITS, fem_quantities, sensor_classes
 
 LOADCELL_LEVELS = (0.0, 0.25, 0.5, 0.75, 1.0)
-CI_IDS = ("uniform_0.2", "uniform_0.5", "uniform_0.7", "uniform_0.9", "random7_0", "random7_4")
-DISC_CONFIG = "uniform_0.7"          # withheld, in both the full set and the CI subset
+# CI subset: >= 1 configuration per family, so that every fold exists
+CI_IDS = ("uniform_0.2", "uniform_0.7", "one_neighbour_0.25", "random7_4", "bent_sheet_bent",
+          "unequal_centre_low_sleeve")
+DISC_CONFIG = "uniform_0.7"          # in both the full set and the CI subset
+A_GRID = tuple(round(0.1 * k, 10) for k in range(31))      # 0, 0.1, ..., 3.0
 LEVEL_BINS = (0.0, 0.25, 0.5, 0.75, 1.0001)
 DIFF_BINS = (-1.0001, -0.4, -0.1, 0.1, 0.4, 1.0001)
-RANKED = ("membrane_strain", "hoop_force", "contact_force", "output")
+RANKED = ("membrane_strain", "hoop_force", "squeeze_force", "stretch_force")
 
 
 def select_configs(subset: str) -> list[Config]:
@@ -157,7 +165,7 @@ def loadcell_params(params: Params, lc: dict) -> tuple[Params, dict]:
     p = params.replace(module={"k_membrane": float(lc["k_membrane"]),
                                "k_internal_min": kmin, "k_internal_max": kmax})
     return p, {"k_membrane": float(lc["k_membrane"]), "k_internal_min": kmin,
-               "k_internal_max": kmax, "A": params.sensor.A, "scale": 1.0,
+               "k_internal_max": kmax,
                "source": "FEM virtual load cell (fem_reference.loadcell) at the sweep's mesh"}
 
 
@@ -176,11 +184,50 @@ def disc_error(rec_h, rec_fine, network, params, order) -> dict:
     return out
 
 
+def reading_output(q: dict, mode: str, A: float) -> np.ndarray:
+    """Eq. (1) of the spring quantities ``q`` in reading ``mode`` at A (output = |stretch| +
+    A part, both parts independent of A)."""
+    return q["stretch_abs"] + A * q["compression_parts"][mode]
+
+
+def output_error_by_A(spring_q: list, fem_q: list, A_values=A_GRID) -> dict:
+    """{mode: {A, rms, max, rms_relative}}: the Eq. (1) output error over the given sensors
+    (every sensor; the FEM side |stretch| + A max(squeeze, 0)) for each spring-model reading."""
+    out = {}
+    for mode in COMPRESSIONS:
+        rms, mx, rel = [], [], []
+        for A in A_values:
+            e = np.concatenate([np.ravel(reading_output(m, mode, A)
+                                         - (r["stretch_abs"] + A * np.maximum(r["squeeze_force"], 0)))
+                                for m, r in zip(spring_q, fem_q)])
+            ref = np.concatenate([np.ravel(r["stretch_abs"] + A * np.maximum(r["squeeze_force"], 0))
+                                  for r in fem_q])
+            rms.append(float(np.sqrt(np.mean(e ** 2))))
+            mx.append(float(np.abs(e).max()))
+            rr = float(np.sqrt(np.mean(ref ** 2)))
+            rel.append(rms[-1] / rr if rr > 0 else None)
+        out[mode] = {"A": list(A_values), "rms": rms, "max": mx, "rms_relative": rel}
+    return out
+
+
+def relative_rms(stats: dict, refs: list) -> dict:
+    """Adds ``rms_relative`` (error RMS / reference RMS; vectors by length) per quantity."""
+    for q in stats:
+        v = np.concatenate([np.ravel(np.linalg.norm(r[q], axis=-1) if np.ndim(r[q]) == 3
+                                     else r[q]) for r in refs])
+        v = v[np.isfinite(v)]
+        rr = float(np.sqrt(np.mean(v ** 2))) if len(v) else 0.0
+        stats[q]["rms_relative"] = stats[q]["rms"] / rr if rr > 0 and stats[q]["rms"] is not None \
+            else None
+    return stats
+
+
 @dataclass(frozen=True)
 class ComparisonResult:
     """``record``: the content of compare.json; ``arrays``: what the figures, the per-sensor
-    CSV and the renders need (per-configuration errors, quantities, networks, contexts, the
-    calibrated parameters, paths of the cached FEM fields)."""
+    CSV and the renders need (per-configuration errors and quantities of the withheld
+    configurations under their fold's calibrated model, networks, contexts, each withheld
+    configuration's calibrated parameters, paths of the cached FEM fields)."""
     record: dict
     arrays: dict
 
@@ -188,25 +235,66 @@ class ComparisonResult:
         return to_json(self.record)
 
 
+def run_fold(fold, by_id, fem_q, ctx, p_km: Params) -> tuple[dict, dict]:
+    """One leave-one-family-out fold: calibration, error sources and extension choice on the
+    calibration configurations only; errors on the withheld family. Returns (record, arrays)."""
+    cal_cfgs = [by_id[i] for i in fold.calibration]
+    held_cfgs = [by_id[i] for i in fold.withheld]
+    ref_cal = [fem_q[i] for i in fold.calibration]
+    ref_held = [fem_q[i] for i in fold.withheld]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        cal = calibrate(cal_cfgs, ref_cal, p_km)
+        p_cal = with_theta(p_km, [cal.theta[k] for k in FITTED])
+        cal_q = SpringEvaluator(cal_cfgs, p_cal).quantities(p_cal)
+        held_q = SpringEvaluator(held_cfgs, p_cal).quantities(p_cal)
+    qs = list(QUANTITIES)
+    sources = largest_sources(cal_q, ref_cal, [(i, ctx[i]) for i in fold.calibration])
+    chosen = ext.choose(sources)
+    top = next((s_["name"] for s_ in sources if s_["name"] in chosen.targets), "none")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        ex = ext.calibrate_candidate(chosen, cal_cfgs, ref_cal, p_km, cal.theta)
+        ex_q = SpringEvaluator(held_cfgs, ex["params"]).quantities(ex["params"])
+    before = relative_rms(summary(stats_by_class(held_q, ref_held, qs)), ref_held)
+    after = relative_rms(summary(stats_by_class(ex_q, ref_held, qs)), ref_held)
+    strip = lambda st: {q: {k: st[q][k] for k in ("max", "p95", "rms", "rms_relative")}  # noqa: E731
+                        for q in qs}
+    rec = {
+        "withheld_family": fold.withheld_family,
+        "calibration_configs": list(fold.calibration), "withheld_configs": list(fold.withheld),
+        "calibrated_parameters": {"k_membrane": p_km.module.k_membrane, **cal.theta,
+                                  "cost": cal.cost, "nfev": cal.nfev, "success": cal.success},
+        "bound": strip(before), "bound_by_class": {q: before[q]["by_class"] for q in qs},
+        "largest_sources_calibration": sources,
+        "extension": {"name": ex["name"], "description": ex["description"],
+                      "targets": ex["targets"], "parameters": ex["theta"],
+                      "chosen_because": f"addresses the top-ranked calibration source {top}",
+                      "withheld_after": strip(after)},
+        "nearest_calibration": {c.id: nearest_calibration(c, cal_cfgs) for c in held_cfgs},
+    }
+    return rec, {"held_q": held_q, "ref_held": ref_held, "params": p_cal, "ext_q": ex_q}
+
+
 def run(subset="full", *, h=1.0, workers=2, cache_dir=None, params: Params,
         params_text: str, progress=None, renders=True) -> ComparisonResult:
-    """The comparison: FEM sweep (cached), calibration, bound on the withheld set.
+    """The comparison: FEM sweep (cached), leave-one-family-out folds, uncalibrated models.
 
     progress : optional callback ``progress(stage, done, total, note)`` (the FEM sweep's
-        runs, then the calibration and extension stages).
+        runs, then one call per fold).
     Raises ConvergenceError when an FEM run found no verified equilibrium, RuntimeError
     when one failed otherwise (the failing configurations named)."""
-    def note(stage, text):
+    def note(stage, text, done=None, total=None):
         if progress is not None:
-            progress(stage, None, None, text)
+            progress(stage, done, total, text)
     from .fem_sweep import run_sweep
     t0 = time.perf_counter()
     cfgs = select_configs(subset)
-    sp = split(cfgs)
+    fds = folds(cfgs)
     by_id = {c.id: c for c in cfgs}
     lc_cfg = Config("loadcell", "loadcell", "single", LOADCELL_LEVELS, False)
-    note("compare", f"{len(cfgs)} configurations ({len(sp.calibration)} calibration, "
-                    f"{len(sp.withheld)} withheld), mesh {h} mm, {workers} workers")
+    note("compare", f"{len(cfgs)} configurations in {len(fds)} families, mesh {h} mm, "
+                    f"{workers} workers")
     sw = run_sweep([lc_cfg] + cfgs, h=h, params_text=params_text, cache_dir=cache_dir,
                    workers=workers, progress=progress)
     disc_cfg = by_id.get(DISC_CONFIG)
@@ -217,184 +305,141 @@ def run(subset="full", *, h=1.0, workers=2, cache_dir=None, params: Params,
             raise_failures(r)
     recs = sw["records"]
     lc = recs["loadcell"]
-
     nets = {c.id: network_for(parse_layout(c.layout), params, np.array(c.rest_levels()),
                               sleeve=c.sleeve) for c in cfgs}
     ctx = {c.id: sensor_context(c, nets[c.id]) for c in cfgs}
-
-    def fem_q(ids, A):
-        pa = params.replace(sensor={"A": float(A)})
-        return [fem_quantities(recs[i], nets[i], pa) for i in ids]
-
-    cal_ids, held_ids = list(sp.calibration), list(sp.withheld)
-    cal_cfgs = [by_id[i] for i in cal_ids]
-    held_cfgs = [by_id[i] for i in held_ids]
+    fem_q = {c.id: fem_quantities(recs[c.id], nets[c.id], params) for c in cfgs}
     km_fem = float(lc["k_membrane"])
     p_km = params.replace(module={"k_membrane": km_fem})
-
-    note("compare", "calibrating on the calibration set")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        cal = calibrate(cal_cfgs, lambda A: fem_q(cal_ids, A), p_km)
-        p_cal = with_theta(p_km, [cal.theta[k] for k in FITTED])
-        cal_A = calibrate(cal_cfgs, lambda A: fem_q(cal_ids, A), p_km,
-                          fixed={"A": params.sensor.A})
-        p_cal_A = with_theta(p_km, [cal_A.theta[k] for k in FITTED])
-        p_lc, lc_theta = loadcell_params(params, lc)
-
-        def spring_q(cfg_list, p, scale):
-            return SpringEvaluator(cfg_list, p).quantities(p, scale=scale)
-
-        models = {
-            "calibrated": (p_cal, cal.theta["scale"]),
-            "calibrated_A_fixed": (p_cal_A, cal_A.theta["scale"]),
-            "defaults": (params, 1.0),
-            "loadcell": (p_lc, 1.0),
-        }
-        held_q, cal_q = {}, {}
-        for name, (p, sc) in models.items():
-            held_q[name] = spring_q(held_cfgs, p, sc)
-            cal_q[name] = spring_q(cal_cfgs, p, sc)
-    ref_held = {name: fem_q(held_ids, models[name][0].sensor.A) for name in models}
-    ref_cal = {name: fem_q(cal_ids, models[name][0].sensor.A) for name in models}
     qs = list(QUANTITIES)
-    hctx = [(i, ctx[i]) for i in held_ids]
-    # where the gap lies: over the whole envelope (calibration configurations in-sample),
-    # since the withheld families need not contain every kind of sensor neighbourhood
-    actx = [(i, ctx[i]) for i in cal_ids + held_ids]
-    sources = largest_sources(cal_q["calibrated"] + held_q["calibrated"],
-                              ref_cal["calibrated"] + ref_held["calibrated"], actx)
 
-    note("compare", "extensions")
-    chosen = ext.choose(sources)
-    cands = {}
+    fold_recs, held_ids, held_q, ref_held, ext_q, params_of = [], [], [], [], [], {}
+    for k, fd in enumerate(fds):
+        note("compare", f"fold {k + 1}/{len(fds)}: {fd.withheld_family} withheld, calibrating "
+                        f"on {len(fd.calibration)}", k, len(fds))
+        frec, farr = run_fold(fd, by_id, fem_q, ctx, p_km)
+        fold_recs.append(frec)
+        held_ids += list(fd.withheld)
+        held_q += farr["held_q"]
+        ref_held += farr["ref_held"]
+        ext_q += farr["ext_q"]
+        params_of.update({i: farr["params"] for i in fd.withheld})
+    note("compare", "uncalibrated models and statistics", len(fds), len(fds))
+    # published bound: per quantity the maximum over folds of each statistic
+    withheld = {}
+    for q in qs:
+        per = [f["bound"][q] for f in fold_recs]
+        withheld[q] = {k: max((v[k] for v in per if v[k] is not None), default=None)
+                       for k in ("max", "p95", "rms", "rms_relative")}
+        worst = max(range(len(per)), key=lambda i: per[i]["max"] or 0.0)
+        withheld[q]["worst_fold"] = fold_recs[worst]["withheld_family"]
+    pooled = relative_rms(summary(stats_by_class(held_q, ref_held, qs)), ref_held)
+    ext_pooled = relative_rms(summary(stats_by_class(ext_q, ref_held, qs)), ref_held)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        for cand in ext.CANDIDATES:
-            ex = ext.calibrate_candidate(cand, cal_cfgs, lambda A: fem_q(cal_ids, A), p_km,
-                                         cal.theta)
-            pe = ex["params"]
-            hq = SpringEvaluator(held_cfgs, pe).quantities(pe, scale=ex["theta"]["scale"])
-            rq = fem_q(held_ids, pe.sensor.A)
-            cands[cand.name] = (ex, summary(stats_by_class(hq, rq, qs)), hq, rq)
-    ex = cands[chosen.name][0]
-    held_q["extension"], ref_held["extension"] = cands[chosen.name][2], cands[chosen.name][3]
+        dq = SpringEvaluator(cfgs, params).quantities(params)
+        p_lc, lc_theta = loadcell_params(params, lc)
+        lq = SpringEvaluator(cfgs, p_lc).quantities(p_lc)
+    all_ref = [fem_q[c.id] for c in cfgs]
+    uncal = relative_rms(summary(stats_by_class(dq, all_ref, qs)), all_ref)
+    uncal_lc = relative_rms(summary(stats_by_class(lq, all_ref, qs)), all_ref)
 
-    stats = {name: summary(stats_by_class(held_q[name], ref_held[name], qs)) for name in held_q}
-    stats_cal = summary(stats_by_class(cal_q["calibrated"], ref_cal["calibrated"], qs))
-    for name in stats:                  # relative RMS: error RMS / reference RMS
-        for q in qs:
-            refs = np.concatenate([np.ravel(np.linalg.norm(r[q], axis=-1) if np.ndim(r[q]) == 3
-                                            else r[q]) for r in ref_held[name]])
-            refs = refs[np.isfinite(refs)]
-            rr = float(np.sqrt(np.mean(refs ** 2))) if len(refs) else 0.0
-            stats[name][q]["rms_relative"] = stats[name][q]["rms"] / rr if rr > 0 else None
-
+    hctx = [(i, ctx[i]) for i in held_ids]
     by_level, by_diff = {}, {}
     for q in qs:
-        e, lv, dl, cl, _ = flat_errors(held_q["calibrated"], ref_held["calibrated"], hctx, q)
+        e, lv, dl, cl, _ = flat_errors(held_q, ref_held, hctx, q)
         if not len(e):
             continue
         by_level[q] = binned(e, lv, LEVEL_BINS)
         m = ~np.isnan(dl)
         by_diff[q] = binned(e[m], dl[m], DIFF_BINS)
-    # discretisation error against the bound it supports (calibrated withheld max)
-    disc = {"config": DISC_CONFIG, "h": h, "h_fine": h / 2,
+    disc = {"configuration": asdict(disc_cfg) if disc_cfg else None, "config": DISC_CONFIG,
+            "h": h, "h_fine": h / 2,
             "order": recs[held_ids[0]]["mesh_error_estimate"]["observed_order"],
-            "study": recs[held_ids[0]]["mesh_error_estimate"]}
+            "study": recs[held_ids[0]]["mesh_error_estimate"],
+            "note": "measured on an unloaded uniform configuration; issue 11 item 6 (the worst "
+                    "sleeved configuration with contact, h / 2 / 4) is not done yet"}
+    if disc_cfg is not None:
+        disc["configuration"]["h_values"] = [h, h / 2]
     if sw_fine and DISC_CONFIG in sw_fine["records"]:
         est = disc_error(recs[DISC_CONFIG], sw_fine["records"][DISC_CONFIG], nets[DISC_CONFIG],
-                         p_cal, disc["order"])
+                         params, disc["order"])
         for q in qs:
-            b = stats["calibrated"][q]["max"]
+            b = withheld[q]["max"]
             est[q]["bound_max"] = b
             est[q]["ratio_to_bound"] = est[q]["max"] / b if b else None
             est[q]["below_fifth"] = bool(b and est[q]["max"] < b / 5)
         disc["quantities"] = est
         disc["all_below_fifth"] = all(est[q]["below_fifth"] for q in qs)
 
-    # per-sensor, per-configuration map of the Eq. (1) output error (all configs)
-    all_ids = cal_ids + held_ids
-    spring_all = cal_q["calibrated"] + held_q["calibrated"]
-    fem_all = ref_cal["calibrated"] + ref_held["calibrated"]
     err_map = {i: entry_errors(m["output"], r["output"]) for i, m, r in
-               zip(all_ids, spring_all, fem_all)}
+               zip(held_ids, held_q, ref_held)}
     rms_h = {i: float(np.sqrt(np.nanmean(err_map[i] ** 2))) for i in held_ids}
     worst = max(held_ids, key=rms_h.get)
     typical = sorted(held_ids, key=lambda i: rms_h[i])[len(held_ids) // 2]
-
-    top = next((s_ for s_ in sources if s_["name"] in chosen.targets), None)
-
-    def source_rms(hq, rq):
-        if top is None:
-            return None
-        rule = SOURCES[top["name"]][1]
-        out = {}
-        for q in RANKED:
-            e, lv, dl, cl, _ = flat_errors(hq, rq, hctx, q)
-            m = rule(lv, dl, cl)
-            out[q] = error_stats(e[m]) if m.any() else None
-        return out
-    ext_source = {"source": top["name"] if top else None,
-                  "before": source_rms(held_q["calibrated"], ref_held["calibrated"]),
-                  "after": source_rms(held_q["extension"], ref_held["extension"])}
-    ext_before = {q: {k: stats["calibrated"][q][k] for k in ("max", "p95", "rms")} for q in qs}
-    ext_after = {q: {k: stats["extension"][q][k] for k in ("max", "p95", "rms")} for q in qs}
+    by_A = output_error_by_A(held_q, ref_held)
+    k13 = A_GRID.index(params.sensor.A) if params.sensor.A in A_GRID else None
+    mode = params.sensor.compression
+    headline = {"compression": mode, "A": params.sensor.A,
+                "rms": by_A[mode]["rms"][k13] if k13 is not None else None,
+                "max": by_A[mode]["max"][k13] if k13 is not None else None,
+                "rms_relative": by_A[mode]["rms_relative"][k13] if k13 is not None else None}
+    strip = lambda st: {q: {k: st[q][k] for k in ("max", "p95", "rms", "rms_relative")}  # noqa: E731
+                        for q in qs}
+    # the extension, pooled over folds (each fold chose and fitted its own on its calibration)
+    chosen = sorted({f["extension"]["name"] for f in fold_recs})
     res = {
         "subset": subset,
-        "calibration_configs": cal_ids, "withheld_configs": held_ids,
         "families": {f: [c.id for c in cfgs if c.family == f]
                      for f in dict.fromkeys(c.family for c in cfgs)},
-        "split_rule": sp.rule,
         "configs": {c.id: asdict(c) for c in cfgs},
         "units": UNITS,
+        "gas_map": "hardware_radius",
+        "A_fitted": False,
         "fem": {"mesh_size": h, "code_version": sw["code_version"],
                 "computed": sw["computed"], "cached": sw["cached"],
                 "sweep_seconds": sw["seconds"],
                 "runs": {i: {k: recs[i].get(k) for k in ("dofs", "seconds", "load_steps",
                                                          "newton_iterations", "max_overlap",
                                                          "overlap_valid", "contact")}
-                         for i in all_ids}},
+                         for i in by_id}},
         "fem_loadcell": {k: lc[k] for k in ("levels", "k_module", "k_membrane",
                                             "k_membrane_initial")},
         "fem_discretisation_error": disc,
-        "calibrated_parameters": {"k_membrane": km_fem, **cal.theta, "cost": cal.cost,
-                                  "nfev": cal.nfev, "success": cal.success,
-                                  "k_membrane_source": "FEM membrane pull (fixed, not fitted)",
-                                  "fitted_on": "calibration_configs only",
-                                  "fitted_quantities": list(QUANTITIES_FITTED)},
+        "calibrated_parameters": {
+            "k_membrane": km_fem, "k_membrane_source": "FEM membrane pull (fixed, not fitted)",
+            "fitted": list(FITTED), "fitted_quantities": list(QUANTITIES_FITTED),
+            "fitted_on": "each fold's calibration configurations only",
+            "per_fold": {f["withheld_family"]: {k: f["calibrated_parameters"][k]
+                                                for k in FITTED} for f in fold_recs}},
         "uncalibrated_parameters": {
             "defaults": {"k_membrane": params.module.k_membrane,
                          "k_internal_min": params.module.k_internal_min,
-                         "k_internal_max": params.module.k_internal_max,
-                         "A": params.sensor.A, "scale": 1.0},
+                         "k_internal_max": params.module.k_internal_max},
             "loadcell": lc_theta},
-        "calibrated_A_fixed_parameters": {"k_membrane": km_fem, **cal_A.theta,
-                                          "cost": cal_A.cost, "success": cal_A.success,
-                                          "A_fixed_at": params.sensor.A},
-        "bound": {"withheld": stats["calibrated"], "uncalibrated": stats["defaults"],
-                  "withheld_A_fixed": stats["calibrated_A_fixed"],
-                  "uncalibrated_loadcell": stats["loadcell"], "calibration_set": stats_cal},
+        "folds": fold_recs,
+        "bound": {"withheld": withheld, "withheld_pooled": pooled,
+                  "uncalibrated": uncal, "uncalibrated_loadcell": uncal_lc},
+        "output_error_by_A": by_A,
+        "output_headline": headline,
         "by_level": by_level, "by_level_difference": by_diff,
-        "largest_sources": sources,
-        "extension": {"name": ex["name"], "description": ex["description"],
-                      "on_its_source": ext_source,
-                      "targets": ex["targets"], "parameters": ex["theta"],
-                      "withheld_before": ext_before, "withheld_after": ext_after,
-                      "rms_change": {q: (ext_after[q]["rms"] / ext_before[q]["rms"] - 1)
-                                     if ext_before[q]["rms"] else None for q in qs},
-                      "chosen_because": f"addresses the top-ranked source "
-                                        f"{next((s['name'] for s in sources if s['name'] in chosen.targets), 'none')}"},
-        "extension_candidates": {
-            n: {"description": c[0]["description"], "targets": c[0]["targets"],
-                "parameters": c[0]["theta"],
-                "withheld_after": {q: {k: c[1][q][k] for k in ("max", "p95", "rms")}
-                                   for q in qs}} for n, c in cands.items()},
+        "largest_sources": largest_sources(held_q, ref_held, hctx),
+        "largest_sources_note": "ranked on the withheld sensors of every fold (each under its "
+                                "fold's calibrated model); each fold chose its extension from "
+                                "its own calibration-set ranking (folds[].largest_sources_"
+                                "calibration)",
+        "extension": {"name": chosen[0] if len(chosen) == 1 else "per fold: " + ", ".join(chosen),
+                      "per_fold": {f["withheld_family"]: f["extension"]["name"]
+                                   for f in fold_recs},
+                      "withheld_before": strip(pooled), "withheld_after": strip(ext_pooled),
+                      "rms_change": {q: (ext_pooled[q]["rms"] / pooled[q]["rms"] - 1)
+                                     if pooled[q]["rms"] else None for q in qs}},
         "renders": {"worst": worst, "typical": typical},
         "seconds": time.perf_counter() - t0,
     }
     arrays = {"err_map": err_map, "recs": recs, "nets": nets, "by_id": by_id,
               "fields": sw["fields"], "held_q": held_q, "ref_held": ref_held,
-              "held_ids": held_ids, "ctx": ctx, "params": p_cal,
-              "cal_q": cal_q, "ref_cal": ref_cal, "cal_ids": cal_ids}
+              "held_ids": held_ids, "ctx": ctx, "params_of": params_of,
+              "fold_of": {i: f["withheld_family"] for f in fold_recs
+                          for i in f["withheld_configs"]}}
     return ComparisonResult(record=res, arrays=arrays)

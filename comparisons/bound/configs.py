@@ -1,4 +1,4 @@
-"""The envelope of configurations and its calibration / withheld split.
+"""The envelope of configurations and its leave-one-family-out folds.
 
 Families (every configuration is a layout, levels and sleeve flag):
 - ``uniform``: hex7 at one level, 0.1 .. 1.0, with and without the sleeve;
@@ -6,10 +6,11 @@ Families (every configuration is a layout, levels and sleeve flag):
   validation sequence; the sleeve rests at the all-0.5 state, elsewhere at the config's own
   levels, the spring model's ``network_for(initial_levels)``);
 - ``random7``: hex7 with seeded random levels in [0.1, 1], with and without the sleeve;
-- ``bent_sheet``: a 5 x 3 sheet, bent (row i at (i+1)/3), reversed, and half-bent.
-The split withholds whole inflation levels of ``uniform`` (and their ``one_neighbour``
-twins) and a whole family, chosen by a seeded rule recorded with the result: never
-near-twins of calibration cases.
+- ``bent_sheet``: a 5 x 3 sheet, bent (row i at (i+1)/3), reversed, and half-bent;
+- ``unequal``: hex7 with touching modules differing by >= 0.5 in several places at once (centre
+  against ring, alternating ring, a pair of extremes), with and without the sleeve; none is a
+  one-neighbour case.
+``folds`` withholds each family in turn: calibrate on the others, measure on the one left out.
 """
 from __future__ import annotations
 
@@ -23,7 +24,16 @@ from spring_model.layout import parse_layout
 
 UNIFORM_LEVELS = tuple(round(0.1 * i, 1) for i in range(1, 11))
 NEIGHBOUR_LEVELS = (0.0, 0.25, 0.75, 1.0)
-FAMILIES = ("uniform", "one_neighbour", "random7", "bent_sheet")
+FAMILIES = ("uniform", "one_neighbour", "random7", "bent_sheet", "unequal")
+# unequal: (name, levels of modules 0..6 (0 the centre, 1..6 the ring), sleeve)
+UNEQUAL = (
+    ("centre_high", (0.9, 0.3, 0.3, 0.3, 0.3, 0.3, 0.3), False),
+    ("centre_low_sleeve", (0.2, 0.8, 0.8, 0.8, 0.8, 0.8, 0.8), True),
+    ("alternating", (0.5, 0.2, 0.8, 0.2, 0.8, 0.2, 0.8), False),
+    ("alternating_sleeve", (0.5, 0.8, 0.2, 0.8, 0.2, 0.8, 0.2), True),
+    ("pair_sleeve", (0.5, 1.0, 0.3, 0.5, 0.5, 0.5, 0.5), True),
+    ("split", (0.4, 0.9, 0.9, 0.9, 0.1, 0.1, 0.1), False),
+)
 
 
 @dataclass(frozen=True)
@@ -64,31 +74,36 @@ def envelope(seed: int = 5) -> list[Config]:
                      ("half", 0.25 + 0.5 * bent)):
         out.append(Config(f"bent_sheet_{name}", "bent_sheet", "sheet:5x3",
                           tuple(float(round(v, 4)) for v in lv), False))
+    for name, lv, sl in UNEQUAL:
+        out.append(Config(f"unequal_{name}", "unequal", "hex7", lv, sl))
     return out
 
 
 @dataclass(frozen=True)
-class Split:
+class Fold:
+    """One leave-one-family-out fold: calibrate on ``calibration``, measure on ``withheld``."""
+    withheld_family: str
     calibration: tuple
     withheld: tuple
-    rule: dict
 
 
-def split(configs: list[Config], seed: int = 2026) -> Split:
-    """Withhold 3 whole uniform levels (seeded; both sleeve variants, and the one-neighbour
-    case at the nearest neighbour level) and the whole ``bent_sheet`` family."""
-    rng = np.random.default_rng(seed)
-    levels = sorted(rng.choice(UNIFORM_LEVELS[1:-1], size=3, replace=False).tolist())
-    nb = sorted({min(NEIGHBOUR_LEVELS, key=lambda v: abs(v - s)) for s in levels})
-    held = []
-    for c in configs:
-        if c.family == "bent_sheet":
-            held.append(c.id)
-        elif c.family == "uniform" and round(c.levels[0], 1) in [round(v, 1) for v in levels]:
-            held.append(c.id)
-        elif c.family == "one_neighbour" and c.levels[1] in nb:
-            held.append(c.id)
-    cal = [c.id for c in configs if c.id not in held]
-    rule = {"seed": seed, "withheld_uniform_levels": levels, "withheld_neighbour_levels": nb,
-            "withheld_families": ["bent_sheet"]}
-    return Split(calibration=tuple(cal), withheld=tuple(held), rule=rule)
+def folds(configs: list[Config]) -> list[Fold]:
+    """Every family present in ``configs`` withheld in turn (FAMILIES order)."""
+    out = []
+    for fam in FAMILIES:
+        held = tuple(c.id for c in configs if c.family == fam)
+        if held:
+            out.append(Fold(fam, tuple(c.id for c in configs if c.family != fam), held))
+    return out
+
+
+def nearest_calibration(config: Config, calibration: list[Config]) -> dict:
+    """The calibration configuration closest to ``config``: same layout, smallest max level
+    difference over the modules (None when no calibration configuration has its layout)."""
+    same = [c for c in calibration if c.layout == config.layout]
+    if not same:
+        return {"config": None, "max_level_difference": None, "same_sleeve": None}
+    d = [float(np.max(np.abs(np.subtract(c.levels, config.levels)))) for c in same]
+    k = int(np.argmin(d))
+    return {"config": same[k].id, "max_level_difference": d[k],
+            "same_sleeve": same[k].sleeve == config.sleeve}

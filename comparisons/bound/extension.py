@@ -1,6 +1,6 @@
 """Candidate spring-model extensions for the largest error sources, each calibrated like the
-base model (k_membrane fixed from the FEM pull; k_internal_min/max, A, scale and the
-extension's own parameter fitted on the calibration set only).
+base model (k_membrane fixed from the FEM pull; k_internal_min/max and the extension's own
+parameter fitted on a fold's calibration set only; A is never fitted).
 
 - ``prestressed_internal``: the internal spring's rest radius at full inflation, r_max, is
   fitted too (r_min stays the deflated radius). In the paper's model one spring sets both the

@@ -35,7 +35,7 @@ def main(argv):
         return 0
     rest = c.get("sleeve_rest") or c["levels"]
     rec, model = run_configuration(c["layout"], np.array(c["levels"], float),
-                                   sleeve=bool(c["sleeve"]), h=float(spec["h"]), params=params,
+                                   sleeve=bool(c["sleeve"]), h=float(spec["h"]),
                                    comm=MPI.COMM_SELF,
                                    sleeve_rest_level=np.array(rest, float) if c["sleeve"] else None)
     emax = [f for f in fields(model) if f.name == "max_principal_strain"][0]

@@ -12,6 +12,12 @@ For sensor j of module m (arrays (M, 6) unless stated):
   there (neighbour or sleeve), along the outward radial direction: the radial part of
   the sum of the module's three spring forces on the node; NaN where nothing is attached
 - ``output``: Eq. (1)
+- ``stretch_force`` (M, 6, 2) [N]: Eq. (1)'s stretch vector (``sensors.stretch_term`` of the
+  membrane tensions, the parameters' sigma weighting); compared as the length of the vector
+  difference
+- ``squeeze_force`` [N]: the normal squeeze, the force the attached body (neighbour, link,
+  sleeve) exerts on the sensor node along the module's outward normal, compression positive
+  (``sensors.normal_squeeze``); 0 at free sensors. Defined at every sensor on both sides
 - ``sensor_class``: 0 facing a neighbour, 1 free, 2 facing the sleeve
 NaN marks "not defined here" on both sides alike; the metrics skip those entries.
 
@@ -20,9 +26,9 @@ parameter: positions and radius from the deformed outer boundary, membrane strai
 sensor sector, hoop force, contact force at bonded sensors (compression > 0), and Eq. (1) on
 the FEM's forces: the stretch term with membrane edge j's tension taken as the mean hoop
 force of arcs j and j+1 (sigma weighting over the module's arcs), the compression term
-A x |contact force| at attached sensors. A and sigma come from the same parameters on both
-sides. (In ``vector`` mode the spring model's compression term is the imbalance of the two
-internal-spring forces, not a squeeze; that difference is part of the error bounded.)
+A max(squeeze, 0) (the physical reading of "compression"; ``compare.output_error_by_A``
+compares it with every spring-model reading over A in [0, 3]). A and sigma come from the same
+parameters on both sides and are never fitted.
 """
 from __future__ import annotations
 
@@ -31,13 +37,14 @@ import numpy as np
 from spring_model.network import Network
 from spring_model.params import Params
 from spring_model.physics import spring_constants, spring_forces, spring_geometry
-from spring_model.sensors import sensor_readings, stretch_term
+from spring_model.sensors import normal_squeeze, sensor_parts, sensor_readings, stretch_term
 
 CLASSES = ("neighbour", "free", "sleeve")
 QUANTITIES = ("rel_position", "radius", "membrane_strain", "hoop_force", "internal_force",
-              "contact_force", "output")
+              "contact_force", "output", "stretch_force", "squeeze_force")
 UNITS = {"rel_position": "mm", "radius": "mm", "membrane_strain": "-", "hoop_force": "N",
-         "internal_force": "N", "contact_force": "N", "output": "Eq. 1 units (N)"}
+         "internal_force": "N", "contact_force": "N", "output": "Eq. 1 units (N)",
+         "stretch_force": "N", "squeeze_force": "N"}
 
 
 def sensor_classes(network: Network) -> np.ndarray:
@@ -71,10 +78,13 @@ def spring_quantities(x: np.ndarray, network: Network, levels, params: Params) -
     free = cls == 1
     contact = np.where(free, np.nan, np.einsum("mjk,mjk->mj", on_node, rhat))
     rd = sensor_readings(x, network, levels, params)
-    return {"rel_position": rel, "radius": rad_len.mean(axis=1),
+    st_parts, c_parts = sensor_parts(x, network, levels, params)
+    return {"stretch_abs": st_parts[params.sensor.weighting], "compression_parts": c_parts,
+            "rel_position": rel, "radius": rad_len.mean(axis=1),
             "membrane_strain": rd.membrane_strain, "hoop_force": hoop,
             "internal_force": np.where(free, np.nan, -fi), "contact_force": contact,
-            "output": rd.output, "sensor_class": cls}
+            "output": rd.output, "stretch_force": rd.stretch,
+            "squeeze_force": normal_squeeze(x, network, f), "sensor_class": cls}
 
 
 def fem_arrays(rec: dict) -> dict:
@@ -85,14 +95,22 @@ def fem_arrays(rec: dict) -> dict:
             "radius": np.array([m["radius"] for m in mods], float),
             "position": g("position"), "membrane_strain": g("membrane_strain"),
             "hoop_force": g("hoop_force"), "contact_force": g("contact_force"),
+            "squeeze_force": g("squeeze_force"),
             "pressure": np.array([m["pressure"] for m in mods], float)}
 
 
-def fem_output(hoop, contact, P, attached, sensor_params) -> np.ndarray:
-    """Eq. (1) on FEM forces: |stretch(edge tensions = mean hoop of arcs j, j+1)| + A |F_c|."""
-    edge = 0.5 * (hoop + np.roll(hoop, -1, axis=1))
-    st = stretch_term(edge, P, sensor_params.weighting)
-    return np.linalg.norm(st, axis=-1) + sensor_params.A * np.abs(contact) * attached
+def fem_stretch(hoop, P, weighting) -> np.ndarray:
+    """Eq. (1)'s stretch vector (M, 6, 2) [N] on FEM forces: edge j's tension = the mean hoop
+    force of arcs j and j+1."""
+    return stretch_term(0.5 * (hoop + np.roll(hoop, -1, axis=1)), P, weighting)
+
+
+def fem_output(hoop, squeeze, P, sensor_params) -> np.ndarray:
+    """Eq. (1) on FEM forces, the physical reading: |stretch(edge tensions = mean hoop of arcs
+    j, j+1)| + A max(q, 0), q the FEM's normal squeeze (compression only; a patch in tension
+    does not count as compression)."""
+    st = fem_stretch(hoop, P, sensor_params.weighting)
+    return np.linalg.norm(st, axis=-1) + sensor_params.A * np.maximum(squeeze, 0.0)
 
 
 def fem_quantities(rec: dict, network: Network, params: Params) -> dict:
@@ -104,9 +122,11 @@ def fem_quantities(rec: dict, network: Network, params: Params) -> dict:
         raise ValueError(f"FEM record has {a['membrane_strain'].shape[0]} modules, the network "
                          f"{cls.shape[0]}")
     fc = np.where(free, np.nan, a["contact_force"])
-    return {"rel_position": a["position"] - a["centre"][:, None, :], "radius": a["radius"],
+    st = fem_stretch(a["hoop_force"], a["position"], params.sensor.weighting)
+    return {"stretch_abs": np.linalg.norm(st, axis=-1),
+            "rel_position": a["position"] - a["centre"][:, None, :], "radius": a["radius"],
             "membrane_strain": a["membrane_strain"], "hoop_force": a["hoop_force"],
             "internal_force": fc, "contact_force": fc,
-            "output": fem_output(a["hoop_force"], a["contact_force"], a["position"], ~free,
+            "output": fem_output(a["hoop_force"], a["squeeze_force"], a["position"],
                                  params.sensor),
-            "sensor_class": cls}
+            "stretch_force": st, "squeeze_force": a["squeeze_force"], "sensor_class": cls}

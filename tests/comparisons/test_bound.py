@@ -1,9 +1,9 @@
-"""Issue 5 groundwork: envelope and split, metrics, calibration against a known reference."""
+"""Envelope and leave-one-family-out folds, metrics, calibration against a known reference."""
 import numpy as np
 import pytest
 
 from comparisons.bound.calibrate import SpringEvaluator, calibrate, with_theta
-from comparisons.bound.configs import FAMILIES, envelope, split
+from comparisons.bound.configs import FAMILIES, envelope, folds, nearest_calibration
 from comparisons.bound.metrics import error_stats, stats_by_class
 from comparisons.bound.quantities import spring_quantities
 from spring_model.layout import hex7
@@ -14,22 +14,39 @@ from spring_model.solvers import solve_equilibrium
 PARAMS = default_params()
 
 
-def test_envelope_families_and_split_never_overlap():
+def test_envelope_families_and_folds_never_overlap():
     cfgs = envelope()
-    assert len(cfgs) >= 30
+    assert len(cfgs) >= 35
     assert {c.family for c in cfgs} == set(FAMILIES)
     assert len({c.id for c in cfgs}) == len(cfgs)
-    sp = split(cfgs)
-    assert len(sp.withheld) >= 10
-    assert not set(sp.withheld) & set(sp.calibration)
-    assert set(sp.withheld) | set(sp.calibration) == {c.id for c in cfgs}
-    assert split(cfgs) == sp                                   # seeded, reproducible
+    fds = folds(cfgs)
+    assert [f.withheld_family for f in fds] == list(FAMILIES)
     by_id = {c.id: c for c in cfgs}
-    # whole levels are withheld: no calibration uniform case at a withheld level
-    for lv in sp.rule["withheld_uniform_levels"]:
-        assert not [i for i in sp.calibration if by_id[i].family == "uniform"
-                    and abs(by_id[i].levels[0] - lv) < 1e-9]
-    assert all(by_id[i].family != "bent_sheet" for i in sp.calibration)
+    for f in fds:
+        assert not set(f.withheld) & set(f.calibration)
+        assert set(f.withheld) | set(f.calibration) == set(by_id)
+        assert {by_id[i].family for i in f.withheld} == {f.withheld_family}
+        assert f.withheld_family not in {by_id[i].family for i in f.calibration}
+    # every configuration is withheld exactly once
+    held = [i for f in fds for i in f.withheld]
+    assert sorted(held) == sorted(by_id)
+
+
+def test_unequal_family_has_strongly_unequal_neighbours_and_is_not_one_neighbour():
+    from spring_model.layout import parse_layout
+    from spring_model.network import build_network
+    cfgs = [c for c in envelope() if c.family == "unequal"]
+    assert len(cfgs) >= 6 and {c.sleeve for c in cfgs} == {True, False}
+    one = [c for c in envelope() if c.family == "one_neighbour"]
+    for c in cfgs:
+        net = build_network(parse_layout(c.layout))
+        lv = np.array(c.levels)
+        nb = net.neighbour
+        d = np.abs(lv[:, None] - np.where(nb >= 0, lv[np.maximum(nb, 0)], lv[:, None]))
+        assert (d >= 0.5 - 1e-9).sum() >= 4, c.id            # >= 2 touching pairs, both sides
+        assert all(c.levels != o.levels for o in one)
+    near = nearest_calibration(cfgs[0], one)
+    assert near["config"] in {o.id for o in one} and near["max_level_difference"] >= 0.4
 
 
 def test_error_stats_zero_and_known_perturbation():
@@ -68,9 +85,10 @@ def test_contact_force_balances_across_a_shared_node():
 
 def test_calibration_recovers_known_parameters_from_a_spring_reference():
     cfgs = [c for c in envelope() if c.family in ("one_neighbour", "random7")][:6]
-    truth = (2.5, 7.0, 0.9, 1.7)
-    ref = SpringEvaluator(cfgs, PARAMS).quantities(with_theta(PARAMS, truth), scale=truth[3])
+    truth = (2.5, 7.0)
+    ref = SpringEvaluator(cfgs, PARAMS).quantities(with_theta(PARAMS, truth))
     cal = calibrate(cfgs, ref, PARAMS)
-    got = [cal.theta[k] for k in ("k_internal_min", "k_internal_max", "A", "scale")]
+    assert set(cal.theta) == {"k_internal_min", "k_internal_max"}      # A is never fitted
+    got = [cal.theta[k] for k in ("k_internal_min", "k_internal_max")]
     assert cal.success
     assert np.allclose(got, truth, rtol=1e-4), got

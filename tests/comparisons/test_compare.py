@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from comparisons.bound import compare as cmp
-from comparisons.bound.configs import Config, split
+from comparisons.bound.configs import Config, envelope, folds
 from comparisons.bound.fem_sweep import job_key, run_sweep
 from comparisons.bound.metrics import entry_errors
 from comparisons.bound.quantities import fem_quantities, spring_quantities
@@ -21,9 +21,11 @@ PARAMS = default_params()
 
 def _record_from_spring(x, net, levels, params):
     """A fem.json-like record carrying the spring solution's own geometry and forces."""
+    from spring_model.sensors import normal_squeeze
     sc = spring_constants(net, levels, params)
     f = spring_forces(x, net, sc)
     fm = f[net.membrane]
+    q = normal_squeeze(x, net, f)
     # the FEM's edge tension is the mean hoop force of arcs j and j+1: for equal tensions
     # (a free module) an arc's hoop force is that tension
     mods = []
@@ -34,7 +36,8 @@ def _record_from_spring(x, net, levels, params):
                      "pressure": 0.0,
                      "sensors": [{"position": x[net.perimeter[i, j]].tolist(),
                                   "membrane_strain": 0.0, "hoop_force": float(fm[i, j]),
-                                  "contact_force": 0.0} for j in range(6)]})
+                                  "contact_force": 0.0, "squeeze_force": float(q[i, j])}
+                                 for j in range(6)]})
     return {"modules": mods}
 
 
@@ -54,18 +57,62 @@ def test_fem_eq1_equals_spring_eq1_on_the_spring_models_own_forces():
         assert fq["radius"][0] == pytest.approx(sq["radius"][0], rel=1e-12)
 
 
-def test_fem_compression_term_is_A_times_the_contact_force():
+def test_fem_compression_term_is_A_times_the_compressive_squeeze():
     lv = np.full(7, 0.5)
     net = network_for(hex7(), PARAMS, lv)
     r = solve_equilibrium(net, lv, PARAMS)
     rec = _record_from_spring(r.x, net, lv, PARAMS)
+    s0 = rec["modules"][0]["sensors"][2]
+    s0["squeeze_force"] = 0.0
     base = fem_quantities(rec, net, PARAMS)["output"]
-    rec["modules"][0]["sensors"][2]["contact_force"] = -0.7      # tension counts by |.|
-    out = fem_quantities(rec, net, PARAMS)["output"]
-    d = out - base
+    s0["squeeze_force"] = 0.7                                  # compression counts ...
+    d = fem_quantities(rec, net, PARAMS)["output"] - base
     assert d[0, 2] == pytest.approx(PARAMS.sensor.A * 0.7, rel=1e-12)
     assert np.count_nonzero(np.abs(d) > 1e-12) == 1
-    assert np.isnan(fem_quantities(rec, net, PARAMS)["contact_force"][1, 0])   # free sensor
+    s0["squeeze_force"] = -0.7                                 # ... tension does not
+    assert np.allclose(fem_quantities(rec, net, PARAMS)["output"], base, atol=1e-12)
+    fq = fem_quantities(rec, net, PARAMS)
+    assert np.isnan(fq["contact_force"][1, 0])                 # free sensor: undefined
+    assert fq["squeeze_force"][1, 0] == rec["modules"][1]["sensors"][0]["squeeze_force"]
+
+
+def test_squeeze_and_stretch_agree_on_the_spring_models_own_state():
+    """Both sides through the same definitions: a record carrying the spring state gives the
+    spring model's own squeeze and stretch vectors (hex7, one module at 1.0, sleeved)."""
+    lv = np.array([0.5, 1.0, 0.5, 0.5, 0.5, 0.5, 0.5])
+    net = network_for(hex7(), PARAMS, lv, sleeve=True)
+    r = solve_equilibrium(net, lv, PARAMS)
+    sq = spring_quantities(r.x, net, lv, PARAMS)
+    fq = fem_quantities(_record_from_spring(r.x, net, lv, PARAMS), net, PARAMS)
+    assert np.allclose(fq["squeeze_force"], sq["squeeze_force"], atol=1e-12)
+    q = sq["squeeze_force"]
+    assert q[0, 0] > 1.0                                      # the inflated neighbour pushes
+    assert q[0, 0] == pytest.approx(q[1, 3], rel=1e-6)        # and is pushed back (3rd law)
+    assert q[0, 1] < -1.0                                     # the junction beside it pulls
+    # a free module: equal edge tensions, so the FEM side's arc averaging is exact and the
+    # stretch vectors agree
+    lv1 = np.array([0.6])
+    n1 = network_for(single(), PARAMS, lv1)
+    r1 = solve_equilibrium(n1, lv1, PARAMS)
+    s1 = spring_quantities(r1.x, n1, lv1, PARAMS)
+    f1 = fem_quantities(_record_from_spring(r1.x, n1, lv1, PARAMS), n1, PARAMS)
+    assert np.abs(entry_errors(s1["stretch_force"], f1["stretch_force"])).max() < 1e-9
+    assert np.linalg.norm(s1["stretch_force"], axis=-1).min() > 0.1
+
+
+def test_output_error_by_A_is_zero_for_identical_sides_and_grows_with_a_compression_gap():
+    lv = np.full(7, 0.5)
+    net = network_for(hex7(), PARAMS, lv)
+    r = solve_equilibrium(net, lv, PARAMS)
+    q = spring_quantities(r.x, net, lv, PARAMS)
+    fem = {"stretch_abs": q["stretch_abs"].copy(), "squeeze_force": np.zeros((7, 6))}
+    spring = {"stretch_abs": q["stretch_abs"], "compression_parts":
+              {c: np.zeros((7, 6)) for c in ("vector", "magnitude", "squeeze")}}
+    spring["compression_parts"]["magnitude"] = np.full((7, 6), 0.5)
+    out = cmp.output_error_by_A([spring], [fem], A_values=(0.0, 1.0, 2.0))
+    assert out["vector"]["rms"] == [0.0, 0.0, 0.0]
+    assert out["magnitude"]["rms"] == pytest.approx([0.0, 0.5, 1.0])
+    assert out["magnitude"]["max"] == pytest.approx([0.0, 0.5, 1.0])
 
 
 def test_entry_errors_vectors_and_undefined_entries():
@@ -89,7 +136,8 @@ def test_largest_sources_finds_a_planted_error():
     ref = {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in q.items()}
     planted = np.nan_to_num(ctx["level_difference"], nan=0) >= 0.3
     for k in cmp.RANKED:
-        ref[k] = np.where(planted, ref[k] * 1.5 + 1.0, ref[k])
+        pl = planted[..., None] if np.ndim(ref[k]) == 3 else planted     # vectors (stretch)
+        ref[k] = np.where(pl, ref[k] * 1.5 + 1.0, ref[k])
     src = cmp.largest_sources([q], [ref], [("t", ctx)])
     assert src[0]["name"] == "stronger_neighbour"
     assert src[0]["worst_configs"] == ["t"]
@@ -148,34 +196,44 @@ def test_compare_ci_writes_the_documented_outputs(ci_run):
     rc, out, seen = ci_run
     assert rc == 0
     d = json.loads((out / "compare.json").read_text())
-    for k in ("calibration_configs", "withheld_configs", "families", "bound",
-              "fem_discretisation_error", "calibrated_parameters", "largest_sources",
-              "extension"):
+    for k in ("families", "bound", "fem_discretisation_error", "calibrated_parameters",
+              "largest_sources", "extension", "folds", "output_error_by_A", "gas_map"):
         assert k in d, k
-    for k in ("withheld", "uncalibrated"):
-        for q in ("membrane_strain", "hoop_force", "contact_force", "output", "radius"):
-            assert set(d["bound"][k][q]) >= {"max", "p95", "rms"}
-            assert np.isfinite(d["bound"][k][q]["rms"])
-    assert set(d["extension"]) >= {"name", "withheld_before", "withheld_after"}
-    assert len(d["largest_sources"]) == 3
+    assert d["gas_map"] == "hardware_radius" and d["A_fitted"] is False
+    for k in ("calibration_configs", "withheld_configs", "withheld_A_fixed",
+              "calibrated_A_fixed_parameters"):
+        assert k not in d and k not in d["bound"], k            # the single split is gone
+    assert len(d["folds"]) == 5                                # one per family
+    for q in ("membrane_strain", "hoop_force", "squeeze_force", "stretch_force", "output",
+              "radius"):
+        assert set(d["bound"]["withheld"][q]) >= {"max", "p95", "rms"}
+        assert np.isfinite(d["bound"]["withheld"][q]["rms"])
+        assert d["bound"]["withheld"][q]["max"] == max(f["bound"][q]["max"] for f in d["folds"])
+    for mode in ("vector", "magnitude", "squeeze"):
+        assert len(d["output_error_by_A"][mode]["rms"]) == 31
+    assert "A" not in d["calibrated_parameters"]["fitted"]
     for f in d["files"]:
         assert (out / f).stat().st_size > 0, f
     assert any(f.startswith("render_worst") for f in d["files"])
     assert (out / "compare_report.md").read_text().startswith("# Spring model vs FEM")
 
 
-def test_compare_calibration_never_sees_a_withheld_configuration(ci_run):
+def test_no_withheld_configuration_reaches_calibration_or_extension_in_any_fold(ci_run):
+    """The spy saw every calibration call (base model and extension) of every fold: none of
+    them contained a configuration of the family that fold withheld."""
     rc, out, seen = ci_run
     d = json.loads((out / "compare.json").read_text())
-    held = set(d["withheld_configs"])
-    assert seen and held
-    assert not set(d["calibration_configs"]) & held
+    cal_sets = {f["withheld_family"]: set(f["calibration_configs"]) for f in d["folds"]}
+    fam = {i: c["family"] for i, c in d["configs"].items()}
+    assert len(seen) >= 2 * len(d["folds"])                     # base + extension per fold
     for ids in seen:
-        assert not set(ids) & held, ids
-        assert set(ids) == set(d["calibration_configs"])
+        families = {fam[i] for i in ids}
+        left_out = [f for f in cal_sets if f not in families]
+        assert len(left_out) == 1, ids                           # exactly one family missing
+        assert set(ids) == cal_sets[left_out[0]], ids
     cfgs = [Config(**c) for c in d["configs"].values()]
-    sp = split(cfgs)
-    assert list(sp.withheld) == d["withheld_configs"]
+    assert [list(f.withheld) for f in folds(cfgs)] == [f["withheld_configs"] for f in d["folds"]]
+    assert len(envelope()) > len(cfgs)                           # the CI subset is a subset
 
 
 def test_compare_rejects_bad_input(tmp_path, capsys):
@@ -228,3 +286,29 @@ def test_interrupted_sweep_kills_its_workers_and_cleans_up(tmp_path, monkeypatch
                   workers=2)
     assert len(started) == 2 and all(p.poll() is not None for p in started)
     assert not list(tmp_path.glob(".*")) and not list(tmp_path.glob("*.tmp*"))
+
+
+def test_main_job_bound_section_labels_the_ci_run_and_the_cached_full_run(ci_run, tmp_path,
+                                                                         monkeypatch):
+    from foamsim import main_job
+    rc, out, seen = ci_run
+    d = json.loads((out / "compare.json").read_text())
+    monkeypatch.setattr(cmp, "run", lambda *a, **k: cmp.ComparisonResult(record=d, arrays={}))
+    lines, summ = main_job.bound_section(tmp_path, PARAMS, default_params_text(), None,
+                                         full_json=tmp_path / "none.json", render_png=False)
+    text = "\n".join(lines)
+    assert "**CI subset, run now**" in text and "no cached result of the current code" in text
+    assert sum(ln.startswith("| uniform |") or ln.startswith("| unequal |") for ln in lines) == 2
+    assert summ["full"] is None and summ["ci"]["squeeze_max"] == \
+        d["bound"]["withheld"]["squeeze_force"]["max"]
+    # a full run of the current FEM code is shown, labelled as cached
+    full = dict(d, subset="full")
+    (tmp_path / "full.json").write_text(json.dumps(full))
+    lines, summ = main_job.bound_section(tmp_path, PARAMS, default_params_text(), None,
+                                         full_json=tmp_path / "full.json", render_png=False)
+    assert "**Full envelope, cached result**" in "\n".join(lines)
+    # ... one of another FEM code version is not
+    (tmp_path / "old.json").write_text(json.dumps(dict(full, fem=dict(d["fem"], code_version="x"))))
+    lines, _ = main_job.bound_section(tmp_path, PARAMS, default_params_text(), None,
+                                      full_json=tmp_path / "old.json", render_png=False)
+    assert "another FEM code version" in "\n".join(lines)

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from fem_reference.axisym import inflate_to_radius
-from fem_reference.gas import TABLE
+from fem_reference.hardware import hardware_radius
 from fem_reference.loadcell import loadcell_fem
 from fem_reference.material import P_ATM, Material
 from fem_reference.solid3d import (Geometry3D, Options3D, Solid3D, loadcell_3d,
@@ -52,7 +52,7 @@ def test_plane_strain_free_inflation_matches_ring_ode(plane_strain_model):
 def test_plane_strain_k_matches_2d_within_2_percent():
     levels = [0.25, 0.75]
     two = loadcell_fem(levels, h=1.0, max_compression=4.0, n_steps=4)
-    radii = [row[1] for row in TABLE for s in levels if abs(row[0] - s) < 1e-9]
+    radii = hardware_radius(levels).tolist()        # the 2D gas gives the hardware radius
     three = loadcell_3d(levels, radii, PS, PS_MESH, max_compression=4.0, n_steps=4)
     k2, k3 = np.array(two["k_module"]), np.array(three["k"])
     print(f"k 2D {k2}, 3D plane strain {k3} N/mm")

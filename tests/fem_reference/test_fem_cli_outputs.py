@@ -105,21 +105,18 @@ def test_sleeve_contact_keeps_modules_inside_the_sleeve():
                if s["index"] in (1, 2, 3, 4, 5))
 
 
-def test_sleeve_rest_stretch_matches_spring_model_rest_length():
+def test_sleeve_rest_length_stands_on_the_hardware_radius():
+    """The sleeve band is at rest around modules at the hardware radius r(s) of its rest
+    levels (27 mm at 0, 38.5 mm at 0.5), times the fabric's rest factor: no spring-model
+    input."""
+    from fem_reference.hardware import SleeveFabric
     from fem_reference.problem import sleeve_rest_stretch
     from meshes.geometry import spec_for_layout
     from spring_model.layout import parse_layout
-    from spring_model.network import SLEEVE, build_network
-    from spring_model.params import free_radius, load_params
-    params = load_params(None)
-    lay = parse_layout("hex7")
-    spec = spec_for_layout(lay, sleeve=True, h=1.0)
+    spec = spec_for_layout(parse_layout("hex7"), sleeve=True, h=1.0)
     R_ref = spec.r_out + spec.gap / 2
-    assert sleeve_rest_stretch(spec, params) == pytest.approx(params.module.r_min / R_ref)
-    r05 = float(free_radius(0.5, params.module))
-    assert sleeve_rest_stretch(spec, params, np.full(7, 0.5)) == pytest.approx(r05 / R_ref)
-    # an explicit rest perimeter: the stretch is its ratio to the spring sleeve's perimeter
-    net = build_network(lay, sleeve=True, sleeve_radius=R_ref)
-    P = float(np.nansum(net.rest_fixed[net.kind == SLEEVE]))
-    p2 = params.replace(sleeve={"rest_perimeter": 1.1 * P})
-    assert sleeve_rest_stretch(spec, p2) == pytest.approx(1.1)
+    fab = SleeveFabric()
+    assert sleeve_rest_stretch(spec, fab) == pytest.approx(27.0 / R_ref)
+    assert sleeve_rest_stretch(spec, fab, np.full(7, 0.5)) == pytest.approx(38.5 / R_ref)
+    loose = SleeveFabric(rest_factor=1.1)
+    assert sleeve_rest_stretch(spec, loose, np.full(7, 0.5)) == pytest.approx(1.1 * 38.5 / R_ref)

@@ -10,7 +10,6 @@ from scipy.optimize import brentq
 from fem_reference.gas import gas_amount
 from fem_reference.material import P_ATM, Material
 from fem_reference.run import build_model, run_configuration
-from spring_model.params import free_radius, load_params
 
 H = 1.0
 
@@ -102,10 +101,21 @@ def test_gas_law_closes_the_pressure():
 
 
 @pytest.mark.parametrize("s", [0.0, 0.3, 1.0])
-def test_free_module_reaches_spring_model_free_radius(s):
+def test_free_module_reaches_the_hardware_radius(s):
+    """The level is the hardware's outer radius r(s) = 27 + 23 s mm (paper Sec. III), not a
+    spring-model output: 27.0 / 33.9 / 50.0 mm."""
     rec, _ = run_configuration("single", [s], h=H)
     r = rec["modules"][0]["radius"]
-    rs = float(free_radius(s, load_params(None).module))
-    print(f"level {s}: FEM radius {r:.4f} mm, r*(s) {rs:.4f} mm")
+    rs = 27.0 + 23.0 * s
+    print(f"level {s}: FEM radius {r:.4f} mm, hardware r(s) {rs:.4f} mm")
     assert r == pytest.approx(rs, rel=5e-4)
     assert rec["max_overlap"] == 0.0
+
+
+def test_gas_follows_a_changed_material_and_the_radius_stays():
+    """A stiffer wall needs more gas for the same radius (the radius is the fact)."""
+    from fem_reference.material import Material
+    stiff = Material(mu=0.06)
+    assert float(gas_amount(0.7, stiff)) > float(gas_amount(0.7)) * 1.01   # +1.8 %
+    rec, _ = run_configuration("single", [0.7], h=H, material=stiff)
+    assert rec["modules"][0]["radius"] == pytest.approx(27.0 + 23.0 * 0.7, rel=5e-4)

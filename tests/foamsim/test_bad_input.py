@@ -32,7 +32,8 @@ BASE = {
     "bench": (["--sizes", "1000"], "--out", "file"),
     "paper-check": (["--points", "2", "--refine", "0", "--no-consensus"], "--out", "dir"),
 }
-WITH_PARAMS = [c for c in BASE if c not in ("params", "bench")]
+# the FEM takes no spring-model parameters (its inputs: fem_reference.material / .hardware)
+WITH_PARAMS = [c for c in BASE if c not in ("params", "bench", "fem")]
 WITH_PROTOCOL = ["validate", "diagnose", "surrogate"]
 
 
@@ -68,6 +69,8 @@ def _cases():
         add(cmd, "params-bad-bytes", base + ["--params", "{badbytes}"] + out, "not UTF-8")
         add(cmd, "params-is-a-directory", base + ["--params", "{tmp}"] + out, "is a directory")
         add(cmd, "params-missing", base + ["--params", "{tmp}/none.toml"] + out, "not found")
+        add(cmd, "params-unknown-preset", base + ["--params", "nosuchpreset"] + out,
+            "not a preset")
         add(cmd, "params-k-internal-min-above-max", base + ["--params", "{kinv}"] + out,
             "k_internal_min")
         add(cmd, "params-nan", base + ["--params", "{pnan}"] + out, "finite")

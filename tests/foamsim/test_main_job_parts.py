@@ -42,3 +42,19 @@ def test_fem_section_renders_the_sensors_measure(tmp_path, monkeypatch):
     assert (lo, hi) == (min(ms), max(ms)) and hi > lo
     assert (tmp_path / "fem_sensors.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert any("fem/fem_sensors.png" in ln for ln in lines)
+
+
+def test_validation_section_shows_every_reading_with_its_verdicts():
+    from foamsim.main_job import validation_section
+    from spring_model.validation import run_validation
+    rec = run_validation(default_params()).record
+    lines = validation_section(rec, ["a.png", "b.png", "c.png"])
+    rows = {ln.split("|")[1].strip(): [c.strip() for c in ln.split("|")[2:-1]]
+            for ln in lines if ln.startswith("| vector") or ln.startswith("| magnitude")
+            or ln.startswith("| squeeze")}
+    assert set(rows) == {"vector (default)", "magnitude", "squeeze"}
+    # (a) (b) (c) (d) verdicts at linear, A = 1.3 (numbers pinned in test_headline_numbers)
+    assert [rows["vector (default)"][i] for i in (1, 3, 5, 7)] == ["no", "yes", "no", "no"]
+    assert [rows["magnitude"][i] for i in (1, 3, 5, 7)] == ["yes", "no", "yes", "no"]
+    assert [rows["squeeze"][i] for i in (1, 3, 5, 7)] == ["no", "no", "no", "no"]
+    assert rows["vector (default)"][0] == "+7.54 / -0.671 / +10.9"

@@ -42,7 +42,7 @@ def test_per_sensor_excesses_in_every_reading():
     """One protocol run; every reading evaluated on the same trajectory (the mechanics does
     not depend on the [sensor] table)."""
     from spring_model.events import event_excess
-    from spring_model.paper_check import listener_parts
+    from spring_model.validation import listener_parts
     from spring_model.protocol import load_protocol, run_protocol
     protocol = load_protocol("validation7")
     net, _, log = run_protocol(protocol, P)
