@@ -52,9 +52,10 @@ def test_validation_section_shows_every_reading_with_its_verdicts():
     rows = {ln.split("|")[1].strip(): [c.strip() for c in ln.split("|")[2:-1]]
             for ln in lines if ln.startswith("| vector") or ln.startswith("| magnitude")
             or ln.startswith("| squeeze")}
-    assert set(rows) == {"vector (default)", "magnitude", "squeeze"}
+    assert set(rows) == {"magnitude (default)", "vector", "squeeze"}
     # (a) (b) (c) (d) verdicts at linear, A = 1.3 (numbers pinned in test_headline_numbers)
-    assert [rows["vector (default)"][i] for i in (1, 3, 5, 7)] == ["no", "yes", "no", "no"]
-    assert [rows["magnitude"][i] for i in (1, 3, 5, 7)] == ["yes", "no", "yes", "no"]
+    assert [rows["vector"][i] for i in (1, 3, 5, 7)] == ["no", "yes", "no", "no"]
+    assert [rows["magnitude (default)"][i] for i in (1, 3, 5, 7)] == ["yes", "no", "yes", "no"]
     assert [rows["squeeze"][i] for i in (1, 3, 5, 7)] == ["no", "no", "no", "no"]
-    assert rows["vector (default)"][0] == "+7.54 / -0.671 / +10.9"
+    assert rows["vector"][0] == "+7.54 / -0.671 / +10.9"
+    assert rows["magnitude (default)"][0] == "+15.5 / -24.4 / -13.7"

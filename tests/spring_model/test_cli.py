@@ -126,3 +126,20 @@ def test_loadcell_spring_k_rises_with_level(tmp_path, capsys):
     assert (out / "loadcell.png").exists()
     assert run(["loadcell", "--levels", "0,2", "--out", str(tmp_path / "bad")]) == 2
     assert not (tmp_path / "bad").exists()
+
+
+def test_presets_load_by_name_and_print(capsys):
+    import tomllib
+
+    from spring_model.params import default_params_text, load_params, preset_names, preset_text
+    assert "paper" in preset_names()
+    dflt = tomllib.loads(default_params_text())
+    for name in preset_names():
+        raw = tomllib.loads(preset_text(name))
+        # the default file's tables and keys, in order; a complete, valid parameter file
+        assert [(t, list(v)) for t, v in raw.items()] == [(t, list(v)) for t, v in dflt.items()]
+        assert load_params(name) != load_params(None)
+        assert run(["params", "--preset", name]) == 0
+        assert capsys.readouterr().out == preset_text(name)
+    assert run(["params", "--preset", "nosuchpreset"]) == 2
+    assert "nosuchpreset" in capsys.readouterr().err

@@ -14,7 +14,11 @@ from spring_model.consensus import (bend_metrics, communication_feedback, consen
 from spring_model.errors import InputError
 from spring_model.layout import bent_levels, sheet
 
-P = default_params()
+# The laws' properties on the small 6 x 4 sheet are tested in the vector reading, whose stable
+# alpha range there is wide (0.005); in the default magnitude reading alpha 0.003 already fails
+# to converge on it. The default reading's consensus is pinned on the 209 sheet
+# (test_headline_numbers.py).
+P = default_params().replace(sensor={"compression": "vector"})
 LAY = sheet(5, 4)
 
 

@@ -1,7 +1,7 @@
-"""The README's headline figures, pinned: validation +2.48 / -1.02 (listener average,
-linear / vector, A = 1.3) and consensus on the bent 209 sheet: 942 (communication) and 48
-(proprioceptive) iterations to 1 % disagreement, 1411 / 97 to the 0.1 % stop, bend -> -0.051 /
-+0.033 deg; Fig. 5c non-monotonic for the proprioceptive law only. Per-sensor event excesses of the listener
+"""The README's headline figures, pinned: validation -1.14 / +2.24 (listener average,
+linear / magnitude, A = 1.3) and consensus on the bent 209 sheet: 442 (communication) and 29
+(proprioceptive) iterations to 1 % disagreement, 1151 / 56 to the 0.1 % stop, bend -> -0.0001 /
++0.0086 deg; Fig. 5c non-monotonic for the proprioceptive law only. Per-sensor event excesses of the listener
 in every compression reading are pinned to 0.2 %, so a 2 % change in either term of Eq. (1)
 fails here (scripts/mutation_check.py applies such changes to sensors.py and runs this file)."""
 import numpy as np
@@ -17,12 +17,18 @@ P = default_params()
 def test_validation_headline():
     rec = run_validation(P).record
     o = rec["paper_ratio_comparison"]["ours_default_variant"]
-    assert round(o["inflate_excess"], 2) == 2.48
-    assert round(o["deflate_excess"], 2) == -1.02
+    assert P.sensor.compression == "magnitude"
+    assert round(o["inflate_excess"], 2) == -1.14
+    assert round(o["deflate_excess"], 2) == 2.24
     v = rec["variants"]["linear"]
-    assert v["per_sensor"]["inflate_excess"] == pytest.approx(PER_SENSOR["vector"][0], rel=2e-3)
-    assert v["per_sensor"]["deflate_excess"] == pytest.approx(PER_SENSOR["vector"][1], rel=2e-3)
-    assert v["average_at_rest"] == pytest.approx(REST["vector"], rel=2e-3)
+    m = P.sensor.compression
+    assert v["per_sensor"]["inflate_excess"] == pytest.approx(PER_SENSOR[m][0], rel=2e-3)
+    assert v["per_sensor"]["deflate_excess"] == pytest.approx(PER_SENSOR[m][1], rel=2e-3)
+    assert v["average_at_rest"] == pytest.approx(REST[m], rel=2e-3)
+    assert v["facing_sensor_up_then_down"] and v["others_flat_or_fall"]      # (a), (c)
+    assert not v["average_up_during_inflation"]                             # (b) fails
+    vec = rec["variants"]["compression_vector"]["linear"]
+    assert round(vec["inflate_excess"], 2) == 2.48 and round(vec["deflate_excess"], 2) == -1.02
 
 
 # Listener (module 0, facing sensor 0) per-sensor excesses, linear weighting, A = 1.3:
@@ -61,15 +67,15 @@ def test_per_sensor_excesses_in_every_reading():
 def test_consensus_headline():
     r = run_experiment(P, sweep=False, robustness=False).record
     c, p = r["communication"], r["proprioceptive"]
-    assert (c["iterations"], p["iterations"]) == (1411, 97)
+    assert (c["iterations"], p["iterations"]) == (1151, 56)
     to1 = [law["claims"]["reaches_consensus"]["iterations_to_threshold"] for law in (c, p)]
-    assert to1 == [942, 48]
-    assert c["final_bend"] == pytest.approx(-0.051, abs=0.002)
-    assert p["final_bend"] == pytest.approx(0.033, abs=0.002)
-    assert r["eps_star"] == pytest.approx(15.481, abs=0.005)
+    assert to1 == [442, 29]
+    assert c["final_bend"] == pytest.approx(-0.0001, abs=0.0005)
+    assert p["final_bend"] == pytest.approx(0.0086, abs=0.0005)
+    assert r["eps_star"] == pytest.approx(38.575, abs=0.01)
     nm = [law["claims"]["change_in_average_strain_non_monotonic"] for law in (c, p)]
     assert nm[0]["value"] is False and nm[1]["value"] is True
     assert nm[1]["sign_change"] and nm[1]["largest_peak"] > 1e4 * nm[1]["noise"]
     assert c["initial_bend"] == pytest.approx(-54.3, abs=0.05)
-    assert (c["iterations_to_half_disagreement"], p["iterations_to_half_disagreement"]) == (145, 5)
+    assert (c["iterations_to_half_disagreement"], p["iterations_to_half_disagreement"]) == (54, 2)
     assert c["steps_out_of_regime"] == 0 and p["steps_out_of_regime"] == 0

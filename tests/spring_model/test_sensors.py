@@ -50,7 +50,7 @@ def test_stretch_term_of_a_uniformly_stretched_module():
 
 
 def test_vector_mode_cancels_equal_squeezes_and_magnitude_adds_them():
-    p = default_params().replace(sensor={"A": 1.0})
+    p = default_params().replace(sensor={"A": 1.0, "compression": "vector"})
     lay = L.sheet(2, 1)
     net = build_network(lay)
     R = 30.0

@@ -75,7 +75,9 @@ def test_fast_and_trf_agree_on_the_209_sheet():
     # ~2e-6 only: trf cannot get below max|dE/dx| ~ 1e-6 N here (its steps are accepted by
     # comparing costs ~1e5 N mm in float64). The error is trf's: fast at gtol 1e-5 and at
     # 1e-10 agree to < 5e-7.
-    assert dl < 1e-6 and do < 3e-6, (dl, do)
+    assert dl < 1e-6 and do < 6e-6, (dl, do)
+    # (the default magnitude reading sums internal-spring loads of ~25 N, so trf's residual
+    # shows more in it: 5.0e-6 measured; the vector reading 2.1e-6)
     assert rf.in_regime and rt.in_regime
     tight = solve_equilibrium(net, levels, PARAMS.replace(solver={"gtol": 1e-10}))
     o1 = sensor_readings(rf.x, net, levels, PARAMS).output
@@ -329,8 +331,9 @@ def test_warm_solves_follow_a_snap_through():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         r = solve_equilibrium(net, s, PARAMS, workspace=ws)
+        pv = PARAMS.replace(sensor={"compression": "vector"})   # eps* = 15.4945 in this reading
         for _ in range(15):
-            eps = sensor_readings(r.x, net, s, PARAMS).module_strain
+            eps = sensor_readings(r.x, net, s, pv).module_strain
             s = np.where(stuck, s, np.clip(s + 0.001 * deg * (15.4945 - eps), 0, 1))
             r = solve_equilibrium(net, s, PARAMS, x0=r.x, workspace=ws)
     assert r.iterations < 100 and r.in_regime

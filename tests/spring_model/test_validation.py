@@ -21,9 +21,10 @@ def record():
 
 def test_record_has_the_documented_keys(record):
     v = record["variants"]
-    assert set(v) == {"linear", "unweighted", "local", "compression_magnitude",
+    assert P.sensor.compression == "magnitude"                    # the default reading
+    assert set(v) == {"linear", "unweighted", "local", "compression_vector",
                       "compression_squeeze"}
-    for rec in [v["linear"], v["unweighted"], v["local"], *v["compression_magnitude"].values(),
+    for rec in [v["linear"], v["unweighted"], v["local"], *v["compression_vector"].values(),
                 *v["compression_squeeze"].values()]:
         for k in ("inflate_excess", "deflate_excess", "per_sensor",
                   "average_up_during_inflation", "average_down_after_deflation",
@@ -42,7 +43,7 @@ def test_record_has_the_documented_keys(record):
 
 def test_criteria_follow_from_their_numbers(record):
     for w in ("linear", "unweighted", "local"):
-        for v in (record["variants"][w], record["variants"]["compression_magnitude"][w]):
+        for v in (record["variants"][w], record["variants"]["compression_vector"][w]):
             n = v["numbers"]
             inf = np.array(v["per_sensor"]["inflate_excess"])
             assert v["average_up_during_inflation"] == (v["inflate_excess"] > 0)
@@ -58,11 +59,11 @@ def test_A_sweep_equals_direct_evaluation(record):
     proto = validation7()
     A = 0.7
     k = record["A_sweep"]["A"].index(A)
-    pa = P.replace(sensor={"A": A, "weighting": "unweighted", "compression": "magnitude"})
+    pa = P.replace(sensor={"A": A, "weighting": "unweighted", "compression": "vector"})
     net, s0, log = run_protocol(proto, P)
     out = np.array([sensor_readings(x, net, lv, pa).output[0] for x, lv in zip(log.x, log.levels)])
     e = event_excess(log.time, out.mean(axis=1), 34.0, 48.0)
-    swept = record["A_sweep"]["compression_magnitude"]["unweighted"]["inflate_excess"][k]
+    swept = record["A_sweep"]["compression_vector"]["unweighted"]["inflate_excess"][k]
     assert swept == pytest.approx(float(e.excess), rel=1e-10, abs=1e-10)
 
 
