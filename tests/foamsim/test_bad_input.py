@@ -143,6 +143,11 @@ def _cases():
     add("bench", "sizes-0", ["--sizes", "0"], "in [1, 1100000]")
     add("bench", "repeats-0", ["--repeats", "0"], "repeat count")
     add("params", "unknown-argument", ["--bogus"], "unrecognized arguments")
+    add("params", "preset-unknown", ["--preset", "nosuch"], "no such preset")
+    add("paper-check", "from-json-missing", ["--from-json", "{tmp}/none.json", "--out", "{tmp}/o"],
+        "not found")
+    add("paper-check", "from-json-not-a-record", ["--from-json", "{tmp}/existing.txt", "--out",
+                                                 "{tmp}/o"], "not a paper_check.json")
     for cmd, (base, flag, _) in BASE.items():
         out = [flag, "{tmp}/o"] if flag else []
         add(cmd, "unknown-option", [*base, *out, "--no-such-option"], "unrecognized")
