@@ -121,12 +121,13 @@ def settle_time(schedule: Schedule, initial, params: Params) -> float:
 @dataclass(frozen=True)
 class SimulationLog:
     """time : (T,) [s]; levels : (T, M); output : (T, M, 6) sensor outputs (simulator
-    units); membrane_strain : (T, M, 6); x : (T, N, 2) positions [mm] or None;
+    units) and membrane_strain : (T, M, 6), both None when simulated with sensors=False;
+    x : (T, N, 2) positions [mm] or None;
     in_regime : (T,) bool, each step's ``EquilibriumResult.in_regime``."""
     time: np.ndarray
     levels: np.ndarray
-    output: np.ndarray
-    membrane_strain: np.ndarray
+    output: np.ndarray | None
+    membrane_strain: np.ndarray | None
     x: np.ndarray | None
     solve_seconds: float
     in_regime: np.ndarray | None = None
@@ -134,7 +135,8 @@ class SimulationLog:
 
 def simulate(network: Network, params: Params, initial_levels, schedule: Schedule,
              duration: float | None = None, *, solver: str = "fast", keep_positions=False,
-             progress=None, level_hook=None, limits: bool = True) -> SimulationLog:
+             progress=None, level_hook=None, limits: bool = True,
+             sensors: bool = True) -> SimulationLog:
     """Run the schedule from the equilibrium at ``initial_levels``.
 
     level_hook : optional f(t, levels) -> levels applied after each rate step. The next rate
@@ -145,6 +147,8 @@ def simulate(network: Network, params: Params, initial_levels, schedule: Schedul
         of the time steps.
     limits : refuse more than MAX_STEPS time steps or MAX_STEP_VALUES steps x modules
         (``check_steps``); False lifts them.
+    sensors : evaluate Eq. (1) at every step (False: ``output`` and ``membrane_strain`` are
+        None, for callers that evaluate the readings themselves from ``x``).
     """
     lv = check_levels(initial_levels, network.n_modules).copy()
     dt = params.actuation.dt
@@ -166,18 +170,21 @@ def simulate(network: Network, params: Params, initial_levels, schedule: Schedul
             res = solve_equilibrium(network, lv, params, x0=res.x, solver=solver, workspace=ws,
                                     boundary_active=res.boundary_active)
             solve_s += res.seconds
-        rd = sensor_readings(res.x, network, lv, params)
+        if sensors:
+            rd = sensor_readings(res.x, network, lv, params)
+            O.append(rd.output)
+            S.append(rd.membrane_strain)
         ts.append(t)
         L.append(lv.copy())
-        O.append(rd.output)
-        S.append(rd.membrane_strain)
         R.append(res.in_regime)
         if keep_positions:
             X.append(res.x)
         if progress is not None and (k % max(1, n_steps // 20) == 0 or k == n_steps):
             progress("simulate", k, n_steps, f"t = {t:.2f} / {n_steps * dt:.2f} s")
-    return SimulationLog(time=np.array(ts), levels=np.array(L), output=np.array(O),
-                         membrane_strain=np.array(S), x=np.array(X) if keep_positions else None,
+    return SimulationLog(time=np.array(ts), levels=np.array(L),
+                         output=np.array(O) if sensors else None,
+                         membrane_strain=np.array(S) if sensors else None,
+                         x=np.array(X) if keep_positions else None,
                          solve_seconds=solve_s, in_regime=np.array(R, dtype=bool))
 
 

@@ -129,7 +129,7 @@ def evaluate_point(point: dict | None, base: Params, protocol, perimeter0: float
     params = base if point is None else point_params(base, point, perimeter0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        net, _, log = run_protocol(protocol, params)
+        net, _, log = run_protocol(protocol, params, sensors=False)   # parts below
     _, facing = active_and_facing(protocol, net)
     ev = {e.name: e for e in protocol.events}
     st, cp = listener_parts(net, log, params, protocol.listener)
@@ -198,7 +198,7 @@ def mechanism(base: Params, point: dict | None, protocol, perimeter0: float) -> 
     params = base if point is None else point_params(base, point, perimeter0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        net, _, log = run_protocol(protocol, params)
+        net, _, log = run_protocol(protocol, params, sensors=False)   # parts below
     active, facing = active_and_facing(protocol, net)
     st, cp = listener_parts(net, log, params, protocol.listener)
     others = [j for j in range(6) if j != facing]

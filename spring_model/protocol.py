@@ -309,13 +309,15 @@ def protocol_to_toml(p: Protocol) -> str:
     return "\n".join(out) + "\n"
 
 
-def run_protocol(p: Protocol, params, *, progress=None, keep_positions: bool = True):
-    """Simulate the protocol; returns (network, initial levels, SimulationLog)."""
+def run_protocol(p: Protocol, params, *, progress=None, keep_positions: bool = True,
+                 sensors: bool = True):
+    """Simulate the protocol; returns (network, initial levels, SimulationLog). ``sensors``:
+    see ``actuation.simulate``."""
     from .actuation import simulate
     from .network import network_for
     layout = check_protocol(p)
     s0 = p.levels(layout, params)
     net = network_for(layout, params, s0, sleeve=p.sleeve)
     log = simulate(net, params, s0, p.schedule(layout.n_modules), p.duration_s,
-                   keep_positions=keep_positions, progress=progress)
+                   keep_positions=keep_positions, progress=progress, sensors=sensors)
     return net, s0, log

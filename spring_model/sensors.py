@@ -79,7 +79,7 @@ _AHEAD = [(np.arange(6) + k) % 6 for k in range(6)]
 
 
 def _unit(v):
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    n = np.sqrt((v * v).sum(axis=-1, keepdims=True))      # = np.linalg.norm, less overhead
     return np.divide(v, n, out=np.zeros_like(v), where=n > 0)
 
 

@@ -70,3 +70,14 @@ def test_design_is_seeded_and_keeps_k_membrane_below_k_internal():
     a, b = sample_space(50, seed=3), sample_space(50, seed=3)
     assert a == b and a != sample_space(50, seed=4)
     assert all(p["k_internal_min_over_k_membrane"] > 1 for p in a)
+
+
+def test_protocol_without_sensor_pass_gives_the_same_trajectory():
+    """paper-check simulates with sensors=False and evaluates every reading itself: the
+    mechanics must be the same trajectory, bit for bit."""
+    from spring_model.protocol import run_protocol
+    pr = load_protocol("validation7")
+    _, _, a = run_protocol(pr, load_params(None))
+    _, _, b = run_protocol(pr, load_params(None), sensors=False)
+    assert b.output is None and b.membrane_strain is None
+    assert np.array_equal(a.x, b.x) and np.array_equal(a.levels, b.levels)
