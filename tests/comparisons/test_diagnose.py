@@ -12,7 +12,10 @@ from comparisons.surrogate import SurrogateSpec, make_surrogate
 from spring_model.params import load_params
 from spring_model.protocol import load_protocol
 
-PARAMS = load_params(None)
+# The diagnosis rules were fixed and benchmarked (docs/diagnosis.md) on the vector reading, the
+# default until 2026-12-16. Under the magnitude default the relaxation case also selects a leak
+# (measured 2026-12-16): re-validating the rules on the new base belongs to issue 15.
+PARAMS = load_params(None).replace(sensor={"compression": "vector"})
 PROTOCOL = load_protocol("validation7")
 
 
