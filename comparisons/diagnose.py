@@ -37,7 +37,7 @@ import itertools
 import math
 import time
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -47,6 +47,7 @@ from spring_model.events import event_excess
 from spring_model.records import to_json
 
 from . import effects as fx
+from . import refit as rf
 from .logs import R0_SECONDS, SensorLogs, normalise
 
 # --- acceptance rules: fixed in code before any test or benchmark result was seen ---------
@@ -337,22 +338,53 @@ def simulate_base(protocol, params, channels) -> tuple:
 
 @dataclass(frozen=True)
 class Fit:
-    effects: tuple
+    effects: tuple     # effect and refitted-parameter names
     scale: float
-    params: dict       # name -> np.ndarray
+    params: dict       # name -> np.ndarray (a refitted parameter: [theta = log factor])
     cost: float
     x: np.ndarray
+    mode: str | None = None   # the compression reading (None: the parameter file's)
+
+
+ORDER = rf.REFIT_PARAMS + fx.NAMES      # names in a fitted set, in this order
+
+
+def _param_entries(sens) -> dict:
+    """Catalogue entries of the refittable parameters: theta = log factor, signed (its sign
+    must agree across folds), bounds rf.FACTOR_BOUNDS; compression has no continuous
+    parameter (a discrete choice among the other readings, made by each fit)."""
+    if sens is None:
+        return {}
+    lo, hi = (math.log(b) for b in rf.FACTOR_BOUNDS)
+    out = {n: fx.Effect(n, ("log_factor",), (lo,), (hi,), ((0.0,),), signed=0)
+           for n in sens.refittable if n != "compression"}
+    if "compression" in sens.refittable:
+        out["compression"] = fx.Effect("compression", (), (), (), ((),))
+    return out
 
 
 class Model:
     """Fits effect sets on trial subsets, cached by (effect set, training trials)."""
 
-    def __init__(self, base: fx.SimBase, data: Data, sigma: float, scale0: float):
+    def __init__(self, base: fx.SimBase, data: Data, sigma: float, scale0: float,
+                 sens: rf.Sensitivity | None = None):
         self.base, self.data = base, data
-        self.cat = fx.catalogue(data.channels)
+        self.sens = sens
+        self.cat = {**fx.catalogue(data.channels), **_param_entries(sens)}
         self.prior_sigma = max(sigma, MIN_PRIOR_NOISE)
         self.scale0 = scale0
         self.cache = {}
+
+    def base_for(self, effects, x, mode=None, raw=None) -> fx.SimBase:
+        """The SimBase with d from the refitted parameters in ``effects`` (theta in x) and
+        reading ``mode``; ``raw`` (T, C) replaces the expansion (a re-simulation)."""
+        _, p = self._unpack(effects, x)
+        th = {n: float(p[n][0]) for n in effects if n in rf.REFIT_PARAMS and n != "compression"}
+        if raw is None:
+            if self.sens is None or (not th and mode in (None, self.sens.mode0)):
+                return self.base
+            raw = self.sens.raw(th, mode)
+        return replace(self.base, d=raw - raw[self.base.rest].mean(axis=0))
 
     def _unpack(self, effects, x):
         out, i = {}, 1
@@ -362,13 +394,14 @@ class Model:
             i += n
         return x[0], out
 
-    def predict(self, effects, x):
+    def predict(self, effects, x, mode=None, raw=None):
         scale, p = self._unpack(effects, x)
-        return fx.predict(self.base, scale, p, self.cat)
+        base = self.base_for(effects, x, mode, raw)
+        return fx.predict(base, scale, {e: v for e, v in p.items() if e in fx.NAMES}, self.cat)
 
-    def _residual(self, effects, train):
+    def _residual(self, effects, train, mode=None):
         def r(x):
-            m = self.predict(effects, x)
+            m = self.predict(effects, x, mode)
             res = [at_data(m, self.data, k) - self.data.y[k] for k in train]
             if "gain" in effects:
                 _, p = self._unpack(effects, x)
@@ -377,7 +410,7 @@ class Model:
         return r
 
     def fit(self, effects, train, parent: Fit | None = None) -> Fit:
-        effects = tuple(sorted(effects, key=fx.NAMES.index))
+        effects = tuple(sorted(effects, key=ORDER.index))
         key = (effects, tuple(train))
         if key in self.cache:
             return self.cache[key]
@@ -395,26 +428,51 @@ class Model:
             for e, st in zip(effects, combo):
                 x += list(st) if st is not None else list(base_x[e])
             starts.append(np.clip(np.array(x, float), lo, hi))
-        fun = self._residual(effects, train)
-        best = None
-        for x0 in starts:
-            res = least_squares(fun, x0, bounds=(lo, hi), x_scale="jac", max_nfev=200,
-                                diff_step=1e-4)
-            if best is None or res.cost < best.cost:
-                best = res
+        if "compression" in effects and parent is not None and "compression" in parent.effects:
+            modes = [parent.mode]         # the reading chosen when compression was added
+        elif "compression" in effects:    # the discrete choice: every other reading
+            modes = [m for m in rf.COMPRESSIONS if m != self.sens.mode0]
+        else:
+            modes = [None]
+        best, best_mode = None, None
+        for mode in modes:
+            fun = self._residual(effects, train, mode)
+            for x0 in starts:
+                x0 = _best_scale_start(fun, x0)
+                res = least_squares(fun, x0, bounds=(lo, hi), x_scale="jac", max_nfev=200,
+                                    diff_step=1e-4)
+                if best is None or res.cost < best.cost:
+                    best, best_mode = res, mode
         scale, p = self._unpack(effects, best.x)
         f = Fit(effects, float(scale), {e: np.array(v) for e, v in p.items()},
-                float(best.cost), best.x)
+                float(best.cost), best.x, best_mode)
         self.cache[key] = f
         return f
 
     def heldout_residual(self, fit: Fit, k: int):
         """Model minus data at trial k's scored samples (t >= 5 s)."""
-        m = self.predict(fit.effects, fit.x)
+        m = self.predict(fit.effects, fit.x, fit.mode)
         return (at_data(m, self.data, k) - self.data.y[k])[self.data.score[k]]
 
     def heldout_mse(self, fit: Fit, k: int) -> float:
         return float(np.mean(self.heldout_residual(fit, k) ** 2))
+
+
+def _best_scale_start(fun, x0):
+    """x0 with its scale (x0[0]) replaced by the least-squares scale given the rest: the
+    residuals are affine in the scale, r = scale u + v. (Issue 15: from the parent's scale a
+    fit could stop at a poor scale, e.g. at 0 when the bare simulator's best scale is
+    negative under a wrong compression reading.)"""
+    x1 = x0.copy()
+    x1[0] = 0.0
+    v = fun(x1)
+    x1[0] = 1.0
+    u = fun(x1) - v
+    uu = float(u @ u)
+    if uu > 0 and np.isfinite(uu):
+        x1[0] = -float(u @ v) / uu
+        return x1
+    return x0
 
 
 def _folds(trials):
@@ -522,12 +580,72 @@ class Diagnosis:
         return to_json(self.record)
 
 
+# --- structural remainder (issue 15): constants fixed in code before the validation run --
+STRUCT_MSE_FACTOR = 3.0     # a cell (sensor class x window) is a structural remainder when its
+STRUCT_MIN_PCT = 0.5        # residual MSE >= 3 noise_floor**2 and its noise-corrected RMS
+                            # sqrt(MSE - noise_floor**2) >= 0.5 % of R0
+PARAM_GROUP = "parameters"  # the refitted parameters as one Shapley player
+
+
+def _finite(obj, path="", bad=None):
+    """A copy of a record with every non-finite float replaced by None; ``bad`` collects the
+    paths replaced."""
+    if isinstance(obj, dict):
+        return {k: _finite(v, f"{path}/{k}", bad) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v, f"{path}/{i}", bad) for i, v in enumerate(obj)]
+    if isinstance(obj, np.ndarray):
+        return _finite(obj.tolist(), path, bad)
+    if isinstance(obj, (float, np.floating)) and not math.isfinite(float(obj)):
+        if bad is not None:
+            bad.append(path)
+        return None
+    return obj
+
+
+def _num(v):
+    """A float for a record, None when not finite."""
+    return float(v) if v is not None and math.isfinite(float(v)) else None
+
+
+def _grid_cells(t, pred_a, pred_b, cls_of, windows) -> dict:
+    """{"class/window": RMS of pred_a - pred_b (T, C)} on the simulation grid, t >= 5 s."""
+    sc = t >= SCORE_FROM_S - 1e-9
+    T, C = pred_a[sc].shape
+    cells = rf.cell_ms(np.repeat(t[sc], C), np.tile(np.arange(C), T),
+                       (pred_a - pred_b)[sc].reshape(-1), cls_of, windows)
+    return {f"{c}/{w}": math.sqrt(q / n) for (c, w), (q, n) in cells.items()}
+
+
+def _top(cells: dict) -> dict:
+    if not cells:
+        return {"class": None, "window": None, "rms_pct_of_R0": None}
+    k = max(cells, key=cells.get)
+    return {"class": k.split("/")[0], "window": k.split("/")[1], "rms_pct_of_R0": cells[k]}
+
+
+def _residual_cells(data: Data, preds, cls_of, windows) -> dict:
+    """{(class, window): (sum r**2, n)} of data - model over trials k, preds[k] the model at
+    trial k's scored samples (its own fit)."""
+    tt, cc, rr = [], [], []
+    for k, r in preds:
+        sc = data.score[k]
+        tt.append(data.t[k][sc])
+        cc.append(data.ch[k][sc])
+        rr.append(r)
+    return rf.cell_ms(np.concatenate(tt), np.concatenate(cc), np.concatenate(rr), cls_of,
+                      windows)
+
+
 def diagnose(logs: SensorLogs, protocol, params, *, candidates=fx.NAMES,
-             progress=None) -> Diagnosis:
+             refit=rf.REFIT_PARAMS, progress=None) -> Diagnosis:
     """Diagnose the gap between ``logs`` and the simulated ``protocol``.
 
+    candidates : catalogued effects to consider (effects.NAMES or a subset).
+    refit : simulator parameters the selection may refit (refit.REFIT_PARAMS or a subset;
+        () for none); they compete with the effects in the same forward selection.
     progress : optional callback ``progress(stage, done, total, note)``, once per candidate
-        effect evaluated over the leave-one-trial-out folds."""
+        evaluated over the leave-one-trial-out folds (and per sensitivity simulation)."""
     t_start = time.perf_counter()
     norm = normalise(logs)
     base, _, _ = simulate_base(protocol, params, logs.channels)
@@ -538,14 +656,21 @@ def diagnose(logs: SensorLogs, protocol, params, *, candidates=fx.NAMES,
     scale = paper_scale(base, data, first)
     windows = windows_for(protocol)
     loc = localisation(base, data, scale, windows, protocol)
-    model = Model(base, data, sigma, scale)
+    sens, pnames = None, ()
+    if refit:
+        sens = rf.sensitivity(protocol, params, data.channels, progress)
+        pnames = tuple(n for n in rf.REFIT_PARAMS if n in refit and n in sens.refittable)
+    classes = rf.sensor_classes(protocol, params, data.channels)
+    cls_of = [classes[c] for c in data.channels]
+    model = Model(base, data, sigma, scale, sens)
     folds = _folds(data.trials)
+    all_trials = tuple(range(len(data.trials)))
     s2 = sigma ** 2
     cur = ()
     cur_fits, cur_mse = _cv(model, cur, folds)
     base_mse = cur_mse
     steps, checks = [], {}
-    remaining = [c for c in candidates]
+    remaining = [*pnames, *candidates]
     while remaining:
         gap = float(cur_mse.mean() - s2)
         alpha = BOOT_FAMILY_ALPHA / len(remaining)
@@ -557,28 +682,35 @@ def diagnose(logs: SensorLogs, protocol, params, *, candidates=fx.NAMES,
             fits, mse = _cv(model, cur + (e,), folds, cur_fits)
             red = cur_mse - mse
             eff = model.cat[e]
-            signs = ([np.sign(f.params[e][eff.signed]) for f in fits]
-                     if eff.signed is not None else [1.0])
+            if e == "compression":        # transfers: the same reading in every fold
+                signs = [f.mode for f in fits]
+                transfers = len(set(signs)) == 1
+            else:
+                signs = ([np.sign(f.params[e][eff.signed]) for f in fits]
+                         if eff.signed is not None else [1.0])
+                transfers = len(set(signs)) == 1 and signs[0] != 0
             rules = {
                 "improves_every_fold": bool((red > 0).all()),
                 "closes_gap": bool(gap > 0 and red.mean() >= MIN_GAP_FRACTION * gap),
                 "above_noise": bool(red.mean() >= max(MIN_NOISE_FRACTION * s2,
                                                       MIN_REDUCTION_ABS)),
-                "transfers": bool(len(set(signs)) == 1 and signs[0] != 0),
+                "transfers": bool(transfers),
             }
             z, pval = significance(model, null, cur_fits, fits, folds)
             rules["significant"] = bool(pval <= alpha)
             trials_here[e] = (fits, mse, red, rules, pval, z)
             checks[e] = {"given": list(cur), "heldout_mse_before": cur_mse.tolist(),
-                         "z": z, "p_value": pval, "alpha": alpha,
+                         "z": _num(z), "p_value": pval, "alpha": alpha,
                          "heldout_mse_after": mse.tolist(), "gap_before": gap,
                          "gap_closed": float(red.mean() / gap) if gap > 0 else None,
                          **rules, "accepted": False}
         ok = [e for e in remaining if all(trials_here[e][3].values())]
+        if any(e in rf.REFIT_PARAMS for e in ok):     # parameters first (PARAMETERS_FIRST)
+            ok = [e for e in ok if e in rf.REFIT_PARAMS]
         steps.append({"given": list(cur), "gap": gap,
                       "alpha": alpha,
                       "candidates": {e: {"mean_reduction": float(trials_here[e][2].mean()),
-                                         "z": trials_here[e][5],
+                                         "z": _num(trials_here[e][5]),
                                          "p_value": trials_here[e][4],
                                          **trials_here[e][3]} for e in remaining},
                       "added": None})
@@ -591,20 +723,27 @@ def diagnose(logs: SensorLogs, protocol, params, *, candidates=fx.NAMES,
         cur_fits, cur_mse = trials_here[best][0], trials_here[best][1]
         remaining.remove(best)
     selected = list(cur)
-    # Shapley shares of the mean held-out MSE reduction from the base model
+    sel_eff = [e for e in selected if e in fx.NAMES]
+    sel_par = [e for e in selected if e in rf.REFIT_PARAMS]
+
+    def expand(players):
+        return tuple(x for p in players for x in (sel_par if p == PARAM_GROUP else [p]))
+
+    # Shapley shares of the mean held-out MSE reduction from the base model; the refitted
+    # parameters are one player
+    players = sel_eff + ([PARAM_GROUP] if sel_par else [])
     shap = {}
-    if selected and len(selected) <= MAX_SHAPLEY_EFFECTS:
+    if players and len(players) <= MAX_SHAPLEY_EFFECTS:
         vals = {}
-        for r in range(len(selected) + 1):
-            for S in itertools.combinations(selected, r):
-                _, mse = _cv(model, tuple(S), folds)
+        for r in range(len(players) + 1):
+            for S in itertools.combinations(players, r):
+                _, mse = _cv(model, expand(S), folds)
                 vals[frozenset(S)] = float(base_mse.mean() - mse.mean())
-        shap = shapley(vals, selected)
-    final = model.fit(tuple(selected), tuple(range(len(data.trials))))
+        shap = shapley(vals, players)
+    final = model.fit(tuple(selected), all_trials)
     final_fits, final_mse = _cv(model, tuple(selected), folds)
-    eff_rec = {}
-    for e in candidates:
-        eff = model.cat[e]
+
+    def compare_rec(e):
         if e in selected:
             before_set = tuple(x for x in selected if x != e)
             after_set = tuple(selected)
@@ -614,34 +753,173 @@ def diagnose(logs: SensorLogs, protocol, params, *, candidates=fx.NAMES,
         fa, ma = _cv(model, after_set, folds)
         gap = float(mb.mean() - s2)
         red = float(mb.mean() - ma.mean())
-        full = model.fit(after_set, tuple(range(len(data.trials))))
+        full = model.fit(after_set, all_trials)
+        return {"accepted": e in selected,
+                "compared": {"before": list(before_set), "after": list(after_set)},
+                "heldout_rms_before": float(np.sqrt(mb.mean())),
+                "heldout_rms_after": float(np.sqrt(ma.mean())),
+                "heldout_rms_before_per_fold": np.sqrt(mb).tolist(),
+                "heldout_rms_after_per_fold": np.sqrt(ma).tolist(),
+                "gap_closed": (red / gap) if gap > 0 else None}, fa, full
+
+    eff_rec = {}
+    for e in candidates:
+        eff = model.cat[e]
+        r, fa, full = compare_rec(e)
         prm = {}
         for i, nm in enumerate(eff.names):
             fv = [float(f.params[e][i]) for f in fa]
             prm[nm] = {"value": float(full.params[e][i]), "folds": fv,
                        "spread": float(np.max(fv) - np.min(fv)),
                        "bounds": [eff.lower[i], eff.upper[i]]}
-        eff_rec[e] = {"accepted": e in selected,
-                      "compared": {"before": list(before_set), "after": list(after_set)},
-                      "heldout_rms_before": float(np.sqrt(mb.mean())),
-                      "heldout_rms_after": float(np.sqrt(ma.mean())),
-                      "heldout_rms_before_per_fold": np.sqrt(mb).tolist(),
-                      "heldout_rms_after_per_fold": np.sqrt(ma).tolist(),
-                      "gap_closed": (red / gap) if gap > 0 else None,
-                      "shapley": float(shap.get(e, 0.0)) if e in selected else 0.0,
-                      "params": prm,
-                      "selection_check": checks.get(e)}
-    path, acc = [{"effects": [], "heldout_rms": float(np.sqrt(base_mse.mean()))}], ()
+        eff_rec[e] = {**r, "shapley": float(shap.get(e, 0.0)) if e in selected else 0.0,
+                      "params": prm, "selection_check": checks.get(e)}
+    par_rec, comp_rec = {}, None
+    for n in pnames:
+        r, fa, full = compare_rec(n)
+        if n == "compression":
+            comp_rec = {**r, "default": sens.mode0,
+                        "chosen": (final.mode if n in sel_par else sens.mode0),
+                        "value_if_refitted": full.mode, "folds": [f.mode for f in fa],
+                        "choices": [m for m in rf.COMPRESSIONS if m != sens.mode0],
+                        "selection_check": checks.get(n)}
+            continue
+        fv = [math.exp(float(f.params[n][0])) for f in fa]
+        v0 = float(rf.param_value(params, n))
+        fac = math.exp(float(full.params[n][0]))
+        par_rec[n] = {**r, "factor": fac, "factor_folds": fv,
+                      "factor_spread": float(np.max(fv) - np.min(fv)),
+                      "factor_bounds": list(rf.FACTOR_BOUNDS), "default": v0,
+                      "value": v0 * fac, "value_folds": [v0 * f for f in fv],
+                      "selection_check": checks.get(n)}
+    path, acc = [{"effects": [], "parameters": [],
+                  "heldout_rms": float(np.sqrt(base_mse.mean()))}], ()
     for e in selected:
         acc = acc + (e,)
-        path.append({"effects": list(acc),
+        path.append({"effects": [x for x in acc if x in fx.NAMES],
+                     "parameters": [x for x in acc if x in rf.REFIT_PARAMS], "added": e,
                      "heldout_rms": float(np.sqrt(_cv(model, acc, folds)[1].mean()))})
-    shrink = [f"held-out residual RMS falls from {eff_rec[e]['heldout_rms_before']:.3g} to "
-              f"{eff_rec[e]['heldout_rms_after']:.3g} % of R0 with {e}" for e in selected]
+
+    def _name(n):
+        if n == "compression":
+            return f"compression {final.mode}"
+        if n in rf.REFIT_PARAMS:
+            return f"{n} x{math.exp(float(final.params[n][0])):.3g}"
+        return n
+    shrink = []
+    for e in selected:
+        r = eff_rec[e] if e in eff_rec else (comp_rec if e == "compression" else par_rec[e])
+        shrink.append(f"held-out residual RMS falls from {r['heldout_rms_before']:.3g} to "
+                      f"{r['heldout_rms_after']:.3g} % of R0 with {_name(e)}")
+
+    # one re-simulation at the refitted parameters verifies the expansion; the structural
+    # remainder is taken on the re-simulated model
+    th_final = {n: float(final.params[n][0]) for n in sel_par if n != "compression"}
+    raw_sim, lin_check = None, {"resimulated": False, "rms_pct_of_R0": 0.0,
+                                "max_abs_pct_of_R0": 0.0,
+                                "note": "no mechanical parameter refitted: A and the "
+                                        "compression reading are exact on the trajectory"}
+    if any(n in rf.MECHANICAL for n in sel_par):
+        pr = rf.with_params(params, {n: math.exp(v) for n, v in th_final.items()},
+                            compression=final.mode)
+        _, S, Cp, _ = rf.parts_trace(protocol, pr, data.channels)
+        raw_sim = S + pr.sensor.A * Cp[pr.sensor.compression]
+        lin = model.base_for(final.effects, final.x, final.mode).d
+        rs = model.base_for(final.effects, final.x, final.mode, raw=raw_sim).d
+        dif = (final.scale * (rs - lin))[base.t >= SCORE_FROM_S - 1e-9]
+        lin_check = {"resimulated": True, "rms_pct_of_R0": float(np.sqrt(np.mean(dif ** 2))),
+                     "max_abs_pct_of_R0": float(np.max(np.abs(dif))),
+                     "note": "re-simulated traces at the refitted parameters minus the "
+                             "second-order expansion, x the final scale, t >= 5 s"}
+    final_pred = model.predict(final.effects, final.x, final.mode, raw=raw_sim)
+    # each group's "where": the final model vs the selected set without the group, refitted
+    f_np, f_ne = model.fit(tuple(sel_eff), all_trials), model.fit(tuple(sel_par), all_trials)
+    pred_no_par = model.predict(f_np.effects, f_np.x, f_np.mode)
+    pred_no_eff = model.predict(f_ne.effects, f_ne.x, f_ne.mode, raw=raw_sim)
+    par_where = _top(_grid_cells(base.t, final_pred, pred_no_par, cls_of, windows))
+    eff_where = _top(_grid_cells(base.t, final_pred, pred_no_eff, cls_of, windows))
+    # structural: the remainder of the final model, per sensor class and window
+    fin_cells = _residual_cells(data, [(k, (data.y[k] - at_data(final_pred, data, k))
+                                        [data.score[k]]) for k in all_trials], cls_of, windows)
+    ho_cells = _residual_cells(data, [(k, -model.heldout_residual(f, k))
+                                      for f, (_, k) in zip(final_fits, folds)], cls_of, windows)
+    bare = model.fit((), all_trials)
+    bare_pred = model.predict((), bare.x)
+    bare_cells = _residual_cells(data, [(k, (data.y[k] - at_data(bare_pred, data, k))
+                                         [data.score[k]]) for k in all_trials], cls_of, windows)
+
+    def unexplained(q, n):
+        return math.sqrt(max(q / n - s2, 0.0))
+    cells = {}
+    for key, (q, n) in fin_cells.items():
+        hq, hn = ho_cells.get(key, (0.0, 0))
+        cells[f"{key[0]}/{key[1]}"] = {
+            "residual_rms": math.sqrt(q / n), "unexplained_rms": unexplained(q, n),
+            "heldout_residual_rms": math.sqrt(hq / hn) if hn else None,
+            "heldout_unexplained_rms": unexplained(hq, hn) if hn else None, "samples": n}
+    top_key = max(cells, key=lambda k: cells[k]["unexplained_rms"]) if cells else None
+    if top_key is not None:
+        top_c = cells[top_key]
+        present = bool(top_c["residual_rms"] ** 2 >= STRUCT_MSE_FACTOR * s2
+                       and top_c["unexplained_rms"] >= STRUCT_MIN_PCT)
+        tc, tw = top_key.split("/")
+        text = rf.finding_text(tc, tw, top_c["unexplained_rms"])
+        finding = (text if present else
+                   f"no structural remainder above the noise (largest: {text}; noise floor "
+                   f"{sigma:.2g} % of R0)")
+    else:
+        present, tc, tw, finding = False, None, None, "no scored samples"
+        top_c = {"unexplained_rms": None}
+    bare_unexp = {f"{c}/{w}": unexplained(q, n) for (c, w), (q, n) in bare_cells.items()}
+    structural = {
+        "finding": finding, "present": present, "class": tc, "window": tw,
+        "unexplained_rms_pct_of_R0": top_c["unexplained_rms"],
+        "cells": cells, "sensor_classes": {f"{m}_{j}": classes[(m, j)]
+                                           for m, j in data.channels},
+        "base_gap": {**_top(bare_unexp), "note": "the bare simulator (scale only) before any "
+                     "refit or effect: the largest noise-corrected residual RMS cell"},
+        "rules": {"mse_factor": STRUCT_MSE_FACTOR, "min_unexplained_pct": STRUCT_MIN_PCT,
+                  "noise_floor_pct": sigma},
+        "model": "final fit on all trials (refitted parameters re-simulated) minus the data, "
+                 "t >= 5 s; unexplained = sqrt(max(MSE - noise_floor**2, 0)); heldout_*: the "
+                 "same for the leave-one-trial-out fold fits"}
+    _, mse_no_par = _cv(model, tuple(sel_eff), folds)
+    _, mse_no_eff = _cv(model, tuple(sel_par), folds)
+    gaps = {
+        "parameters": {"selected": [_name(n) for n in sel_par],
+                       "heldout_rms_without": float(np.sqrt(mse_no_par.mean())),
+                       "heldout_rms_with": float(np.sqrt(final_mse.mean())),
+                       "where": par_where if sel_par else None,
+                       "shapley": float(shap.get(PARAM_GROUP, 0.0))},
+        "effects": {"selected": sel_eff,
+                    "heldout_rms_without": float(np.sqrt(mse_no_eff.mean())),
+                    "heldout_rms_with": float(np.sqrt(final_mse.mean())),
+                    "where": eff_where if sel_eff else None},
+        "structural": {"finding": finding, "present": present,
+                       "heldout_rms_final": float(np.sqrt(final_mse.mean())),
+                       "noise_floor": sigma},
+        "note": "heldout_rms_without: the selected set minus the group (refitted, leave one "
+                "trial out); where: the sensor class and window the group changes most"}
+    refitted = {
+        "candidates": list(pnames), "selected": sel_par,
+        "summary": ", ".join(_name(n) for n in sel_par) or "none",
+        "parameters": par_rec, "compression": comp_rec,
+        "shapley_group": float(shap.get(PARAM_GROUP, 0.0)),
+        "linearisation_check": lin_check,
+        "sensitivity_seconds": sens.seconds if sens is not None else 0.0,
+        "method": ("each parameter a factor f in FACTOR_BOUNDS on the parameter file; the "
+                   "traces expanded to second order in log f from central differences at "
+                   f"log f = +-{rf.FD_STEP} (mechanical parameters), A exact, the compression "
+                   "reading a discrete choice re-evaluated on the same trajectories; "
+                   "competing with the effects in the same forward selection")}
     seconds = time.perf_counter() - t_start
     rec = {
-        "selected_effects": selected,
-        "verdict": ", ".join(selected) if selected else "none",
+        "selected_effects": sel_eff,
+        "verdict": ", ".join(sel_eff) if sel_eff else "none",
+        "verdict_parameters": refitted["summary"],
+        "refitted_parameters": refitted,
+        "structural": structural,
+        "gaps": gaps,
         "effects": eff_rec,
         "localisation": loc,
         "noise_floor": {"rms_pct_of_R0": sigma, "method": "trial-to-trial RMS about the "
@@ -651,12 +929,16 @@ def diagnose(logs: SensorLogs, protocol, params, *, candidates=fx.NAMES,
                     "base_rms_per_fold": np.sqrt(base_mse).tolist(),
                     "final_rms_per_fold": np.sqrt(final_mse).tolist(),
                     "shrinkage": shrink, "path": path,
-                    "shrinkage_note": "each accepted effect: the selected set without it vs "
-                                      "with it; path: in the order of selection"},
+                    "shrinkage_note": "each accepted effect or parameter: the selected set "
+                                      "without it vs with it; path: in the order of selection"},
         "shapley_unit": "(% of R0)^2 of mean held-out MSE reduction from the bare simulator",
         "forward_selection": steps,
         "final_fit": {"scale_pct_per_sim_unit": final.scale,
-                      "params": {e: v.tolist() for e, v in final.params.items()}},
+                      "params": {e: v.tolist() for e, v in final.params.items()
+                                 if e in fx.NAMES},
+                      "parameter_factors": {n: math.exp(v) for n, v in th_final.items()},
+                      "compression": final.mode or (sens.mode0 if sens else
+                                                    params.sensor.compression)},
         "rules": {"min_gap_fraction": MIN_GAP_FRACTION, "min_noise_fraction": MIN_NOISE_FRACTION,
                   "min_reduction_abs_pct2": MIN_REDUCTION_ABS, "score_from_s": SCORE_FROM_S,
                   "folds": "leave one trial out",
@@ -668,11 +950,14 @@ def diagnose(logs: SensorLogs, protocol, params, *, candidates=fx.NAMES,
                                    "max_block_fraction": MAX_BLOCK_FRACTION,
                                    "seed": BOOT_SEED,
                                    "corr_time_s": null.corr_time_s,
-                                   "block_s": null.block_s}},
+                                   "block_s": null.block_s},
+                  "structural": structural["rules"]},
         "protocol": protocol.name, "trials": list(data.trials),
         "channels": [list(c) for c in data.channels],
         "samples_outside_protocol": data.n_outside,
         "seconds": seconds,
     }
-    return Diagnosis(record=rec, base=base, data=data, scale=scale,
-                     final=model.predict(final.effects, final.x))
+    bad = []
+    rec = _finite(rec, "", bad)
+    rec["non_finite_replaced"] = bad
+    return Diagnosis(record=rec, base=base, data=data, scale=scale, final=final_pred)

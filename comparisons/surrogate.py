@@ -25,9 +25,22 @@ Pipeline per data set (parameters shared by its trials, noise independent per tr
    simulator): parameters that do not transfer between trials;
 6. resistance R = R0_c (1 + y / 100) with per-sensor R0_c = 1000 ohm x U(0.7, 1.3) (the same
    in every trial) times a per-trial U(0.99, 1.01).
+
+A wrong base (issue 15, test bed (a); ``draw_params``): before step 1 the simulator's
+parameters are drawn off the parameter file, from their own stream
+``default_rng([seed, BASE_STREAM])`` (so the effects, R0 and noise of a seed are unchanged):
+k_internal_min, k_internal_max, k_membrane, A and the sleeve stiffness each x U(lo, hi)
+(``param_range``, default (0.7, 1.4)); the compression reading uniformly among
+``compressions`` (default all of spring_model.params.COMPRESSIONS); membrane_rest_length x
+U(1 - r, 1 + r) (``rest_length_range`` r, default 0.05; a parameter the diagnosis does not
+refit). k_internal_min is capped at k_internal_max. The draws are recorded under
+``base_params``; ``base_mismatch`` records where the effect-free, noise-free trace of the
+drawn parameters differs from the parameter file's (best global scale, t >= 5 s): the RMS per
+sensor class and window (comparisons/refit.py) and the largest cell.
 """
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass
 
@@ -37,9 +50,12 @@ from spring_model.errors import InputError
 
 from .effects import NAMES, drift_signal, play, prony
 from .logs import logs_csv_text
+from .refit import with_params
 
 UNRECORDED_SENSOR = 4
 R0_NOMINAL = 1000.0   # [ohm]
+BASE_STREAM = 15      # the wrong-base draws' RNG stream: default_rng([seed, BASE_STREAM])
+DRAWN_FACTORS = ("k_internal_min", "k_internal_max", "k_membrane", "A", "sleeve_stiffness")
 
 # Seeded-random truth ranges (inside the catalogue's plausible ranges, sized to be visible).
 RANGES = {
@@ -67,6 +83,10 @@ class SurrogateSpec:
     overrides: tuple = ()       # (("leak", "lambda_per_s", 0.01), ...)
     effect_trials: tuple | None = None   # trials with the effects (None: all); the others
                                          # are the bare simulator (a non-transferring case)
+    draw_params: bool = False            # a wrong base (see the module docstring)
+    param_range: tuple = (0.7, 1.4)      # factor range of DRAWN_FACTORS
+    rest_length_range: float = 0.05      # membrane_rest_length x U(1 - r, 1 + r)
+    compressions: tuple = ("vector", "magnitude", "squeeze")   # readings drawn among
 
 
 def parse_effects(text: str) -> tuple:
@@ -118,6 +138,69 @@ def draw_truth(spec: SurrogateSpec, channels, rng) -> dict:
         if eff in truth:
             truth[eff][par] = v
     return truth
+
+
+def draw_base(spec: SurrogateSpec, params) -> tuple:
+    """(true Params, record) of a wrong base (``draw_params``), or (params, record) with
+    ``drawn`` False."""
+    rec = {"drawn": bool(spec.draw_params)}
+    if not spec.draw_params:
+        return params, rec
+    rng = np.random.default_rng([spec.seed, BASE_STREAM])
+    lo, hi = spec.param_range
+    fac = {n: float(rng.uniform(lo, hi)) for n in DRAWN_FACTORS}
+    mode = str(spec.compressions[int(rng.integers(len(spec.compressions)))])
+    r = spec.rest_length_range
+    mrl_f = float(rng.uniform(1.0 - r, 1.0 + r))
+    true = with_params(params, fac, compression=mode,
+                       membrane_rest_length=params.module.membrane_rest_length * mrl_f)
+    from .refit import param_value
+    rec.update({"param_range": list(spec.param_range), "rest_length_range": r,
+                "compressions": list(spec.compressions), "factors": fac,
+                "membrane_rest_length_factor": mrl_f,
+                "compression": mode, "compression_changed": mode != params.sensor.compression,
+                "values": {**{n: float(param_value(true, n)) for n in DRAWN_FACTORS},
+                           "membrane_rest_length": true.module.membrane_rest_length,
+                           "compression": mode},
+                "defaults": {**{n: float(param_value(params, n)) for n in DRAWN_FACTORS},
+                             "membrane_rest_length": params.module.membrane_rest_length,
+                             "compression": params.sensor.compression}})
+    return true, rec
+
+
+def base_mismatch(protocol, params, channels, y_true, t) -> dict:
+    """Where the effect-free, noise-free true trace y_true (T, C) [% of R0] differs from the
+    parameter file's simulation with the best global scale (least squares, t >= 5 s): RMS
+    per sensor class and window and the largest cell."""
+    from .diagnose import windows_for
+    from .refit import cell_ms, sensor_classes
+    from spring_model.actuation import simulate
+    from spring_model.network import network_for
+    from spring_model.protocol import check_protocol
+    layout = check_protocol(protocol)
+    s0 = protocol.levels(layout, params)
+    net = network_for(layout, params, s0, sleeve=protocol.sleeve)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        log = simulate(net, params, s0, protocol.schedule(layout.n_modules),
+                       protocol.duration_s)
+    out = np.column_stack([log.output[:, m, j] for m, j in channels])
+    d = out - out[t <= 5.0 + 1e-9].mean(axis=0)
+    sc = t >= 5.0 - 1e-9
+    k = float((d[sc] * y_true[sc]).sum() / max((d[sc] ** 2).sum(), 1e-300))
+    r = (y_true - k * d)[sc]
+    T = int(sc.sum())
+    cls = sensor_classes(protocol, params, channels)
+    cells = cell_ms(np.repeat(t[sc], len(channels)), np.tile(np.arange(len(channels)), T),
+                    r.reshape(-1), [cls[c] for c in channels], windows_for(protocol))
+    rms = {f"{c}/{w}": math.sqrt(s / n) for (c, w), (s, n) in cells.items()}
+    top = max(rms, key=rms.get)
+    return {"rms_pct_of_R0": rms, "where": {"class": top.split("/")[0],
+                                            "window": top.split("/")[1],
+                                            "rms_pct_of_R0": rms[top]},
+            "overall_rms_pct_of_R0": float(np.sqrt(np.mean(r ** 2))),
+            "default_scale_pct_per_unit": k,
+            "sensor_classes": {f"{m}_{j}": cls[(m, j)] for m, j in channels}}
 
 
 def leak_hook(commands, module, lam, exponent, dt):
@@ -183,6 +266,18 @@ def check_spec(spec: SurrogateSpec, *, limits: bool = True) -> None:
                          "number > 0")
     if spec.drift_form not in ("exponential", "linear"):
         raise InputError(f"drift_form = {spec.drift_form!r}: expected exponential or linear")
+    lo, hi = spec.param_range
+    if not (np.isfinite(lo) and np.isfinite(hi) and 0 < lo <= hi):
+        raise InputError(f"param_range = {lo!r},{hi!r}: expected finite factors "
+                         "0 < LO <= HI")
+    r = spec.rest_length_range
+    if not (np.isfinite(r) and 0 <= r < 1):
+        raise InputError(f"rest_length_range = {r!r}: expected 0 <= r < 1")
+    from spring_model.params import COMPRESSIONS
+    bad_c = [c for c in spec.compressions if c not in COMPRESSIONS]
+    if bad_c or not spec.compressions:
+        raise InputError(f"compressions {','.join(spec.compressions)!r}: expected a "
+                         f"comma-separated subset of {', '.join(COMPRESSIONS)}")
     if spec.effect_trials is not None:
         bad = [k for k in spec.effect_trials if not 0 <= k < spec.trials]
         if bad:
@@ -197,6 +292,8 @@ def make_surrogate(protocol, params, spec: SurrogateSpec, *, limits: bool = True
     from spring_model.validation import active_and_facing
     check_spec(spec, limits=limits)
     rng = np.random.default_rng(spec.seed)
+    file_params = params
+    params, base_rec = draw_base(spec, params)
     layout = check_protocol(protocol)
     s0 = protocol.levels(layout, params)
     net = network_for(layout, params, s0, sleeve=protocol.sleeve)
@@ -239,7 +336,7 @@ def make_surrogate(protocol, params, spec: SurrogateSpec, *, limits: bool = True
         return t, y, scale
 
     t, y, scale = signal(truth)
-    if spec.effect_trials is not None:
+    if spec.effect_trials is not None or spec.draw_params:
         y_bare = signal({})[1]
     r0 = R0_NOMINAL * rng.uniform(0.7, 1.3, len(channels))
     trials = tuple(range(spec.trials))
@@ -268,5 +365,7 @@ def make_surrogate(protocol, params, spec: SurrogateSpec, *, limits: bool = True
            "effect_trials": (list(spec.effect_trials) if spec.effect_trials is not None
                              else list(trials)),
            "R0_ohm": {f"{m}_{s}": float(v) for (m, s), v in zip(channels, r0)},
-           "channels": [list(c) for c in channels]}
+           "channels": [list(c) for c in channels], "base_params": base_rec}
+    if spec.draw_params:
+        rec["base_mismatch"] = base_mismatch(protocol, file_params, channels, y_bare, t)
     return text, rec

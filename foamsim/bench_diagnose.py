@@ -10,6 +10,19 @@ Composite truths (transient + leak + drift) and misspecified truths (a linear dr
 leak rate growing with the square of the level) are run as extra rows. Prints the confusion
 table and writes bench_diagnose.json and confusion.png into --out. Not run by the tests
 (minutes on 2 cores).
+
+``--bed wrong-base`` (issue 15, test bed (a)): ``--sets`` data sets (plan ``WRONG_BASE_PLAN``
+for 40: each single effect 4 times, 4 composites of 2-3 effects, 12 effect-free; in a fixed
+shuffled order, so a shorter run still mixes them), seed = --first-seed + set index, the
+simulator's parameters drawn off the defaults (``SurrogateSpec.draw_params``), noise sd
+U(0.5, 2) % of R0, white on even set indices and AR(1) rho 0.9 on odd ones, 3 trials; the
+diagnosis runs with its defaults (refit on). Resumable: each finished set is a line of
+--out/rows.jsonl, skipped when the run is started again. Scores (definitions fixed before
+the run): effect set named exactly; effect-free clean (no effect named); compression reading
+identified; base mismatch localised (sets whose compression reading was changed: the
+diagnosis's location of the base mismatch, the parameters' ``where`` or the structural
+finding when no parameter was refitted, equals the generator's ``base_mismatch.where``,
+class and window); seconds per set; crashes. Writes wrong_base.json and prints the table.
 """
 from __future__ import annotations
 
@@ -55,14 +68,146 @@ def run_one(protocol, params, effects, seed, cond, **kw):
             "noise_floor": rec["noise_floor"]["rms_pct_of_R0"], "extra": kw}
 
 
+WRONG_BASE_COMPOSITES = (("transient", "leak"), ("drift", "gain"),
+                         ("leak", "relaxation", "transient"), ("drift", "hysteresis"))
+
+
+def wrong_base_plan(n_sets: int, first_seed: int) -> list:
+    """[(set index, seed, effects, white sd, AR(1) sd)] of bed (a) (module docstring)."""
+    truths = ([(e,) for e in NAMES for _ in range(4)] + list(WRONG_BASE_COMPOSITES)
+              + [()] * 12)
+    order = np.random.default_rng(15).permutation(len(truths))
+    plan = []
+    for i in range(n_sets):
+        eff = truths[order[i % len(truths)]]
+        sd = float(np.random.default_rng([first_seed + i, 99]).uniform(0.5, 2.0))
+        plan.append((i, first_seed + i, tuple(eff), sd if i % 2 == 0 else 0.0,
+                     0.0 if i % 2 == 0 else sd))
+    return plan
+
+
+def run_wrong_base_one(protocol, params, i, seed, effects, white, ar):
+    row = {"set": i, "seed": seed, "truth": _label(effects), "noise_white_pct": white,
+           "noise_ar1_pct": ar}
+    try:
+        t0 = time.perf_counter()
+        text, truth = make_surrogate(protocol, params, SurrogateSpec(
+            effects=effects, seed=seed, noise=white, ar_noise=ar, ar_rho=0.9,
+            draw_params=True))
+        row["generate_seconds"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        rec = diagnose(parse_logs(text, 7), protocol, params).record
+        row["seconds"] = time.perf_counter() - t0
+    except Exception as e:             # a crash is a result of the benchmark
+        row.update({"crash": f"{type(e).__name__}: {e}"})
+        return row
+    b, bm = truth["base_params"], truth["base_mismatch"]
+    rp, st, gp = rec["refitted_parameters"], rec["structural"], rec["gaps"]
+    if gp["parameters"]["where"]:
+        where = gp["parameters"]["where"]
+        loc = (where["class"], where["window"], "parameters")
+    else:
+        loc = (st["class"], st["window"], "structural")
+    row.update({
+        "crash": None, "predicted": _label(rec["selected_effects"]),
+        "exact": _label(rec["selected_effects"]) == _label(effects),
+        "refitted": rp["selected"], "refit_summary": rp["summary"],
+        "true_factors": b["factors"], "true_compression": b["compression"],
+        "compression_changed": b["compression_changed"],
+        "true_rest_length_factor": b["membrane_rest_length_factor"],
+        "chosen_compression": rec["final_fit"]["compression"],
+        "structural": {k: st[k] for k in ("finding", "present", "class", "window",
+                                          "unexplained_rms_pct_of_R0")},
+        "truth_where": [bm["where"]["class"], bm["where"]["window"]],
+        "truth_mismatch_rms": bm["overall_rms_pct_of_R0"],
+        "diagnosed_where": list(loc),
+        "localised": [loc[0], loc[1]] == [bm["where"]["class"], bm["where"]["window"]],
+        "heldout_rms": [rec["heldout"]["base_rms"], rec["heldout"]["final_rms"]],
+        "noise_floor": rec["noise_floor"]["rms_pct_of_R0"],
+        "linearisation_rms": rp["linearisation_check"]["rms_pct_of_R0"],
+        "non_finite_replaced": len(rec["non_finite_replaced"])})
+    return row
+
+
+def summarise_wrong_base(rows) -> dict:
+    ok = [r for r in rows if not r.get("crash")]
+    free = [r for r in ok if r["truth"] == "none"]
+    changed = [r for r in ok if r["compression_changed"]]
+    secs = [r["seconds"] for r in ok]
+
+    def pct(a, n):
+        return {"count": a, "of": n, "pct": (100.0 * a / n) if n else None}
+    conf = {}
+    for r in ok:
+        conf.setdefault(r["truth"], {})
+        conf[r["truth"]][r["predicted"]] = conf[r["truth"]].get(r["predicted"], 0) + 1
+    return {
+        "sets": len(rows), "crashes": len(rows) - len(ok),
+        "effect_set_exact": pct(sum(r["exact"] for r in ok), len(ok)),
+        "effect_set_exact_with_effects": pct(sum(r["exact"] for r in ok
+                                                 if r["truth"] != "none"),
+                                             sum(r["truth"] != "none" for r in ok)),
+        "effect_free_clean": pct(sum(r["predicted"] == "none" for r in free), len(free)),
+        "compression_identified": pct(sum(r["chosen_compression"] == r["true_compression"]
+                                          for r in ok), len(ok)),
+        "localised_compression_changed": pct(sum(r["localised"] for r in changed),
+                                             len(changed)),
+        "localised_class_only_compression_changed": pct(
+            sum(r["diagnosed_where"][0] == r["truth_where"][0] for r in changed),
+            len(changed)),
+        "localised_all_sets": pct(sum(r["localised"] for r in ok), len(ok)),
+        "structural_present": pct(sum(r["structural"]["present"] for r in ok), len(ok)),
+        "seconds_per_set": ({"median": float(np.median(secs)), "max": float(np.max(secs)),
+                             "first": secs[0]} if secs else None),
+        "confusion": conf}
+
+
+def main_wrong_base(a) -> int:
+    params, protocol = load_params(None), load_protocol("validation7")
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows_path = out / "rows.jsonl"
+    done = {}
+    if rows_path.exists():
+        for ln in rows_path.read_text().splitlines():
+            if ln.strip():
+                r = json.loads(ln)
+                done[r["set"]] = r
+    for i, seed, eff, white, ar in wrong_base_plan(a.sets, a.first_seed):
+        if i in done:
+            continue
+        r = run_wrong_base_one(protocol, params, i, seed, eff, white, ar)
+        with rows_path.open("a") as f:
+            f.write(json.dumps(r) + "\n")
+        done[i] = r
+        print(f"set {i:3d} seed {seed} {r['truth']:28s} -> "
+              f"{r.get('predicted', 'CRASH'):28s} refit {r.get('refit_summary', '')} | "
+              f"{r.get('structural', {}).get('finding', r.get('crash'))} | "
+              f"{r.get('seconds', 0):.0f} s", file=sys.stderr, flush=True)
+    rows = [done[i] for i in sorted(done) if i < a.sets]
+    summary = summarise_wrong_base(rows)
+    (out / "wrong_base.json").write_text(json.dumps({"summary": summary, "rows": rows},
+                                                    indent=1))
+    print(json.dumps({k: v for k, v in summary.items() if k != "confusion"}, indent=1))
+    print("confusion (truth -> predicted):")
+    for t, c in sorted(summary["confusion"].items()):
+        print(f"  {t:28s} " + ", ".join(f"{k}: {v}" for k, v in sorted(c.items())))
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="bench_diagnose", description=__doc__.split("\n")[0])
+    ap.add_argument("--bed", default="synthetic", choices=["synthetic", "wrong-base"],
+                    help="synthetic: the issue-6 benchmark; wrong-base: issue 15 bed (a)")
+    ap.add_argument("--sets", type=int, default=40, help="wrong-base: data sets")
     ap.add_argument("--seeds", type=int, default=5, help="data sets per truth and condition")
     ap.add_argument("--null-sets", type=int, default=50, help="effect-free sets in total")
     ap.add_argument("--extra-seeds", type=int, default=3)
     ap.add_argument("--first-seed", type=int, default=1000)
     ap.add_argument("--out", default="bench_diagnose")
     a = ap.parse_args(argv)
+    if a.bed == "wrong-base":
+        return main_wrong_base(a)
     params, protocol = load_params(None), load_protocol("validation7")
     rows = []
     truths = [()] + [(e,) for e in NAMES]

@@ -254,6 +254,10 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--params", default=None, metavar="FILE", help="parameter TOML")
     p.add_argument("--effects", default="all",
                    help="candidate effects: all (default) or a comma-separated subset")
+    p.add_argument("--refit", default="all",
+                   help="simulator parameters the diagnosis may refit: all (default), none, "
+                        "or a comma-separated subset of k_internal_min,k_internal_max,"
+                        "k_membrane,sleeve_stiffness,A,compression")
     p.add_argument("--no-png", action="store_true", help="skip the PNGs")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
     p.set_defaults(func=c.cmd_diagnose)
@@ -286,6 +290,17 @@ def build_parser() -> ArgumentParser:
                    help="fix a true parameter, e.g. leak.lambda_per_s=0.01 (repeatable)")
     p.add_argument("--effect-trials", default=None, metavar="K[,K...]",
                    help="only these trials get the effects (the others the bare simulator)")
+    p.add_argument("--draw-params", action="store_true",
+                   help="a wrong base: draw the simulator's parameters off --params first "
+                        "(docs/diagnosis.md, test bed (a))")
+    p.add_argument("--param-range", default="0.7,1.4", metavar="LO,HI",
+                   help="with --draw-params: k_internal_min/max, k_membrane, A, sleeve "
+                        "stiffness each x U(LO, HI) (default 0.7,1.4)")
+    p.add_argument("--rest-length-range", type=finite_float(0, what="a relative range"),
+                   default=0.05, metavar="R",
+                   help="with --draw-params: membrane_rest_length x U(1-R, 1+R), 0 <= R < 1")
+    p.add_argument("--compressions", default="vector,magnitude,squeeze", metavar="LIST",
+                   help="with --draw-params: the compression readings drawn among")
     p.add_argument("--truth", default=None, metavar="FILE",
                    help="also write the truth as JSON here")
     p.add_argument("--out", required=True, metavar="FILE", help="output CSV")

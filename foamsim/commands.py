@@ -350,6 +350,20 @@ def _effects(text: str):
     return cands
 
 
+def _refit(text: str):
+    from comparisons import refit as rf
+    if text == "all":
+        return rf.REFIT_PARAMS
+    if text == "none":
+        return ()
+    names = tuple(n.strip() for n in text.split(","))
+    bad = [n for n in names if n not in rf.REFIT_PARAMS]
+    if bad or not names:
+        raise InputError(f"--refit {text!r}: expected 'all', 'none' or a comma-separated "
+                         f"subset of {', '.join(rf.REFIT_PARAMS)}")
+    return names
+
+
 def cmd_diagnose(a) -> int:
     from comparisons.diagnose import diagnose
     from comparisons.logs import read_logs
@@ -361,6 +375,7 @@ def cmd_diagnose(a) -> int:
     layout = check_protocol(protocol)
     check_steps(protocol.duration_s, params.actuation.dt, layout.n_modules)
     cands = _effects(a.effects)
+    refit = _refit(a.refit)
     logs = read_logs(a.data, layout.n_modules)
     t_end = max(float(ch.time.max()) for ch in logs.data.values())
     if t_end > protocol.duration_s:
@@ -368,7 +383,8 @@ def cmd_diagnose(a) -> int:
               f"{protocol.duration_s:g} s; those samples are not used (counted in "
               "diagnosis.json samples_outside_protocol)")
     with staged_dir(a.out) as tmp:
-        dg = diagnose(logs, protocol, params, candidates=cands, progress=Progress())
+        dg = diagnose(logs, protocol, params, candidates=cands, refit=refit,
+                      progress=Progress())
         if not a.no_png:
             from .figures_diagnosis import plot_channels, plot_localisation
             plot_channels(tmp / "diagnosis_channels.png", dg)
@@ -380,8 +396,9 @@ def cmd_diagnose(a) -> int:
     h = rec["heldout"]
     print(f"diagnose: {len(rec['trials'])} trials, {len(rec['channels'])} channels, noise "
           f"floor {rec['noise_floor']['rms_pct_of_R0']:.3g} % of R0; selected: "
-          f"{rec['verdict']}; held-out RMS {h['base_rms']:.3g} -> {h['final_rms']:.3g} % of R0; "
-          f"{rec['seconds']:.1f} s -> {a.out}/diagnosis.json")
+          f"{rec['verdict']}; refitted: {rec['verdict_parameters']}; held-out RMS "
+          f"{h['base_rms']:.3g} -> {h['final_rms']:.3g} % of R0; structural: "
+          f"{rec['structural']['finding']}; {rec['seconds']:.1f} s -> {a.out}/diagnosis.json")
     return 0
 
 
@@ -392,6 +409,16 @@ def _trial_list(text):
         return tuple(int(x) for x in text.split(","))
     except ValueError:
         raise InputError(f"--effect-trials {text!r}: expected comma-separated trial ids") from None
+
+
+def _range_pair(text):
+    try:
+        lo, hi = (float(x) for x in text.split(","))
+    except ValueError:
+        raise InputError(f"--param-range {text!r}: expected LO,HI (two numbers)") from None
+    if not (np.isfinite(lo) and np.isfinite(hi) and 0 < lo <= hi):
+        raise InputError(f"--param-range {text!r}: expected finite factors 0 < LO <= HI")
+    return (lo, hi)
 
 
 def cmd_surrogate(a) -> int:
@@ -413,14 +440,23 @@ def cmd_surrogate(a) -> int:
                          noise=a.noise, ar_noise=a.ar_noise, ar_rho=a.ar_rho,
                          scale_factor=a.scale_factor, drift_form=a.drift_form,
                          leak_exponent=a.leak_exponent, overrides=parse_overrides(a.set),
-                         effect_trials=_trial_list(a.effect_trials))
+                         effect_trials=_trial_list(a.effect_trials),
+                         draw_params=a.draw_params, param_range=_range_pair(a.param_range),
+                         rest_length_range=a.rest_length_range,
+                         compressions=tuple(c.strip() for c in a.compressions.split(",")))
     check_spec(spec, limits=not a.allow_large)
     text, rec = make_surrogate(protocol, params, spec, limits=not a.allow_large)
     if truth is not None:
         truth.write(to_json(rec))
     out.write(text)
+    base = ""
+    if rec["base_params"]["drawn"]:
+        b = rec["base_params"]
+        base = ("; base drawn: " + ", ".join(f"{n} x{f:.3g}" for n, f in b["factors"].items())
+                + f", compression {b['compression']}, membrane_rest_length "
+                  f"x{b['membrane_rest_length_factor']:.3g}")
     print(f"surrogate (synthetic): {a.trials} trials, effects "
-          f"{','.join(rec['effects']) or 'none'}, seed {a.seed} -> {a.out}")
+          f"{','.join(rec['effects']) or 'none'}, seed {a.seed}{base} -> {a.out}")
     return 0
 
 

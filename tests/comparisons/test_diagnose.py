@@ -17,9 +17,11 @@ PROTOCOL = load_protocol("validation7")
 
 
 def _run(effects, seed, noise=0.3, **kw):
+    """The effect catalogue alone (refit=()): these sets have the parameter file's base; the
+    parameter refit is tested in test_refit.py (kept apart for the suite's time)."""
     text, truth = make_surrogate(PROTOCOL, PARAMS, SurrogateSpec(effects=effects, seed=seed,
                                                                  noise=noise, **kw))
-    return diagnose(parse_logs(text, 7), PROTOCOL, PARAMS).record, truth
+    return diagnose(parse_logs(text, 7), PROTOCOL, PARAMS, refit=()).record, truth
 
 
 def test_surrogate_is_deterministic_per_seed_and_leaves_out_sensor_4():
@@ -37,7 +39,7 @@ def test_surrogate_is_deterministic_per_seed_and_leaves_out_sensor_4():
 
 def test_noise_free_bare_simulator_fits_exactly():
     text, _ = make_surrogate(PROTOCOL, PARAMS, SurrogateSpec(effects=(), seed=0, noise=0.0))
-    rec = diagnose(parse_logs(text, 7), PROTOCOL, PARAMS).record
+    rec = diagnose(parse_logs(text, 7), PROTOCOL, PARAMS, refit=()).record
     assert rec["selected_effects"] == [] and rec["verdict"] == "none"
     assert rec["noise_floor"]["rms_pct_of_R0"] < 1e-6
     assert rec["heldout"]["base_rms"] < 1e-5, rec["heldout"]
@@ -74,9 +76,12 @@ def test_cli_writes_json_and_pngs(tmp_path):
     out = tmp_path / "out"
     assert cli_main(["diagnose", "--data", str(data), "--out", str(out)]) == 0
     rec = json.loads((out / "diagnosis.json").read_text())
-    for k in ("selected_effects", "effects", "localisation", "noise_floor"):
+    for k in ("selected_effects", "effects", "localisation", "noise_floor",
+              "refitted_parameters", "structural", "gaps"):
         assert k in rec
     assert sorted(rec["selected_effects"]) == ["leak", "transient"]
+    assert rec["refitted_parameters"]["selected"] == []      # the parameter file's base
+    assert rec["structural"]["finding"] and rec["non_finite_replaced"] == []
     for e in rec["effects"].values():
         for k in ("heldout_rms_before", "heldout_rms_after", "gap_closed", "shapley", "params"):
             assert k in e

@@ -122,7 +122,17 @@ def _cases():
         "is a directory")
     add("diagnose", "effects-unknown", ["--data", "{data}", "--effects", "wobble",
                                         "--out", "{tmp}/o"], "wobble")
+    add("diagnose", "refit-unknown", ["--data", "{data}", "--refit", "k_wobble",
+                                      "--out", "{tmp}/o"], "k_wobble")
     sur = ["--out", "{tmp}/d.csv"]
+    add("surrogate", "param-range-malformed", sur + ["--param-range", "0.7"], "LO,HI")
+    add("surrogate", "param-range-reversed", sur + ["--param-range", "1.4,0.7"], "0 < LO <= HI")
+    add("surrogate", "param-range-nan", sur + ["--param-range", "nan,1"], "0 < LO <= HI")
+    add("surrogate", "rest-length-range-1", sur + ["--rest-length-range", "1"], "0 <= r < 1")
+    add("surrogate", "rest-length-range-negative", sur + ["--rest-length-range", "-0.1"],
+        "relative range")
+    add("surrogate", "compressions-unknown", sur + ["--compressions", "vector,wobble"],
+        "compressions")
     add("surrogate", "trials-100000", sur + ["--trials", "100000"], "expected at most")
     add("surrogate", "scale-factor-0", sur + ["--scale-factor", "0"], "scale factor")
     add("surrogate", "scale-factor-negative", sur + ["--scale-factor", "-1"], "scale factor")

@@ -1,0 +1,106 @@
+"""Issue 15: a wrong base. The surrogate's seeded parameter draws; the diagnosis refits
+simulator parameters in competition with the effects, keeps effect-free default sets clean,
+localises a structural remainder, and never writes a non-finite number."""
+import json
+import math
+
+import numpy as np
+
+from comparisons import refit as rf
+from comparisons.diagnose import _finite, diagnose, simulate_base
+from comparisons.logs import parse_logs
+from comparisons.surrogate import SurrogateSpec, make_surrogate
+from spring_model.params import COMPRESSIONS, load_params
+from spring_model.protocol import load_protocol
+from spring_model.records import to_json
+
+PARAMS = load_params(None)
+PROTOCOL = load_protocol("validation7")
+CHANNELS = tuple((0, j) for j in (0, 1, 2, 3, 5))
+
+
+def test_lean_trajectory_reproduces_simulate_exactly():
+    t, S, C, _ = rf.parts_trace(PROTOCOL, PARAMS, CHANNELS)
+    base, out, _ = simulate_base(PROTOCOL, PARAMS, CHANNELS)
+    assert np.array_equal(t, base.t)
+    np.testing.assert_allclose(S + PARAMS.sensor.A * C[PARAMS.sensor.compression], out,
+                               rtol=0, atol=1e-12)
+
+
+def test_surrogate_draws_are_seeded_recorded_and_in_range():
+    spec = SurrogateSpec(effects=("drift",), seed=41, trials=2, draw_params=True)
+    a, ra = make_surrogate(PROTOCOL, PARAMS, spec)
+    _, rb = make_surrogate(PROTOCOL, PARAMS, SurrogateSpec(effects=("drift",), seed=41,
+                                                           trials=2))
+    b = ra["base_params"]
+    assert b["drawn"] and not rb["base_params"]["drawn"]
+    assert all(0.7 <= f <= 1.4 for f in b["factors"].values()), b["factors"]
+    assert set(b["factors"]) == {"k_internal_min", "k_internal_max", "k_membrane", "A",
+                                 "sleeve_stiffness"}
+    assert b["compression"] in COMPRESSIONS
+    assert abs(b["membrane_rest_length_factor"] - 1) <= 0.05
+    assert b["values"]["k_membrane"] == b["factors"]["k_membrane"] * PARAMS.module.k_membrane
+    # the draws have their own stream: the effects and R0 of the seed are unchanged
+    assert ra["truth"] == rb["truth"] and ra["R0_ohm"] == rb["R0_ohm"]
+    assert ra["base_mismatch"]["where"]["class"] in rf.CLASSES
+    json.loads(to_json(ra))
+
+
+def _diag(params_true, effects=(), seed=3, noise=0.5, trials=3, edit=None):
+    text, truth = make_surrogate(PROTOCOL, params_true, SurrogateSpec(
+        effects=effects, seed=seed, noise=noise, trials=trials))
+    if edit is not None:
+        text = edit(text)
+    rec = diagnose(parse_logs(text, 7), PROTOCOL, PARAMS).record
+    json.loads(to_json(rec))                      # allow_nan=False: finite everywhere
+    return rec, truth
+
+
+def test_wrong_k_membrane_is_refitted_not_explained_by_an_effect():
+    rec, _ = _diag(rf.with_params(PARAMS, {"k_membrane": 1.3}), trials=2)
+    rp = rec["refitted_parameters"]
+    assert rp["selected"] == ["k_membrane"], (rp["selected"], rec["selected_effects"])
+    assert rec["selected_effects"] == []
+    assert abs(rp["parameters"]["k_membrane"]["factor"] - 1.3) < 0.05
+    assert rp["parameters"]["k_membrane"]["heldout_rms_after"] < \
+        rp["parameters"]["k_membrane"]["heldout_rms_before"]
+    assert rp["linearisation_check"]["resimulated"]
+    assert rp["linearisation_check"]["rms_pct_of_R0"] < 0.1
+    assert not rec["structural"]["present"], rec["structural"]["finding"]
+
+
+def test_effect_free_default_set_stays_clean():
+    rec, _ = _diag(PARAMS, seed=21, trials=2)
+    assert rec["selected_effects"] == [] and rec["refitted_parameters"]["selected"] == []
+    st = rec["structural"]
+    assert not st["present"] and st["finding"].startswith("no structural remainder")
+
+
+def test_structural_remainder_is_localised_to_class_and_window():
+    """A step of +6 % of R0 on the facing sensor (module 0, sensor 0) after the deflation
+    (t >= 56 s), in every trial: nothing in the catalogue or the refit makes it."""
+    def edit(text):
+        out = []
+        for ln in text.splitlines():
+            f = ln.split(",")
+            if f[0] != "trial" and f[2:4] == ["0", "0"] and float(f[1]) >= 56.0:
+                f[4] = f"{float(f[4]) * 1.06:.10g}"
+            out.append(",".join(f))
+        return "\n".join(out) + "\n"
+    rec, _ = _diag(PARAMS, seed=23, trials=2, edit=edit)
+    st = rec["structural"]
+    assert st["present"], st["finding"]
+    assert (st["class"], st["window"]) == ("facing", "late"), st["finding"]
+    assert st["finding"].startswith("facing sensor after deflation: ")
+    assert st["sensor_classes"] == {"0_0": "facing", "0_1": "neighbours", "0_2": "free",
+                                    "0_3": "free", "0_5": "neighbours"}
+
+
+def test_non_finite_values_are_replaced_never_written():
+    """The issue's crash: a candidate that does not change the model has a zero-spread null,
+    so z = -inf, which to_json refuses. Records are now cleaned, the paths listed."""
+    bad = []
+    rec = _finite({"z": -math.inf, "a": [1.0, math.nan, {"b": np.float64(np.inf)}]}, "", bad)
+    assert rec == {"z": None, "a": [1.0, None, {"b": None}]}
+    assert bad == ["/z", "/a/1", "/a/2/b"]
+    json.loads(to_json(rec))
