@@ -95,12 +95,12 @@ def parts_trace(protocol, params, channels):
     A = 1 (T, C)}, levels (T, M)) for the channels (module, sensor), with the parameter
     file's weighting; output = stretch + A x part[reading]. The time loop is
     spring_model.actuation.simulate's (same rate steps, warm-started solves, the same
-    schedule semantics) without its per-step sensor log, and Eq. (1)'s parts are evaluated
-    for the one weighting needed (spring_model.sensors' own term functions)."""
+    schedule semantics) without its per-step sensor log; Eq. (1)'s parts come from
+    spring_model.sensors.sensor_parts (every weighting; one is used)."""
     from spring_model.actuation import check_steps, step_levels, targets_at
     from spring_model.network import network_for
     from spring_model.protocol import check_protocol
-    from spring_model.sensors import _compression, _terms, stretch_term
+    from spring_model.sensors import sensor_parts
     from spring_model.solvers import FastSolver, solve_equilibrium
     layout = check_protocol(protocol)
     lv = protocol.levels(layout, params).astype(float)
@@ -123,12 +123,10 @@ def parts_trace(protocol, params, channels):
                 lv = step_levels(lv, targets, dt, params)
                 res = solve_equilibrium(net, lv, params, x0=res.x, workspace=ws,
                                         boundary_active=res.boundary_active)
-            tm = _terms(res.x, net, lv, params)
-            st = np.linalg.norm(stretch_term(tm.edge_tension, tm.P, params.sensor.weighting),
-                                axis=-1)
-            S.append(st[mm, jj])
+            st, cp = sensor_parts(res.x, net, lv, params)
+            S.append(st[params.sensor.weighting][mm, jj])
             for c in COMPRESSIONS:
-                C[c].append(_compression(tm, c, 1.0)[mm, jj])
+                C[c].append(cp[c][mm, jj])
             ts.append(t)
             L.append(lv.copy())
     return np.array(ts), np.array(S), {c: np.array(v) for c, v in C.items()}, np.array(L)
