@@ -329,8 +329,13 @@ def simulate_base(protocol, params, channels) -> tuple:
                             params.module.deflation_rate / span * dt)
     else:
         tab = np.zeros((len(fx.LEAK_GRID),) + out.shape)
+    lv_tab = (fx.leak_levels_table(t, log.levels[:, active], protocol.commands, active,
+                                   params.module.inflation_rate / span * dt,
+                                   params.module.deflation_rate / span * dt)
+              if active >= 0 else None)
     base = fx.SimBase(t=t, d=d, channels=tuple(channels), events=events, leak_table=tab,
-                      dt=dt)
+                      dt=dt, level=log.levels[:, active] if active >= 0 else None,
+                      leak_levels=lv_tab)
     return base, out, active
 
 
@@ -384,7 +389,12 @@ class Model:
             if self.sens is None or (not th and mode in (None, self.sens.mode0)):
                 return self.base
             raw = self.sens.raw(th, mode)
-        return replace(self.base, d=raw - raw[self.base.rest].mean(axis=0))
+        d = raw - raw[self.base.rest].mean(axis=0)
+        if "leak" in effects and self.base.leak_levels is not None:
+            # the leak read off the refitted base's own ramp (LEAK_ON_REFIT)
+            return replace(self.base, d=d, leak_table=fx.leak_table_for(
+                self.base.level, self.base.leak_levels, raw))
+        return replace(self.base, d=d)
 
     def _unpack(self, effects, x):
         out, i = {}, 1

@@ -59,13 +59,17 @@ LEAK_GRID = np.concatenate([[0.0], np.geomspace(2e-4, 0.06, 60)])   # [1/s] look
 class SimBase:
     """What the effects transform. t : (T,) [s] uniform, step dt; d : (T, C) simulated
     output minus its mean over t <= 5 s [sim units]; channels : C (module, sensor);
-    events : command times [s]; leak_table : (J, T, C) leak_c(t) for lambda = LEAK_GRID[j]."""
+    events : command times [s]; leak_table : (J, T, C) leak_c(t) for lambda = LEAK_GRID[j];
+    level : (T,) the active module's simulated level and leak_levels : (J, T) its leaked
+    levels for LEAK_GRID (None without a ramp), to rebuild the table for another output."""
     t: np.ndarray
     d: np.ndarray
     channels: tuple
     events: tuple
     leak_table: np.ndarray
     dt: float
+    level: np.ndarray | None = None
+    leak_levels: np.ndarray | None = None
 
     @property
     def rest(self):
@@ -225,6 +229,29 @@ def level_lookup(s, out):
         return None
     order = np.argsort(s[idx])
     return s[idx][order], out[idx][order]
+
+
+def leak_levels_table(t, s_nom, commands, module, inflation_step, deflation_step):
+    """(J, T) leaked levels of ``module`` for lambda on LEAK_GRID (``leaked_levels``)."""
+    return np.array([s_nom if lam == 0 else
+                     leaked_levels(t, s_nom, commands, module, lam, inflation_step,
+                                   deflation_step) for lam in LEAK_GRID])
+
+
+def leak_table_for(s_nom, levels, out):
+    """(J, T, C) leak_c = f_c(levels[j]) - f_c(s_nom), f_c read off the ramp of ``out``
+    (T, C) against s_nom (``level_lookup``); zeros without a ramp."""
+    J, T = levels.shape
+    C = out.shape[1]
+    lk = level_lookup(s_nom, out)
+    if lk is None:
+        return np.zeros((J, T, C))
+    sg, og = lk
+    tab = np.empty((J, T, C))
+    for c in range(C):
+        f_nom = np.interp(s_nom, sg, og[:, c])
+        tab[:, :, c] = np.interp(levels.ravel(), sg, og[:, c]).reshape(J, T) - f_nom
+    return tab
 
 
 def leak_table(t, s_nom, out, commands, module, inflation_step, deflation_step):

@@ -174,7 +174,7 @@ def main_wrong_base(a) -> int:
                 r = json.loads(ln)
                 done[r["set"]] = r
     for i, seed, eff, white, ar in wrong_base_plan(a.sets, a.first_seed):
-        if i in done:
+        if i in done or (a.only and a.only not in eff):
             continue
         r = run_wrong_base_one(protocol, params, i, seed, eff, white, ar)
         with rows_path.open("a") as f:
@@ -184,7 +184,8 @@ def main_wrong_base(a) -> int:
               f"{r.get('predicted', 'CRASH'):28s} refit {r.get('refit_summary', '')} | "
               f"{r.get('structural', {}).get('finding', r.get('crash'))} | "
               f"{r.get('seconds', 0):.0f} s", file=sys.stderr, flush=True)
-    rows = [done[i] for i in sorted(done) if i < a.sets]
+    rows = [done[i] for i in sorted(done) if i < a.sets
+            and (not a.only or a.only in done[i]["truth"].split("+"))]
     summary = summarise_wrong_base(rows)
     (out / "wrong_base.json").write_text(json.dumps({"summary": summary, "rows": rows},
                                                     indent=1))
@@ -200,6 +201,8 @@ def main(argv=None) -> int:
     ap.add_argument("--bed", default="synthetic", choices=["synthetic", "wrong-base"],
                     help="synthetic: the issue-6 benchmark; wrong-base: issue 15 bed (a)")
     ap.add_argument("--sets", type=int, default=40, help="wrong-base: data sets")
+    ap.add_argument("--only", default=None, metavar="EFFECT",
+                    help="wrong-base: only the plan's sets whose truth contains EFFECT")
     ap.add_argument("--seeds", type=int, default=5, help="data sets per truth and condition")
     ap.add_argument("--null-sets", type=int, default=50, help="effect-free sets in total")
     ap.add_argument("--extra-seeds", type=int, default=3)

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 
+from comparisons import effects as fx
 from comparisons import refit as rf
 from comparisons.diagnose import _finite, diagnose, simulate_base
 from comparisons.logs import parse_logs
@@ -25,6 +26,10 @@ def test_lean_trajectory_reproduces_simulate_exactly():
     assert np.array_equal(t, base.t)
     np.testing.assert_allclose(S + PARAMS.sensor.A * C[PARAMS.sensor.compression], out,
                                rtol=0, atol=1e-12)
+    # the leak table rebuilt from an output (as for a refitted base) is the file's table
+    # when the output is the file's
+    np.testing.assert_array_equal(fx.leak_table_for(base.level, base.leak_levels, out),
+                                  base.leak_table)
 
 
 def test_surrogate_draws_are_seeded_recorded_and_in_range():
