@@ -392,8 +392,7 @@ class Model:
         d = raw - raw[self.base.rest].mean(axis=0)
         if "leak" in effects and self.base.leak_levels is not None:
             # the leak read off the refitted base's own ramp (LEAK_ON_REFIT)
-            return replace(self.base, d=d, leak_table=fx.leak_table_for(
-                self.base.level, self.base.leak_levels, raw))
+            return replace(self.base, d=d, leak_out=raw)
         return replace(self.base, d=d)
 
     def _unpack(self, effects, x):

@@ -70,6 +70,8 @@ class SimBase:
     dt: float
     level: np.ndarray | None = None
     leak_levels: np.ndarray | None = None
+    leak_out: np.ndarray | None = None    # (T, C) output the leak is read off instead of
+                                          # leak_table (a refitted base); None: the table
 
     @property
     def rest(self):
@@ -157,6 +159,9 @@ def leak_signal(base: SimBase, lam):
     lam = float(np.clip(lam, 0.0, g[-1]))
     j = int(np.clip(np.searchsorted(g, lam) - 1, 0, len(g) - 2))
     w = (lam - g[j]) / (g[j + 1] - g[j])
+    if base.leak_out is not None:       # the same rows of leak_table_for, only these two
+        two = leak_table_for(base.level, base.leak_levels[j:j + 2], base.leak_out)
+        return (1 - w) * two[0] + w * two[1]
     return (1 - w) * base.leak_table[j] + w * base.leak_table[j + 1]
 
 

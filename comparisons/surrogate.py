@@ -337,7 +337,7 @@ def make_surrogate(protocol, params, spec: SurrogateSpec, *, limits: bool = True
 
     t, y, scale = signal(truth)
     if spec.effect_trials is not None or spec.draw_params:
-        y_bare = signal({})[1]
+        y_bare = y if not truth else signal({})[1]
     r0 = R0_NOMINAL * rng.uniform(0.7, 1.3, len(channels))
     trials = tuple(range(spec.trials))
     res = {}

@@ -28,13 +28,16 @@ def plot_channels(path, dg: Diagnosis):
         ax.plot(base.t, np.mean(Ys, axis=0), color="k", lw=1.0, label="real (mean of trials)")
         ax.plot(base.t, dg.scale * base.d[:, c], color="tab:blue", ls="--", lw=1.0,
                 label="simulated (paper scale)")
+        par = rec.get("verdict_parameters", "none")
         ax.plot(base.t, dg.final[:, c], color="tab:red", lw=1.0,
-                label="simulated + " + ("+".join(sel) if sel else "none"))
+                label="simulated + " + ("+".join(sel) if sel else "none")
+                + ("" if par == "none" else f"; refitted: {par}"))
         ax.set_ylabel(f"m{m} s{s}\n% of R0")
     axes[0, 0].legend(fontsize=7, loc="upper left")
     axes[-1, 0].set_xlabel("time [s]")
-    fig.suptitle(f"diagnosis: {rec['verdict']} (module, sensor = ours; paper sensor = ours + 1)",
-                 fontsize=9)
+    st = rec.get("structural", {}).get("finding")
+    fig.suptitle(f"diagnosis: {rec['verdict']} (module, sensor = ours; paper sensor = ours + 1)"
+                 + (f"\nstructural: {st}" if st else ""), fontsize=9)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)

@@ -200,9 +200,11 @@ DIAGNOSIS_CASE = {"effects": ("transient", "leak"), "seed": 3, "trials": 3}
 
 
 def diagnosis_section(tmp, params, progress, render_png=True) -> tuple[list[str], dict]:
-    """One sim-to-real diagnosis end to end on SYNTHETIC data: surrogate logs with known
-    effects, then ``diagnose`` blind: where (the largest residual channel and window), which
-    effect (the verdict), how far (held-out RMS before and after)."""
+    """One sim-to-real diagnosis end to end on SYNTHETIC data with a WRONG BASE: surrogate
+    logs with known effects from the simulator with its parameters drawn off the defaults
+    (issue 15, test bed (a)), then ``diagnose`` blind: where (the largest residual channel
+    and window; the parameters' and the structural remainder's sensor class and window),
+    which parameters and effects, how far each shrinks the held-out gap."""
     from comparisons.diagnose import diagnose
     from comparisons.logs import parse_logs
     from comparisons.surrogate import SurrogateSpec, make_surrogate
@@ -210,8 +212,9 @@ def diagnosis_section(tmp, params, progress, render_png=True) -> tuple[list[str]
     from .figures_diagnosis import plot_channels, plot_localisation
     protocol = load_protocol("validation7")
     layout = check_protocol(protocol)
-    spec = SurrogateSpec(effects=DIAGNOSIS_CASE["effects"], seed=DIAGNOSIS_CASE["seed"],
-                         trials=DIAGNOSIS_CASE["trials"])
+    case = {**DIAGNOSIS_CASE, "draw_params": True}
+    spec = SurrogateSpec(effects=case["effects"], seed=case["seed"], trials=case["trials"],
+                         draw_params=True)
     text, truth = make_surrogate(protocol, params, spec)
     (tmp / "data_synthetic.csv").write_text(text)
     (tmp / "truth.json").write_text(to_json(truth))
@@ -227,23 +230,41 @@ def diagnosis_section(tmp, params, progress, render_png=True) -> tuple[list[str]
     rms = rec["localisation"]["residual_rms"]
     where = max(((ch, w, v) for ch, row in rms.items() for w, v in row.items() if v is not None),
                 key=lambda r: r[2])
-    h = rec["heldout"]
-    lines = ["## Sim-to-real diagnosis (synthetic data)", "",
-             f"SYNTHETIC logs from `foamsim surrogate` (protocol `validation7`, true effects "
-             f"{' + '.join(truth['effects'])}, seed {DIAGNOSIS_CASE['seed']}, "
-             f"{DIAGNOSIS_CASE['trials']} trials), diagnosed blind by `foamsim diagnose` "
-             "(docs/diagnosis.md). No real Foambot log has been run.", "",
-             f"- **where**: the largest residual is module {where[0].split('_')[0]} sensor "
-             f"{where[0].split('_')[1]} in window `{where[1]}` ({where[2]:.3g} % of R0 RMS)",
+    h, g, b = rec["heldout"], rec["gaps"], truth["base_params"]
+    rp = rec["refitted_parameters"]
+    true_base = ", ".join(f"{n} x{f:.3g}" for n, f in b["factors"].items())
+    pw = g["parameters"]["where"]
+    lines = ["## Sim-to-real diagnosis (synthetic data, wrong base)", "",
+             f"SYNTHETIC logs from `foamsim surrogate --draw-params` (protocol `validation7`, "
+             f"true effects {' + '.join(truth['effects'])}, seed {case['seed']}, "
+             f"{case['trials']} trials; the simulator's parameters drawn off the defaults: "
+             f"{true_base}, compression {b['compression']}, membrane_rest_length "
+             f"x{b['membrane_rest_length_factor']:.3g}), diagnosed blind by `foamsim "
+             "diagnose` with the default parameters (docs/diagnosis.md). No real Foambot log "
+             "has been run.", "",
+             f"- **where**: the largest residual before any refit is module "
+             f"{where[0].split('_')[0]} sensor {where[0].split('_')[1]} in window "
+             f"`{where[1]}` ({where[2]:.3g} % of R0 RMS)"
+             + (f"; the refitted parameters change the {pw['class']} sensors most, in "
+                f"`{pw['window']}`" if pw else ""),
+             f"- **which parameters**: {rp['summary']} (truth: {true_base}, compression "
+             f"{b['compression']})",
              f"- **which effect**: {rec['verdict']} (truth: {', '.join(truth['effects'])})",
              f"- **how far**: held-out residual RMS {h['base_rms']:.3g} -> {h['final_rms']:.3g} "
-             f"% of R0 (noise floor {rec['noise_floor']['rms_pct_of_R0']:.3g} % of R0)", ""]
+             f"% of R0 (noise floor {rec['noise_floor']['rms_pct_of_R0']:.3g} % of R0); "
+             f"without the refitted parameters {g['parameters']['heldout_rms_without']:.3g}, "
+             f"without the effects {g['effects']['heldout_rms_without']:.3g}",
+             f"- **structural remainder**: {rec['structural']['finding']}", ""]
+    lines += [f"  - {x}" for x in h["shrinkage"]]
+    lines += [""]
     for f in figs:
         lines += [f"![{f}](diagnosis/{f})", ""]
     lines += ["Data: `diagnosis/diagnosis.json`, `diagnosis/data_synthetic.csv`, "
               "`diagnosis/truth.json`.", ""]
     summary = {"truth": list(truth["effects"]), "verdict": rec["verdict"],
                "selected_effects": rec["selected_effects"],
+               "refitted_parameters": rp["selected"], "true_base": b,
+               "structural": rec["structural"]["finding"],
                "where": {"channel": where[0], "window": where[1], "rms_pct_of_R0": where[2]},
                "heldout_rms": [h["base_rms"], h["final_rms"]]}
     return lines, summary

@@ -30,6 +30,11 @@ def test_lean_trajectory_reproduces_simulate_exactly():
     # when the output is the file's
     np.testing.assert_array_equal(fx.leak_table_for(base.level, base.leak_levels, out),
                                   base.leak_table)
+    from dataclasses import replace
+    via_out = replace(base, leak_out=out)
+    for lam in (0.0, 0.0071, 0.02, 0.05):
+        np.testing.assert_allclose(fx.leak_signal(via_out, lam), fx.leak_signal(base, lam),
+                                   rtol=0, atol=1e-12)
 
 
 def test_surrogate_draws_are_seeded_recorded_and_in_range():
