@@ -194,6 +194,7 @@ def consensus_section(rec, figs, prefix="consensus/") -> list[str]:
 
 # Time budget per section [s] on the 2-core machine (printed in the index beside the time taken)
 # (targets on an idle machine; measured 2026-12-16 with the cores shared: FEM 142 s)
+# (the diagnosis section's wrong-base case took 211-301 s loaded, 2026-12-16: over budget)
 BUDGET_S = {"validation": 40, "consensus": 150, "demo": 20, "diagnosis": 30, "fem": 90,
             "bound": 60, "total": 300}
 FEM_CASE = {"layout": "hex7", "sleeve": True, "level": 0.5, "h": 1.0}
