@@ -35,11 +35,12 @@ FITTED = ("k_internal_min", "k_internal_max")
 QUANTITIES_FITTED = ("radius", "rel_position", "membrane_strain", "hoop_force")
 GEOMETRIC = ("radius", "rel_position")   # normalised by the RMS inflation r - r_min
 # The fit differentiates the equilibria by finite differences (relative step DIFF_STEP in log
-# parameters: forces change by ~1e-4 N), so the solves must be far tighter than the parameter
-# file's gtol (1e-5 N): with it, a warm solve after a small step could return its start
-# unchanged (gradient already below gtol), a zero derivative. 1e-9 N met the float64 floor
-# (7.8e-9 N) of a stiff trial point in the random7 fold (2026-12-16), hence 1e-8 N.
-EVAL_GTOL = 1e-8     # [N]
+# parameters: forces change by ~1e-4 N and positions by ~1e-4 mm), so the solves must be far
+# tighter than the parameter file's gtol (1e-5 N): with it, a warm solve after a small step
+# could return its start unchanged (gradient already below gtol), a zero derivative. They must
+# also stay clear of float64's floor: a stiff trial point in a fold stalled at 7.8e-9 N
+# (2026-12-16; the solver aims at gtol / 2). 1e-7 N: positions to ~1e-7 mm, 1e-3 of the step.
+EVAL_GTOL = 1e-7     # [N]
 DIFF_STEP = 1e-4
 
 
