@@ -21,6 +21,7 @@ from scipy.optimize import least_squares
 from spring_model.layout import parse_layout
 from spring_model.network import network_for
 from spring_model.params import Params
+from spring_model.errors import ConvergenceError
 from spring_model.solvers import FastSolver, solve_equilibrium
 
 from .configs import Config
@@ -71,7 +72,14 @@ class SpringEvaluator:
             tight = params.replace(solver={"gtol": EVAL_GTOL})
             for i, c in enumerate(self.configs):
                 lv = np.array(c.levels)
-                r = solve_equilibrium(self.nets[i], lv, tight, x0=self.x[i], workspace=self.ws[i])
+                try:
+                    r = solve_equilibrium(self.nets[i], lv, tight, x0=self.x[i],
+                                          workspace=self.ws[i])
+                except ConvergenceError:
+                    # a warm start can sit on the far side of a saddle of the new parameters:
+                    # try once from the lattice with a fresh workspace, else raise
+                    self.ws[i] = FastSolver(self.nets[i])
+                    r = solve_equilibrium(self.nets[i], lv, tight, workspace=self.ws[i])
                 self.x[i] = r.x
                 out.append(spring_quantities(r.x, self.nets[i], lv, params))
         return out
@@ -119,11 +127,23 @@ def calibrate(configs: list[Config], reference, params: Params, theta0=None,
             p = setter(p, float(v))
         return p
 
+    n_res = []
+
     def resid(z):
         th = full(z)
-        qs = ev.quantities(params_of(th))
-        return np.concatenate([((np.ravel(m[q]) - np.ravel(r[q])) / norms[q])[mk[q]]
-                               for m, r, mk in zip(qs, ref0, masks) for q in QUANTITIES_FITTED])
+        try:
+            qs = ev.quantities(params_of(th))
+        except ConvergenceError:
+            # no verified minimum at this trial point (e.g. a soft module buckles): an
+            # infeasible step, which the trust region rejects; the accepted fit is checked
+            # by the callers' own solves
+            if not n_res:
+                raise
+            return np.full(n_res[0], 1e3)
+        out = np.concatenate([((np.ravel(m[q]) - np.ravel(r[q])) / norms[q])[mk[q]]
+                              for m, r, mk in zip(qs, ref0, masks) for q in QUANTITIES_FITTED])
+        n_res[:] = [len(out)]
+        return out
 
     z0 = np.concatenate([[np.log(t0[0]), max(np.log(t0[1] / t0[0]), 1e-6)], np.log(t0[2:])])
     lo = np.full(len(z0), -np.inf)
