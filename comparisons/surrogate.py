@@ -174,16 +174,10 @@ def base_mismatch(protocol, params, channels, y_true, t) -> dict:
     per sensor class and window and the largest cell."""
     from .diagnose import windows_for
     from .refit import cell_ms, sensor_classes
-    from spring_model.actuation import simulate
-    from spring_model.network import network_for
-    from spring_model.protocol import check_protocol
-    layout = check_protocol(protocol)
-    s0 = protocol.levels(layout, params)
-    net = network_for(layout, params, s0, sleeve=protocol.sleeve)
+    from spring_model.protocol import run_protocol
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        log = simulate(net, params, s0, protocol.schedule(layout.n_modules),
-                       protocol.duration_s)
+        _, _, log = run_protocol(protocol, params, keep_positions=False)
     out = np.column_stack([log.output[:, m, j] for m, j in channels])
     d = out - out[t <= 5.0 + 1e-9].mean(axis=0)
     sc = t >= 5.0 - 1e-9

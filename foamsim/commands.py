@@ -497,7 +497,7 @@ def cmd_compare(a) -> int:
     from comparisons.bound import compare
     from comparisons.bound.fem_sweep import default_cache_dir
     from . import figures_compare as figures
-    from .report_compare import markdown
+    from .report_compare import headline_text, markdown
     check_output_dir(a.out)
     cache = Path(a.cache) if a.cache else default_cache_dir()
     if cache.exists() and not cache.is_dir():
@@ -530,13 +530,8 @@ def cmd_compare(a) -> int:
     for old in Path(a.out).glob("render_*.png"):     # renders of an earlier run
         if old.name not in rec["files"] and old.is_file():
             old.unlink()
-    b, hl = rec["bound"]["withheld"], rec["output_headline"]
-    rel = "n/a" if hl["rms_relative"] is None else f"{hl['rms_relative']:.1%}"
-    print(f"compare: {len(rec['folds'])} leave-one-family-out folds; withheld (max over folds) "
-          f"squeeze force error max {b['squeeze_force']['max']:.3g} N, stretch force "
-          f"{b['stretch_force']['max']:.3g} N; Eq. (1) output ({hl['compression']}, A = "
-          f"{hl['A']:g}) rms {hl['rms']:.3g} ({rel} of the FEM output RMS); "
-          f"{time.perf_counter() - t0:.0f} s -> {a.out}/compare_report.md")
+    print(f"compare: {len(rec['folds'])} leave-one-family-out folds, max over folds: "
+          f"{headline_text(rec)}; {time.perf_counter() - t0:.0f} s -> {a.out}/compare_report.md")
     return 0
 
 

@@ -258,16 +258,6 @@ def _fold_rows(rec) -> list[str]:
     return rows
 
 
-def _headline(rec) -> str:
-    w, hl = rec["bound"]["withheld"], rec["output_headline"]
-    rel = "n/a" if hl["rms_relative"] is None else f"{hl['rms_relative']:.1%}"
-    return (f"normal squeeze error max {w['squeeze_force']['max']:.3g} N (worst fold "
-            f"`{w['squeeze_force']['worst_fold']}`), stretch term {w['stretch_force']['max']:.3g} "
-            f"N, membrane strain {w['membrane_strain']['max']:.3g}; Eq. (1) output "
-            f"({hl['compression']}, A = {hl['A']:g}) RMS {hl['rms']:.3g} ({rel} of the FEM "
-            f"output's RMS)")
-
-
 def bound_section(tmp, params, params_text, progress, full_json=FULL_COMPARE_JSON,
                   render_png=True) -> tuple[list[str], dict]:
     """The error bound: ``foamsim compare`` on the CI subset, run now (its FEM runs come from
@@ -277,6 +267,7 @@ def bound_section(tmp, params, params_text, progress, full_json=FULL_COMPARE_JSO
     from pathlib import Path
     from comparisons.bound import compare
     from comparisons.bound.fem_sweep import default_cache_dir
+    from .report_compare import headline_text
     c = BOUND_CASE
     res = compare.run(c["subset"], h=c["h"], workers=1, cache_dir=default_cache_dir(),
                       params=params, params_text=params_text, progress=progress)
@@ -299,7 +290,7 @@ def bound_section(tmp, params, params_text, progress, full_json=FULL_COMPARE_JSO
              "model calibrated on the others (k_internal_min/max only; A never fitted); the "
              "bound is the max over folds. With one configuration per family this is a smoke "
              "run of the method, not the published bound.", "",
-             f"- {_headline(rec)}", "", *_fold_rows(rec), ""]
+             f"- {headline_text(rec)}", "", *_fold_rows(rec), ""]
     for f in figs:
         lines += [f"![{f}](bound/{f})", ""]
     full = Path(full_json)
@@ -314,7 +305,7 @@ def bound_section(tmp, params, params_text, progress, full_json=FULL_COMPARE_JSO
             and frec.get("fem", {}).get("code_version") == fem["code_version"]):
         lines += [f"**Full envelope, cached result** (`{full}`, written by an earlier "
                   "`foamsim compare --out results/compare` with the current FEM code): "
-                  f"{_headline(frec)}.", "", *_fold_rows(frec), ""]
+                  f"{headline_text(frec)}.", "", *_fold_rows(frec), ""]
         summary["full"] = {"path": str(full), "headline": frec["output_headline"]}
     else:
         why = ("none found" if frec is None else

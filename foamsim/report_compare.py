@@ -20,6 +20,17 @@ def _stats_table(bound: dict, keys) -> list:
     return rows
 
 
+def headline_text(rec: dict) -> str:
+    """One line: the bound's headline figures of a compare.json record."""
+    w, hl = rec["bound"]["withheld"], rec["output_headline"]
+    rel = "n/a" if hl["rms_relative"] is None else f"{hl['rms_relative']:.1%}"
+    return (f"normal squeeze error max {w['squeeze_force']['max']:.3g} N (worst fold "
+            f"`{w['squeeze_force']['worst_fold']}`), stretch term {w['stretch_force']['max']:.3g} "
+            f"N, membrane strain {w['membrane_strain']['max']:.3g}; Eq. (1) output "
+            f"({hl['compression']}, A = {hl['A']:g}) RMS {hl['rms']:.3g} ({rel} of the FEM "
+            f"output's RMS)")
+
+
 def markdown(res: dict) -> str:
     b = res["bound"]
     hl = res["output_headline"]
