@@ -9,7 +9,9 @@ topped up to ``--null-sets`` over the noise conditions for the false-positive co
 Composite truths (transient + leak + drift) and misspecified truths (a linear drift; a
 leak rate growing with the square of the level) are run as extra rows. Prints the confusion
 table and writes bench_diagnose.json and confusion.png into --out. Not run by the tests
-(minutes on 2 cores).
+(minutes on 2 cores). The data sets run as Dask tasks: ``--workers`` local process workers
+(default 2), or ``--scheduler ADDRESS`` for a running cluster; each set is seeded on its own,
+so the result does not depend on the number of workers or the order they finish in.
 
 ``--bed wrong-base`` (issue 15, test bed (a)): ``--sets`` data sets (plan ``WRONG_BASE_PLAN``
 for 40: each single effect 4 times, 4 composites of 2-3 effects, 12 effect-free; in a fixed
@@ -41,6 +43,7 @@ from comparisons.diagnose import diagnose
 from comparisons.effects import NAMES
 from comparisons.logs import parse_logs
 from comparisons.surrogate import SurrogateSpec, make_surrogate
+from comparisons.tasks import cluster, map_tasks
 
 # (name, white sd, AR(1) sd, rho) [% of R0]
 CONDITIONS = (("white 0.5", 0.5, 0.0, 0.9), ("white 2.0", 2.0, 0.0, 0.9),
@@ -84,6 +87,16 @@ def wrong_base_plan(n_sets: int, first_seed: int) -> list:
         plan.append((i, first_seed + i, tuple(eff), sd if i % 2 == 0 else 0.0,
                      0.0 if i % 2 == 0 else sd))
     return plan
+
+
+def _wrong_base_task(i, seed, effects, white, ar):
+    """One set of bed (a), as a Dask task (its own default parameters and protocol)."""
+    return run_wrong_base_one(load_protocol("validation7"), load_params(None), i, seed,
+                              effects, white, ar)
+
+
+def _synthetic_task(effects, seed, cond, kw):
+    return run_one(load_protocol("validation7"), load_params(None), effects, seed, cond, **kw)
 
 
 def run_wrong_base_one(protocol, params, i, seed, effects, white, ar):
@@ -163,7 +176,6 @@ def summarise_wrong_base(rows) -> dict:
 
 
 def main_wrong_base(a) -> int:
-    params, protocol = load_params(None), load_protocol("validation7")
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     rows_path = out / "rows.jsonl"
@@ -173,17 +185,24 @@ def main_wrong_base(a) -> int:
             if ln.strip():
                 r = json.loads(ln)
                 done[r["set"]] = r
-    for i, seed, eff, white, ar in wrong_base_plan(a.sets, a.first_seed):
-        if i in done or (a.only and a.only not in eff):
-            continue
-        r = run_wrong_base_one(protocol, params, i, seed, eff, white, ar)
+    jobs = {str(i): (i, seed, eff, white, ar)
+            for i, seed, eff, white, ar in wrong_base_plan(a.sets, a.first_seed)
+            if i not in done and not (a.only and a.only not in eff)}
+
+    def finished(name, ok, r):
+        if not ok:                       # the task itself failed (e.g. its worker died)
+            i, seed, eff = jobs[name][:3]
+            r = {"set": i, "seed": seed, "truth": _label(eff), "crash": r}
         with rows_path.open("a") as f:
             f.write(json.dumps(r) + "\n")
-        done[i] = r
-        print(f"set {i:3d} seed {seed} {r['truth']:28s} -> "
+        done[r["set"]] = r
+        print(f"set {r['set']:3d} seed {r['seed']} {r['truth']:28s} -> "
               f"{r.get('predicted', 'CRASH'):28s} refit {r.get('refit_summary', '')} | "
               f"{r.get('structural', {}).get('finding', r.get('crash'))} | "
               f"{r.get('seconds', 0):.0f} s", file=sys.stderr, flush=True)
+    if jobs:
+        with cluster(a.workers, a.scheduler) as client:
+            map_tasks(client, _wrong_base_task, jobs, on_done=finished)
     rows = [done[i] for i in sorted(done) if i < a.sets
             and (not a.only or a.only in done[i]["truth"].split("+"))]
     summary = summarise_wrong_base(rows)
@@ -208,36 +227,46 @@ def main(argv=None) -> int:
     ap.add_argument("--extra-seeds", type=int, default=3)
     ap.add_argument("--first-seed", type=int, default=1000)
     ap.add_argument("--out", default="bench_diagnose")
+    ap.add_argument("--workers", type=int, default=2,
+                    help="process workers of the local Dask cluster (default 2)")
+    ap.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="run the sets on this running Dask scheduler instead")
     a = ap.parse_args(argv)
+    if a.workers < 1:
+        ap.error(f"--workers {a.workers}: expected an integer >= 1")
     if a.bed == "wrong-base":
         return main_wrong_base(a)
-    params, protocol = load_params(None), load_protocol("validation7")
-    rows = []
     truths = [()] + [(e,) for e in NAMES]
+    main_jobs, extra_jobs = [], []          # (effects, seed, condition, kw[, case])
     seed = a.first_seed
     for cond in CONDITIONS:
         for tr in truths:
             for _ in range(a.seeds):
-                rows.append(run_one(protocol, params, tr, seed, cond))
+                main_jobs.append((tr, seed, cond, {}))
                 seed += 1
-                r = rows[-1]
-                print(f"{r['condition']:32s} {r['truth']:12s} -> {r['predicted']:24s} "
-                      f"{r['seconds']:5.1f} s", file=sys.stderr)
-    n_null = sum(r["truth"] == "none" for r in rows)
+    n_null = sum(not j[0] for j in main_jobs)
     k = 0
     while n_null < a.null_sets:
-        rows.append(run_one(protocol, params, (), seed, CONDITIONS[k % len(CONDITIONS)]))
+        main_jobs.append(((), seed, CONDITIONS[k % len(CONDITIONS)], {}))
         seed += 1
         k += 1
         n_null += 1
-    extra = []
     for name, eff, kw in EXTRA:
         for cond in (CONDITIONS[0], CONDITIONS[2]):
             for _ in range(a.extra_seeds):
-                r = run_one(protocol, params, eff, seed, cond, **kw)
-                r["case"] = name
-                extra.append(r)
+                extra_jobs.append((eff, seed, cond, kw, name))
                 seed += 1
+    jobs = {str(j[1]): j[:4] for j in main_jobs + extra_jobs}
+
+    def finished(name, ok, r):
+        if not ok:
+            raise RuntimeError(f"diagnosis benchmark: data set seed {name} failed: {r}")
+        print(f"{r['condition']:32s} {r['truth']:12s} -> {r['predicted']:24s} "
+              f"{r['seconds']:5.1f} s", file=sys.stderr, flush=True)
+    with cluster(a.workers, a.scheduler) as client:
+        res = map_tasks(client, _synthetic_task, jobs, on_done=finished)
+    rows = [res[str(j[1])][1] for j in main_jobs]
+    extra = [dict(res[str(j[1])][1], case=j[4]) for j in extra_jobs]
     labels = ["none", *NAMES]
     table = {}
     for cond in CONDITIONS:

@@ -217,6 +217,11 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--no-sweep", action="store_true", help="skip the alpha sweep")
     p.add_argument("--no-robustness", action="store_true", help="skip the robustness runs")
     p.add_argument("--no-render", action="store_true", help="skip the pyvista renders")
+    p.add_argument("--workers", type=bounded_int(1, 64, what="a number of processes"),
+                   default=2, help="alpha sweep and robustness runs: process workers of a "
+                                   "local Dask cluster (default 2; 1 runs them in-process)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="run the sweeps on this running Dask scheduler instead")
     _allow_large(p)
     p.set_defaults(func=c.cmd_consensus)
 
@@ -314,21 +319,27 @@ def build_parser() -> ArgumentParser:
     p.set_defaults(func=c.cmd_surrogate)
 
     p = sub.add_parser("compare", help="bound the spring model's sensor error against the FEM",
-                       description="Run the FEM sweep over the envelope (cached), calibrate "
-                                   "the spring model on the calibration set and report its "
-                                   "error on the withheld set.")
+                       description="Run the FEM sweep over the envelope (cached); for each "
+                                   "family withheld in turn, calibrate the spring model on the "
+                                   "other families and report its error on the withheld one.")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
     p.add_argument("--subset", default="full", choices=["full", "ci"],
-                   help="full: the 34-configuration envelope (default); ci: 6 small ones")
+                   help="full: the 39-configuration envelope in 5 families (default); "
+                        "ci: 6 small ones, at least one per family")
     p.add_argument("--mesh-size", type=finite_float(0.05, 2.0, what="a mesh size [mm]"),
                    default=1.0, metavar="H", help="FEM mesh size [mm] in [0.05, 2] (default 1.0)")
     p.add_argument("--workers", type=bounded_int(1, 64, what="a number of processes"),
-                   default=2, help="parallel FEM processes (default 2)")
+                   default=2, help="FEM runs at once: process workers of the local Dask "
+                                   "cluster (default 2)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="run the FEM sweep on this running Dask scheduler (e.g. "
+                        "tcp://host:8786) instead of a local cluster")
     p.add_argument("--cache", default=None, metavar="DIR",
                    help="FEM result cache (default $FOAMSIM_FEM_CACHE or "
                         "~/.cache/foamsim/fem_results)")
     p.add_argument("--params", default=None, metavar="FILE",
-                   help="parameter TOML for both models (default: built-in defaults)")
+                   help="spring-model parameter TOML, the start of the calibration "
+                        "(default: built-in defaults; the FEM takes none)")
     p.add_argument("--no-renders", action="store_true", help="skip the pyvista renders")
     p.set_defaults(func=c.cmd_compare)
 

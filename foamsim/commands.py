@@ -3,6 +3,8 @@ computing anything; then calls the library, and writes files and prints. Errors 
 to ``foamsim.cli.main``, which turns them into one line and an exit status."""
 from __future__ import annotations
 
+import contextlib
+
 import sys
 import time
 import warnings
@@ -277,6 +279,19 @@ def parse_sheet(spec: str, allow_large: bool = False):
     return c, r
 
 
+@contextlib.contextmanager
+def sweep_mapper(workers: int, scheduler: str | None):
+    """The mapper for a command's independent tasks: serial in this process for one local
+    worker, else tasks on a Dask cluster (``workers`` local processes, or ``scheduler``)."""
+    from spring_model.consensus import serial_map
+    if scheduler is None and workers == 1:
+        yield serial_map
+        return
+    from comparisons.tasks import cluster, dask_mapper
+    with cluster(workers, scheduler) as client:
+        yield dask_mapper(client)
+
+
 def cmd_consensus(a) -> int:
     from spring_model.consensus import run_experiment
     from .figures_consensus import summary_lines, write_outputs
@@ -286,10 +301,17 @@ def cmd_consensus(a) -> int:
     if not a.allow_large and a.max_iterations > CONSENSUS_MAX_ITERATIONS:
         raise InputError(f"--max-iterations {a.max_iterations}: expected at most "
                          f"{CONSENSUS_MAX_ITERATIONS} (--allow-large lifts it)")
+    if a.scheduler is not None:
+        from comparisons.tasks import check_scheduler
+        check_scheduler(a.scheduler)
+    parallel = not (a.no_sweep and a.no_robustness)
     with staged_dir(a.out) as tmp:
-        exp = run_experiment(params, cols=c, rows=r, max_iterations=a.max_iterations,
-                             seed=a.seed, sweep=not a.no_sweep,
-                             robustness=not a.no_robustness, progress=Progress())
+        with sweep_mapper(a.workers if parallel else 1,
+                          a.scheduler if parallel else None) as mapper:
+            exp = run_experiment(params, cols=c, rows=r, max_iterations=a.max_iterations,
+                                 seed=a.seed, sweep=not a.no_sweep,
+                                 robustness=not a.no_robustness, progress=Progress(),
+                                 mapper=mapper)
         write_outputs(tmp, exp, render=not a.no_render)
     print("\n".join(summary_lines(exp.record)))
     print(f"consensus: both laws {exp.record['seconds_both_laws']:.2f} s -> "
@@ -370,30 +392,28 @@ class _fem_staged:
 
 
 # --------------------------------------------------------------------------- diagnosis
+def _subset(flag: str, text: str, names: tuple, allow_none: bool = False) -> tuple:
+    """'all', 'none' (if allowed) or a comma-separated subset of `names`."""
+    if text == "all":
+        return tuple(names)
+    if allow_none and text == "none":
+        return ()
+    picked = tuple(n.strip() for n in text.split(","))
+    if not picked or any(n not in names for n in picked):
+        choices = "'all', 'none'" if allow_none else "'all'"
+        raise InputError(f"{flag} {text!r}: expected {choices} or a comma-separated "
+                         f"subset of {', '.join(names)}")
+    return picked
+
+
 def _effects(text: str):
     from comparisons import effects as fx
-    if text == "all":
-        return fx.NAMES
-    cands = tuple(n.strip() for n in text.split(","))
-    bad = [n for n in cands if n not in fx.NAMES]
-    if bad or not cands:
-        raise InputError(f"--effects {text!r}: expected 'all' or a comma-separated "
-                         f"subset of {', '.join(fx.NAMES)}")
-    return cands
+    return _subset("--effects", text, fx.NAMES)
 
 
 def _refit(text: str):
     from comparisons import refit as rf
-    if text == "all":
-        return rf.REFIT_PARAMS
-    if text == "none":
-        return ()
-    names = tuple(n.strip() for n in text.split(","))
-    bad = [n for n in names if n not in rf.REFIT_PARAMS]
-    if bad or not names:
-        raise InputError(f"--refit {text!r}: expected 'all', 'none' or a comma-separated "
-                         f"subset of {', '.join(rf.REFIT_PARAMS)}")
-    return names
+    return _subset("--refit", text, rf.REFIT_PARAMS, allow_none=True)
 
 
 def cmd_diagnose(a) -> int:
@@ -505,9 +525,13 @@ def cmd_compare(a) -> int:
                          "directory")
     params = _params(a.params)
     text = _params_text(a.params)
+    if a.scheduler is not None:
+        from comparisons.tasks import check_scheduler
+        check_scheduler(a.scheduler)
     t0 = time.perf_counter()
     with staged_dir(a.out) as tmp:
-        res = compare.run(a.subset, h=a.mesh_size, workers=a.workers, cache_dir=cache,
+        res = compare.run(a.subset, h=a.mesh_size, workers=a.workers,
+                          scheduler=a.scheduler, cache_dir=cache,
                           params=params, params_text=text, progress=Progress())
         rec, A = res.record, res.arrays
         figures.error_map(tmp / "error_map.png", A["err_map"], A["held_ids"],

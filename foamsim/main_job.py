@@ -269,7 +269,7 @@ def bound_section(tmp, params, params_text, progress, full_json=FULL_COMPARE_JSO
     from comparisons.bound.fem_sweep import default_cache_dir
     from .report_compare import headline_text
     c = BOUND_CASE
-    res = compare.run(c["subset"], h=c["h"], workers=1, cache_dir=default_cache_dir(),
+    res = compare.run(c["subset"], h=c["h"], workers=2, cache_dir=default_cache_dir(),
                       params=params, params_text=params_text, progress=progress)
     rec = res.record
     (tmp / "compare.json").write_text(res.to_json() + "\n")
@@ -422,7 +422,9 @@ def run_main_job(out, params, *, params_text=None, render=True, include_demo=Tru
         t_val = time.perf_counter() - t0
         progress("main job", None, None, f"validation {t_val:.1f} s; 2/6 consensus")
         t0 = time.perf_counter()
-        cexp = consensus.run_experiment(params, progress=progress)
+        from .commands import sweep_mapper
+        with sweep_mapper(2, None) as mapper:      # the sweeps on a 2-worker Dask cluster
+            cexp = consensus.run_experiment(params, progress=progress, mapper=mapper)
         crec = cexp.record
         cfigs = figures_consensus.write_outputs(tmp / "consensus", cexp, render=render)
         t_con = time.perf_counter() - t0

@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Install everything foamsim needs on Debian 12 or 13, as root: Debian's scientific stack
 # (dolfinx, gmsh, meshio, numpy, scipy, matplotlib, pytest) and a venv on /usr/bin/python3
-# (the only interpreter that sees dolfinx) with pyvista, vtk and scikit-sparse from PyPI,
-# pinned to Debian's numpy/scipy (numpy 2 breaks Debian's petsc4py/dolfinx).
+# (the only interpreter that sees dolfinx) with pyvista, vtk, dask.distributed and
+# scikit-sparse from PyPI, pinned to Debian's numpy/scipy (numpy 2 breaks Debian's
+# petsc4py/dolfinx).
 # Idempotent: each step is skipped when its result is already there.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -36,8 +37,9 @@ fi
 
 stamp=.venv/.foamsim-installed
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ scripts/setup.sh -nt "$stamp" ]; then
-  echo "setup: pip install pyvista vtk scikit-sparse, and foamsim (editable)"
-  .venv/bin/pip install -q --disable-pip-version-check -c .venv/constraints.txt pyvista vtk
+  echo "setup: pip install pyvista vtk dask[distributed] scikit-sparse, and foamsim (editable)"
+  .venv/bin/pip install -q --disable-pip-version-check -c .venv/constraints.txt pyvista vtk \
+    "dask[distributed]>=2024.8"
   # CHOLMOD (scikit-sparse, built against Debian's SuiteSparse) makes the fast solver several
   # times faster on large sheets; without it the solver falls back to SuperLU. < 0.5: 0.5
   # replaced the analyze()/factor API the solver uses (it is what pip picks on Debian 13).
@@ -46,7 +48,7 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ scripts/setup.sh -n
   fi
   .venv/bin/pip install -q --disable-pip-version-check -c .venv/constraints.txt -e .
   .venv/bin/pip install -q --disable-pip-version-check "ruff==0.17.7"   # .ci/run's lint, pinned
-  .venv/bin/python -c "import numpy, scipy, pyvista, gmsh, meshio, matplotlib, dolfinx" \
+  .venv/bin/python -c "import numpy, scipy, pyvista, gmsh, meshio, matplotlib, dolfinx, distributed" \
     || { echo "setup: a required package does not import" >&2; exit 1; }
   touch "$stamp"
 else

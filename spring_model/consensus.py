@@ -506,10 +506,14 @@ class ConsensusExperiment:
 
 def run_experiment(params, *, cols=19, rows=11, max_iterations=MAX_ITERATIONS,
                    alphas=ALPHA_SWEEP, noise_levels=NOISE_LEVELS, stuck_counts=STUCK_COUNTS,
-                   seed=SEED, sweep=True, robustness=True, progress=None) -> ConsensusExperiment:
+                   seed=SEED, sweep=True, robustness=True, progress=None,
+                   mapper=None) -> ConsensusExperiment:
     """Both laws on the bent sheet, the alpha sweep and the robustness runs.
 
-    progress : optional callback ``progress(stage, done, total, note)``."""
+    progress : optional callback ``progress(stage, done, total, note)``.
+    mapper : runs the sweeps' independent tasks (None: ``serial_map``; the application layer
+        may pass a parallel one, e.g. on Dask: the record is the same)."""
+    mapper = serial_map if mapper is None else mapper
     from .layout import sheet
     from .network import network_for
     lay = sheet(cols, rows)
@@ -570,7 +574,8 @@ def run_experiment(params, *, cols=19, rows=11, max_iterations=MAX_ITERATIONS,
     spectra, rob_d = {}, {}
     if sweep:
         rec["alpha_sweep"], spectra = alpha_sweep(net, params, s0, x_bent, ws, runs, eps_star,
-                                                  alphas, seed=seed, progress=progress)
+                                                  alphas, seed=seed, progress=progress,
+                                                  mapper=mapper)
         if progress is not None:
             progress("alpha bound check", None, None, "magnitude compression mode")
         rec["alpha_sweep"]["magnitude_mode_check"] = bound_check(net, params, s0, x_bent, ws,
@@ -578,7 +583,7 @@ def run_experiment(params, *, cols=19, rows=11, max_iterations=MAX_ITERATIONS,
     if robustness:
         rec["robustness"], rob_d = robustness_runs(net, params, s0, x_bent, ws, runs, eps_star,
                                                    noise_levels, stuck_counts, seed,
-                                                   progress=progress)
+                                                   progress=progress, mapper=mapper)
     return ConsensusExperiment(record=rec, runs=runs, network=net, spectra=spectra,
                                robustness_disagreement=rob_d)
 
@@ -599,72 +604,116 @@ def step_rate(levels, window: int = 10) -> float | None:
     return float((b / a) ** (1.0 / (len(st) - window)))
 
 
+def serial_map(fn, arglist, on_done=None) -> list:
+    """The default ``mapper`` of the sweeps: ``[fn(*args) for args in arglist]`` in order;
+    ``on_done(k, result)`` after each. A parallel mapper (e.g. on Dask, from the application
+    layer) must return the same list."""
+    out = []
+    for k, args in enumerate(arglist):
+        out.append(fn(*args))
+        if on_done is not None:
+            on_done(k, out[-1])
+    return out
+
+
+def _run_row(r) -> dict:
+    return {"stop_reason": r.stop_reason, "iterations": r.iterations,
+            "final_disagreement_over_initial": float(r.disagreement[-1] / r.disagreement[0]),
+            "min_disagreement_over_initial": float(r.disagreement.min() / r.disagreement[0]),
+            "final_bend": float(r.bend_angle_deg[-1]), "seconds": r.seconds,
+            "solver_retries": r.solver_retries, "steps_out_of_regime": r.steps_out_of_regime}
+
+
+def alpha_task(net, params, s0, x_bent, law, alpha, eps_star, s_local, x_local, from_bent,
+               max_iterations, local_iterations) -> tuple:
+    """One alpha of the sweep, on a fresh solver workspace (so the answer does not depend on
+    which task ran before): the run from the bent start (if ``from_bent``) and the local run
+    from ``s_local``. Returns (run row or None, (observed local rate, stop reason, seconds,
+    retries))."""
+    ws = FastSolver(net)
+    r = None
+    if from_bent:
+        r = _run_row(run_consensus(net, params, s0, law, alpha=alpha, eps_star=eps_star,
+                                   x0=x_bent, workspace=ws, max_iterations=max_iterations,
+                                   diverge_factor=DIVERGE_FACTOR, catch_failures=True,
+                                   retry=False))
+    rl = run_consensus(net, params, s_local, law, alpha=alpha, eps_star=eps_star, x0=x_local,
+                       workspace=ws, max_iterations=local_iterations, stop_fraction=0.0,
+                       diverge_factor=1e3, catch_failures=True, retry=False)
+    obs = step_rate(rl.levels) if rl.stop_reason != "solver failed" else None
+    return r, (obs, rl.stop_reason, rl.seconds, rl.solver_retries)
+
+
 def alpha_sweep(net, params, s0, x_bent, ws, runs, eps_star, alphas, *, max_iterations=600,
                 local_iterations=100, perturbation=1e-4, seed=SEED,
-                progress=None) -> tuple[dict, dict]:
+                progress=None, mapper=serial_map) -> tuple[dict, dict]:
     """For each law and alpha: (a) a run from the bent start to the stopping rule (cap
     ``max_iterations``); (b) a local-stability run: from that law's alpha = 0.001 end state
     with seeded level perturbations of sd ``perturbation``, ``local_iterations`` steps with no
     stopping rule, and the observed growth factor of the level step per iteration (> 1:
     diverging). The prediction: J at the same end state, rho(T) = max |1 - alpha nu|.
+    Each alpha is one ``alpha_task`` (a fresh workspace), run through ``mapper`` (default
+    ``serial_map``; a parallel one gives the same record). ``ws`` serves the Jacobians.
     Returns (the ``alpha_sweep`` record, {law: eigenvalues nu})."""
     out = {"alphas": list(alphas), "max_iterations": max_iterations,
            "local_iterations": local_iterations, "perturbation": perturbation,
            "diverge_factor": DIVERGE_FACTOR,
            "observed_rate": "growth of |s_{k+1} - s_k| per iteration, mean of the last 10 "
-                            "local steps over the first 10 (step_rate)"}
+                            "local steps over the first 10 (step_rate)",
+           "workspace": "a fresh solver workspace per alpha"}
     rng = np.random.default_rng(seed)
-    nus = {}
-    sweep_params = params
+    nus, specs, jac_s, jobs = {}, {}, {}, []
     out["newton_cap"] = params.solver.max_iterations
     for law in LAWS:
         base = runs[law]
         t0 = time.perf_counter()
         J = strain_jacobian(net, params, base.levels[-1], base.x_final, ws)
-        spec = iteration_spectrum(J, net.layout, law)
-        jac_s = time.perf_counter() - t0
-        rows = []
-        for k, a in enumerate(alphas):
-            if a == base.alpha:
-                r = base
-            else:
-                r = run_consensus(net, sweep_params, s0, law, alpha=a, eps_star=eps_star,
-                                  x0=x_bent, workspace=ws, max_iterations=max_iterations,
-                                  diverge_factor=DIVERGE_FACTOR, catch_failures=True,
-                                  retry=False)
+        specs[law] = iteration_spectrum(J, net.layout, law)
+        jac_s[law] = time.perf_counter() - t0
+        for a in alphas:       # perturbations drawn in the serial order: law, then alpha
             s_loc = np.clip(base.levels[-1] + perturbation * rng.standard_normal(net.n_modules),
                             0, 1)
-            rl = run_consensus(net, sweep_params, s_loc, law, alpha=a, eps_star=eps_star,
-                               x0=base.x_final, workspace=ws, max_iterations=local_iterations,
-                               stop_fraction=0.0, diverge_factor=1e3, catch_failures=True,
-                               retry=False)
-            conv = r.stop_reason == "disagreement below stop fraction"
-            obs = step_rate(rl.levels) if rl.stop_reason != "solver failed" else None
-            rows.append({"alpha": a, "converged_from_bent": conv, "stop_reason": r.stop_reason,
-                         "iterations": r.iterations,
-                         "final_disagreement_over_initial": float(r.disagreement[-1] /
-                                                                  r.disagreement[0]),
-                         "min_disagreement_over_initial": float(r.disagreement.min() /
-                                                                r.disagreement[0]),
-                         "final_bend": float(r.bend_angle_deg[-1]),
+            jobs.append((law, a, (net, params, s0, x_bent, law, a, eps_star, s_loc,
+                                  base.x_final, a != base.alpha, max_iterations,
+                                  local_iterations)))
+
+    n_done = [0]
+
+    def done(k, res):               # k: the task's index; tasks may end in any order
+        n_done[0] += 1
+        if progress is not None:
+            law, a, _ = jobs[k]
+            obs = res[1][0]
+            progress("alpha sweep", n_done[0], len(jobs),
+                     f"{law} alpha {a:g}: local rate {'-' if obs is None else f'{obs:.4f}'}")
+    results = mapper(alpha_task, [j[2] for j in jobs], on_done=done)
+    for law in LAWS:
+        base, spec = runs[law], specs[law]
+        rows = []
+        for (lw, a, _), (r, (obs, local_reason, local_s, local_retries)) in zip(jobs, results):
+            if lw != law:
+                continue
+            r = r if r is not None else _run_row(base)
+            conv = r["stop_reason"] == "disagreement below stop fraction"
+            rows.append({"alpha": a, "converged_from_bent": conv,
+                         "stop_reason": r["stop_reason"], "iterations": r["iterations"],
+                         "final_disagreement_over_initial": r["final_disagreement_over_initial"],
+                         "min_disagreement_over_initial": r["min_disagreement_over_initial"],
+                         "final_bend": r["final_bend"],
                          "predicted_spectral_radius": spectral_radius(spec, a),
                          "observed_local_rate": obs,
-                         "local_stop_reason": rl.stop_reason,
+                         "local_stop_reason": local_reason,
                          "locally_stable_observed": obs is not None and obs < 1.0,
                          "locally_stable_predicted": spectral_radius(spec, a) < 1.0,
-                         "seconds": r.seconds + rl.seconds,
-                         "solver_retries": r.solver_retries + rl.solver_retries,
-                         "steps_out_of_regime": r.steps_out_of_regime})
-            if progress is not None:
-                progress(f"alpha sweep {law}", k + 1, len(alphas),
-                         f"alpha {a:g}: {r.stop_reason} after {r.iterations}, local rate "
-                         f"{'-' if obs is None else f'{obs:.4f}'}")
+                         "seconds": r["seconds"] + local_s,
+                         "solver_retries": r["solver_retries"] + local_retries,
+                         "steps_out_of_regime": r["steps_out_of_regime"]})
         nus[law] = spec["nu"]
         out[law] = {
             "alpha_crit_predicted": spec["alpha_crit"],
             "alpha_crit_observed": _crossing(rows),
             "spectrum": {k: v for k, v in spec.items() if k != "nu"},
-            "jacobian_seconds": jac_s,
+            "jacobian_seconds": jac_s[law],
             "linearised_at": "final state of the alpha = 0.001 run",
             "largest_alpha_converging_from_bent": max(
                 (r["alpha"] for r in rows if r["converged_from_bent"]), default=None),
@@ -725,9 +774,33 @@ def _crossing(rows):
     return None
 
 
+def robustness_task(net, params, s0, x_bent, law, alpha, eps_star, cap, kind, value,
+                    stuck, seed) -> tuple:
+    """One robustness case on a fresh workspace: (row, disagreement array)."""
+    r = run_consensus(net, params, s0, law, alpha=alpha, eps_star=eps_star, x0=x_bent,
+                      workspace=FastSolver(net), max_iterations=cap,
+                      noise=value if kind == "noise" else 0.0, stuck=stuck, seed=seed,
+                      catch_failures=True)
+    tail = r.disagreement[-max(1, len(r.disagreement) // 10):]
+    row = {"kind": kind, "value": value, "seed": seed, "iterations": r.iterations,
+           "stop_reason": r.stop_reason,
+           "final_disagreement_over_initial": float(r.disagreement[-1] / r.disagreement[0]),
+           "tail_mean_disagreement_over_initial": float(tail.mean() / r.disagreement[0]),
+           "min_disagreement_over_initial": float(r.disagreement.min() / r.disagreement[0]),
+           "final_bend": float(r.bend_angle_deg[-1]),
+           "final_bend_over_initial": float(abs(r.bend_angle_deg[-1]) /
+                                            abs(r.bend_angle_deg[0])),
+           "final_mean_strain": float(r.mean_strain[-1]),
+           "solver_retries": r.solver_retries,
+           "steps_out_of_regime": r.steps_out_of_regime,
+           "seconds": r.seconds}
+    return row, r.disagreement
+
+
 def robustness_runs(net, params, s0, x_bent, ws, runs, eps_star, noise_levels, stuck_counts,
-                    seed, *, progress=None) -> tuple[dict, dict]:
-    """White sensor noise and stuck modules; each capped at 1.5x the clean run's iterations.
+                    seed, *, progress=None, mapper=serial_map) -> tuple[dict, dict]:
+    """White sensor noise and stuck modules; each capped at 1.5x the clean run's iterations,
+    each case a ``robustness_task`` (a fresh workspace) run through ``mapper``.
     Returns (the ``robustness`` record, {law: [disagreement array per case]})."""
     rng = np.random.default_rng(seed)
     m = net.n_modules
@@ -735,41 +808,30 @@ def robustness_runs(net, params, s0, x_bent, ws, runs, eps_star, noise_levels, s
                   for n in stuck_counts}
     out = {"seed": seed, "noise_unit": "per-sensor sd [sensor units], white, each iteration",
            "stuck_modules": {str(n): list(v) for n, v in stuck_sets.items()},
-           "stuck_note": "stuck modules keep their initial (bent) level"}
+           "stuck_note": "stuck modules keep their initial (bent) level",
+           "workspace": "a fresh solver workspace per case"}
+    cases = [("noise", v) for v in noise_levels] + [("stuck", n) for n in stuck_counts]
+    caps = {law: max(200, int(1.5 * runs[law].iterations)) for law in LAWS}
+    jobs = [(law, (net, params, s0, x_bent, law, runs[law].alpha, eps_star, caps[law], kind,
+                   v, stuck_sets[v] if kind == "stuck" else (), seed + k))
+            for law in LAWS for k, (kind, v) in enumerate(cases)]
+
+    n_done = [0]
+
+    def done(k, res):
+        n_done[0] += 1
+        if progress is not None:
+            progress("robustness", n_done[0], len(jobs),
+                     f"{jobs[k][0]} {res[0]['kind']} {res[0]['value']}")
+    results = mapper(robustness_task, [j[1] for j in jobs], on_done=done)
     curves = {}
     for law in LAWS:
         base = runs[law]
-        cap = max(200, int(1.5 * base.iterations))
-        rows = {"max_iterations": cap, "clean": {
+        rows = {"max_iterations": caps[law], "clean": {
             "final_disagreement_over_initial": float(base.disagreement[-1] / base.disagreement[0]),
             "final_bend": float(base.bend_angle_deg[-1]), "iterations": base.iterations}}
-        cases = [("noise", v) for v in noise_levels] + [("stuck", n) for n in stuck_counts]
-        res = []
-        for k, (kind, v) in enumerate(cases):
-            r = run_consensus(net, params, s0, law, alpha=base.alpha, eps_star=eps_star,
-                              x0=x_bent, workspace=ws, max_iterations=cap,
-                              noise=v if kind == "noise" else 0.0,
-                              stuck=stuck_sets[v] if kind == "stuck" else (),
-                              seed=seed + k, catch_failures=True)
-            tail = r.disagreement[-max(1, len(r.disagreement) // 10):]
-            res.append({"kind": kind, "value": v, "seed": seed + k, "iterations": r.iterations,
-                        "stop_reason": r.stop_reason,
-                        "final_disagreement_over_initial": float(r.disagreement[-1] /
-                                                                 r.disagreement[0]),
-                        "tail_mean_disagreement_over_initial": float(tail.mean() /
-                                                                     r.disagreement[0]),
-                        "min_disagreement_over_initial": float(r.disagreement.min() /
-                                                               r.disagreement[0]),
-                        "final_bend": float(r.bend_angle_deg[-1]),
-                        "final_bend_over_initial": float(abs(r.bend_angle_deg[-1]) /
-                                                         abs(r.bend_angle_deg[0])),
-                        "final_mean_strain": float(r.mean_strain[-1]),
-                        "solver_retries": r.solver_retries,
-                        "steps_out_of_regime": r.steps_out_of_regime,
-                        "seconds": r.seconds})
-            curves.setdefault(law, []).append(r.disagreement)
-            if progress is not None:
-                progress(f"robustness {law}", k + 1, len(cases), f"{kind} {v}")
+        res = [row for (lw, _), (row, _) in zip(jobs, results) if lw == law]
+        curves[law] = [d for (lw, _), (_, d) in zip(jobs, results) if lw == law]
         rows["runs"] = res
         out[law] = rows
     return out, curves

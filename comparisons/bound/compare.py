@@ -276,10 +276,12 @@ def run_fold(fold, by_id, fem_q, ctx, p_km: Params) -> tuple[dict, dict]:
     return rec, {"held_q": held_q, "ref_held": ref_held, "params": p_cal, "ext_q": ex_q}
 
 
-def run(subset="full", *, h=1.0, workers=2, cache_dir=None, params: Params,
+def run(subset="full", *, h=1.0, workers=2, scheduler=None, cache_dir=None, params: Params,
         params_text: str, progress=None, renders=True) -> ComparisonResult:
     """The comparison: FEM sweep (cached), leave-one-family-out folds, uncalibrated models.
 
+    workers, scheduler : the FEM sweep's Dask cluster (``fem_sweep.run_sweep``): ``workers``
+        local process workers, or the running scheduler at address ``scheduler``.
     progress : optional callback ``progress(stage, done, total, note)`` (the FEM sweep's
         runs, then one call per fold).
     Raises ConvergenceError when an FEM run found no verified equilibrium, RuntimeError
@@ -294,12 +296,12 @@ def run(subset="full", *, h=1.0, workers=2, cache_dir=None, params: Params,
     by_id = {c.id: c for c in cfgs}
     lc_cfg = Config("loadcell", "loadcell", "single", LOADCELL_LEVELS, False)
     note("compare", f"{len(cfgs)} configurations in {len(fds)} families, mesh {h} mm, "
-                    f"{workers} workers")
+                    + (f"scheduler {scheduler}" if scheduler else f"{workers} workers"))
     sw = run_sweep([lc_cfg] + cfgs, h=h, params_text=params_text, cache_dir=cache_dir,
-                   workers=workers, progress=progress)
+                   workers=workers, scheduler=scheduler, progress=progress)
     disc_cfg = by_id.get(DISC_CONFIG)
     sw_fine = run_sweep([disc_cfg], h=h / 2, params_text=params_text, cache_dir=cache_dir,
-                        workers=1, progress=progress) if disc_cfg else None
+                        workers=1, scheduler=scheduler, progress=progress) if disc_cfg else None
     for r in (sw, sw_fine):
         if r is not None and r["failed"]:
             raise_failures(r)

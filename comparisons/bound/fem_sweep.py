@@ -1,17 +1,23 @@
-"""The FEM side of the sweep: one subprocess per configuration, results cached on disk.
+"""The FEM side of the sweep: one Dask task per configuration, results cached on disk.
 
-Each FEM run happens in its own process (``python -m comparisons.bound.fem_job``), so the
-parent never imports dolfinx, runs stay isolated (a crash fails one configuration, not the
-sweep) and ``workers`` of them run at once. Results are cached as
-``<cache>/<key>.json`` (the fem.json record) and ``<key>.npz`` (the deformed mesh and its
-maximum principal strain, for renders), keyed by a hash of the configuration, the mesh size,
-the parameters the FEM reads ([module], [sleeve]) and the code version (a hash of the FEM and mesh sources), so a
-rerun computes only what changed. Files are written to temporaries and renamed.
+Each FEM run is a task on dask.distributed (``comparisons.tasks``: a LocalCluster of
+``workers`` single-threaded process workers, or a running scheduler named by ``scheduler``).
+Inside its worker a task runs ``python -m comparisons.bound.fem_job`` in a fresh subprocess
+(dolfinx 0.5.2 and VTK must not share a process in the wrong import order; the parent never
+imports dolfinx) in a private temporary directory, and returns the record and the field file
+as bytes; only this process writes the cache, so workers on other machines need no shared
+file system. The cache holds ``<cache>/<key>.json`` (the fem.json record) and ``<key>.npz``
+(the deformed mesh and its maximum principal strain, for renders), keyed by a hash of the
+configuration, the mesh size, the parameter file's [module] and [sleeve] tables and the code
+version (a hash of the FEM and mesh sources), so a rerun computes only what changed. Files
+are written to temporaries and renamed.
 
-A worker that dies (a crash, an out-of-memory kill) or runs past ``timeout`` fails its
-configuration and is reported, never waited on forever; if the sweep itself is interrupted
-(an exception, SIGINT/SIGTERM turned into exceptions by the command line), its running
-workers are killed and their temporary files removed.
+A task whose FEM process fails, is killed or runs past ``timeout`` fails its configuration,
+as does a task whose worker dies; each is reported by name, never waited on forever. If the
+sweep is interrupted (an exception, SIGINT/SIGTERM turned into exceptions by the command
+line), the local cluster is shut down and its FEM subprocesses die with their workers (they
+are started with the parent-death signal SIGKILL). On a running scheduler a cancelled task's
+FEM process runs to its end in its worker and the result is discarded.
 """
 from __future__ import annotations
 
@@ -34,17 +40,6 @@ ROOT = Path(__file__).resolve().parents[2]
 CODE_DIRS = ("fem_reference", "meshes")
 JOB_VERSION = 1   # bump when fem_job's output changes
 EXIT_NO_EQUILIBRIUM = 3   # fem_job's exit status when Newton found no verified equilibrium
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def raise_failures(sweep: dict) -> None:
@@ -89,15 +84,76 @@ def job_key(config: Config, h: float, params_text: str, version: str) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()[:20]
 
 
+# Runs the FEM command with the parent-death signal SIGKILL set (Linux prctl
+# PR_SET_PDEATHSIG = 1, kept across exec): it dies with the worker that started it. A launcher
+# rather than preexec_fn, which is unsafe in a threaded Dask worker.
+_LAUNCH = ("import ctypes, os, sys; ctypes.CDLL(None).prctl(1, 9); "
+           "os.execvp(sys.argv[1], sys.argv[1:])")
+
+
+def fem_task(spec: dict, timeout: float, command=None) -> dict:
+    """One FEM run, in a Dask worker: ``command`` (default: this interpreter running
+    comparisons.bound.fem_job) on a spec file in a private temporary directory.
+    Returns {"rc", "error" (last stderr line or why it died, None on success), "json" (record
+    text or None), "npz" (bytes or None), "seconds"}."""
+    cmd = list(command) if command else [sys.executable, "-m", "comparisons.bound.fem_job"]
+    env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1",
+               PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="foamsim-fem-") as d:
+        spec_path, out = Path(d) / "job.json", Path(d) / "result"
+        spec_path.write_text(to_json(spec))
+        with open(Path(d) / "stderr", "w") as err:
+            p = subprocess.Popen([sys.executable, "-c", _LAUNCH, *cmd, str(spec_path), str(out)],
+                                 stdout=subprocess.DEVNULL, stderr=err, env=env, cwd=str(ROOT))
+            try:
+                rc = p.wait(timeout=timeout)
+                why = None
+            except subprocess.TimeoutExpired:
+                p.kill()
+                rc = p.wait()
+                why = f"ran past the {timeout:g} s timeout"
+            except BaseException:
+                p.kill()
+                p.wait()
+                raise
+        rec = out.with_suffix(".json")
+        ok = rc == 0 and rec.exists()
+        if not ok and why is None:
+            lines = [ln for ln in (Path(d) / "stderr").read_text().splitlines() if ln.strip()]
+            why = (lines[-1] if lines else
+                   f"killed by signal {-rc}" if rc < 0 else f"exit status {rc}")[:300]
+        npz = out.with_suffix(".npz")
+        return {"rc": rc, "error": None if ok else why,
+                "json": rec.read_text() if ok else None,
+                "npz": npz.read_bytes() if ok and npz.exists() else None,
+                "seconds": time.perf_counter() - t0}
+
+
+def _write_bytes_atomic(path: Path, data: bytes) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
 def run_sweep(configs: list[Config], *, h: float, params_text: str, cache_dir=None,
-              workers: int = 2, progress=None, timeout: float = 3600.0) -> dict:
-    """FEM records for ``configs`` ({config id: record}); computes only the uncached ones.
+              workers: int = 2, scheduler: str | None = None, progress=None,
+              timeout: float = 3600.0, command=None) -> dict:
+    """FEM records for ``configs`` ({config id: record}); computes only the uncached ones,
+    as Dask tasks (``workers`` local process workers, or the running ``scheduler``).
 
     progress : optional callback ``progress(stage, done, total, note)``, once per finished run.
+    command : the FEM job command for tests (default: python -m comparisons.bound.fem_job).
     Returns {"records": {id: rec}, "fields": {id: npz path}, "computed": [ids],
     "cached": [ids], "failed": {id: message}, "no_equilibrium": [ids of failures that were
     solves without a verified equilibrium], "seconds": wall time}.
     """
+    from comparisons.tasks import cluster, map_tasks
     if not (isinstance(workers, int) and workers >= 1):
         raise ValueError(f"workers = {workers!r}: expected an integer >= 1")
     cache = Path(cache_dir) if cache_dir else default_cache_dir()
@@ -108,59 +164,30 @@ def run_sweep(configs: list[Config], *, h: float, params_text: str, cache_dir=No
     cached = [c.id for c in configs if c not in todo]
     failed, no_eq = {}, []
     t0 = time.perf_counter()
-    env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1",
-               PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    running = []
-    queue = list(todo)
-    done = 0
-    if todo and progress is not None:
-        progress("FEM runs", 0, len(todo), f"{len(cached)} cached")
-    try:
-        while queue or running:
-            while queue and len(running) < workers:
-                c = queue.pop(0)
-                spec = cache / f".{keys[c.id]}.job.json"
-                _write_atomic(spec, to_json({"config": asdict(c), "h": h,
-                                             "params_text": params_text}))
-                err = open(cache / f".{keys[c.id]}.err", "w")
-                p = subprocess.Popen([sys.executable, "-m", "comparisons.bound.fem_job",
-                                      str(spec), str(cache / keys[c.id])],
-                                     stdout=subprocess.DEVNULL, stderr=err, env=env,
-                                     cwd=str(ROOT))
-                running.append((c, p, err, spec, time.perf_counter()))
-            time.sleep(0.2)
-            for item in list(running):
-                c, p, err, spec, ts = item
-                rc = p.poll()
-                if rc is None and time.perf_counter() - ts > timeout:
-                    p.kill()
-                    rc = p.wait()
-                if rc is None:
-                    continue
-                running.remove(item)
-                err.close()
-                done += 1
-                errfile = cache / f".{keys[c.id]}.err"
-                if rc != 0 or not (cache / f"{keys[c.id]}.json").exists():
-                    lines = [ln for ln in errfile.read_text().splitlines() if ln.strip()]
-                    why = (f"killed by signal {-rc}" if rc < 0 else f"exit status {rc}")
-                    failed[c.id] = (lines[-1] if lines else why)[:300]
-                    if rc == EXIT_NO_EQUILIBRIUM:
-                        no_eq.append(c.id)
-                errfile.unlink(missing_ok=True)
-                spec.unlink(missing_ok=True)
-                if progress is not None:
-                    progress("FEM runs", done, len(todo),
-                             f"{c.id}, {time.perf_counter() - t0:.0f} s")
-    finally:            # interrupted: no orphaned workers, no temporary files
-        for c, p, err, spec, _ in running:
-            p.kill()
-            p.wait()
-            err.close()
-            for f in (cache / f".{keys[c.id]}.err", spec):
-                f.unlink(missing_ok=True)
-            for f in cache.glob(f"{keys[c.id]}.*.tmp.*"):
-                f.unlink(missing_ok=True)
+    done = [0]
+
+    def store(cid, ok, res):
+        done[0] += 1
+        if ok and res["error"] is None:
+            if res["npz"] is not None:
+                _write_bytes_atomic(cache / f"{keys[cid]}.npz", res["npz"])
+            _write_bytes_atomic(cache / f"{keys[cid]}.json", res["json"].encode())
+        else:
+            failed[cid] = res["error"] if ok else res
+            if ok and res["rc"] == EXIT_NO_EQUILIBRIUM:
+                no_eq.append(cid)
+        if progress is not None:
+            progress("FEM runs", done[0], len(todo), f"{cid}, {time.perf_counter() - t0:.0f} s")
+
+    if todo:
+        jobs = {c.id: ({"config": asdict(c), "h": h, "params_text": params_text}, timeout,
+                       command) for c in todo}
+        with cluster(min(workers, len(todo)) if scheduler is None else workers,
+                     scheduler) as client:
+            if progress is not None:
+                progress("FEM runs", 0, len(todo), f"{len(cached)} cached, "
+                         f"{'scheduler ' + scheduler if scheduler else f'{workers} workers'}")
+            map_tasks(client, fem_task, jobs, on_done=store)
     recs, fields = {}, {}
     for c in configs:
         f = cache / f"{keys[c.id]}.json"
@@ -170,5 +197,5 @@ def run_sweep(configs: list[Config], *, h: float, params_text: str, cache_dir=No
                 fields[c.id] = str(cache / f"{keys[c.id]}.npz")
     return {"records": recs, "fields": fields, "computed": [c.id for c in todo
                                                             if c.id not in failed],
-            "cached": cached, "failed": failed, "no_equilibrium": no_eq, "keys": keys, "code_version": version,
-            "seconds": time.perf_counter() - t0}
+            "cached": cached, "failed": failed, "no_equilibrium": no_eq, "keys": keys,
+            "code_version": version, "seconds": time.perf_counter() - t0}

@@ -1,6 +1,8 @@
 """Issue 5: the FEM side of the comparison, the sweep cache, and `foamsim compare` end to end
 on the CI subset (a coarse mesh; the full sweep is a benchmark, docs/compare.md)."""
 import json
+from dataclasses import asdict
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -244,48 +246,75 @@ def test_compare_rejects_bad_input(tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
-def _fake_workers(monkeypatch, argv):
-    """Replace the FEM worker command by ``argv``; returns the list of started processes."""
-    import subprocess as sp
-    from comparisons.bound import fem_sweep
-    started = []
-    real = sp.Popen
+def test_sweep_on_a_two_worker_cluster_equals_a_serial_run(tmp_path):
+    """The Dask sweep (2-worker LocalCluster) gives the records of the same FEM jobs run one
+    after another in this process, byte for byte but for the wall time."""
+    from comparisons.bound.fem_sweep import fem_task
+    cfgs = [Config(f"single_{v}", "test", "single", (v,), False) for v in (0.3, 0.8)]
+    text = default_params_text()
+    r = run_sweep(cfgs, h=2.0, params_text=text, cache_dir=tmp_path, workers=2)
+    assert r["computed"] == [c.id for c in cfgs] and not r["failed"]
+    for c in cfgs:
+        serial = fem_task({"config": asdict(c), "h": 2.0, "params_text": text}, 600)
+        assert serial["error"] is None
+        one = json.loads(serial["json"])
+        par = r["records"][c.id]
+        assert one.pop("seconds") > 0 and par.pop("seconds") > 0
+        assert one == par
+        assert serial["npz"] == Path(r["fields"][c.id]).read_bytes()
 
-    def popen(cmd, **kw):
-        p = real(argv, **kw)
-        started.append(p)
-        return p
-    monkeypatch.setattr(fem_sweep.subprocess, "Popen", popen)
-    return started
+
+def test_sweep_runs_on_a_running_scheduler(tmp_path):
+    """--scheduler: the sweep's tasks go to a scheduler this process did not start."""
+    from dask.distributed import LocalCluster
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                      dashboard_address=None) as lc:
+        c = Config("single_0.6", "test", "single", (0.6,), False)
+        r = run_sweep([c], h=2.0, params_text=default_params_text(), cache_dir=tmp_path,
+                      scheduler=lc.scheduler_address)
+    assert r["computed"] == ["single_0.6"] and r["records"]["single_0.6"]["converged"]
 
 
-def test_sweep_reports_a_worker_killed_by_a_signal(tmp_path, monkeypatch):
-    _fake_workers(monkeypatch, ["sh", "-c", "kill -9 $$"])
+def test_sweep_reports_a_killed_fem_process_and_a_dead_worker(tmp_path):
+    text = default_params_text()
     c = Config("single_0.4", "test", "single", (0.4,), False)
-    r = run_sweep([c], h=2.0, params_text=default_params_text(), cache_dir=tmp_path,
-                  workers=1, timeout=60)
+    r = run_sweep([c], h=2.0, params_text=text, cache_dir=tmp_path, workers=1,
+                  command=["sh", "-c", "kill -9 $$"])
     assert r["failed"] == {"single_0.4": "killed by signal 9"} and r["records"] == {}
-    assert not list(tmp_path.glob(".*"))
+    r = run_sweep([c], h=2.0, params_text=text, cache_dir=tmp_path, workers=1,
+                  command=["sh", "-c", "kill -9 $PPID"])          # kills the Dask worker
+    assert r["failed"] == {"single_0.4": "its worker process died (crash or out-of-memory "
+                                         "kill)"}
+    r = run_sweep([c], h=2.0, params_text=text, cache_dir=tmp_path, workers=1,
+                  command=["sh", "-c", "exec sleep 30"], timeout=1.0)
+    assert r["failed"] == {"single_0.4": "ran past the 1 s timeout"}
+    assert not list(tmp_path.iterdir())                       # nothing cached, no temporaries
 
 
-def test_interrupted_sweep_kills_its_workers_and_cleans_up(tmp_path, monkeypatch):
+def _processes(argv):
+    import psutil
+    return [p for p in psutil.process_iter(["cmdline"]) if p.info["cmdline"] == argv]
+
+
+def test_interrupted_sweep_shuts_the_cluster_down_and_leaves_nothing(tmp_path):
     import time as _time
-    from comparisons.bound import fem_sweep
-    started = _fake_workers(monkeypatch, ["sleep", "60"])
+    fake = ["sleep", "61.25"]
+    assert not _processes(fake)
 
-    class Clock:
-        perf_counter = staticmethod(_time.perf_counter)
-
-        @staticmethod
-        def sleep(s):
-            raise KeyboardInterrupt    # as SIGINT arrives while the workers run
-    monkeypatch.setattr(fem_sweep, "time", Clock)
+    def progress(stage, done, total, note):
+        t = _time.monotonic()
+        while len(_processes(fake)) < 2 and _time.monotonic() - t < 60:
+            _time.sleep(0.1)
+        raise KeyboardInterrupt      # as SIGINT arrives while both FEM processes run
     cfgs = [Config(f"single_{v}", "test", "single", (v,), False) for v in (0.3, 0.4)]
     with pytest.raises(KeyboardInterrupt):
         run_sweep(cfgs, h=2.0, params_text=default_params_text(), cache_dir=tmp_path,
-                  workers=2)
-    assert len(started) == 2 and all(p.poll() is not None for p in started)
-    assert not list(tmp_path.glob(".*")) and not list(tmp_path.glob("*.tmp*"))
+                  workers=2, progress=progress, command=["sh", "-c", "exec sleep 61.25"])
+    t = _time.monotonic()
+    while _processes(fake) and _time.monotonic() - t < 10:
+        _time.sleep(0.1)
+    assert not _processes(fake)          # died with their workers
+    assert not list(tmp_path.iterdir())
 
 
 def test_main_job_bound_section_labels_the_ci_run_and_the_cached_full_run(ci_run, tmp_path,

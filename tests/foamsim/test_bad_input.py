@@ -112,6 +112,9 @@ def _cases():
         "finite")
     add("simulate", "duration-negative", sim + ["--schedule", "{schedule}", "--duration", "-1"],
         "expected a duration")
+    add("consensus", "workers-0", ["--workers", "0", "--out", "{tmp}/o"], "--workers")
+    add("consensus", "scheduler-unreachable", ["--scheduler", "tcp://127.0.0.1:9", "--out",
+                                               "{tmp}/o"], "no Dask scheduler reachable")
     add("consensus", "seed-negative", ["--seed", "-1", "--out", "{tmp}/o"], "seed")
     add("consensus", "sheet-too-large", ["--sheet", "100x100", "--out", "{tmp}/o"],
         "expected at most")
@@ -145,6 +148,10 @@ def _cases():
     add("surrogate", "truth-is-out", sur + ["--truth", "{tmp}/d.csv"], "same file")
     add("surrogate", "truth-is-a-device", sur + ["--truth", "/dev/full"], "not a regular")
     add("compare", "workers-0", ["--workers", "0", "--out", "{tmp}/o"], "--workers")
+    add("compare", "scheduler-unreachable", ["--scheduler", "tcp://127.0.0.1:9", "--out",
+                                             "{tmp}/o"], "no Dask scheduler reachable")
+    add("compare", "scheduler-not-an-address", ["--scheduler", "nonsense", "--out", "{tmp}/o"],
+        "no Dask scheduler reachable")
     add("compare", "mesh-size-nan", ["--mesh-size", "nan", "--out", "{tmp}/o"], "finite")
     add("compare", "cache-is-a-file", ["--cache", "{tmp}/existing.txt", "--out", "{tmp}/o"],
         "--cache")

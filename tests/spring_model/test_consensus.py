@@ -222,3 +222,47 @@ def test_non_monotonic_on_constructed_series():
     assert non_monotonic([3, 1, 2], noise=0.5)["largest_trough"] == pytest.approx(1.0)
     assert non_monotonic([0.1, -0.1], noise=0.2)["non_monotonic"] is False     # sign in noise
     assert series_noise([1.0, 2.0, 3.0], [1.0, 2.5]) == pytest.approx(0.5)
+
+
+def _strip_seconds(o):
+    if isinstance(o, dict):
+        return {k: _strip_seconds(v) for k, v in o.items() if "seconds" not in k}
+    if isinstance(o, list):
+        return [_strip_seconds(v) for v in o]
+    return o
+
+
+def test_sweeps_on_a_dask_cluster_equal_the_serial_sweeps():
+    """The alpha sweep and the robustness runs through a 2-worker Dask cluster give the serial
+    records (each task has its own workspace and seed), but for the wall times."""
+    from spring_model.consensus import alpha_sweep, robustness_runs, serial_map
+    from comparisons.tasks import cluster, dask_mapper
+    lay = sheet(5, 4)
+    s0 = bent_levels(lay)
+    net = network_for(lay, P, s0)
+    ws = FastSolver(net)
+    x_bent = solve_equilibrium(net, s0, P, workspace=ws).x
+    comm = run_consensus(net, P, s0, "communication", x0=x_bent, workspace=ws,
+                         max_iterations=300)
+    eps = float(comm.mean_strain[-1])
+    runs = {"communication": comm,
+            "proprioceptive": run_consensus(net, P, s0, "proprioceptive", eps_star=eps,
+                                            x0=x_bent, workspace=ws, max_iterations=300)}
+    kw = dict(max_iterations=80, local_iterations=30)
+    a_ser, nu_ser = alpha_sweep(net, P, s0, x_bent, ws, runs, eps, (0.001, 0.004, 0.02),
+                                mapper=serial_map, **kw)
+    r_ser, c_ser = robustness_runs(net, P, s0, x_bent, ws, runs, eps, (0.3,), (2,), 11,
+                                   mapper=serial_map)
+    with cluster(2) as client:
+        m = dask_mapper(client)
+        a_par, nu_par = alpha_sweep(net, P, s0, x_bent, ws, runs, eps, (0.001, 0.004, 0.02),
+                                    mapper=m, **kw)
+        r_par, c_par = robustness_runs(net, P, s0, x_bent, ws, runs, eps, (0.3,), (2,), 11,
+                                       mapper=m)
+    assert _strip_seconds(a_par) == _strip_seconds(a_ser)
+    assert _strip_seconds(r_par) == _strip_seconds(r_ser)
+    for law in c_ser:
+        assert all(np.array_equal(x, y) for x, y in zip(c_ser[law], c_par[law]))
+    # the sweep saw a stable and an unstable alpha, so the comparison covers both outcomes
+    rows = a_ser["proprioceptive"]["runs"]
+    assert rows[0]["locally_stable_observed"] and not rows[-1]["locally_stable_observed"]

@@ -1,0 +1,108 @@
+"""Independent tasks on dask.distributed: a LocalCluster by default, a running scheduler if named.
+
+The default cluster is ``workers`` process workers with one thread each (no dashboard); a task
+whose worker dies (a crash, an out-of-memory kill) is not retried but reported as failed
+(``distributed.scheduler.allowed-failures`` = 0 on the local scheduler; a running scheduler
+keeps its own setting). Leaving the ``with cluster(...)`` block by any path, an exception or an
+interrupt included, cancels what is still running and shuts the local cluster down.
+
+Dask is imported only here and only when a cluster is asked for.
+"""
+from __future__ import annotations
+
+import logging
+import uuid
+from contextlib import contextmanager
+
+from spring_model.errors import InputError
+
+
+@contextmanager
+def cluster(workers: int = 2, scheduler: str | None = None, connect_timeout: float = 10.0):
+    """A dask.distributed Client: on ``scheduler`` (an address such as tcp://host:8786) when
+    given, else on a fresh LocalCluster of ``workers`` single-threaded process workers."""
+    import dask
+    from dask.distributed import Client, LocalCluster
+    if scheduler is not None:
+        try:
+            client = Client(scheduler, timeout=f"{connect_timeout}s")
+        except (OSError, ValueError, TypeError) as e:
+            raise InputError(f"scheduler {scheduler!r}: no Dask scheduler reachable there "
+                             f"({' '.join(str(e).split())[:160]})") from None
+        try:
+            yield client
+        finally:
+            client.close()
+        return
+    if not (isinstance(workers, int) and workers >= 1):
+        raise ValueError(f"workers = {workers!r}: expected an integer >= 1")
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0,
+                          "distributed.admin.system-monitor.gil.enabled": False}):
+        lc = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                          dashboard_address=None, silence_logs=logging.CRITICAL)
+        try:
+            client = Client(lc)
+            try:
+                yield client
+            finally:
+                client.close()
+        finally:
+            lc.close()
+
+
+def check_scheduler(address: str) -> None:
+    """Refuse, before any work, an address with no Dask scheduler answering within 3 s."""
+    with cluster(scheduler=address, connect_timeout=3.0):
+        pass
+
+
+def failure_text(exc: BaseException) -> str:
+    """One line for a failed task; a dead worker says so."""
+    if type(exc).__name__ == "KilledWorker":
+        return "its worker process died (crash or out-of-memory kill)"
+    return f"{type(exc).__name__}: {' '.join(str(exc).split())}"[:300]
+
+
+def map_tasks(client, fn, jobs: dict, *, on_done=None) -> dict:
+    """Run ``fn(*args)`` for every ``name: args`` of ``jobs`` on ``client``.
+
+    on_done : optional callback ``on_done(name, ok, value)`` as each task ends.
+    Returns {name: (True, result) or (False, one-line failure)}. Tasks still running when
+    this is left early (an exception, an interrupt) are cancelled."""
+    from dask.distributed import as_completed
+    run = uuid.uuid4().hex[:8]
+    futures = {client.submit(fn, *args, key=f"foamsim-{fn.__name__}-{name}-{run}", pure=False):
+               name for name, args in jobs.items()}
+    out = {}
+    try:
+        for f in as_completed(list(futures)):
+            name = futures[f]
+            if f.status == "finished":
+                out[name] = (True, f.result())
+            else:
+                out[name] = (False, failure_text(f.exception()))
+            if on_done is not None:
+                on_done(name, *out[name])
+    finally:
+        pending = [f for f in futures if not f.done()]
+        if pending:
+            client.cancel(pending, force=True)
+    return out
+
+
+def dask_mapper(client):
+    """A ``mapper(fn, arglist, on_done=None) -> list`` (the sweeps' contract, see
+    ``spring_model.consensus.serial_map``) that runs the calls as tasks on ``client``; the
+    list is in ``arglist`` order whatever order the tasks end in. A failed task raises
+    RuntimeError naming it."""
+    def mapper(fn, arglist, on_done=None):
+        jobs = {str(k): tuple(args) for k, args in enumerate(arglist)}
+
+        def ended(name, ok, value):
+            if not ok:
+                raise RuntimeError(f"{fn.__name__} task {name} failed: {value}")
+            if on_done is not None:
+                on_done(int(name), value)
+        res = map_tasks(client, fn, jobs, on_done=ended)
+        return [res[str(k)][1] for k in range(len(jobs))]
+    return mapper
