@@ -17,6 +17,16 @@ from contextlib import contextmanager
 from spring_model.errors import InputError
 
 
+# The local cluster's settings: a dead worker fails its task (no retries); no statistical
+# profiler (10 ms sampling), a 1 s event-loop tick and a 2 s system monitor: idle overhead of
+# a 2-worker cluster 19 % -> 4.5 % of one core (measured), which a 2-core machine feels.
+LOCAL_CONFIG = {"distributed.scheduler.allowed-failures": 0,
+                "distributed.worker.profile.enabled": False,
+                "distributed.admin.tick.interval": "1s",
+                "distributed.admin.system-monitor.interval": "2s",
+                "distributed.admin.system-monitor.gil.enabled": False}
+
+
 @contextmanager
 def cluster(workers: int = 2, scheduler: str | None = None, connect_timeout: float = 10.0):
     """A dask.distributed Client: on ``scheduler`` (an address such as tcp://host:8786) when
@@ -36,8 +46,7 @@ def cluster(workers: int = 2, scheduler: str | None = None, connect_timeout: flo
         return
     if not (isinstance(workers, int) and workers >= 1):
         raise ValueError(f"workers = {workers!r}: expected an integer >= 1")
-    with dask.config.set({"distributed.scheduler.allowed-failures": 0,
-                          "distributed.admin.system-monitor.gil.enabled": False}):
+    with dask.config.set(LOCAL_CONFIG):
         lc = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                           dashboard_address=None, silence_logs=logging.CRITICAL)
         try:

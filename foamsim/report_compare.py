@@ -101,6 +101,21 @@ def markdown(res: dict) -> str:
         for q, v in d["quantities"].items():
             L.append(f"| {q} | {_f(v['max'])} | {_f(v['bound_max'])} | "
                      f"{_f(v['ratio_to_bound'], '.3f')} | {'yes' if v['below_fifth'] else '**no**'} |")
+    w = d.get("worst_sleeved", {"status": "not run"})
+    L += ["", "### Where it is largest: the worst sleeved configuration at h, h/2, h/4", ""]
+    if w["status"] != "embedded":
+        L.append(f"Not in this run: {w['status']} (`{w.get('command', '')}`).")
+    else:
+        hv = ", ".join(f"{x:g}" for x in w["configuration"]["h_values"])
+        L += [f"`{w['configuration']['id']}` at h = {hv} mm ({w['method']}):", "",
+              "| quantity | observed order | error at h (max) | bound | ratio | < 1/5? |",
+              "|---|---|---|---|---|---|"]
+        for q, v in w["quantities"].items():
+            bf = v["below_fifth"]
+            L.append(f"| {q} | {_f(v['observed_order'], '.2f')} | "
+                     f"{_f(v['error_at_h']) if v['error_at_h'] is not None else 'none (not asymptotic)'}"
+                     f" | {_f(v['bound_max'])} | {_f(v['ratio_to_bound'], '.3f')} | "
+                     f"{'-' if bf is None else 'yes' if bf else '**no**'} |")
     L += ["", "## Where the gap lies", "", res["largest_sources_note"] + ":", ""]
     for k, src in enumerate(res["largest_sources"], 1):
         sb = src["errors"].get("squeeze_force", {})

@@ -18,9 +18,11 @@ Pipeline (pure functions on records; files only in the application layer):
 """
 from __future__ import annotations
 
+import json
 import time
 import warnings
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -43,6 +45,11 @@ LOADCELL_LEVELS = (0.0, 0.25, 0.5, 0.75, 1.0)
 CI_IDS = ("uniform_0.2", "uniform_0.7", "one_neighbour_0.25", "random7_4", "bent_sheet_bent",
           "unequal_centre_low_sleeve")
 DISC_CONFIG = "uniform_0.7"          # in both the full set and the CI subset
+# Issue 11 item 6: the worst sleeved configuration of the full envelope (largest withheld
+# Eq. (1) output RMS among the sleeved ones in the full run), solved at h, h/2, h/4 by
+# `python -m foamsim.discretisation_check`; its committed result is embedded when current.
+DISC_WORST = "unequal_centre_low_sleeve"
+DISC_FILE = Path(__file__).resolve().parents[2] / "docs" / "data" / "discretisation_check.json"
 A_GRID = tuple(round(0.1 * k, 10) for k in range(31))      # 0, 0.1, ..., 3.0
 LEVEL_BINS = (0.0, 0.25, 0.5, 0.75, 1.0001)
 DIFF_BINS = (-1.0001, -0.4, -0.1, 0.1, 0.4, 1.0001)
@@ -167,6 +174,31 @@ def loadcell_params(params: Params, lc: dict) -> tuple[Params, dict]:
     return p, {"k_membrane": float(lc["k_membrane"]), "k_internal_min": kmin,
                "k_internal_max": kmax,
                "source": "FEM virtual load cell (fem_reference.loadcell) at the sweep's mesh"}
+
+
+def embedded_discretisation(h: float, withheld: dict, path: Path = DISC_FILE) -> dict:
+    """The committed h / h/2 / h/4 study (``discretisation.study``) beside this run's bound,
+    if it is of the current FEM code and this h; else why not."""
+    from .fem_sweep import code_version
+    cmd = "python -m foamsim.discretisation_check"
+    if not path.is_file():
+        return {"status": "not run", "command": cmd}
+    rec = json.loads(path.read_text())
+    if rec.get("code_version") != code_version():
+        return {"status": "stale: the FEM code changed since it ran", "command": cmd}
+    if rec.get("h") != h:
+        return {"status": f"measured at h = {rec.get('h')} mm, this run uses {h} mm",
+                "command": cmd}
+    for q, r in rec["quantities"].items():
+        b = withheld.get(q, {}).get("max")
+        e = r["error_at_h"]
+        r["bound_max"] = b
+        r["ratio_to_bound"] = e / b if (e is not None and b) else None
+        r["below_fifth"] = None if e is None or not b else bool(e < b / 5)
+    rec["all_below_fifth"] = all(r["below_fifth"] for r in rec["quantities"].values())
+    rec["status"] = "embedded"
+    rec["command"] = cmd
+    return rec
 
 
 def disc_error(rec_h, rec_fine, network, params, order) -> dict:
@@ -359,8 +391,9 @@ def run(subset="full", *, h=1.0, workers=2, scheduler=None, cache_dir=None, para
             "h": h, "h_fine": h / 2,
             "order": recs[held_ids[0]]["mesh_error_estimate"]["observed_order"],
             "study": recs[held_ids[0]]["mesh_error_estimate"],
-            "note": "measured on an unloaded uniform configuration; issue 11 item 6 (the worst "
-                    "sleeved configuration with contact, h / 2 / 4) is not done yet"}
+            "note": "this run's estimate: an unloaded uniform configuration at h/2, with the "
+                    "order of the mesh study; the worst sleeved configuration at h, h/2, h/4 "
+                    "is in worst_sleeved"}
     if disc_cfg is not None:
         disc["configuration"]["h_values"] = [h, h / 2]
     if sw_fine and DISC_CONFIG in sw_fine["records"]:
@@ -373,6 +406,7 @@ def run(subset="full", *, h=1.0, workers=2, scheduler=None, cache_dir=None, para
             est[q]["below_fifth"] = bool(b and est[q]["max"] < b / 5)
         disc["quantities"] = est
         disc["all_below_fifth"] = all(est[q]["below_fifth"] for q in qs)
+    disc["worst_sleeved"] = embedded_discretisation(h, withheld)
 
     err_map = {i: entry_errors(m["output"], r["output"]) for i, m, r in
                zip(held_ids, held_q, ref_held)}
