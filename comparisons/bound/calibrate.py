@@ -22,7 +22,7 @@ from spring_model.layout import parse_layout
 from spring_model.network import network_for
 from spring_model.params import Params
 from spring_model.errors import ConvergenceError
-from spring_model.solvers import FastSolver, solve_equilibrium
+from spring_model.solvers import FastSolver, lattice_guess, solve_equilibrium
 
 from .configs import Config
 from .quantities import spring_quantities
@@ -43,6 +43,12 @@ GEOMETRIC = ("radius", "rel_position")   # normalised by the RMS inflation r - r
 # (2026-12-16; the solver aims at gtol / 2). 1e-7 N: positions to ~1e-7 mm, 1e-3 of the step.
 EVAL_GTOL = 1e-7     # [N]
 DIFF_STEP = 1e-4
+# A cold start on a symmetric lattice can land on a symmetric saddle whose negative curvature
+# is too weak for the solver's escape (unequal_centre_high at k_i 1.06 / 21.8 N/mm: the soft
+# ring buckles; 2026-12-16): then seeded starts perturbed by PERTURBATION_MM per coordinate
+# are tried, and the configurations that needed one are reported.
+PERTURBED_STARTS = 3
+PERTURBATION_MM = 0.05
 
 
 def with_theta(params: Params, theta) -> Params:
@@ -52,7 +58,9 @@ def with_theta(params: Params, theta) -> Params:
 
 class SpringEvaluator:
     """Spring-model quantities of many configurations, warm-started across parameter sets,
-    solved to EVAL_GTOL."""
+    solved to EVAL_GTOL. A failed warm solve is retried from the lattice with a fresh
+    workspace, then from PERTURBED_STARTS seeded perturbed lattices; ``perturbed`` names the
+    configurations that needed one."""
 
     def __init__(self, configs: list[Config], params: Params):
         self.configs = configs
@@ -64,6 +72,25 @@ class SpringEvaluator:
             self.nets.append(net)
             self.ws.append(FastSolver(net))
             self.x.append(None)
+        self.perturbed: set = set()
+
+    def _cold(self, i: int, lv, tight: Params):
+        self.ws[i] = FastSolver(self.nets[i])
+        try:
+            return solve_equilibrium(self.nets[i], lv, tight, workspace=self.ws[i])
+        except ConvergenceError as first:
+            x0 = lattice_guess(self.nets[i], lv, tight)
+            for seed in range(PERTURBED_STARTS):
+                xp = x0 + np.random.default_rng(seed).normal(scale=PERTURBATION_MM,
+                                                             size=x0.shape)
+                self.ws[i] = FastSolver(self.nets[i])
+                try:
+                    r = solve_equilibrium(self.nets[i], lv, tight, x0=xp, workspace=self.ws[i])
+                except ConvergenceError:
+                    continue
+                self.perturbed.add(self.configs[i].id)
+                return r
+            raise first
 
     def quantities(self, params: Params) -> list[dict]:
         out = []
@@ -77,9 +104,8 @@ class SpringEvaluator:
                                           workspace=self.ws[i])
                 except ConvergenceError:
                     # a warm start can sit on the far side of a saddle of the new parameters:
-                    # try once from the lattice with a fresh workspace, else raise
-                    self.ws[i] = FastSolver(self.nets[i])
-                    r = solve_equilibrium(self.nets[i], lv, tight, workspace=self.ws[i])
+                    # cold starts (class docstring), else raise
+                    r = self._cold(i, lv, tight)
                 self.x[i] = r.x
                 out.append(spring_quantities(r.x, self.nets[i], lv, params))
         return out
@@ -92,6 +118,7 @@ class Calibration:
     nfev: int
     success: bool
     message: str
+    perturbed: tuple = ()      # configurations that needed a perturbed cold start
 
 
 def calibrate(configs: list[Config], reference, params: Params, theta0=None,
@@ -152,4 +179,5 @@ def calibrate(configs: list[Config], reference, params: Params, theta0=None,
                         diff_step=DIFF_STEP, xtol=1e-10, ftol=1e-12, gtol=1e-10, max_nfev=200)
     th = full(res.x)
     return Calibration(theta=dict(zip(names, map(float, th))), cost=float(res.cost),
-                       nfev=int(res.nfev), success=bool(res.success), message=res.message)
+                       nfev=int(res.nfev), success=bool(res.success), message=res.message,
+                       perturbed=tuple(sorted(ev.perturbed)))

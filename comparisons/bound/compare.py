@@ -278,8 +278,9 @@ def run_fold(fold, by_id, fem_q, ctx, p_km: Params) -> tuple[dict, dict]:
         warnings.simplefilter("ignore", RuntimeWarning)
         cal = calibrate(cal_cfgs, ref_cal, p_km)
         p_cal = with_theta(p_km, [cal.theta[k] for k in FITTED])
-        cal_q = SpringEvaluator(cal_cfgs, p_cal).quantities(p_cal)
-        held_q = SpringEvaluator(held_cfgs, p_cal).quantities(p_cal)
+        ev_cal, ev_held = SpringEvaluator(cal_cfgs, p_cal), SpringEvaluator(held_cfgs, p_cal)
+        cal_q = ev_cal.quantities(p_cal)
+        held_q = ev_held.quantities(p_cal)
     qs = list(QUANTITIES)
     sources = largest_sources(cal_q, ref_cal, [(i, ctx[i]) for i in fold.calibration])
     chosen = ext.choose(sources)
@@ -287,7 +288,8 @@ def run_fold(fold, by_id, fem_q, ctx, p_km: Params) -> tuple[dict, dict]:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         ex = ext.calibrate_candidate(chosen, cal_cfgs, ref_cal, p_km, cal.theta)
-        ex_q = SpringEvaluator(held_cfgs, ex["params"]).quantities(ex["params"])
+        ev_ex = SpringEvaluator(held_cfgs, ex["params"])
+        ex_q = ev_ex.quantities(ex["params"])
     before = relative_rms(summary(stats_by_class(held_q, ref_held, qs)), ref_held)
     after = relative_rms(summary(stats_by_class(ex_q, ref_held, qs)), ref_held)
     strip = lambda st: {q: {k: st[q][k] for k in ("max", "p95", "rms", "rms_relative")}  # noqa: E731
@@ -304,6 +306,11 @@ def run_fold(fold, by_id, fem_q, ctx, p_km: Params) -> tuple[dict, dict]:
                       "chosen_because": f"addresses the top-ranked calibration source {top}",
                       "withheld_after": strip(after)},
         "nearest_calibration": {c.id: nearest_calibration(c, cal_cfgs) for c in held_cfgs},
+        # configurations whose spring solve needed a perturbed cold start (a symmetric saddle)
+        "perturbed_starts": {"calibration_fit": list(cal.perturbed),
+                             "calibrated_model": sorted(ev_cal.perturbed | ev_held.perturbed),
+                             "extension_fit": list(ex["perturbed"]),
+                             "extension_model": sorted(ev_ex.perturbed)},
     }
     return rec, {"held_q": held_q, "ref_held": ref_held, "params": p_cal, "ext_q": ex_q}
 

@@ -59,7 +59,8 @@ def calibrate_candidate(cand: Candidate, cal_configs, reference, params_km: Para
                     extra=((cand.parameter, cand.setter, cand.initial),))
     p = cand.setter(with_theta(p0, [cal.theta[k] for k in FITTED]), cal.theta[cand.parameter])
     return {"name": cand.name, "description": cand.description, "targets": list(cand.targets),
-            "theta": {**cal.theta, "cost": cal.cost, "success": cal.success}, "params": p}
+            "theta": {**cal.theta, "cost": cal.cost, "success": cal.success}, "params": p,
+            "perturbed": cal.perturbed}
 
 
 def choose(sources: list) -> Candidate:

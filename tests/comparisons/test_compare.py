@@ -341,3 +341,33 @@ def test_main_job_bound_section_labels_the_ci_run_and_the_cached_full_run(ci_run
     lines, _ = main_job.bound_section(tmp_path, PARAMS, default_params_text(), None,
                                       full_json=tmp_path / "old.json", render_png=False)
     assert "another FEM code version" in "\n".join(lines)
+
+
+def test_evaluator_tries_seeded_perturbed_starts_after_a_symmetric_saddle(monkeypatch):
+    """A cold solve that stops on a saddle from the exact lattice is retried from seeded
+    perturbed lattices; the configuration is named in ``perturbed``; all failing -> raise."""
+    from comparisons.bound import calibrate as cal
+    from spring_model.errors import ConvergenceError
+    from spring_model.solvers import lattice_guess
+    c = Config("unequal_centre_high", "unequal", "hex7", (0.9, 0.3, 0.3, 0.3, 0.3, 0.3, 0.3),
+               False)
+    real = cal.solve_equilibrium
+    calls = []
+
+    def solve(net, lv, p, x0=None, workspace=None):
+        calls.append(x0)
+        lat = lattice_guess(net, lv, p)
+        if x0 is None or np.array_equal(x0, lat):
+            raise ConvergenceError("stationary point is not a minimum (planted)")
+        return real(net, lv, p, x0=x0, workspace=workspace)
+    monkeypatch.setattr(cal, "solve_equilibrium", solve)
+    ev = cal.SpringEvaluator([c], PARAMS)
+    q = ev.quantities(PARAMS)
+    assert ev.perturbed == {"unequal_centre_high"} and np.isfinite(q[0]["radius"]).all()
+    assert len(calls) == 3                # warm (none yet), cold lattice, first perturbed start
+
+    def never(*a, **k):
+        raise ConvergenceError("planted")
+    monkeypatch.setattr(cal, "solve_equilibrium", never)
+    with pytest.raises(ConvergenceError):
+        cal.SpringEvaluator([c], PARAMS).quantities(PARAMS)
