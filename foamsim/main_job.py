@@ -13,6 +13,7 @@ Layout of ``--out`` (written whole or not at all):
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 from spring_model.records import to_json
 
@@ -245,6 +246,10 @@ def fem_section(tmp, params, progress, render=True) -> tuple[list[str], dict]:
                    "membrane_strain_range": [float(ms.min()), float(ms.max())]}
 BOUND_CASE = {"subset": "ci", "h": 1.5}
 FULL_COMPARE_JSON = "results/compare/compare.json"    # where README's full `compare` writes
+# the committed full-envelope run (docs/compare.md, "Results"): shown when of the current FEM
+# code and no newer local run exists
+COMMITTED_COMPARE_JSON = str(Path(__file__).resolve().parents[1] / "docs" / "data"
+                             / "compare_full" / "compare.json")
 
 
 def _fold_rows(rec) -> list[str]:
@@ -258,11 +263,12 @@ def _fold_rows(rec) -> list[str]:
     return rows
 
 
-def bound_section(tmp, params, params_text, progress, full_json=FULL_COMPARE_JSON,
+def bound_section(tmp, params, params_text, progress, full_json=None,
                   render_png=True) -> tuple[list[str], dict]:
     """The error bound: ``foamsim compare`` on the CI subset, run now (its FEM runs come from
     the shared result cache when present), and the full envelope's result when a run of the
-    current FEM code exists at ``full_json``; each labelled."""
+    current FEM code exists at ``full_json`` (default: a local `results/compare` run, else
+    the committed one); each labelled."""
     import json
     from pathlib import Path
     from comparisons.bound import compare
@@ -293,26 +299,34 @@ def bound_section(tmp, params, params_text, progress, full_json=FULL_COMPARE_JSO
              f"- {headline_text(rec)}", "", *_fold_rows(rec), ""]
     for f in figs:
         lines += [f"![{f}](bound/{f})", ""]
-    full = Path(full_json)
     summary = {"ci": {"headline": rec["output_headline"],
                       "squeeze_max": rec["bound"]["withheld"]["squeeze_force"]["max"]},
                "full": None}
-    try:
-        frec = json.loads(full.read_text()) if full.is_file() else None
-    except (OSError, ValueError):
-        frec = None
-    if (frec and frec.get("subset") == "full" and frec.get("gas_map") == "hardware_radius"
-            and frec.get("fem", {}).get("code_version") == fem["code_version"]):
-        lines += [f"**Full envelope, cached result** (`{full}`, written by an earlier "
-                  "`foamsim compare --out results/compare` with the current FEM code): "
-                  f"{headline_text(frec)}.", "", *_fold_rows(frec), ""]
-        summary["full"] = {"path": str(full), "headline": frec["output_headline"]}
+    paths = [full_json] if full_json is not None else [FULL_COMPARE_JSON, COMMITTED_COMPARE_JSON]
+    seen = []
+    for path in map(Path, paths):
+        try:
+            frec = json.loads(path.read_text()) if path.is_file() else None
+        except (OSError, ValueError):
+            frec = None
+        seen.append((path, frec))
+        if (frec and frec.get("subset") == "full" and frec.get("gas_map") == "hardware_radius"
+                and frec.get("fem", {}).get("code_version") == fem["code_version"]):
+            what = ("committed result" if str(path) == COMMITTED_COMPARE_JSON else
+                    "cached result")
+            lines += [f"**Full envelope, {what}** (`{path}`, written by `foamsim compare` "
+                      "with the current FEM code; not run now): "
+                      f"{headline_text(frec)}.", "", *_fold_rows(frec), ""]
+            summary["full"] = {"path": str(path), "headline": frec["output_headline"],
+                               "label": what}
+            break
     else:
-        why = ("none found" if frec is None else
-               "it is from another FEM code version or pipeline, so it is not shown")
-        lines += [f"**Full envelope**: no cached result of the current code at `{full}` "
-                  f"({why}); `foamsim compare --out results/compare` makes one (39 FEM runs, "
-                  "cold ~30-45 min on 2 cores).", ""]
+        why = "; ".join(f"`{p}`: " + ("none found" if r is None else
+                                      "another FEM code version or pipeline, not shown")
+                        for p, r in seen)
+        lines += [f"**Full envelope**: no result of the current FEM code ({why}); "
+                  "`foamsim compare --out results/compare` makes one (39 FEM runs, "
+                  "cold ~40 min on 2 cores).", ""]
     lines += ["Data: `bound/compare.json`. Method and caveats: docs/compare.md.", ""]
     return lines, summary
 

@@ -326,7 +326,7 @@ def test_main_job_bound_section_labels_the_ci_run_and_the_cached_full_run(ci_run
     lines, summ = main_job.bound_section(tmp_path, PARAMS, default_params_text(), None,
                                          full_json=tmp_path / "none.json", render_png=False)
     text = "\n".join(lines)
-    assert "**CI subset, run now**" in text and "no cached result of the current code" in text
+    assert "**CI subset, run now**" in text and "no result of the current FEM code" in text
     assert sum(ln.startswith("| uniform |") or ln.startswith("| unequal |") for ln in lines) == 2
     assert summ["full"] is None and summ["ci"]["squeeze_max"] == \
         d["bound"]["withheld"]["squeeze_force"]["max"]
@@ -341,6 +341,13 @@ def test_main_job_bound_section_labels_the_ci_run_and_the_cached_full_run(ci_run
     lines, _ = main_job.bound_section(tmp_path, PARAMS, default_params_text(), None,
                                       full_json=tmp_path / "old.json", render_png=False)
     assert "another FEM code version" in "\n".join(lines)
+    # by default: a local results/compare run first, else the committed one, labelled so
+    monkeypatch.setattr(main_job, "FULL_COMPARE_JSON", str(tmp_path / "none.json"))
+    monkeypatch.setattr(main_job, "COMMITTED_COMPARE_JSON", str(tmp_path / "full.json"))
+    lines, summ = main_job.bound_section(tmp_path, PARAMS, default_params_text(), None,
+                                         render_png=False)
+    assert "**Full envelope, committed result**" in "\n".join(lines)
+    assert summ["full"]["label"] == "committed result"
 
 
 def test_evaluator_tries_seeded_perturbed_starts_after_a_symmetric_saddle(monkeypatch):
