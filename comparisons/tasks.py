@@ -1,6 +1,7 @@
 """Independent tasks on dask.distributed: a LocalCluster by default, a running scheduler if named.
 
-The default cluster is ``workers`` process workers with one thread each (no dashboard); a task
+The default cluster is ``workers`` process workers with one thread each (its HTTP endpoint
+on a free port: Dask's fixed :8787 warns when another cluster holds it); a task
 whose worker dies (a crash, an out-of-memory kill) is not retried but reported as failed
 (``distributed.scheduler.allowed-failures`` = 0 on the local scheduler; a running scheduler
 keeps its own setting). Leaving the ``with cluster(...)`` block by any path, an exception or an
@@ -48,7 +49,7 @@ def cluster(workers: int = 2, scheduler: str | None = None, connect_timeout: flo
         raise ValueError(f"workers = {workers!r}: expected an integer >= 1")
     with dask.config.set(LOCAL_CONFIG):
         lc = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                          dashboard_address=None, silence_logs=logging.CRITICAL)
+                          dashboard_address=":0", silence_logs=logging.CRITICAL)
         try:
             client = Client(lc)
             try:
