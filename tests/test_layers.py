@@ -77,7 +77,7 @@ def test_library_never_prints_or_reads_argv():
 
 def test_spring_model_imports_with_numpy_and_scipy_only():
     blocked = ["dolfinx", "gmsh", "pyvista", "vtk", "petsc4py", "pyamg", "mpi4py",
-               "matplotlib", "meshio", "foamsim"]
+               "matplotlib", "meshio", "dask", "distributed", "foamsim"]
     code = f"""
 import importlib.abc, pkgutil, sys
 BLOCKED = {blocked!r}
