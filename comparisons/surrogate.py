@@ -37,6 +37,12 @@ refit). k_internal_min is capped at k_internal_max. The draws are recorded under
 ``base_params``; ``base_mismatch`` records where the effect-free, noise-free trace of the
 drawn parameters differs from the parameter file's (best global scale, t >= 5 s): the RMS per
 sensor class and window (comparisons/refit.py) and the largest cell.
+
+An FEM base (issue 15, test bed (b); ``fem_base``): step 1's simulator output is replaced by
+the FEM reference's, run quasi-statically along the protocol's level trajectory (a leak
+included; ``comparisons/fem_driven.py``, FEM results from the shared cache, computed when
+missing). ``base_mismatch`` is then where the spring model, best refitted, still misses the
+effect-free FEM trace (``fem_driven.fem_mismatch``); ``fem_base`` records the FEM states.
 """
 from __future__ import annotations
 
@@ -87,6 +93,7 @@ class SurrogateSpec:
     param_range: tuple = (0.7, 1.4)      # factor range of DRAWN_FACTORS
     rest_length_range: float = 0.05      # membrane_rest_length x U(1 - r, 1 + r)
     compressions: tuple = ("vector", "magnitude", "squeeze")   # readings drawn among
+    fem_base: bool = False               # the FEM reference as the base (bed (b))
 
 
 def parse_effects(text: str) -> tuple:
@@ -272,14 +279,20 @@ def check_spec(spec: SurrogateSpec, *, limits: bool = True) -> None:
     if bad_c or not spec.compressions:
         raise InputError(f"compressions {','.join(spec.compressions)!r}: expected a "
                          f"comma-separated subset of {', '.join(COMPRESSIONS)}")
+    if spec.fem_base and spec.draw_params:
+        raise InputError("fem_base and draw_params: expected one base (the FEM takes no "
+                         "spring-model parameters)")
     if spec.effect_trials is not None:
         bad = [k for k in spec.effect_trials if not 0 <= k < spec.trials]
         if bad:
             raise InputError(f"effect_trials {bad[0]}: expected trial ids 0..{spec.trials - 1}")
 
 
-def make_surrogate(protocol, params, spec: SurrogateSpec, *, limits: bool = True):
-    """Returns (csv text, record): the data set and its truth (effects, parameters, R0)."""
+def make_surrogate(protocol, params, spec: SurrogateSpec, *, limits: bool = True,
+                   fem_options: dict | None = None):
+    """Returns (csv text, record): the data set and its truth (effects, parameters, R0).
+    fem_options: keywords of ``fem_driven.fem_path`` (cache_dir, workers, scheduler,
+    progress) for an FEM base."""
     from spring_model.actuation import simulate
     from spring_model.network import network_for
     from spring_model.protocol import check_protocol
@@ -296,6 +309,10 @@ def make_surrogate(protocol, params, spec: SurrogateSpec, *, limits: bool = True
     truth = draw_truth(spec, channels, rng)
     events = tuple(sorted({float(c[0]) for c in protocol.commands}))
     sched = protocol.schedule(layout.n_modules)
+    path = None
+    if spec.fem_base:
+        from . import fem_driven
+        path = fem_driven.fem_path(protocol, params, channels, **(fem_options or {}))
 
     def signal(truth):
         hook = None
@@ -303,11 +320,15 @@ def make_surrogate(protocol, params, spec: SurrogateSpec, *, limits: bool = True
             active, _ = active_and_facing(protocol, net)
             hook = leak_hook(protocol.commands, active, truth["leak"]["lambda_per_s"],
                              spec.leak_exponent, params.actuation.dt)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            log = simulate(net, params, s0, sched, protocol.duration_s, level_hook=hook)
-        t = log.time
-        out = log.output[:, L, [j for _, j in channels]]
+        if path is not None:              # the FEM along the protocol's levels
+            t, lv = fem_driven.level_trajectory(protocol, params, hook)
+            out = fem_driven.fem_trace(path, lv[:, path["active"]])
+        else:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                log = simulate(net, params, s0, sched, protocol.duration_s, level_hook=hook)
+            t = log.time
+            out = log.output[:, L, [j for _, j in channels]]
         o0 = out[t <= 5.0 + 1e-9].mean(axis=0)
         x = out - o0
         if "hysteresis" in truth:
@@ -330,7 +351,7 @@ def make_surrogate(protocol, params, spec: SurrogateSpec, *, limits: bool = True
         return t, y, scale
 
     t, y, scale = signal(truth)
-    if spec.effect_trials is not None or spec.draw_params:
+    if spec.effect_trials is not None or spec.draw_params or spec.fem_base:
         y_bare = y if not truth else signal({})[1]
     r0 = R0_NOMINAL * rng.uniform(0.7, 1.3, len(channels))
     trials = tuple(range(spec.trials))
@@ -362,4 +383,9 @@ def make_surrogate(protocol, params, spec: SurrogateSpec, *, limits: bool = True
            "channels": [list(c) for c in channels], "base_params": base_rec}
     if spec.draw_params:
         rec["base_mismatch"] = base_mismatch(protocol, file_params, channels, y_bare, t)
+    if path is not None:
+        rec["base_mismatch"] = fem_driven.fem_mismatch(protocol, file_params, channels,
+                                                       y_bare, t)
+        rec["fem_base"] = {k: (v.tolist() if isinstance(v, np.ndarray) else v)
+                           for k, v in path.items()}
     return text, rec

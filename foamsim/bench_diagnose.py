@@ -25,6 +25,14 @@ identified; base mismatch localised (sets whose compression reading was changed:
 diagnosis's location of the base mismatch, the parameters' ``where`` or the structural
 finding when no parameter was refitted, equals the generator's ``base_mismatch.where``,
 class and window); seconds per set; crashes. Writes wrong_base.json and prints the table.
+
+``--bed fem-base`` (issue 15, test bed (b)): the same plan, noise and scores, on logs whose
+base is the FEM reference run along the protocol (``SurrogateSpec.fem_base``,
+comparisons/fem_driven.py; its 9 FEM states from the shared result cache, computed first
+when missing, ~20-40 min). Localised: the diagnosis's structural remainder (class, window)
+equals the generator's ``base_mismatch.where`` (the largest residual after the best refit
+of the spring model to the effect-free FEM traces), scored on every set. Writes
+fem_base.json.
 """
 from __future__ import annotations
 
@@ -89,24 +97,27 @@ def wrong_base_plan(n_sets: int, first_seed: int) -> list:
     return plan
 
 
-def _wrong_base_task(i, seed, effects, white, ar):
-    """One set of bed (a), as a Dask task (its own default parameters and protocol)."""
+def _wrong_base_task(i, seed, effects, white, ar, fem_base=False, cache_dir=None):
+    """One set of bed (a) (or (b) with ``fem_base``), as a Dask task (its own default
+    parameters and protocol)."""
     return run_wrong_base_one(load_protocol("validation7"), load_params(None), i, seed,
-                              effects, white, ar)
+                              effects, white, ar, fem_base=fem_base, cache_dir=cache_dir)
 
 
 def _synthetic_task(effects, seed, cond, kw):
     return run_one(load_protocol("validation7"), load_params(None), effects, seed, cond, **kw)
 
 
-def run_wrong_base_one(protocol, params, i, seed, effects, white, ar):
+def run_wrong_base_one(protocol, params, i, seed, effects, white, ar, fem_base=False,
+                       cache_dir=None):
     row = {"set": i, "seed": seed, "truth": _label(effects), "noise_white_pct": white,
            "noise_ar1_pct": ar}
     try:
         t0 = time.perf_counter()
         text, truth = make_surrogate(protocol, params, SurrogateSpec(
             effects=effects, seed=seed, noise=white, ar_noise=ar, ar_rho=0.9,
-            draw_params=True))
+            draw_params=not fem_base, fem_base=fem_base),
+            fem_options={"cache_dir": cache_dir, "workers": 1})
         row["generate_seconds"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         rec = diagnose(parse_logs(text, 7), protocol, params).record
@@ -116,7 +127,11 @@ def run_wrong_base_one(protocol, params, i, seed, effects, white, ar):
         return row
     b, bm = truth["base_params"], truth["base_mismatch"]
     rp, st, gp = rec["refitted_parameters"], rec["structural"], rec["gaps"]
-    if gp["parameters"]["where"]:
+    if fem_base:                       # the truth is the remainder after the best refit
+        b = {"factors": None, "compression": None, "compression_changed": True,
+             "membrane_rest_length_factor": None}
+        loc = (st["class"], st["window"], "structural")
+    elif gp["parameters"]["where"]:
         where = gp["parameters"]["where"]
         loc = (where["class"], where["window"], "parameters")
     else:
@@ -139,6 +154,8 @@ def run_wrong_base_one(protocol, params, i, seed, effects, white, ar):
         "noise_floor": rec["noise_floor"]["rms_pct_of_R0"],
         "linearisation_rms": rp["linearisation_check"]["rms_pct_of_R0"],
         "non_finite_replaced": len(rec["non_finite_replaced"])})
+    if fem_base:
+        row.update({"fem_refit": bm["refit"], "true_compression": bm["refit"]["compression"]})
     return row
 
 
@@ -178,6 +195,22 @@ def summarise_wrong_base(rows) -> dict:
 def main_wrong_base(a) -> int:
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
+    fem = a.bed == "fem-base"
+    cache_dir = None
+    if fem:                  # the FEM states first (cached), so the sets only read them
+        from comparisons.bound.fem_sweep import default_cache_dir
+        from comparisons.fem_driven import fem_path
+        from comparisons.surrogate import UNRECORDED_SENSOR
+        from .progress import Progress
+        cache_dir = str(default_cache_dir())
+        path = fem_path(load_protocol("validation7"), load_params(None),
+                        [(0, j) for j in range(6) if j != UNRECORDED_SENSOR],
+                        cache_dir=cache_dir, workers=a.workers, scheduler=a.scheduler,
+                        progress=Progress())
+        print(f"FEM base: {len(path['computed'])} states computed, {len(path['cached'])} "
+              f"cached; interpolation check max {path['interpolation']['max_abs']:.3g} "
+              f"({100 * path['interpolation']['max_relative_to_range']:.2g} % of the "
+              "range)", file=sys.stderr, flush=True)
     rows_path = out / "rows.jsonl"
     done = {}
     if rows_path.exists():
@@ -185,7 +218,7 @@ def main_wrong_base(a) -> int:
             if ln.strip():
                 r = json.loads(ln)
                 done[r["set"]] = r
-    jobs = {str(i): (i, seed, eff, white, ar)
+    jobs = {str(i): (i, seed, eff, white, ar, fem, cache_dir)
             for i, seed, eff, white, ar in wrong_base_plan(a.sets, a.first_seed)
             if i not in done and not (a.only and a.only not in eff)}
 
@@ -206,8 +239,8 @@ def main_wrong_base(a) -> int:
     rows = [done[i] for i in sorted(done) if i < a.sets
             and (not a.only or a.only in done[i]["truth"].split("+"))]
     summary = summarise_wrong_base(rows)
-    (out / "wrong_base.json").write_text(json.dumps({"summary": summary, "rows": rows},
-                                                    indent=1))
+    (out / ("fem_base.json" if fem else "wrong_base.json")).write_text(
+        json.dumps({"summary": summary, "rows": rows}, indent=1))
     print(json.dumps({k: v for k, v in summary.items() if k != "confusion"}, indent=1))
     print("confusion (truth -> predicted):")
     for t, c in sorted(summary["confusion"].items()):
@@ -217,8 +250,10 @@ def main_wrong_base(a) -> int:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="bench_diagnose", description=__doc__.split("\n")[0])
-    ap.add_argument("--bed", default="synthetic", choices=["synthetic", "wrong-base"],
-                    help="synthetic: the issue-6 benchmark; wrong-base: issue 15 bed (a)")
+    ap.add_argument("--bed", default="synthetic",
+                    choices=["synthetic", "wrong-base", "fem-base"],
+                    help="synthetic: the issue-6 benchmark; wrong-base: issue 15 bed (a); "
+                         "fem-base: issue 15 bed (b)")
     ap.add_argument("--sets", type=int, default=40, help="wrong-base: data sets")
     ap.add_argument("--only", default=None, metavar="EFFECT",
                     help="wrong-base: only the plan's sets whose truth contains EFFECT")
@@ -234,7 +269,7 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if a.workers < 1:
         ap.error(f"--workers {a.workers}: expected an integer >= 1")
-    if a.bed == "wrong-base":
+    if a.bed in ("wrong-base", "fem-base"):
         return main_wrong_base(a)
     truths = [()] + [(e,) for e in NAMES]
     main_jobs, extra_jobs = [], []          # (effects, seed, condition, kw[, case])

@@ -312,6 +312,17 @@ def build_parser() -> ArgumentParser:
                    help="with --draw-params: membrane_rest_length x U(1-R, 1+R), 0 <= R < 1")
     p.add_argument("--compressions", default="vector,magnitude,squeeze", metavar="LIST",
                    help="with --draw-params: the compression readings drawn among")
+    p.add_argument("--fem-base", action="store_true",
+                   help="the FEM reference as the base instead of the simulator: the "
+                        "protocol run quasi-statically through the FEM (docs/diagnosis.md, "
+                        "test bed (b); 9 FEM states, from the result cache or computed, "
+                        "~20-40 min cold)")
+    p.add_argument("--workers", type=bounded_int(1, 64, what="a number of processes"),
+                   default=2,
+                   help="with --fem-base: local Dask workers for missing FEM states")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="with --fem-base: compute missing FEM states on this running Dask "
+                        "scheduler")
     p.add_argument("--truth", default=None, metavar="FILE",
                    help="also write the truth as JSON here")
     p.add_argument("--out", required=True, metavar="FILE", help="output CSV")

@@ -495,13 +495,30 @@ def cmd_surrogate(a) -> int:
                          effect_trials=_trial_list(a.effect_trials),
                          draw_params=a.draw_params, param_range=_range_pair(a.param_range),
                          rest_length_range=a.rest_length_range,
-                         compressions=tuple(c.strip() for c in a.compressions.split(",")))
+                         compressions=tuple(c.strip() for c in a.compressions.split(",")),
+                         fem_base=a.fem_base)
     check_spec(spec, limits=not a.allow_large)
-    text, rec = make_surrogate(protocol, params, spec, limits=not a.allow_large)
+    fem_options = None
+    if a.fem_base:
+        from comparisons.bound.fem_sweep import default_cache_dir
+        from comparisons.fem_driven import check_fem_protocol
+        check_fem_protocol(protocol)
+        if a.scheduler is not None:
+            from comparisons.tasks import check_scheduler
+            check_scheduler(a.scheduler)
+        fem_options = {"cache_dir": default_cache_dir(), "workers": a.workers,
+                       "scheduler": a.scheduler, "progress": Progress()}
+    text, rec = make_surrogate(protocol, params, spec, limits=not a.allow_large,
+                               fem_options=fem_options)
     if truth is not None:
         truth.write(to_json(rec))
     out.write(text)
     base = ""
+    if a.fem_base:
+        w = rec["base_mismatch"]["where"]
+        base = (f"; FEM base ({len(rec['fem_base']['cached'])} states cached, "
+                f"{len(rec['fem_base']['computed'])} computed), largest residual after the "
+                f"best refit: {w['class']} / {w['window']} {w['rms_pct_of_R0']:.3g} % of R0")
     if rec["base_params"]["drawn"]:
         b = rec["base_params"]
         base = ("; base drawn: " + ", ".join(f"{n} x{f:.3g}" for n, f in b["factors"].items())

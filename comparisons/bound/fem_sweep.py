@@ -70,9 +70,13 @@ def code_version() -> str:
 
 
 def fem_relevant(params_text: str) -> str:
-    """The part of a parameter file the FEM reads: the [module] and [sleeve] tables (r_min,
-    the free radius r*(s) for the sleeve's rest length, the sleeve stiffness and rest
-    perimeter), as parsed values, so that changing e.g. [sensor] reuses the cache."""
+    """The part of a parameter file hashed into the cache key: the [module] and [sleeve]
+    tables as parsed values (changing e.g. [sensor] reuses the cache). The FEM sheet reads
+    no spring-model parameter since issue 11 (its inputs are in docs/fem.md); the virtual
+    load cell reads the membrane strip's length (membrane_rest_length) and r_min as the
+    limit of its squeeze. Hashing both tables is stricter than needed and kept: a narrower
+    key would invalidate every cached FEM result (narrow it with the next FEM code change,
+    which invalidates them anyway)."""
     from spring_model.params import params_from_dict, tomllib
     p = params_from_dict(tomllib.loads(params_text), "parameters")
     return json.dumps({"module": asdict(p.module), "sleeve": asdict(p.sleeve)}, sort_keys=True)

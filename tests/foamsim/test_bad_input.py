@@ -145,6 +145,11 @@ def _cases():
     add("surrogate", "leak-exponent-nan", sur + ["--leak-exponent", "nan"], "finite")
     add("surrogate", "noise-inf", sur + ["--noise", "inf"], "finite")
     add("surrogate", "seed-negative", sur + ["--seed", "-3"], "seed")
+    add("surrogate", "fem-base-and-draw-params", sur + ["--fem-base", "--draw-params"],
+        "one base")
+    add("surrogate", "fem-base-workers-0", sur + ["--fem-base", "--workers", "0"], "--workers")
+    add("surrogate", "fem-base-scheduler-unreachable",
+        sur + ["--fem-base", "--scheduler", "tcp://127.0.0.1:9"], "no Dask scheduler reachable")
     add("surrogate", "truth-is-out", sur + ["--truth", "{tmp}/d.csv"], "same file")
     add("surrogate", "truth-is-a-device", sur + ["--truth", "/dev/full"], "not a regular")
     add("compare", "workers-0", ["--workers", "0", "--out", "{tmp}/o"], "--workers")
