@@ -4,7 +4,9 @@ the existing spring-model demo, and ``index.md`` listing every figure and the ke
 
 Layout of ``--out`` (written whole or not at all):
     index.md, index.html, summary.json
-    fem/          fem.json, fem_sensors.png (sleeved hex7)
+    bound/        compare.json, output_error_by_A.png, bound.png (the CI subset, h = 2 mm,
+                  run as a child process from the start; the committed full result beside)
+    fem/          fem.json, fem_sensors.png (the CI subset's sleeved hex7, from the cache)
     diagnosis/    diagnosis.json, data_synthetic.csv, truth.json, PNGs
     validation/   validation.json, listener_traces.csv, fig4b_listener.png, ...
     consensus/    consensus.json, fig5b_strain.png, fig5c_block_change.png, renders, ...
@@ -12,6 +14,7 @@ Layout of ``--out`` (written whole or not at all):
 """
 from __future__ import annotations
 
+import contextlib
 import time
 from pathlib import Path
 
@@ -116,6 +119,13 @@ def validation_section(rec, figs, prefix="validation/", preset=None) -> list[str
     return lines
 
 
+# the main job's sweep grid: a subset of `foamsim consensus`'s (spring_model.consensus
+# ALPHA_SWEEP, NOISE_LEVELS, STUCK_COUNTS) that keeps the grid points around both laws'
+# observed crossing (0.002, 0.004), so alpha_crit comes out the same
+DEMO_SWEEP = {"alphas": (0.001, 0.002, 0.004, 0.008, 0.015), "noise_levels": (0.3, 3.0),
+              "stuck_counts": (5,)}
+
+
 def consensus_section(rec, figs, prefix="consensus/") -> list[str]:
     from spring_model.consensus import LAWS
     from .figures_consensus import summary_lines
@@ -149,6 +159,9 @@ def consensus_section(rec, figs, prefix="consensus/") -> list[str]:
         lines += [f"{names.get(f, f)}:", "", f"![{f}]({prefix}{f})", ""]
     if "alpha_sweep" in rec:
         lines += ["### Effect of alpha (linearised bound vs observed)", "",
+                  f"Grid: alpha = {', '.join(f'{a:g}' for a in rec['alpha_sweep']['alphas'])}"
+                  " (the main job's subset; `foamsim consensus` sweeps 15 values, 4 noise "
+                  "levels and 3 stuck counts).", "",
                   "| law | predicted alpha_crit (rho(T) = 1) | observed local crossing | "
                   "largest alpha reaching 1 % from bent | smallest alpha failing |",
                   "|---|---|---|---|---|"]
@@ -194,57 +207,70 @@ def consensus_section(rec, figs, prefix="consensus/") -> list[str]:
 
 
 # Time budget per section [s] on the 2-core machine (printed in the index beside the time taken)
-# (targets on an idle machine; measured 2026-12-16 with the cores shared: FEM 142 s)
-# (the diagnosis section's wrong-base case took 211-301 s loaded, 2026-12-16: over budget)
+# (targets on an idle machine; measured 2026-12-17 cold, before the bound ran in the
+# background: validation 17, consensus 397, diagnosis 117, FEM 103, bound 328, total 963 s)
 BUDGET_S = {"validation": 40, "consensus": 150, "demo": 20, "diagnosis": 30, "fem": 90,
             "bound": 60, "total": 300}
-FEM_CASE = {"layout": "hex7", "sleeve": True, "level": 0.5, "h": 1.0}
+# the FEM section shows the CI subset's sleeved configuration (module 1 at 0.25, as in the
+# validation sequence) at the bound's mesh size: the bound run computes it, the section
+# reads it from the shared result cache
+FEM_CASE = {"config": "one_neighbour_0.25"}
 
 
-def fem_section(tmp, params, progress, render=True) -> tuple[list[str], dict]:
-    """The FEM reference on the sleeved hex7 cluster at one level: fem.json and a render of
-    the deformed mesh with the sensors coloured by the reported membrane strain."""
-    import numpy as np
-    from .render import import_vtk_first, render_fem_sensors
-    if render:
-        import_vtk_first()               # VTK before dolfinx (dolfinx 0.5.2)
-    from mpi4py import MPI
-    from fem_reference.results import fields
-    from fem_reference.run import deformed_strain_field, run_configuration
-    from spring_model.layout import parse_layout
-    c = FEM_CASE
-    n = parse_layout(c["layout"]).n_modules
-    rec, model = run_configuration(c["layout"], np.full(n, c["level"]), sleeve=c["sleeve"],
-                                   h=c["h"], comm=MPI.COMM_SELF,
-                                   progress=progress)
+def _fem_config():
+    from comparisons.bound.configs import envelope
+    return {c.id: c for c in envelope()}[FEM_CASE["config"]]
+
+
+def fem_section(tmp, params, progress, render=True, *, h=None,
+                params_text=None) -> tuple[list[str], dict]:
+    """The FEM reference on one configuration (FEM_CASE) through the shared result cache
+    (computed as a Dask task when missing): fem.json and a render of the deformed mesh with
+    the sensors coloured by the reported membrane strain."""
     import json
+    import numpy as np
+    from comparisons.bound.fem_sweep import default_cache_dir, raise_failures, run_sweep
+    from spring_model.params import default_params_text
+    c = _fem_config()
+    h = BOUND_CASE["h"] if h is None else h
+    sw = run_sweep([c], h=h, params_text=params_text or default_params_text(),
+                   cache_dir=default_cache_dir(), workers=1, progress=progress)
+    if sw["failed"]:
+        raise_failures(sw)
+    rec = sw["records"][c.id]
     (tmp / "fem.json").write_text(json.dumps(rec, indent=1) + "\n")   # as ``foamsim fem``
     ms = np.array([[s["membrane_strain"] for s in m["sensors"]] for m in rec["modules"]])
     figs = []
     if render:
-        emax = [f for f in fields(model) if f.name == "max_principal_strain"][0]
-        pts, tris, vals = deformed_strain_field(model, emax)
+        from .render import render_fem_sensors
+        with np.load(sw["fields"][c.id]) as f:
+            pts, tris, vals = f["points"], f["triangles"], f["max_principal_strain"]
         xy = np.array([s["position"] for m in rec["modules"] for s in m["sensors"]])
+        lv = ", ".join(f"{v:g}" for v in c.levels)
         render_fem_sensors(tmp / "fem_sensors.png", pts, tris, vals, xy, ms.ravel(),
-                           title=f"FEM: {c['layout']}{' in the sleeve' if c['sleeve'] else ''}"
-                                 f", every module at level {c['level']}, h = {c['h']} mm")
+                           title=f"FEM: {c.layout}{' in the sleeve' if c.sleeve else ''}, "
+                                 f"levels {lv}, h = {h} mm")
         figs = ["fem_sensors.png"]
-    lines = [f"## FEM reference ({c['layout']}{', sleeved' if c['sleeve'] else ''})", "",
-             f"`foamsim fem --layout {c['layout']}{' --sleeve' if c['sleeve'] else ''} "
-             f"--setpoints {c['level']}`: plane-strain "
+    how = "from the result cache" if c.id in sw["cached"] else "computed now"
+    lines = [f"## FEM reference ({c.layout}{', sleeved' if c.sleeve else ''}, `{c.id}`)", "",
+             f"`foamsim fem --layout {c.layout}{' --sleeve' if c.sleeve else ''} "
+             f"--setpoints {','.join(f'{v:g}' for v in c.levels)} --mesh-size {h}` "
+             f"(the sleeve at rest at level {c.rest_levels()[0]:g}; {how}): plane-strain "
              f"hyperelastic FEM (docs/fem.md), {rec['dofs']} dofs, {rec['load_steps']} load "
              f"steps, {rec['seconds']:.1f} s; max membrane overlap {rec['max_overlap']:.3g} mm "
-             f"({'valid' if rec['overlap_valid'] else 'INVALID'}). Sensors (discs) coloured by "
-             "the membrane strain fem.json reports, on a scale spanning the sensors' range; the "
-             "mesh in grey by its maximum principal strain.", "",
+             f"({'valid' if rec['overlap_valid'] else 'INVALID'}). Module 1 at level "
+             f"{c.levels[1]:g} beside the others as in the validation sequence. Sensors "
+             "(discs) coloured by the membrane strain fem.json reports, on a scale spanning "
+             "the sensors' range; the mesh in grey by its maximum principal strain.", "",
              f"- membrane strain at the sensors: min {ms.min():.4f}, max {ms.max():.4f}; "
              f"centre module {ms[0].min():.4f} .. {ms[0].max():.4f}", ""]
     for f in figs:
         lines += [f"![{f}](fem/{f})", ""]
     lines += ["Data: `fem/fem.json`.", ""]
-    return lines, {"dofs": rec["dofs"], "seconds": rec["seconds"],
+    return lines, {"dofs": rec["dofs"], "seconds": rec["seconds"], "config": c.id, "h": h,
+                   "source": how,
                    "membrane_strain_range": [float(ms.min()), float(ms.max())]}
-BOUND_CASE = {"subset": "ci", "h": 1.5}
+BOUND_CASE = {"subset": "ci", "h": 2.0}   # the coarsest mesh the FEM admits (the wall)
 FULL_COMPARE_JSON = "results/compare/compare.json"    # where README's full `compare` writes
 # the committed full-envelope run (docs/compare.md, "Results"): shown when of the current FEM
 # code and no newer local run exists
@@ -263,22 +289,101 @@ def _fold_rows(rec) -> list[str]:
     return rows
 
 
+class BackgroundCompare:
+    """``foamsim compare`` on BOUND_CASE in a child process started at once, so that its FEM
+    runs (the CI subset's 7 configurations, ~6 min of one core cold at h = 2 mm) overlap the
+    spring-model sections. Its log is a private temporary file; the child gets SIGKILL if
+    this process dies (PR_SET_PDEATHSIG, as the FEM runs) and ``close`` stops it (SIGTERM,
+    then SIGKILL after 20 s) and removes its files on every exit path."""
+
+    def __init__(self, params_text: str, workers: int = 2, command=None):
+        import subprocess
+        import sys
+        import tempfile
+        from comparisons.bound.fem_sweep import (LAUNCH_DYING_WITH_PARENT, ROOT,
+                                                 default_cache_dir)
+        self.dir = Path(tempfile.mkdtemp(prefix="foamsim-bound-"))
+        (self.dir / "params.toml").write_text(params_text)
+        self.out = self.dir / "run"
+        c = BOUND_CASE
+        cmd = [sys.executable, "-m", "foamsim", "compare", "--subset", c["subset"],
+               "--mesh-size", str(c["h"]), "--workers", str(workers), "--no-renders",
+               "--cache", str(default_cache_dir()), "--params", str(self.dir / "params.toml"),
+               "--out", str(self.out)]
+        if command is not None:            # tests
+            cmd = list(command)
+        self.command = "foamsim " + " ".join(cmd[3:9])
+        self.log_path = self.dir / "compare.log"
+        self._log = open(self.log_path, "w")
+        self.t0 = time.perf_counter()
+        self.p = subprocess.Popen([sys.executable, "-c", LAUNCH_DYING_WITH_PARENT, *cmd],
+                                  stdout=self._log, stderr=subprocess.STDOUT,
+                                  stdin=subprocess.DEVNULL, cwd=str(ROOT))
+        self.seconds = None
+
+    def _last_line(self) -> str:
+        try:
+            text = self.log_path.read_text(errors="replace").replace("\r", "\n")
+        except OSError:
+            return ""
+        lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
+        return lines[-1][:200] if lines else ""
+
+    def result(self, progress=None) -> dict:
+        """Wait for the child (progress: its last log line every 10 s); its compare.json, or
+        the error it ended with (exit 3: ConvergenceError, 2: InputError, else
+        RuntimeError)."""
+        import json
+        import subprocess
+        from spring_model.errors import ConvergenceError, InputError
+        while True:
+            try:
+                rc = self.p.wait(timeout=10)
+                break
+            except subprocess.TimeoutExpired:
+                if progress is not None:
+                    progress("bound (background)", None, None,
+                             f"{time.perf_counter() - self.t0:.0f} s: {self._last_line()}")
+        self.seconds = time.perf_counter() - self.t0
+        if rc != 0:
+            err = ConvergenceError if rc == 3 else InputError if rc == 2 else RuntimeError
+            raise err(f"the bound's {self.command} failed (exit {rc}): {self._last_line()}")
+        return json.loads((self.out / "compare.json").read_text())
+
+    def close(self):
+        import shutil
+        import subprocess
+        if self.p.poll() is None:
+            self.p.terminate()
+            try:
+                self.p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                self.p.kill()
+                self.p.wait()
+        self._log.close()
+        shutil.rmtree(self.dir, ignore_errors=True)
+
+
 def bound_section(tmp, params, params_text, progress, full_json=None,
-                  render_png=True) -> tuple[list[str], dict]:
+                  render_png=True, background: BackgroundCompare | None = None
+                  ) -> tuple[list[str], dict]:
     """The error bound: ``foamsim compare`` on the CI subset, run now (its FEM runs come from
-    the shared result cache when present), and the full envelope's result when a run of the
-    current FEM code exists at ``full_json`` (default: a local `results/compare` run, else
-    the committed one); each labelled."""
+    the shared result cache when present; in ``background`` when given, else here), and the
+    full envelope's result when a run of the current FEM code exists at ``full_json``
+    (default: a local `results/compare` run, else the committed one); each labelled."""
     import json
     from pathlib import Path
     from comparisons.bound import compare
     from comparisons.bound.fem_sweep import default_cache_dir
+    from spring_model.records import to_json as _to_json
     from .report_compare import headline_text
     c = BOUND_CASE
-    res = compare.run(c["subset"], h=c["h"], workers=2, cache_dir=default_cache_dir(),
-                      params=params, params_text=params_text, progress=progress)
-    rec = res.record
-    (tmp / "compare.json").write_text(res.to_json() + "\n")
+    if background is not None:
+        rec = background.result(progress)
+    else:
+        rec = compare.run(c["subset"], h=c["h"], workers=2, cache_dir=default_cache_dir(),
+                          params=params, params_text=params_text, progress=progress).record
+    (tmp / "compare.json").write_text(_to_json(rec) + "\n")
     figs = []
     if render_png:
         from .figures_compare import bound_bars, output_by_A
@@ -314,7 +419,10 @@ def bound_section(tmp, params, params_text, progress, full_json=None,
                 and frec.get("fem", {}).get("code_version") == fem["code_version"]):
             what = ("committed result" if str(path) == COMMITTED_COMPARE_JSON else
                     "cached result")
-            lines += [f"**Full envelope, {what}** (`{path}`, written by `foamsim compare` "
+            shown = path.resolve()
+            root = Path(__file__).resolve().parents[1]
+            shown = shown.relative_to(root) if shown.is_relative_to(root) else path
+            lines += [f"**Full envelope, {what}** (`{shown}`, written by `foamsim compare` "
                       "with the current FEM code; not run now): "
                       f"{headline_text(frec)}.", "", *_fold_rows(frec), ""]
             summary["full"] = {"path": str(path), "headline": frec["output_headline"],
@@ -389,8 +497,8 @@ def diagnosis_section(tmp, params, progress, render_png=True) -> tuple[list[str]
              f"% of R0 (noise floor {rec['noise_floor']['rms_pct_of_R0']:.3g} % of R0); "
              f"without the refitted parameters {g['parameters']['heldout_rms_without']:.3g}, "
              f"without the effects {g['effects']['heldout_rms_without']:.3g}",
-             f"- **structural remainder**: {rec['structural']['finding']}", ""]
-    lines += [f"  - {x}" for x in h["shrinkage"]]
+             f"- **structural remainder**: {rec['structural']['finding']}"]
+    lines += [f"- step {i + 1}: {x}" for i, x in enumerate(h["shrinkage"])]
     lines += [""]
     for f in figs:
         lines += [f"![{f}](diagnosis/{f})", ""]
@@ -418,7 +526,13 @@ def run_main_job(out, params, *, params_text=None, render=True, include_demo=Tru
     from .progress import Progress
     progress = progress or Progress()
     t_all = time.perf_counter()
-    with staged_dir(out) as tmp:
+    from spring_model.params import default_params_text
+    params_text = params_text or default_params_text()
+    bg = None
+    with staged_dir(out) as tmp, contextlib.ExitStack() as stack:
+        if include_fem and include_bound:     # the bound's FEM runs overlap what follows
+            bg = BackgroundCompare(params_text)
+            stack.callback(bg.close)
         (tmp / "validation").mkdir()
         (tmp / "consensus").mkdir()
         (tmp / "diagnosis").mkdir()
@@ -438,7 +552,8 @@ def run_main_job(out, params, *, params_text=None, render=True, include_demo=Tru
         t0 = time.perf_counter()
         from .commands import sweep_mapper
         with sweep_mapper(2, None) as mapper:      # the sweeps on a 2-worker Dask cluster
-            cexp = consensus.run_experiment(params, progress=progress, mapper=mapper)
+            cexp = consensus.run_experiment(params, progress=progress, mapper=mapper,
+                                            **DEMO_SWEEP)
         crec = cexp.record
         cfigs = figures_consensus.write_outputs(tmp / "consensus", cexp, render=render)
         t_con = time.perf_counter() - t0
@@ -446,24 +561,25 @@ def run_main_job(out, params, *, params_text=None, render=True, include_demo=Tru
         t0 = time.perf_counter()
         dlines, dsum = diagnosis_section(tmp / "diagnosis", params, progress)
         t_dia = time.perf_counter() - t0
-        progress("main job", None, None, f"diagnosis {t_dia:.1f} s; 4/6 FEM")
+        progress("main job", None, None, f"diagnosis {t_dia:.1f} s; 4/6 the bound (CI "
+                 "subset, running in the background since the start)")
+        t0 = time.perf_counter()
+        blines, bsum = [], None
+        if bg is not None:
+            (tmp / "bound").mkdir()
+            blines, bsum = bound_section(tmp / "bound", params, params_text, progress,
+                                         render_png=render, background=bg)
+            bsum["background_seconds"] = bg.seconds
+        t_bnd = time.perf_counter() - t0
+        progress("main job", None, None, f"bound {t_bnd:.1f} s; 5/6 FEM")
         t0 = time.perf_counter()
         flines, fsum = [], None
         if include_fem:
             (tmp / "fem").mkdir()
-            flines, fsum = fem_section(tmp / "fem", params, progress, render=render)
+            flines, fsum = fem_section(tmp / "fem", params, progress, render=render,
+                                       params_text=params_text)
         t_fem = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        blines, bsum = [], None
-        if include_fem and include_bound:
-            from spring_model.params import default_params_text
-            progress("main job", None, None, f"FEM {t_fem:.1f} s; 5/6 the bound (CI subset)")
-            (tmp / "bound").mkdir()
-            blines, bsum = bound_section(tmp / "bound", params,
-                                         params_text or default_params_text(), progress,
-                                         render_png=render)
-        t_bnd = time.perf_counter() - t0
-        progress("main job", None, None, f"bound {t_bnd:.1f} s; 6/6 spring-model demo")
+        progress("main job", None, None, f"FEM {t_fem:.1f} s; 6/6 spring-model demo")
         lines = ["# foamsim main job", "",
                  "Reproduces the paper's validation sequence (Fig. 4b) and strain consensus "
                  "(Fig. 5) with the spring model, and goes past them (alpha, robustness). "
@@ -490,9 +606,12 @@ def run_main_job(out, params, *, params_text=None, render=True, include_demo=Tru
                   _budget_line("consensus", t_con) + f"; both laws "
                   f"{crec['seconds_both_laws']:.1f} s, the rest alpha sweep, robustness, "
                   "figures, renders",
-                  _budget_line("diagnosis", t_dia), _budget_line("fem", t_fem),
-                  _budget_line("bound", t_bnd) + " (cold: the CI subset's 7 FEM runs, "
-                  "~5-8 min; cached: the folds' calibrations only)",
+                  _budget_line("diagnosis", t_dia),
+                  _budget_line("bound", t_bnd) + " (waited for after the diagnosis; the "
+                  "CI subset ran in the background from the start"
+                  + (f", {bg.seconds:.0f} s in all" if bg is not None and bg.seconds else "")
+                  + "; cold: 7 FEM runs at h = 2 mm, cached: the folds' calibrations only)",
+                  _budget_line("fem", t_fem) + " (from the cache the bound run filled)",
                   _budget_line("demo", t_demo), _budget_line("total", total), ""]
         summary = {
             "validation": {w: {k: vrec["variants"][w][k] for k in (

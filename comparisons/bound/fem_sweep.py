@@ -91,7 +91,7 @@ def job_key(config: Config, h: float, params_text: str, version: str) -> str:
 # Runs the FEM command with the parent-death signal SIGKILL set (Linux prctl
 # PR_SET_PDEATHSIG = 1, kept across exec): it dies with the worker that started it. A launcher
 # rather than preexec_fn, which is unsafe in a threaded Dask worker.
-_LAUNCH = ("import ctypes, os, sys; ctypes.CDLL(None).prctl(1, 9); "
+LAUNCH_DYING_WITH_PARENT = ("import ctypes, os, sys; ctypes.CDLL(None).prctl(1, 9); "
            "os.execvp(sys.argv[1], sys.argv[1:])")
 
 
@@ -108,7 +108,8 @@ def fem_task(spec: dict, timeout: float, command=None) -> dict:
         spec_path, out = Path(d) / "job.json", Path(d) / "result"
         spec_path.write_text(to_json(spec))
         with open(Path(d) / "stderr", "w") as err:
-            p = subprocess.Popen([sys.executable, "-c", _LAUNCH, *cmd, str(spec_path), str(out)],
+            p = subprocess.Popen([sys.executable, "-c", LAUNCH_DYING_WITH_PARENT, *cmd,
+                                  str(spec_path), str(out)],
                                  stdout=subprocess.DEVNULL, stderr=err, env=env, cwd=str(ROOT))
             try:
                 rc = p.wait(timeout=timeout)

@@ -32,10 +32,19 @@ def test_diagnosis_section_names_where_which_and_how_far(tmp_path):
 def test_fem_section_renders_the_sensors_measure(tmp_path, monkeypatch):
     import json
 
+    from comparisons.bound.configs import Config
     from foamsim import main_job
-    monkeypatch.setattr(main_job, "FEM_CASE", {"layout": "sheet:2x1", "sleeve": False,
-                                               "level": 0.5, "h": 1.5})
-    lines, summary = main_job.fem_section(tmp_path, default_params(), None)
+    cfg = Config("test_pair", "test", "sheet:2x1", (0.5, 0.5), False)
+    monkeypatch.setattr(main_job, "_fem_config", lambda: cfg)
+    monkeypatch.setenv("FOAMSIM_FEM_CACHE", str(tmp_path / "cache"))
+    (tmp_path / "out").mkdir()
+    lines, summary = main_job.fem_section(tmp_path / "out", default_params(), None, h=1.5)
+    assert summary["source"] == "computed now" and summary["config"] == "test_pair"
+    # a second call reads the shared result cache (what the bound run fills in the main job)
+    _, again = main_job.fem_section(tmp_path / "out", default_params(), None, h=1.5,
+                                    render=False)
+    assert again["source"] == "from the result cache"
+    tmp_path = tmp_path / "out"
     rec = json.loads((tmp_path / "fem.json").read_text())
     lo, hi = summary["membrane_strain_range"]
     ms = [s["membrane_strain"] for m in rec["modules"] for s in m["sensors"]]
@@ -59,3 +68,26 @@ def test_validation_section_shows_every_reading_with_its_verdicts():
     assert [rows["squeeze"][i] for i in (1, 3, 5, 7)] == ["no", "no", "no", "no"]
     assert rows["vector"][0] == "+7.54 / -0.671 / +10.9"
     assert rows["magnitude (default)"][0] == "+15.5 / -24.4 / -13.7"
+
+
+def test_background_bound_run_reports_its_failure_and_leaves_nothing(tmp_path):
+    import sys
+    import time
+
+    import pytest
+
+    from foamsim.main_job import BackgroundCompare
+    from spring_model.errors import ConvergenceError
+    bg = BackgroundCompare("", command=[sys.executable, "-c",
+                                        "import sys; print('FEM: no equilibrium at x'); "
+                                        "sys.exit(3)"])
+    with pytest.raises(ConvergenceError, match="exit 3.*no equilibrium at x"):
+        bg.result()
+    d = bg.dir
+    bg.close()
+    assert not d.exists()
+    # a running child is stopped by close (the main job's exit path, signals included)
+    bg = BackgroundCompare("", command=[sys.executable, "-c", "import time; time.sleep(120)"])
+    t = time.monotonic()
+    bg.close()
+    assert bg.p.poll() is not None and time.monotonic() - t < 25 and not bg.dir.exists()
