@@ -29,9 +29,11 @@ LOCAL_CONFIG = {"distributed.scheduler.allowed-failures": 0,
 
 
 @contextmanager
-def cluster(workers: int = 2, scheduler: str | None = None, connect_timeout: float = 10.0):
+def cluster(workers: int = 2, scheduler: str | None = None, connect_timeout: float = 10.0,
+            config: dict | None = None):
     """A dask.distributed Client: on ``scheduler`` (an address such as tcp://host:8786) when
-    given, else on a fresh LocalCluster of ``workers`` single-threaded process workers."""
+    given, else on a fresh LocalCluster of ``workers`` single-threaded process workers with
+    ``config`` (default LOCAL_CONFIG)."""
     import dask
     from dask.distributed import Client, LocalCluster
     if scheduler is not None:
@@ -47,7 +49,7 @@ def cluster(workers: int = 2, scheduler: str | None = None, connect_timeout: flo
         return
     if not (isinstance(workers, int) and workers >= 1):
         raise ValueError(f"workers = {workers!r}: expected an integer >= 1")
-    with dask.config.set(LOCAL_CONFIG):
+    with dask.config.set(LOCAL_CONFIG if config is None else config):
         lc = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                           dashboard_address=":0", silence_logs=logging.CRITICAL)
         try:
