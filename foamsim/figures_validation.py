@@ -56,7 +56,7 @@ def plot_fig4b(path, result: ValidationResult, weighting=None, compression=None,
     ax.set_title(f"{weighting} / {compression}, A = {record['params']['A']}: inflate "
                  f"{v['inflate_excess']:+.2f}, deflate {v['deflate_excess']:+.2f}", fontsize=9)
     if own:
-        ax.legend(ncol=4, fontsize=7, loc="upper left")
+        ax.legend(ncol=4, fontsize=7, loc="best", framealpha=0.85)
         fig.tight_layout()
         fig.savefig(path)
         plt.close(fig)
