@@ -175,9 +175,7 @@ def fem_mismatch(protocol, params, channels, y_true, t) -> dict:
     from the spring model after its best refit (module docstring): the RMS per sensor class
     and window, the largest cell, and the refit."""
     from scipy.optimize import least_squares
-    from .diagnose import windows_for
-    from .refit import (COMPRESSIONS, FACTOR_BOUNDS, cell_ms, sensitivity,
-                        sensor_classes)
+    from .refit import COMPRESSIONS, FACTOR_BOUNDS, mismatch_cells, sensitivity
     sens = sensitivity(protocol, params, channels)
     if sens.t.shape != t.shape or not np.allclose(sens.t, t):
         raise ValueError("fem_mismatch: the trace's time grid is not the simulator's")
@@ -203,18 +201,7 @@ def fem_mismatch(protocol, params, channels, y_true, t) -> dict:
             best = (r, mode, model)
     r, mode, model = best
     res = (y_true - model(r.x))[sc]
-    T = int(sc.sum())
-    cls = sensor_classes(protocol, params, channels)
-    cells = cell_ms(np.repeat(t[sc], len(channels)), np.tile(np.arange(len(channels)), T),
-                    res.reshape(-1), [cls[c] for c in channels], windows_for(protocol))
-    rms = {f"{c}/{w}": math.sqrt(s / n) for (c, w), (s, n) in cells.items()}
-    top = max(rms, key=rms.get)
-    before = y_true[sc]
-    return {"rms_pct_of_R0": rms,
-            "where": {"class": top.split("/")[0], "window": top.split("/")[1],
-                      "rms_pct_of_R0": rms[top]},
-            "overall_rms_pct_of_R0": float(np.sqrt(np.mean(res ** 2))),
-            "trace_rms_pct_of_R0": float(np.sqrt(np.mean(before ** 2))),
+    return {**mismatch_cells(protocol, params, channels, t[sc], res),
+            "trace_rms_pct_of_R0": float(np.sqrt(np.mean(y_true[sc] ** 2))),
             "refit": {"compression": mode, "scale_pct_per_unit": float(r.x[0]),
-                      "factors": {n: float(math.exp(v)) for n, v in zip(names, r.x[1:])}},
-            "sensor_classes": {f"{m}_{j}": cls[(m, j)] for m, j in channels}}
+                      "factors": {n: float(math.exp(v)) for n, v in zip(names, r.x[1:])}}}

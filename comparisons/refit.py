@@ -242,6 +242,23 @@ def cell_ms(t, ch, r, classes_of_channel, windows) -> dict:
     return out
 
 
+def mismatch_cells(protocol, params, channels, t_scored, r) -> dict:
+    """Where a residual r (T', C) [% of R0] at times t_scored (T',) lies: its RMS per sensor
+    class and window, the largest cell (``where``), the overall RMS and the classes."""
+    from .diagnose import windows_for
+    cls = sensor_classes(protocol, params, channels)
+    C = len(channels)
+    cells = cell_ms(np.repeat(t_scored, C), np.tile(np.arange(C), len(t_scored)),
+                    r.reshape(-1), [cls[c] for c in channels], windows_for(protocol))
+    rms = {f"{c}/{w}": math.sqrt(s / n) for (c, w), (s, n) in cells.items()}
+    top = max(rms, key=rms.get)
+    return {"rms_pct_of_R0": rms, "where": {"class": top.split("/")[0],
+                                            "window": top.split("/")[1],
+                                            "rms_pct_of_R0": rms[top]},
+            "overall_rms_pct_of_R0": float(np.sqrt(np.mean(r ** 2))),
+            "sensor_classes": {f"{m}_{j}": cls[(m, j)] for m, j in channels}}
+
+
 def finding_text(cls, window, value_pct):
     return (f"{CLASS_PHRASE.get(cls, cls)} {WINDOW_PHRASE.get(window, 'in ' + window)}: "
             f"{value_pct:.2g} % of R0 unexplained")

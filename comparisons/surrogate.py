@@ -46,7 +46,6 @@ effect-free FEM trace (``fem_driven.fem_mismatch``); ``fem_base`` records the FE
 """
 from __future__ import annotations
 
-import math
 import warnings
 from dataclasses import dataclass
 
@@ -179,8 +178,7 @@ def base_mismatch(protocol, params, channels, y_true, t) -> dict:
     """Where the effect-free, noise-free true trace y_true (T, C) [% of R0] differs from the
     parameter file's simulation with the best global scale (least squares, t >= 5 s): RMS
     per sensor class and window and the largest cell."""
-    from .diagnose import windows_for
-    from .refit import cell_ms, sensor_classes
+    from .refit import mismatch_cells
     from spring_model.protocol import run_protocol
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
@@ -190,18 +188,8 @@ def base_mismatch(protocol, params, channels, y_true, t) -> dict:
     sc = t >= 5.0 - 1e-9
     k = float((d[sc] * y_true[sc]).sum() / max((d[sc] ** 2).sum(), 1e-300))
     r = (y_true - k * d)[sc]
-    T = int(sc.sum())
-    cls = sensor_classes(protocol, params, channels)
-    cells = cell_ms(np.repeat(t[sc], len(channels)), np.tile(np.arange(len(channels)), T),
-                    r.reshape(-1), [cls[c] for c in channels], windows_for(protocol))
-    rms = {f"{c}/{w}": math.sqrt(s / n) for (c, w), (s, n) in cells.items()}
-    top = max(rms, key=rms.get)
-    return {"rms_pct_of_R0": rms, "where": {"class": top.split("/")[0],
-                                            "window": top.split("/")[1],
-                                            "rms_pct_of_R0": rms[top]},
-            "overall_rms_pct_of_R0": float(np.sqrt(np.mean(r ** 2))),
-            "default_scale_pct_per_unit": k,
-            "sensor_classes": {f"{m}_{j}": cls[(m, j)] for m, j in channels}}
+    return {**mismatch_cells(protocol, params, channels, t[sc], r),
+            "default_scale_pct_per_unit": k}
 
 
 def leak_hook(commands, module, lam, exponent, dt):
