@@ -95,6 +95,13 @@ def stretch_term(edge_tension: np.ndarray, P: np.ndarray, weighting: str) -> np.
     return ccw[..., None] * u + cw[..., None] * v
 
 
+def _node_sum(index: np.ndarray, vec: np.ndarray, n: int) -> np.ndarray:
+    """(n, 2) sum of the rows of ``vec`` (K, 2) by node ``index`` (K,): np.add.at's result,
+    by bincount (~10x faster on the consensus loop's arrays)."""
+    return np.stack([np.bincount(index, weights=vec[:, k], minlength=n) for k in (0, 1)],
+                    axis=1)
+
+
 def outward_normals(P: np.ndarray) -> np.ndarray:
     """Unit outward normals (M, 6, 2) at the perimeter nodes P (M, 6, 2) of CCW hexagons: the
     normalised sum of the outward normals of the two membrane edges at each node (the radial
@@ -113,9 +120,7 @@ def normal_squeeze(x: np.ndarray, network: Network, f: np.ndarray) -> np.ndarray
     a, b = network.springs[:, 0], network.springs[:, 1]
     e = _unit(x[b] - x[a])
     pull = f[:, None] * e                          # force on a; -pull on b
-    total = np.zeros_like(x)
-    np.add.at(total, a, pull)
-    np.add.at(total, b, -pull)
+    total = _node_sum(np.concatenate([a, b]), np.concatenate([pull, -pull]), len(x))
     own = -pull[network.internal]                  # internal spring centre -> node (end b)
     own = own + pull[network.membrane]             # edge j: node j -> j+1 (end a)
     own = own - _ahead(pull[network.membrane], -1)   # edge j-1: node j-1 -> j (end b)
@@ -161,9 +166,9 @@ def _terms(x, network: Network, levels, params: Params) -> _Terms:
     if network.has_sleeve:
         s = network.springs[network.kind == SLEEVE]
         fs = f[network.kind == SLEEVE][:, None] * _unit(x[s[:, 1]] - x[s[:, 0]])
-        node_term = np.zeros_like(x)
-        np.add.at(node_term, s[:, 1], fs)     # at b: f * unit(b - a)
-        np.add.at(node_term, s[:, 0], -fs)    # at a: f * unit(a - b)
+        # at b: f * unit(b - a); at a: f * unit(a - b)
+        node_term = _node_sum(np.concatenate([s[:, 1], s[:, 0]]), np.concatenate([fs, -fs]),
+                              len(x))
         f_beta[network.on_sleeve] = node_term[network.perimeter[network.on_sleeve]]
     attached = has_nb | network.on_sleeve
     strain_e = l[network.membrane] / sc.l0[network.membrane] - 1.0
