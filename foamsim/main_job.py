@@ -121,8 +121,10 @@ def validation_section(rec, figs, prefix="validation/", preset=None) -> list[str
 
 # the main job's sweep grid: a subset of `foamsim consensus`'s (spring_model.consensus
 # ALPHA_SWEEP, NOISE_LEVELS, STUCK_COUNTS) that keeps the grid points around both laws'
-# observed crossing (0.002, 0.004), so alpha_crit comes out the same
-DEMO_SWEEP = {"alphas": (0.001, 0.002, 0.004, 0.008, 0.015), "noise_levels": (0.3, 3.0),
+# observed crossing (0.002, 0.004), so alpha_crit comes out the same, and one point above
+# (0.006; 0.008 and 0.015 cost 40 and 60 s: their local runs leave the regime, where each
+# solve takes ~0.3 s instead of ~7 ms)
+DEMO_SWEEP = {"alphas": (0.001, 0.002, 0.004, 0.006), "noise_levels": (0.3, 3.0),
               "stuck_counts": (5,)}
 
 

@@ -25,7 +25,7 @@ from spring_model.errors import ConvergenceError
 from spring_model.solvers import FastSolver, lattice_guess, solve_equilibrium
 
 from .configs import Config
-from .quantities import spring_quantities
+from .quantities import fitted_quantities, spring_quantities
 
 FITTED = ("k_internal_min", "k_internal_max")
 # Contact forces are compared, not fitted: the spring model's are 3-8x the FEM's wherever
@@ -35,14 +35,15 @@ FITTED = ("k_internal_min", "k_internal_max")
 # (geometry, strain, membrane force, Eq. 1 output) is what the calibration serves.
 QUANTITIES_FITTED = ("radius", "rel_position", "membrane_strain", "hoop_force")
 GEOMETRIC = ("radius", "rel_position")   # normalised by the RMS inflation r - r_min
-# The fit differentiates the equilibria by finite differences (relative step DIFF_STEP in log
-# parameters: forces change by ~1e-4 N and positions by ~1e-4 mm), so the solves must be far
-# tighter than the parameter file's gtol (1e-5 N): with it, a warm solve after a small step
-# could return its start unchanged (gradient already below gtol), a zero derivative. They must
-# also stay clear of float64's floor: a stiff trial point in a fold stalled at 7.8e-9 N
-# (2026-12-16; the solver aims at gtol / 2). 1e-7 N: positions to ~1e-7 mm, 1e-3 of the step.
+# Solves to EVAL_GTOL, far tighter than the parameter file's gtol (1e-5 N): the fit's
+# derivatives are taken at these equilibria (implicitly, or by the cross-check's finite
+# differences of relative step DIFF_STEP in log parameters, where a warm solve at gtol could
+# return its start unchanged, a zero derivative). Clear of float64's floor: a stiff trial
+# point in a fold stalled at 7.8e-9 N (2026-12-16; the solver aims at gtol / 2). 1e-7 N:
+# positions to ~1e-7 mm.
 EVAL_GTOL = 1e-7     # [N]
 DIFF_STEP = 1e-4
+IMPLICIT_EPS = 1e-5  # step of the implicit derivatives' central differences (no solves)
 # A cold start on a symmetric lattice can land on a symmetric saddle whose negative curvature
 # is too weak for the solver's escape (unequal_centre_high at k_i 1.06 / 21.8 N/mm: the soft
 # ring buckles; 2026-12-16): then seeded starts perturbed by PERTURBATION_MM per coordinate
@@ -72,6 +73,9 @@ class SpringEvaluator:
             self.nets.append(net)
             self.ws.append(FastSolver(net))
             self.x.append(None)
+        self.active = [False] * len(configs)   # strain-limiting boundary at the last answer
+        self._patterns = [None] * len(configs)  # reduced-Hessian patterns (jacobian)
+        self._last = (None, None)               # (params, fitted quantities) of the last call
         self.perturbed: set = set()
 
     def _cold(self, i: int, lv, tight: Params):
@@ -92,7 +96,10 @@ class SpringEvaluator:
                 return r
             raise first
 
-    def quantities(self, params: Params) -> list[dict]:
+    def quantities(self, params: Params, fitted_only: bool = False) -> list[dict]:
+        """Per configuration the ``spring_quantities`` at ``params`` (``fitted_only``: only
+        QUANTITIES_FITTED, by ``fitted_quantities``)."""
+        qfun = fitted_quantities if fitted_only else spring_quantities
         out = []
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
@@ -106,9 +113,55 @@ class SpringEvaluator:
                     # a warm start can sit on the far side of a saddle of the new parameters:
                     # cold starts (class docstring), else raise
                     r = self._cold(i, lv, tight)
-                self.x[i] = r.x
-                out.append(spring_quantities(r.x, self.nets[i], lv, params))
+                self.x[i], self.active[i] = r.x, r.boundary_active
+                out.append(qfun(r.x, self.nets[i], lv, params))
+        self._last = (params, out) if fitted_only else (None, None)
         return out
+
+
+    def jacobian(self, curves, eps: float = IMPLICIT_EPS,
+                 forward=()) -> tuple[list[dict], list[list[dict]]]:
+        """Fitted quantities at ``curves[0](0)`` and their derivatives along each parameter
+        curve ``c(t) -> Params`` (t = 0 the current point), by implicit differentiation:
+        at an equilibrium g(x, t) = 0 on the public gauge's free dofs, so dx/dt =
+        -H^-1 dg/dt (H the reduced Hessian, certified positive definite by the solve; dg/dt
+        by a central difference of the gradient at fixed x, linear in the stiffnesses), and
+        dq/dt = (q(x + eps dx, c(eps)) - q(x - eps dx, c(-eps))) / (2 eps) (one-sided, from
+        t = 0, for the curves indexed in ``forward``: a bound at t = 0). No equilibrium is
+        solved for the derivatives (finite differences of solves needed 1 + n solves per
+        configuration). Returns (quantities per configuration, [per configuration, per
+        curve, the derivative dicts])."""
+        from scipy.sparse.linalg import splu
+        from spring_model import physics
+        p0 = curves[0](0.0)
+        qs = self._last[1] if self._last[0] == p0 else self.quantities(p0, fitted_only=True)
+        ends = [(c(eps), p0 if k in forward else c(-eps), 1 if k in forward else 2)
+                for k, c in enumerate(curves)]
+        out = []
+        for i, c in enumerate(self.configs):
+            net, x, lv = self.nets[i], self.x[i], np.array(c.levels)
+            act = self.active[i]
+            if self._patterns[i] is None:
+                self._patterns[i] = physics.hessian_pattern(net)
+            pat = self._patterns[i]
+            free = pat.free
+            sc0 = physics.spring_constants(net, lv, p0, boundary_active=act)
+            H = physics.hessian(x, net, sc0, pat)
+            lu = splu(H.tocsc())
+            per = []
+            for hi, lo, n in ends:          # n: 2 central, 1 forward
+                sp = physics.spring_constants(net, lv, hi, boundary_active=act)
+                sm = physics.spring_constants(net, lv, lo, boundary_active=act)
+                gp, gm = physics.gradient(x, net, sp), physics.gradient(x, net, sm)
+                dgdt = (gp.reshape(-1)[free] - gm.reshape(-1)[free]) / (n * eps)
+                dx = np.zeros(2 * net.n_nodes)
+                dx[free] = -lu.solve(dgdt)
+                dx = dx.reshape(-1, 2)
+                qp = fitted_quantities(x + eps * dx, net, lv, hi, sc=sp)
+                qm = fitted_quantities(x - (n - 1) * eps * dx, net, lv, lo, sc=sm)
+                per.append({q: (qp[q] - qm[q]) / (n * eps) for q in qp})
+            out.append(per)
+        return qs, out
 
 
 @dataclass(frozen=True)
@@ -122,13 +175,15 @@ class Calibration:
 
 
 def calibrate(configs: list[Config], reference, params: Params, theta0=None,
-              extra=()) -> Calibration:
+              extra=(), jacobian: str = "implicit") -> Calibration:
     """Least-squares fit of (k_internal_min, k_internal_max) in log space.
 
     ``reference``: a list of per-config quantity dicts (QUANTITIES_FITTED), with
     k_internal_max >= k_internal_min enforced. ``extra``: further fitted
     parameters as (name, setter(params, value) -> params, initial value > 0), e.g. a spring-
     model extension's stiffness. Entries NaN in the reference (undefined there) are skipped.
+    ``jacobian``: "implicit" (``SpringEvaluator.jacobian``, default) or "2-point" (finite
+    differences of solves, relative step DIFF_STEP; ~3x the solves, kept as a cross-check).
     """
     ev = SpringEvaluator(configs, params)
     ref0 = reference
@@ -159,7 +214,7 @@ def calibrate(configs: list[Config], reference, params: Params, theta0=None,
     def resid(z):
         th = full(z)
         try:
-            qs = ev.quantities(params_of(th))
+            qs = ev.quantities(params_of(th), fitted_only=True)
         except ConvergenceError:
             # no verified minimum at this trial point (e.g. a soft module buckles): an
             # infeasible step, which the trust region rejects; the accepted fit is checked
@@ -172,10 +227,24 @@ def calibrate(configs: list[Config], reference, params: Params, theta0=None,
         n_res[:] = [len(out)]
         return out
 
+    def jac(z):
+        # the residuals' derivatives in z by implicit differentiation (SpringEvaluator.
+        # jacobian): the warm solves at z return at once (least_squares asks for the
+        # Jacobian where it has just evaluated the residuals)
+        eye = np.eye(len(z))
+        curves = [lambda t, j=j: params_of(full(z + t * eye[j])) for j in range(len(z))]
+        # z[1] = log(k_max / k_min) >= 0: one-sided at its bound
+        _, d = ev.jacobian(curves, forward={1} if z[1] < IMPLICIT_EPS else ())
+        cols = [np.concatenate([(np.ravel(per[j][q]) / norms[q])[mk[q]]
+                                for per, mk in zip(d, masks) for q in QUANTITIES_FITTED])
+                for j in range(len(z))]
+        return np.column_stack(cols)
+
     z0 = np.concatenate([[np.log(t0[0]), max(np.log(t0[1] / t0[0]), 1e-6)], np.log(t0[2:])])
     lo = np.full(len(z0), -np.inf)
     lo[1] = 0.0
-    res = least_squares(resid, z0, bounds=(lo, np.inf), method="trf", x_scale=1.0,
+    res = least_squares(resid, z0, jac=jac if jacobian == "implicit" else "2-point",
+                        bounds=(lo, np.inf), method="trf", x_scale=1.0,
                         diff_step=DIFF_STEP, xtol=1e-10, ftol=1e-12, gtol=1e-10, max_nfev=200)
     th = full(res.x)
     return Calibration(theta=dict(zip(names, map(float, th))), cost=float(res.cost),

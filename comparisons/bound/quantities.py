@@ -54,6 +54,26 @@ def sensor_classes(network: Network) -> np.ndarray:
     return cls
 
 
+_BEHIND = (np.arange(6) - 1) % 6      # a[:, _BEHIND] = np.roll(a, 1, axis=1), cheaper
+
+
+def fitted_quantities(x: np.ndarray, network: Network, levels, params: Params,
+                      sc=None) -> dict:
+    """The calibration's quantities only (``calibrate.QUANTITIES_FITTED``: rel_position,
+    radius, membrane_strain, hoop_force), equal to ``spring_quantities``'s, without Eq. (1)
+    (which the fit never reads and which costs ~95 % of ``spring_quantities``). ``sc``: the
+    spring constants at ``levels`` and ``params``, if already at hand."""
+    sc = spring_constants(network, levels, params) if sc is None else sc
+    f = spring_forces(x, network, sc)
+    _, l = spring_geometry(x, network)
+    rel = x[network.perimeter] - x[network.centre][:, None, :]
+    fm = f[network.membrane]
+    strain_e = l[network.membrane] / sc.l0[network.membrane] - 1.0     # edge j: j -> j+1
+    return {"rel_position": rel, "radius": np.linalg.norm(rel, axis=-1).mean(axis=1),
+            "membrane_strain": 0.5 * (strain_e + strain_e[:, _BEHIND]),
+            "hoop_force": 0.5 * (fm + fm[:, _BEHIND])}
+
+
 def spring_quantities(x: np.ndarray, network: Network, levels, params: Params) -> dict:
     sc = spring_constants(network, levels, params)
     f = spring_forces(x, network, sc)

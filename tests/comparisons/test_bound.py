@@ -2,10 +2,11 @@
 import numpy as np
 import pytest
 
-from comparisons.bound.calibrate import SpringEvaluator, calibrate, with_theta
+from comparisons.bound.calibrate import (QUANTITIES_FITTED, SpringEvaluator, calibrate,
+                                         with_theta)
 from comparisons.bound.configs import FAMILIES, envelope, folds, nearest_calibration
 from comparisons.bound.metrics import error_stats, stats_by_class
-from comparisons.bound.quantities import spring_quantities
+from comparisons.bound.quantities import fitted_quantities, spring_quantities
 from spring_model.layout import hex7
 from spring_model.network import network_for
 from spring_model.params import default_params
@@ -83,11 +84,43 @@ def test_contact_force_balances_across_a_shared_node():
     assert np.isnan(q["contact_force"][q["sensor_class"] == 1]).all()   # undefined when free
 
 
-def test_calibration_recovers_known_parameters_from_a_spring_reference():
+def test_fitted_quantities_equal_the_full_ones_on_an_asymmetric_sleeved_state():
+    # the calibration reads fitted_quantities; the bound reports spring_quantities
+    lv = np.array([0.5, 1.0, 0.2, 0.5, 0.8, 0.5, 0.3])
+    net = network_for(hex7(), PARAMS, np.full(7, 0.5), sleeve=True)
+    r = solve_equilibrium(net, lv, PARAMS)
+    full, fit = spring_quantities(r.x, net, lv, PARAMS), fitted_quantities(r.x, net, lv, PARAMS)
+    assert set(fit) == set(QUANTITIES_FITTED)
+    for q in QUANTITIES_FITTED:
+        np.testing.assert_allclose(fit[q], full[q], rtol=1e-13, atol=1e-13, err_msg=q)
+    assert np.ptp(fit["membrane_strain"]) > 0.05          # the state is far from uniform
+
+
+def test_implicit_derivatives_match_finite_differences_of_solves():
+    # two independent routes to d(quantity)/d(log k_i): implicit (no solves) vs central
+    # differences of tight equilibria, on a sleeved asymmetric hex7 and the bent sheet
+    cfgs = [c for c in envelope() if c.id in ("unequal_pair_sleeve", "bent_sheet_bent")]
+    th = np.array([2.0, 8.0])
+    curves = [lambda t, j=j: with_theta(PARAMS, th * np.exp(t * np.eye(2)[j])) for j in (0, 1)]
+    _, d = SpringEvaluator(cfgs, PARAMS).jacobian(curves)
+    h = 1e-4
+    for j in (0, 1):
+        qp = SpringEvaluator(cfgs, PARAMS).quantities(curves[j](h), fitted_only=True)
+        qm = SpringEvaluator(cfgs, PARAMS).quantities(curves[j](-h), fitted_only=True)
+        for i in range(len(cfgs)):
+            for q in QUANTITIES_FITTED:
+                fd = (qp[i][q] - qm[i][q]) / (2 * h)
+                assert np.abs(fd).max() > 1e-3, (cfgs[i].id, j, q)      # not a trivial zero
+                np.testing.assert_allclose(d[i][j][q], fd, atol=3e-5 * np.abs(fd).max(),
+                                           err_msg=f"{cfgs[i].id} {j} {q}")
+
+
+@pytest.mark.parametrize("jacobian", ["implicit", "2-point"])
+def test_calibration_recovers_known_parameters_from_a_spring_reference(jacobian):
     cfgs = [c for c in envelope() if c.family in ("one_neighbour", "random7")][:6]
     truth = (2.5, 7.0)
     ref = SpringEvaluator(cfgs, PARAMS).quantities(with_theta(PARAMS, truth))
-    cal = calibrate(cfgs, ref, PARAMS)
+    cal = calibrate(cfgs, ref, PARAMS, jacobian=jacobian)
     assert set(cal.theta) == {"k_internal_min", "k_internal_max"}      # A is never fitted
     got = [cal.theta[k] for k in ("k_internal_min", "k_internal_max")]
     assert cal.success
