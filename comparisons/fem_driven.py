@@ -113,26 +113,13 @@ def interpolation_check(levels, outputs) -> dict:
 def level_trajectory(protocol, params, level_hook=None) -> tuple:
     """(t (T,), levels (T, M)): the protocol's levels over time, step for step as
     ``spring_model.actuation.simulate`` moves them (no mechanics)."""
-    from spring_model.actuation import check_steps, step_levels, targets_at
-    from spring_model.layout import check_levels
+    from spring_model.actuation import check_steps, level_steps
     from spring_model.protocol import check_protocol
     layout = check_protocol(protocol)
-    lv = protocol.levels(layout, params).astype(float)
-    sched = protocol.schedule(layout.n_modules)
-    dt = params.actuation.dt
-    n = check_steps(protocol.duration_s, dt, layout.n_modules)
-    targets = lv.copy()
-    T, L = [], []
-    for k in range(n + 1):
-        t = k * dt
-        if k > 0:
-            targets = targets_at(sched, t - dt, targets)
-            lv = step_levels(lv, targets, dt, params)
-            if level_hook is not None:
-                lv = check_levels(level_hook(t, lv), layout.n_modules)
-        T.append(t)
-        L.append(lv.copy())
-    return np.array(T), np.array(L)
+    n = check_steps(protocol.duration_s, params.actuation.dt, layout.n_modules)
+    steps = list(level_steps(protocol.levels(layout, params).astype(float),
+                             protocol.schedule(layout.n_modules), n, params, level_hook))
+    return np.array([t for _, t, _ in steps]), np.array([lv for _, _, lv in steps])
 
 
 def fem_path(protocol, params, channels, *, cache_dir=None, workers=1, scheduler=None,

@@ -97,7 +97,7 @@ def parts_trace(protocol, params, channels):
     spring_model.actuation.simulate's (same rate steps, warm-started solves, the same
     schedule semantics) without its per-step sensor log; Eq. (1)'s parts come from
     spring_model.sensors.sensor_parts (every weighting; one is used)."""
-    from spring_model.actuation import check_steps, step_levels, targets_at
+    from spring_model.actuation import check_steps, level_steps
     from spring_model.network import network_for
     from spring_model.protocol import check_protocol
     from spring_model.sensors import sensor_parts
@@ -111,16 +111,12 @@ def parts_trace(protocol, params, channels):
     mm = np.array([m for m, _ in channels])
     jj = np.array([j for _, j in channels])
     ws = FastSolver(net)
-    targets = lv.copy()
     S, C, L, ts = [], {c: [] for c in COMPRESSIONS}, [], []
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         res = solve_equilibrium(net, lv, params, workspace=ws)
-        for k in range(n_steps + 1):
-            t = k * dt
+        for k, t, lv in level_steps(lv, sched, n_steps, params):
             if k > 0:
-                targets = targets_at(sched, t - dt, targets)
-                lv = step_levels(lv, targets, dt, params)
                 res = solve_equilibrium(net, lv, params, x0=res.x, workspace=ws,
                                         boundary_active=res.boundary_active)
             st, cp = sensor_parts(res.x, net, lv, params)
@@ -128,7 +124,7 @@ def parts_trace(protocol, params, channels):
             for c in COMPRESSIONS:
                 C[c].append(cp[c][mm, jj])
             ts.append(t)
-            L.append(lv.copy())
+            L.append(lv)
     return np.array(ts), np.array(S), {c: np.array(v) for c, v in C.items()}, np.array(L)
 
 

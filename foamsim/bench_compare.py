@@ -25,9 +25,12 @@ def main(argv=None) -> int:
     from comparisons.bound import compare
     load0 = os.getloadavg()
     t0 = time.perf_counter()
-    with tempfile.TemporaryDirectory(prefix="foamsim-bench-cache-") as cache:
+    from .commands import sweep_mapper
+    with tempfile.TemporaryDirectory(prefix="foamsim-bench-cache-") as cache, \
+            sweep_mapper(a.workers, None) as mapper:
         res = compare.run(a.subset, h=a.mesh_size, workers=a.workers, cache_dir=cache,
-                          params=default_params(), params_text=default_params_text()).record
+                          params=default_params(), params_text=default_params_text(),
+                          mapper=mapper).record
     total = time.perf_counter() - t0
     secs = np.array([r["seconds"] for r in res["fem"]["runs"].values()])
     print(f"compare benchmark ({a.subset}, h = {a.mesh_size} mm, {a.workers} workers), cold cache")

@@ -282,14 +282,22 @@ def parse_sheet(spec: str, allow_large: bool = False):
 @contextlib.contextmanager
 def sweep_mapper(workers: int, scheduler: str | None):
     """The mapper for a command's independent tasks: serial in this process for one local
-    worker, else tasks on a Dask cluster (``workers`` local processes, or ``scheduler``)."""
+    worker, else tasks on a Dask cluster (``workers`` local processes, or ``scheduler``),
+    started at the mapper's first call (none when nothing is mapped) and shut down on leaving
+    the block."""
     from spring_model.consensus import serial_map
     if scheduler is None and workers == 1:
         yield serial_map
         return
     from comparisons.tasks import cluster, dask_mapper
-    with cluster(workers, scheduler) as client:
-        yield dask_mapper(client)
+    with contextlib.ExitStack() as stack:
+        live = []
+
+        def mapper(fn, arglist, on_done=None):
+            if not live:
+                live.append(dask_mapper(stack.enter_context(cluster(workers, scheduler))))
+            return live[0](fn, arglist, on_done=on_done)
+        yield mapper
 
 
 def cmd_consensus(a) -> int:
@@ -547,9 +555,10 @@ def cmd_compare(a) -> int:
         check_scheduler(a.scheduler)
     t0 = time.perf_counter()
     with staged_dir(a.out) as tmp:
-        res = compare.run(a.subset, h=a.mesh_size, workers=a.workers,
-                          scheduler=a.scheduler, cache_dir=cache,
-                          params=params, params_text=text, progress=Progress())
+        with sweep_mapper(a.workers, a.scheduler) as mapper:      # the folds
+            res = compare.run(a.subset, h=a.mesh_size, workers=a.workers,
+                              scheduler=a.scheduler, cache_dir=cache, params=params,
+                              params_text=text, progress=Progress(), mapper=mapper)
         rec, A = res.record, res.arrays
         figures.error_map(tmp / "error_map.png", A["err_map"], A["held_ids"],
                           norm=_output_norm(A))

@@ -110,6 +110,25 @@ def check_steps(duration: float, dt: float, n_modules: int, *, limits: bool = Tr
     return int(round(n))
 
 
+def level_steps(levels0, schedule: Schedule, n_steps: int, params: Params, level_hook=None):
+    """The time loop's levels: yields (k, t, levels) for k = 0 .. n_steps, t = k dt, starting
+    at ``levels0`` (M,); each step moves every level toward its commanded target at the
+    module's rates (``step_levels``), then applies ``level_hook(t, levels)`` if given. The one
+    definition of a rate step that ``simulate`` and the diagnosis's traces share."""
+    lv = np.asarray(levels0, dtype=float).copy()
+    n = len(lv)
+    dt = params.actuation.dt
+    targets = lv.copy()
+    for k in range(n_steps + 1):
+        t = k * dt
+        if k > 0:
+            targets = targets_at(schedule, t - dt, targets)
+            lv = step_levels(lv, targets, dt, params)
+            if level_hook is not None:
+                lv = check_levels(level_hook(t, lv), n)
+        yield k, t, lv.copy()
+
+
 def settle_time(schedule: Schedule, initial, params: Params) -> float:
     """Time by which every command has been carried out, plus 1 s."""
     span = params.module.r_max - params.module.r_min
@@ -156,17 +175,11 @@ def simulate(network: Network, params: Params, initial_levels, schedule: Schedul
         duration = settle_time(schedule, lv, params)
     n_steps = check_steps(duration, dt, network.n_modules, limits=limits)
     ws = FastSolver(network) if solver == "fast" else None
-    targets = lv.copy()
     res = solve_equilibrium(network, lv, params, solver=solver, workspace=ws)
     ts, L, O, S, X, R = [], [], [], [], [], []
     solve_s = res.seconds
-    for k in range(n_steps + 1):
-        t = k * dt
+    for k, t, lv in level_steps(lv, schedule, n_steps, params, level_hook):
         if k > 0:
-            targets = targets_at(schedule, t - dt, targets)
-            lv = step_levels(lv, targets, dt, params)
-            if level_hook is not None:
-                lv = check_levels(level_hook(t, lv), network.n_modules)
             res = solve_equilibrium(network, lv, params, x0=res.x, solver=solver, workspace=ws,
                                     boundary_active=res.boundary_active)
             solve_s += res.seconds
@@ -175,7 +188,7 @@ def simulate(network: Network, params: Params, initial_levels, schedule: Schedul
             O.append(rd.output)
             S.append(rd.membrane_strain)
         ts.append(t)
-        L.append(lv.copy())
+        L.append(lv)
         R.append(res.in_regime)
         if keep_positions:
             X.append(res.x)

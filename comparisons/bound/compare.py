@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from spring_model.layout import parse_layout
+from spring_model.consensus import serial_map
 from spring_model.network import network_for
 from spring_model.params import Params
 from spring_model.records import to_json
@@ -316,13 +317,15 @@ def run_fold(fold, by_id, fem_q, ctx, p_km: Params) -> tuple[dict, dict]:
 
 
 def run(subset="full", *, h=1.0, workers=2, scheduler=None, cache_dir=None, params: Params,
-        params_text: str, progress=None, renders=True) -> ComparisonResult:
+        params_text: str, progress=None, renders=True, mapper=None) -> ComparisonResult:
     """The comparison: FEM sweep (cached), leave-one-family-out folds, uncalibrated models.
 
     workers, scheduler : the FEM sweep's Dask cluster (``fem_sweep.run_sweep``): ``workers``
         local process workers, or the running scheduler at address ``scheduler``.
+    mapper : runs the folds (``run_fold``, independent tasks; default in this process,
+        ``spring_model.consensus.serial_map``; a parallel one gives the same record).
     progress : optional callback ``progress(stage, done, total, note)`` (the FEM sweep's
-        runs, then one call per fold).
+        runs, then one call per fold as it ends).
     Raises ConvergenceError when an FEM run found no verified equilibrium, RuntimeError
     when one failed otherwise (the failing configurations named)."""
     def note(stage, text, done=None, total=None):
@@ -355,10 +358,16 @@ def run(subset="full", *, h=1.0, workers=2, scheduler=None, cache_dir=None, para
     qs = list(QUANTITIES)
 
     fold_recs, held_ids, held_q, ref_held, ext_q, params_of = [], [], [], [], [], {}
-    for k, fd in enumerate(fds):
-        note("compare", f"fold {k + 1}/{len(fds)}: {fd.withheld_family} withheld, calibrating "
-                        f"on {len(fd.calibration)}", k, len(fds))
-        frec, farr = run_fold(fd, by_id, fem_q, ctx, p_km)
+    n_done = [0]
+
+    def fold_done(k, _):
+        n_done[0] += 1
+        note("compare", f"fold {fds[k].withheld_family} withheld done (calibrated on "
+                        f"{len(fds[k].calibration)})", n_done[0], len(fds))
+    note("compare", f"{len(fds)} folds: each family withheld in turn", 0, len(fds))
+    results = (mapper or serial_map)(run_fold, [(fd, by_id, fem_q, ctx, p_km) for fd in fds],
+                                     on_done=fold_done)
+    for fd, (frec, farr) in zip(fds, results):
         fold_recs.append(frec)
         held_ids += list(fd.withheld)
         held_q += farr["held_q"]

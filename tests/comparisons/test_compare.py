@@ -16,6 +16,7 @@ from spring_model.layout import hex7, single
 from spring_model.network import network_for
 from spring_model.params import default_params, default_params_text
 from spring_model.physics import spring_constants, spring_forces
+from spring_model.records import to_json
 from spring_model.solvers import solve_equilibrium
 
 PARAMS = default_params()
@@ -168,9 +169,21 @@ def test_sweep_caches_by_configuration_and_reports_failures(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def ci_run(tmp_path_factory, monkeypatch_module):
-    """`foamsim compare --subset ci` on a coarse mesh, with a spy on what calibration sees."""
+def ci_run(tmp_path_factory):
+    """`foamsim compare --subset ci` on a coarse mesh (FEM runs and folds on a 2-worker
+    cluster); returns (exit status, output directory, FEM cache)."""
     from foamsim import cli as foamsim_cli
+    out = tmp_path_factory.mktemp("cmp") / "out"
+    cache = tmp_path_factory.mktemp("cache")
+    rc = foamsim_cli.main(["compare", "--subset", "ci", "--mesh-size", "1.5", "--workers", "2",
+                           "--cache", str(cache), "--out", str(out)])
+    return rc, out, cache
+
+
+@pytest.fixture(scope="module")
+def serial_folds(ci_run, monkeypatch_module):
+    """The same comparison in this process (FEM from ci_run's cache, folds serial), with a
+    spy on every set of configurations the calibration sees."""
     from comparisons.bound import calibrate as cal_mod
     seen = []
     orig = cal_mod.calibrate
@@ -180,11 +193,9 @@ def ci_run(tmp_path_factory, monkeypatch_module):
         return orig(configs, reference, params, **kw)
     monkeypatch_module.setattr(cmp, "calibrate", spy)
     monkeypatch_module.setattr("comparisons.bound.extension.calibrate", spy)
-    out = tmp_path_factory.mktemp("cmp") / "out"
-    cache = tmp_path_factory.mktemp("cache")
-    rc = foamsim_cli.main(["compare", "--subset", "ci", "--mesh-size", "1.5", "--workers", "2",
-                           "--cache", str(cache), "--out", str(out)])
-    return rc, out, seen
+    res = cmp.run("ci", h=1.5, workers=1, cache_dir=ci_run[2], params=default_params(),
+                  params_text=default_params_text())
+    return res.record, seen
 
 
 @pytest.fixture(scope="module")
@@ -195,7 +206,7 @@ def monkeypatch_module():
 
 
 def test_compare_ci_writes_the_documented_outputs(ci_run):
-    rc, out, seen = ci_run
+    rc, out, _ = ci_run
     assert rc == 0
     d = json.loads((out / "compare.json").read_text())
     for k in ("families", "bound", "fem_discretisation_error", "calibrated_parameters",
@@ -220,11 +231,19 @@ def test_compare_ci_writes_the_documented_outputs(ci_run):
     assert (out / "compare_report.md").read_text().startswith("# Spring model vs FEM")
 
 
-def test_no_withheld_configuration_reaches_calibration_or_extension_in_any_fold(ci_run):
+def test_folds_on_a_two_worker_cluster_equal_the_serial_folds(ci_run, serial_folds):
+    d = json.loads((ci_run[1] / "compare.json").read_text())
+    rec = json.loads(to_json(serial_folds[0]))
+    assert rec["fem"]["computed"] == [] and len(rec["folds"]) == 5       # FEM from the cache
+    assert rec["folds"] == d["folds"]
+    assert rec["bound"] == d["bound"]
+
+
+def test_no_withheld_configuration_reaches_calibration_or_extension_in_any_fold(serial_folds):
     """The spy saw every calibration call (base model and extension) of every fold: none of
     them contained a configuration of the family that fold withheld."""
-    rc, out, seen = ci_run
-    d = json.loads((out / "compare.json").read_text())
+    d, seen = serial_folds
+    d = json.loads(to_json(d))
     cal_sets = {f["withheld_family"]: set(f["calibration_configs"]) for f in d["folds"]}
     fam = {i: c["family"] for i, c in d["configs"].items()}
     assert len(seen) >= 2 * len(d["folds"])                     # base + extension per fold
