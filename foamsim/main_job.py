@@ -124,7 +124,11 @@ def validation_section(rec, figs, prefix="validation/", preset=None) -> list[str
 # observed crossing (0.002, 0.004), so alpha_crit comes out the same, and one point above
 # (0.006; 0.008 and 0.015 cost 40 and 60 s: their local runs leave the regime, where each
 # solve takes ~0.3 s instead of ~7 ms)
-DEMO_SWEEP = {"alphas": (0.001, 0.002, 0.004, 0.006), "noise_levels": (0.3, 3.0),
+# The from-bent runs stop at 300 iterations (600 in `foamsim consensus`): the slowest task,
+# proprioceptive at 0.004, neither converges nor diverges and ran 600 out-of-regime steps
+# (75 s); the only run that converges above the base alpha needs 220 (communication, 0.002).
+DEMO_SWEEP = {"alphas": (0.001, 0.002, 0.004, 0.006), "sweep_max_iterations": 300,
+              "noise_levels": (0.3, 3.0),
               "stuck_counts": (5,)}
 
 
@@ -162,8 +166,10 @@ def consensus_section(rec, figs, prefix="consensus/") -> list[str]:
     if "alpha_sweep" in rec:
         lines += ["### Effect of alpha (linearised bound vs observed)", "",
                   f"Grid: alpha = {', '.join(f'{a:g}' for a in rec['alpha_sweep']['alphas'])}"
-                  " (the main job's subset; `foamsim consensus` sweeps 15 values, 4 noise "
-                  "levels and 3 stuck counts).", "",
+                  f" (the main job's subset, runs from bent capped at "
+                  f"{rec['alpha_sweep']['max_iterations']} iterations; `foamsim consensus` "
+                  "sweeps 15 values up to 600 iterations, 4 noise levels and 3 stuck counts).",
+                  "",
                   "| law | predicted alpha_crit (rho(T) = 1) | observed local crossing | "
                   "largest alpha reaching 1 % from bent | smallest alpha failing |",
                   "|---|---|---|---|---|"]

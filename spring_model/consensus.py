@@ -58,6 +58,7 @@ ALPHA_SWEEP = (0.001, 0.002, 0.004, 0.006, 0.008, 0.009, 0.0095, 0.01, 0.0105, 0
 NOISE_LEVELS = (0.1, 0.3, 1.0, 3.0)    # per-sensor white noise sd [sensor units]
 STUCK_COUNTS = (1, 5, 20)
 SEED = 20240501
+SWEEP_MAX_ITERATIONS = 600   # the alpha sweep's runs from the bent start
 
 
 # --------------------------------------------------------------------------- feedback laws
@@ -507,8 +508,11 @@ class ConsensusExperiment:
 def run_experiment(params, *, cols=19, rows=11, max_iterations=MAX_ITERATIONS,
                    alphas=ALPHA_SWEEP, noise_levels=NOISE_LEVELS, stuck_counts=STUCK_COUNTS,
                    seed=SEED, sweep=True, robustness=True, progress=None,
-                   mapper=None) -> ConsensusExperiment:
+                   mapper=None, sweep_max_iterations=SWEEP_MAX_ITERATIONS
+                   ) -> ConsensusExperiment:
     """Both laws on the bent sheet, the alpha sweep and the robustness runs.
+
+    sweep_max_iterations : cap of the alpha sweep's runs from the bent start.
 
     progress : optional callback ``progress(stage, done, total, note)``.
     mapper : runs the sweeps' independent tasks (None: ``serial_map``; the application layer
@@ -575,7 +579,8 @@ def run_experiment(params, *, cols=19, rows=11, max_iterations=MAX_ITERATIONS,
     if sweep:
         rec["alpha_sweep"], spectra = alpha_sweep(net, params, s0, x_bent, ws, runs, eps_star,
                                                   alphas, seed=seed, progress=progress,
-                                                  mapper=mapper)
+                                                  mapper=mapper,
+                                                  max_iterations=sweep_max_iterations)
         if progress is not None:
             progress("alpha bound check", None, None, "magnitude compression mode")
         rec["alpha_sweep"]["magnitude_mode_check"] = bound_check(net, params, s0, x_bent, ws,
@@ -644,7 +649,8 @@ def alpha_task(net, params, s0, x_bent, law, alpha, eps_star, s_local, x_local, 
     return r, (obs, rl.stop_reason, rl.seconds, rl.solver_retries)
 
 
-def alpha_sweep(net, params, s0, x_bent, ws, runs, eps_star, alphas, *, max_iterations=600,
+def alpha_sweep(net, params, s0, x_bent, ws, runs, eps_star, alphas, *,
+                max_iterations=SWEEP_MAX_ITERATIONS,
                 local_iterations=100, perturbation=1e-4, seed=SEED,
                 progress=None, mapper=serial_map) -> tuple[dict, dict]:
     """For each law and alpha: (a) a run from the bent start to the stopping rule (cap
