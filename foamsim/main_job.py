@@ -15,6 +15,7 @@ Layout of ``--out`` (written whole or not at all):
 from __future__ import annotations
 
 import contextlib
+import os
 import time
 from pathlib import Path
 
@@ -450,27 +451,39 @@ def bound_section(tmp, params, params_text, progress, full_json=None,
 DIAGNOSIS_CASE = {"effects": ("transient", "leak"), "seed": 3, "trials": 3}
 
 
-def diagnosis_section(tmp, params, progress, render_png=True) -> tuple[list[str], dict]:
-    """One sim-to-real diagnosis end to end on SYNTHETIC data with a WRONG BASE: surrogate
-    logs with known effects from the simulator with its parameters drawn off the defaults
-    (issue 15, test bed (a)), then ``diagnose`` blind: where (the largest residual channel
-    and window; the parameters' and the structural remainder's sensor class and window),
-    which parameters and effects, how far each shrinks the held-out gap."""
+def diagnosis_case(params, progress=None) -> tuple:
+    """The main job's diagnosis case computed (no files): (surrogate CSV text, truth,
+    Diagnosis, seconds). Pure, so that it can run as a task beside the other sections."""
     from comparisons.diagnose import diagnose
     from comparisons.logs import parse_logs
     from comparisons.surrogate import SurrogateSpec, make_surrogate
     from spring_model.protocol import check_protocol, load_protocol
-    from .figures_diagnosis import plot_channels, plot_localisation
+    t0 = time.perf_counter()
     protocol = load_protocol("validation7")
     layout = check_protocol(protocol)
-    case = {**DIAGNOSIS_CASE, "draw_params": True}
-    spec = SurrogateSpec(effects=case["effects"], seed=case["seed"], trials=case["trials"],
+    c = DIAGNOSIS_CASE
+    spec = SurrogateSpec(effects=c["effects"], seed=c["seed"], trials=c["trials"],
                          draw_params=True)
     text, truth = make_surrogate(protocol, params, spec)
-    (tmp / "data_synthetic.csv").write_text(text)
-    (tmp / "truth.json").write_text(to_json(truth))
     dg = diagnose(parse_logs(text, layout.n_modules, source="data_synthetic.csv"), protocol,
                   params, progress=progress)
+    return text, truth, dg, time.perf_counter() - t0
+
+
+def diagnosis_section(tmp, params, progress, render_png=True,
+                      computed=None) -> tuple[list[str], dict]:
+    """One sim-to-real diagnosis end to end on SYNTHETIC data with a WRONG BASE: surrogate
+    logs with known effects from the simulator with its parameters drawn off the defaults
+    (issue 15, test bed (a)), then ``diagnose`` blind: where (the largest residual channel
+    and window; the parameters' and the structural remainder's sensor class and window),
+    which parameters and effects, how far each shrinks the held-out gap.
+    ``computed``: ``diagnosis_case``'s (text, truth, Diagnosis) if already at hand."""
+    from .figures_diagnosis import plot_channels, plot_localisation
+    case = DIAGNOSIS_CASE
+    text, truth, dg = (computed if computed is not None else
+                       diagnosis_case(params, progress)[:3])
+    (tmp / "data_synthetic.csv").write_text(text)
+    (tmp / "truth.json").write_text(to_json(truth))
     rec = dg.record
     (tmp / "diagnosis.json").write_text(dg.to_json())
     figs = []
@@ -541,6 +554,14 @@ def run_main_job(out, params, *, params_text=None, render=True, include_demo=Tru
         if include_fem and include_bound:     # the bound's FEM runs overlap what follows
             bg = BackgroundCompare(params_text)
             stack.callback(bg.close)
+        # a 2-worker Dask cluster for the consensus sweeps, and the diagnosis case as a task on
+        # it from the start (it needs nothing the other sections make): the sections' serial
+        # parts overlap instead of queueing
+        from comparisons.tasks import cluster, dask_mapper
+        client = stack.enter_context(cluster(2))
+        t_dia0 = time.perf_counter()
+        dfut = client.submit(diagnosis_case, params, key=f"foamsim-diagnosis-{os.getpid()}",
+                             pure=False)
         (tmp / "validation").mkdir()
         (tmp / "consensus").mkdir()
         (tmp / "diagnosis").mkdir()
@@ -558,17 +579,19 @@ def run_main_job(out, params, *, params_text=None, render=True, include_demo=Tru
         t_val = time.perf_counter() - t0
         progress("main job", None, None, f"validation {t_val:.1f} s; 2/6 consensus")
         t0 = time.perf_counter()
-        from .commands import sweep_mapper
-        with sweep_mapper(2, None) as mapper:      # the sweeps on a 2-worker Dask cluster
-            cexp = consensus.run_experiment(params, progress=progress, mapper=mapper,
-                                            **DEMO_SWEEP)
+        cexp = consensus.run_experiment(params, progress=progress, mapper=dask_mapper(client),
+                                        **DEMO_SWEEP)
         crec = cexp.record
         cfigs = figures_consensus.write_outputs(tmp / "consensus", cexp, render=render)
         t_con = time.perf_counter() - t0
-        progress("main job", None, None, f"consensus {t_con:.1f} s; 3/6 diagnosis")
+        progress("main job", None, None, f"consensus {t_con:.1f} s; 3/6 diagnosis (a task "
+                 "since the start)")
         t0 = time.perf_counter()
-        dlines, dsum = diagnosis_section(tmp / "diagnosis", params, progress)
+        computed = dfut.result()        # the task's own exception if it failed
+        dlines, dsum = diagnosis_section(tmp / "diagnosis", params, progress,
+                                         computed=computed[:3])
         t_dia = time.perf_counter() - t0
+        t_dia_task = computed[3]
         progress("main job", None, None, f"diagnosis {t_dia:.1f} s; 4/6 the bound (CI "
                  "subset, running in the background since the start)")
         t0 = time.perf_counter()
@@ -614,7 +637,10 @@ def run_main_job(out, params, *, params_text=None, render=True, include_demo=Tru
                   _budget_line("consensus", t_con) + f"; both laws "
                   f"{crec['seconds_both_laws']:.1f} s, the rest alpha sweep, robustness, "
                   "figures, renders",
-                  _budget_line("diagnosis", t_dia),
+                  _budget_line("diagnosis", t_dia) + f" (waited for and written after the "
+                  f"consensus; the case ran as a task beside the other sections from the "
+                  f"start, {t_dia_task:.0f} s of compute, ready "
+                  f"about {t_dia0 + t_dia_task - t_all:.0f} s into the job)",
                   _budget_line("bound", t_bnd) + " (waited for after the diagnosis; the "
                   "CI subset ran in the background from the start"
                   + (f", {bg.seconds:.0f} s in all" if bg is not None and bg.seconds else "")
@@ -639,6 +665,7 @@ def run_main_job(out, params, *, params_text=None, render=True, include_demo=Tru
             "fem": fsum,
             "bound": bsum,
             "seconds": {"validation": t_val, "consensus": t_con, "diagnosis": t_dia,
+                        "diagnosis_task": t_dia_task,
                         "fem": t_fem, "bound": t_bnd, "demo": t_demo, "total": total},
             "budget_seconds": BUDGET_S,
         }
