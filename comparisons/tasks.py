@@ -50,52 +50,16 @@ def cluster(workers: int = 2, scheduler: str | None = None, connect_timeout: flo
     if not (isinstance(workers, int) and workers >= 1):
         raise ValueError(f"workers = {workers!r}: expected an integer >= 1")
     with dask.config.set(LOCAL_CONFIG if config is None else config):
-        hold = _hold_signals()
-        lc = client = None
+        lc = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                          dashboard_address=":0", silence_logs=logging.CRITICAL)
         try:
-            lc = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                              dashboard_address=":0", silence_logs=logging.CRITICAL)
             client = Client(lc)
-            hold, held = None, hold
-            _release(held)              # a signal that came during the start is raised here
-            yield client
-        finally:
             try:
-                if client is not None:
-                    client.close()
-                if lc is not None:
-                    lc.close()
+                yield client
             finally:
-                if hold is not None:
-                    _release(hold)
-
-
-def _hold_signals():
-    """Hold SIGINT and SIGTERM while a local cluster starts (main thread only; else None):
-    one arriving inside Dask's start-up was lost or turned into an AssertionError
-    (distributed 2026.11, 2026-12-17), leaving its processes running. Returns the state for
-    ``_release``."""
-    import signal
-    import threading
-    if threading.current_thread() is not threading.main_thread():
-        return None
-    got = []
-    old = {s: signal.signal(s, lambda signum, frame: got.append(signum))
-           for s in (signal.SIGINT, signal.SIGTERM)}
-    return old, got
-
-
-def _release(hold) -> None:
-    """Restore the handlers ``_hold_signals`` replaced and raise the first held signal
-    through them (a KeyboardInterrupt for SIGINT; the application's SIGTERM handler)."""
-    import signal
-    if hold is None:
-        return
-    old, got = hold
-    for s, h in old.items():
-        signal.signal(s, h)
-    if got:
-        signal.raise_signal(got[0])
+                client.close()
+        finally:
+            lc.close()
 
 
 def check_scheduler(address: str) -> None:

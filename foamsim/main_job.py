@@ -15,7 +15,6 @@ Layout of ``--out`` (written whole or not at all):
 from __future__ import annotations
 
 import contextlib
-import os
 import time
 from pathlib import Path
 
@@ -554,14 +553,7 @@ def run_main_job(out, params, *, params_text=None, render=True, include_demo=Tru
         if include_fem and include_bound:     # the bound's FEM runs overlap what follows
             bg = BackgroundCompare(params_text)
             stack.callback(bg.close)
-        # a 2-worker Dask cluster for the consensus sweeps, and the diagnosis case as a task on
-        # it from the start (it needs nothing the other sections make): the sections' serial
-        # parts overlap instead of queueing
-        from comparisons.tasks import cluster, dask_mapper
-        client = stack.enter_context(cluster(2))
-        t_dia0 = time.perf_counter()
-        dfut = client.submit(diagnosis_case, params, key=f"foamsim-diagnosis-{os.getpid()}",
-                             pure=False)
+
         (tmp / "validation").mkdir()
         (tmp / "consensus").mkdir()
         (tmp / "diagnosis").mkdir()
@@ -579,19 +571,17 @@ def run_main_job(out, params, *, params_text=None, render=True, include_demo=Tru
         t_val = time.perf_counter() - t0
         progress("main job", None, None, f"validation {t_val:.1f} s; 2/6 consensus")
         t0 = time.perf_counter()
-        cexp = consensus.run_experiment(params, progress=progress, mapper=dask_mapper(client),
-                                        **DEMO_SWEEP)
+        from .commands import sweep_mapper
+        with sweep_mapper(2, None) as mapper:      # the sweeps on a 2-worker Dask cluster
+            cexp = consensus.run_experiment(params, progress=progress, mapper=mapper,
+                                            **DEMO_SWEEP)
         crec = cexp.record
         cfigs = figures_consensus.write_outputs(tmp / "consensus", cexp, render=render)
         t_con = time.perf_counter() - t0
-        progress("main job", None, None, f"consensus {t_con:.1f} s; 3/6 diagnosis (a task "
-                 "since the start)")
+        progress("main job", None, None, f"consensus {t_con:.1f} s; 3/6 diagnosis")
         t0 = time.perf_counter()
-        computed = dfut.result()        # the task's own exception if it failed
-        dlines, dsum = diagnosis_section(tmp / "diagnosis", params, progress,
-                                         computed=computed[:3])
+        dlines, dsum = diagnosis_section(tmp / "diagnosis", params, progress)
         t_dia = time.perf_counter() - t0
-        t_dia_task = computed[3]
         progress("main job", None, None, f"diagnosis {t_dia:.1f} s; 4/6 the bound (CI "
                  "subset, running in the background since the start)")
         t0 = time.perf_counter()
@@ -637,10 +627,7 @@ def run_main_job(out, params, *, params_text=None, render=True, include_demo=Tru
                   _budget_line("consensus", t_con) + f"; both laws "
                   f"{crec['seconds_both_laws']:.1f} s, the rest alpha sweep, robustness, "
                   "figures, renders",
-                  _budget_line("diagnosis", t_dia) + f" (waited for and written after the "
-                  f"consensus; the case ran as a task beside the other sections from the "
-                  f"start, {t_dia_task:.0f} s of compute, ready "
-                  f"about {t_dia0 + t_dia_task - t_all:.0f} s into the job)",
+                  _budget_line("diagnosis", t_dia),
                   _budget_line("bound", t_bnd) + " (waited for after the diagnosis; the "
                   "CI subset ran in the background from the start"
                   + (f", {bg.seconds:.0f} s in all" if bg is not None and bg.seconds else "")
@@ -665,7 +652,6 @@ def run_main_job(out, params, *, params_text=None, render=True, include_demo=Tru
             "fem": fsum,
             "bound": bsum,
             "seconds": {"validation": t_val, "consensus": t_con, "diagnosis": t_dia,
-                        "diagnosis_task": t_dia_task,
                         "fem": t_fem, "bound": t_bnd, "demo": t_demo, "total": total},
             "budget_seconds": BUDGET_S,
         }

@@ -398,38 +398,3 @@ def test_evaluator_tries_seeded_perturbed_starts_after_a_symmetric_saddle(monkey
     with pytest.raises(ConvergenceError):
         cal.SpringEvaluator([c], PARAMS).quantities(PARAMS)
 
-
-@pytest.mark.parametrize("sig, exc", [("SIGINT", KeyboardInterrupt), ("SIGTERM", RuntimeError)])
-def test_a_signal_during_the_cluster_start_is_raised_after_it_and_the_cluster_closed(
-        monkeypatch, sig, exc):
-    # Dask's start-up swallowed a SIGINT or turned it into an AssertionError (2026-12-17)
-    import signal
-    import dask.distributed
-    from comparisons import tasks
-    closed = []
-
-    class Fake:
-        def __init__(self, *a, **k):
-            signal.raise_signal(getattr(signal, sig))       # arrives mid-start
-            self.ok = True
-
-        def close(self):
-            closed.append(type(self).__name__)
-
-    class FakeClient(Fake):
-        def __init__(self, lc):
-            self.ok = True
-
-    def on_term(signum, frame):
-        raise RuntimeError("terminated")
-    old = signal.signal(signal.SIGTERM, on_term)
-    monkeypatch.setattr(dask.distributed, "LocalCluster", Fake)    # what tasks.cluster imports
-    monkeypatch.setattr(dask.distributed, "Client", FakeClient)
-    try:
-        with pytest.raises(exc):
-            with tasks.cluster(2):
-                raise AssertionError("the body must not run")
-    finally:
-        signal.signal(signal.SIGTERM, old)
-    assert closed == ["FakeClient", "Fake"]
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
