@@ -451,13 +451,12 @@ DIAGNOSIS_CASE = {"effects": ("transient", "leak"), "seed": 3, "trials": 3}
 
 
 def diagnosis_case(params, progress=None) -> tuple:
-    """The main job's diagnosis case computed (no files): (surrogate CSV text, truth,
-    Diagnosis, seconds). Pure, so that it can run as a task beside the other sections."""
+    """The main job's diagnosis case computed, no files: (surrogate CSV text, truth,
+    Diagnosis)."""
     from comparisons.diagnose import diagnose
     from comparisons.logs import parse_logs
     from comparisons.surrogate import SurrogateSpec, make_surrogate
     from spring_model.protocol import check_protocol, load_protocol
-    t0 = time.perf_counter()
     protocol = load_protocol("validation7")
     layout = check_protocol(protocol)
     c = DIAGNOSIS_CASE
@@ -466,7 +465,7 @@ def diagnosis_case(params, progress=None) -> tuple:
     text, truth = make_surrogate(protocol, params, spec)
     dg = diagnose(parse_logs(text, layout.n_modules, source="data_synthetic.csv"), protocol,
                   params, progress=progress)
-    return text, truth, dg, time.perf_counter() - t0
+    return text, truth, dg
 
 
 def diagnosis_section(tmp, params, progress, render_png=True,
@@ -479,8 +478,7 @@ def diagnosis_section(tmp, params, progress, render_png=True,
     ``computed``: ``diagnosis_case``'s (text, truth, Diagnosis) if already at hand."""
     from .figures_diagnosis import plot_channels, plot_localisation
     case = DIAGNOSIS_CASE
-    text, truth, dg = (computed if computed is not None else
-                       diagnosis_case(params, progress)[:3])
+    text, truth, dg = computed if computed is not None else diagnosis_case(params, progress)
     (tmp / "data_synthetic.csv").write_text(text)
     (tmp / "truth.json").write_text(to_json(truth))
     rec = dg.record
@@ -553,7 +551,6 @@ def run_main_job(out, params, *, params_text=None, render=True, include_demo=Tru
         if include_fem and include_bound:     # the bound's FEM runs overlap what follows
             bg = BackgroundCompare(params_text)
             stack.callback(bg.close)
-
         (tmp / "validation").mkdir()
         (tmp / "consensus").mkdir()
         (tmp / "diagnosis").mkdir()

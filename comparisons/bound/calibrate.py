@@ -118,7 +118,6 @@ class SpringEvaluator:
         self._last = (params, out) if fitted_only else (None, None)
         return out
 
-
     def jacobian(self, curves, eps: float = IMPLICIT_EPS,
                  forward=()) -> tuple[list[dict], list[list[dict]]]:
         """Fitted quantities at ``curves[0](0)`` and their derivatives along each parameter

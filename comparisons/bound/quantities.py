@@ -76,15 +76,13 @@ def fitted_quantities(x: np.ndarray, network: Network, levels, params: Params,
 
 def spring_quantities(x: np.ndarray, network: Network, levels, params: Params) -> dict:
     sc = spring_constants(network, levels, params)
+    fit = fitted_quantities(x, network, levels, params, sc=sc)
     f = spring_forces(x, network, sc)
-    d, l = spring_geometry(x, network)
     P = x[network.perimeter]
-    C = x[network.centre]
-    rel = P - C[:, None, :]
+    rel = fit["rel_position"]
     rad_len = np.linalg.norm(rel, axis=-1)
     rhat = rel / rad_len[..., None]
     fm = f[network.membrane]                                   # edge j: node j -> j+1
-    hoop = 0.5 * (fm + np.roll(fm, 1, axis=1))
     fi = f[network.internal]
     # Force of the module's springs on its node j: internal spring pulls it to the centre
     # with tension fi; membrane edges j and j-1 pull it toward nodes j+1 and j-1.
@@ -100,8 +98,7 @@ def spring_quantities(x: np.ndarray, network: Network, levels, params: Params) -
     rd = sensor_readings(x, network, levels, params)
     st_parts, c_parts = sensor_parts(x, network, levels, params)
     return {"stretch_abs": st_parts[params.sensor.weighting], "compression_parts": c_parts,
-            "rel_position": rel, "radius": rad_len.mean(axis=1),
-            "membrane_strain": rd.membrane_strain, "hoop_force": hoop,
+            **fit,
             "internal_force": np.where(free, np.nan, -fi), "contact_force": contact,
             "output": rd.output, "stretch_force": rd.stretch,
             "squeeze_force": normal_squeeze(x, network, f), "sensor_class": cls}

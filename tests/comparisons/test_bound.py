@@ -94,6 +94,10 @@ def test_fitted_quantities_equal_the_full_ones_on_an_asymmetric_sleeved_state():
     for q in QUANTITIES_FITTED:
         np.testing.assert_allclose(fit[q], full[q], rtol=1e-13, atol=1e-13, err_msg=q)
     assert np.ptp(fit["membrane_strain"]) > 0.05          # the state is far from uniform
+    from spring_model.sensors import sensor_readings       # independent: Eq. (1)'s own strain
+    np.testing.assert_allclose(fit["membrane_strain"],
+                               sensor_readings(r.x, net, lv, PARAMS).membrane_strain,
+                               rtol=1e-13, atol=1e-13)
 
 
 def test_implicit_derivatives_match_finite_differences_of_solves():
