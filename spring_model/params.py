@@ -57,6 +57,16 @@ class AttachmentParams:
 
 
 @dataclass(frozen=True)
+class GasParams:
+    """A fixed amount of air in each module (an extension, off by default): isothermal on the
+    area of the module's 6 perimeter nodes, its pressure at the free state carried by the
+    springs (``physics.gas_term``)."""
+    fraction: float        # [-] 0 = no gas; 1 = an ideal gas in a cavity of fixed height
+    pressure: float        # [MPa] absolute pressure of the air at the free state
+    depth: float           # [mm] module height (the cavity's out-of-plane size)
+
+
+@dataclass(frozen=True)
 class SolverParams:
     gtol: float            # [N]
     max_iterations: int
@@ -79,6 +89,7 @@ class Params:
     sleeve: SleeveParams
     boundary: BoundaryParams
     attachment: AttachmentParams
+    gas: GasParams
     solver: SolverParams
     actuation: ActuationParams
     consensus: ConsensusParams
@@ -98,7 +109,8 @@ class Params:
 
 _TABLES = {
     "module": ModuleParams, "sensor": SensorParams, "sleeve": SleeveParams,
-    "boundary": BoundaryParams, "attachment": AttachmentParams, "solver": SolverParams,
+    "boundary": BoundaryParams, "attachment": AttachmentParams, "gas": GasParams,
+    "solver": SolverParams,
     "actuation": ActuationParams, "consensus": ConsensusParams,
 }
 # Keys a user file may leave out (value: default, None = derived).
@@ -109,8 +121,11 @@ _OPTIONAL = {
     ("attachment", "mode"): "shared",
     ("attachment", "k_link"): 20.0,
     ("solver", "max_iterations"): 200,
+    ("gas", "fraction"): 0.0,
+    ("gas", "pressure"): 0.101325,
+    ("gas", "depth"): 84.0,
 }
-_OPTIONAL_TABLES = ("boundary", "attachment")
+_OPTIONAL_TABLES = ("boundary", "attachment", "gas")
 
 
 def _number(where: str, value, *, positive=False, nonneg=False, integer=False) -> float:
@@ -163,6 +178,10 @@ def _make(table: str, d: dict):
     if table == "attachment":
         return AttachmentParams(mode=_choice(w("mode"), d["mode"], ATTACHMENTS),
                                 k_link=_number(w("k_link"), d["k_link"], positive=True))
+    if table == "gas":
+        return GasParams(fraction=_number(w("fraction"), d["fraction"], nonneg=True),
+                         pressure=_number(w("pressure"), d["pressure"], positive=True),
+                         depth=_number(w("depth"), d["depth"], positive=True))
     if table == "solver":
         return SolverParams(gtol=_number(w("gtol"), d["gtol"], positive=True),
                             max_iterations=_number(w("max_iterations"), d["max_iterations"],

@@ -1,8 +1,10 @@
 """Spring energy, its gradient and Hessian, and the TRF residuals: pure functions of
-(positions, network, spring constants). E = sum_e 1/2 k_e (l_e - l0_e)^2 [N mm]."""
+(positions, network, spring constants). E = sum_e 1/2 k_e (l_e - l0_e)^2 [N mm], plus the
+sealed air of each module when the parameters switch it on (``GasTerm``)."""
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -15,14 +17,35 @@ except ImportError:  # pragma: no cover - other scipy layouts
     _csr_matvec = _csc_matvec = None
 
 from .network import LINK, MEMBRANE, SLEEVE, Network
-from .params import Params, k_internal_of_level, radius_of_level
+from .params import Params, free_radius, k_internal_of_level, radius_of_level
+
+
+@dataclass(frozen=True)
+class GasTerm:
+    """Air sealed in each module, isothermal, on the shoelace area A_i of its 6 perimeter
+    nodes, with its pressure at the free state carried by the springs' rest state:
+
+        E_i = c_i (a - 1 - ln a),  a = A_i / A_ref_i,  c_i = fraction p depth A_ref_i [N mm]
+
+    (-c ln A is the isothermal gas, p V = const; the linear term is the free-state pressure
+    the springs already balance). dE/dA = c (1 / A_ref - 1 / A) vanishes at A_ref, the area
+    of the free module (the regular hexagon of circumradius r*(s)), so a free module keeps
+    its radius; d2E/dA2 = c / A^2 is the air's stiffness against a change of area (p depth /
+    A_ref per unit area at the free state). One 12 x 12 Hessian block per module.
+
+    nodes : (M, 6) perimeter nodes (CCW); c : (M,) [N mm]; A_ref : (M,) [mm^2]."""
+    nodes: np.ndarray
+    c: np.ndarray
+    A_ref: np.ndarray
 
 
 @dataclass(frozen=True)
 class SpringConstants:
-    """k : (S,) stiffness [N/mm]; l0 : (S,) rest length [mm]."""
+    """k : (S,) stiffness [N/mm]; l0 : (S,) rest length [mm]; gas : the modules' sealed air
+    (None: off)."""
     k: np.ndarray
     l0: np.ndarray
+    gas: GasTerm | None = None
 
 
 def spring_constants(network: Network, levels, params: Params,
@@ -45,7 +68,70 @@ def spring_constants(network: Network, levels, params: Params,
         k[network.boundary] = params.boundary.stiffness
     assert not np.isnan(l0[k > 0]).any()
     l0[np.isnan(l0)] = 0.0
-    return SpringConstants(k=k, l0=l0)
+    gas = None
+    if params.gas.fraction > 0:
+        a_ref = 1.5 * np.sqrt(3.0) * free_radius(s, mp) ** 2       # regular hexagon
+        gp = params.gas
+        gas = GasTerm(nodes=network.perimeter, c=gp.fraction * gp.pressure * gp.depth * a_ref,
+                      A_ref=a_ref)
+    return SpringConstants(k=k, l0=l0, gas=gas)
+
+
+def gas_areas(x: np.ndarray, gas: GasTerm) -> np.ndarray:
+    """Shoelace area of every module's perimeter polygon (M,) [mm^2]."""
+    return _gas_parts(x, gas)[3]
+
+
+def _gas_parts(x: np.ndarray, gas: GasTerm):
+    """(E, dE/dA (M,), dA/dx (M, 6, 2), A (M,)); E = inf if a polygon is not positive."""
+    P = x[gas.nodes]
+    Pn, Pp = P[:, _NEXT], P[:, _PREV]
+    A = 0.5 * (P[..., 0] * Pn[..., 1] - Pn[..., 0] * P[..., 1]).sum(axis=1)
+    dA = 0.5 * np.stack([Pn[..., 1] - Pp[..., 1], Pp[..., 0] - Pn[..., 0]], axis=-1)
+    if (A <= 0).any():
+        return math.inf, np.full(len(A), np.nan), dA, A
+    a = A / gas.A_ref
+    E = float(np.dot(gas.c, a - 1.0 - np.log(a)))
+    return E, gas.c * (1.0 / gas.A_ref - 1.0 / A), dA, A
+
+
+def gas_energy(x: np.ndarray, gas: GasTerm) -> float:
+    return _gas_parts(x, gas)[0]
+
+
+def gas_gradient(x: np.ndarray, gas: GasTerm, n_nodes: int, parts=None) -> np.ndarray:
+    """dE_gas/dx (N, 2) [N]; ``parts``: ``_gas_parts(x, gas)`` if already at hand."""
+    _, dEdA, dA, _ = _gas_parts(x, gas) if parts is None else parts
+    g = np.zeros((n_nodes, 2))
+    f = dEdA[:, None, None] * dA
+    for c in range(2):
+        g[:, c] = np.bincount(gas.nodes.ravel(), f[..., c].ravel(), minlength=n_nodes)
+    return g
+
+
+# d2A/dx2 of a hexagon over (node j, axis) flattened as 2 j + axis: A = 1/2 sum_j (x_j y_j+1 -
+# x_j+1 y_j), so d2A / dx_j dy_j+1 = 1/2 and d2A / dx_j dy_j-1 = -1/2 (and the transposes).
+_NEXT = (np.arange(6) + 1) % 6
+_PREV = (np.arange(6) - 1) % 6
+_AREA_HESS = np.zeros((12, 12))
+for _j in range(6):
+    _AREA_HESS[2 * _j, 2 * _NEXT[_j] + 1] += 0.5
+    _AREA_HESS[2 * _j, 2 * _PREV[_j] + 1] -= 0.5
+_AREA_HESS = _AREA_HESS + _AREA_HESS.T
+
+
+def gas_hessian_blocks(x: np.ndarray, gas: GasTerm, psd: bool = False,
+                       parts=None) -> np.ndarray:
+    """(M, 12, 12) d2E_gas/dx2 per module over its perimeter nodes (node j, axis):
+    c / A^2 dA dA^T + dE/dA d2A/dx2. ``psd=True`` keeps the first (positive semidefinite)
+    term only, as the solvers' PSD model does with compressed springs. ``parts``: as in
+    ``gas_gradient``."""
+    _, dEdA, dA, A = _gas_parts(x, gas) if parts is None else parts
+    v = dA.reshape(len(A), 12)
+    H = (gas.c / A ** 2)[:, None, None] * v[:, :, None] * v[:, None, :]
+    if not psd:
+        H = H + dEdA[:, None, None] * _AREA_HESS[None]
+    return H
 
 
 def spring_geometry(x: np.ndarray, network: Network):
@@ -56,7 +142,8 @@ def spring_geometry(x: np.ndarray, network: Network):
 
 def energy(x: np.ndarray, network: Network, sc: SpringConstants) -> float:
     _, l = spring_geometry(x, network)
-    return float(0.5 * np.dot(sc.k, (l - sc.l0) ** 2))
+    E = float(0.5 * np.dot(sc.k, (l - sc.l0) ** 2))
+    return E if sc.gas is None else E + gas_energy(x, sc.gas)
 
 
 def _tension_over_length(k, l0, l):
@@ -75,7 +162,7 @@ def gradient(x: np.ndarray, network: Network, sc: SpringConstants) -> np.ndarray
     g = np.empty((n, 2))
     for c in range(2):
         g[:, c] = np.bincount(b, fd[:, c], minlength=n) - np.bincount(a, fd[:, c], minlength=n)
-    return g
+    return g if sc.gas is None else g + gas_gradient(x, sc.gas, n)
 
 
 def spring_hessian_blocks(x, network: Network, sc: SpringConstants, psd: bool = False):
@@ -107,6 +194,9 @@ class HessianPattern:
         gathers are ~10x faster than 2-D fancy indexing of (N, 2) positions)
     template : an F x F CSC matrix with this structure; assembled Hessians are shallow
         copies of it with their own ``data`` (no per-call format checks)
+    gas_scatter : (nnz, 144 M) sparse map from the gas term's per-module 12 x 12 blocks
+        (``gas_hessian_blocks``, flattened) to the matrix data; None if the pattern was built
+        without the gas term (then every perimeter pair of a module is not in it)
     """
     free: np.ndarray
     indptr: np.ndarray
@@ -115,6 +205,7 @@ class HessianPattern:
     incidence: sp.csr_matrix
     ends: np.ndarray
     template: sp.csc_matrix
+    gas_scatter: sp.csc_matrix | None = None
 
     @property
     def size(self) -> int:
@@ -129,7 +220,10 @@ def free_dofs(network: Network) -> np.ndarray:
     return np.flatnonzero(~fixed)
 
 
-def hessian_pattern(network: Network, free: np.ndarray | None = None) -> HessianPattern:
+def hessian_pattern(network: Network, free: np.ndarray | None = None,
+                    gas: bool = False) -> HessianPattern:
+    """The reduced Hessian's structure; ``gas``: with every perimeter pair of each module
+    (the gas term's 12 x 12 blocks) and ``gas_scatter``."""
     free = free_dofs(network) if free is None else free
     n = network.n_nodes
     nfull = 2 * n
@@ -138,7 +232,13 @@ def hessian_pattern(network: Network, free: np.ndarray | None = None) -> Hessian
     # Node-block sparsity first (4 S keys, not 16 S): blocks (aa, ab, ba, bb) per spring.
     rn = np.stack([a, a, b, b], axis=1).reshape(-1)
     cn = np.stack([a, b, a, b], axis=1).reshape(-1)
+    if gas:     # blocks (P_j, P_k) of every module, all 36 (j, k)
+        per = network.perimeter
+        gr = np.repeat(per, 6, axis=1).reshape(-1)
+        gc = np.tile(per, (1, 6)).reshape(-1)
+        rn, cn = np.concatenate([rn, gr]), np.concatenate([cn, gc])
     ukey, binv = np.unique(rn * n + cn, return_inverse=True)      # sorted by (row, col)
+    binv = binv.reshape(-1)
     brow = ukey // n
     bcol = ukey % n
     cnt = np.bincount(brow, minlength=n)
@@ -165,7 +265,7 @@ def hessian_pattern(network: Network, free: np.ndarray | None = None) -> Hessian
     indptr = np.concatenate([[0], np.cumsum(np.bincount(rows_kept, minlength=f))])
     indices = red[dof_col[order[keep_sorted]]].astype(np.int32)
     # Per spring entry (block q of the spring, u, v): data slot, sign, component xx/xy/yy.
-    slot = compact.reshape(-1, 4)[binv].reshape(S, 4, 4)            # (spring, block, uv)
+    slot = compact.reshape(-1, 4)[binv[:4 * S]].reshape(S, 4, 4)    # (spring, block, uv)
     # Built column by column (column c S + e: component c of spring e), so that no sort of
     # the 16 S entries is needed: CSC straight from the arrays.
     sign = np.broadcast_to(np.array([1.0, -1.0, -1.0, 1.0])[None, :], (S, 4))
@@ -187,15 +287,36 @@ def hessian_pattern(network: Network, free: np.ndarray | None = None) -> Hessian
     ends = np.ascontiguousarray(np.stack([2 * b, 2 * b + 1, 2 * a, 2 * a + 1]))
     indptr = indptr.astype(np.int32)
     template = sp.csc_matrix((np.zeros(len(indices)), indices, indptr), shape=(f, f))
+    gas_scatter = None
+    if gas:
+        # module m, block (j, k), entry (u, v) -> column 144 m + 12 (2 j + u) + 2 k + v
+        M = len(network.perimeter)
+        gslot = compact.reshape(-1, 4)[binv[4 * S:]].reshape(M, 6, 6, 2, 2)  # (m, j, k, u, v)
+        col = np.arange(144 * M).reshape(M, 6, 2, 6, 2).transpose(0, 1, 3, 2, 4)
+        ok = gslot >= 0
+        gas_scatter = sp.csc_matrix((np.ones(int(ok.sum())), (gslot[ok], col[ok])),
+                                    shape=(nnz_h, 144 * M))
     return HessianPattern(free=free, indptr=indptr, indices=indices, scatter=scatter,
-                          incidence=incidence, ends=ends, template=template)
+                          incidence=incidence, ends=ends, template=template,
+                          gas_scatter=gas_scatter)
 
 
 def hessian(x, network: Network, sc: SpringConstants, pattern: HessianPattern,
             psd: bool = False) -> sp.csc_matrix:
-    """Reduced Hessian d2E/dx2 over the free dofs, (F, F) CSC, symmetric."""
+    """Reduced Hessian d2E/dx2 over the free dofs, (F, F) CSC, symmetric (``psd``: the
+    PSD model, see ``spring_hessian_blocks`` and ``gas_hessian_blocks``)."""
     K = spring_hessian_blocks(x, network, sc, psd=psd)          # (S, 2, 2)
-    return _assemble(pattern, K[:, 0, 0], K[:, 0, 1], K[:, 1, 1])
+    H = _assemble(pattern, K[:, 0, 0], K[:, 0, 1], K[:, 1, 1])
+    if sc.gas is not None:
+        H.data = H.data + _matvec(_gas_map(pattern), gas_hessian_blocks(x, sc.gas, psd).ravel())
+    return H
+
+
+def _gas_map(pattern: HessianPattern) -> sp.csc_matrix:
+    if pattern.gas_scatter is None:
+        raise ValueError("the spring constants have a gas term but the Hessian pattern was "
+                         "built without it: hessian_pattern(network, gas=True)")
+    return pattern.gas_scatter
 
 
 def _assemble(pattern: HessianPattern, kxx, kxy, kyy) -> sp.csc_matrix:
@@ -216,17 +337,21 @@ class State:
     first use); l (S,) lengths; blocks (3 S,) per-spring Hessian blocks (Kxx | Kxy | Kyy),
     so that H = scatter @ blocks; nx, ny (S,) unit spring directions (0 for zero-length
     springs)."""
-    __slots__ = ("E", "g", "gfull", "l", "blocks", "nx", "ny", "_pattern", "_H")
+    __slots__ = ("E", "g", "gfull", "l", "blocks", "nx", "ny", "gas_blocks", "_pattern", "_H")
 
-    def __init__(self, E, g, gfull, l, blocks, nx, ny, pattern):
+    def __init__(self, E, g, gfull, l, blocks, nx, ny, pattern, gas_blocks=None):
         self.E, self.g, self.gfull, self.l = E, g, gfull, l
         self.blocks, self.nx, self.ny = blocks, nx, ny
+        self.gas_blocks = gas_blocks        # (M, 12, 12) of the gas term, None without
         self._pattern, self._H = pattern, None
 
     @property
     def H(self) -> sp.csc_matrix:
         if self._H is None:
             self._H = assemble_blocks(self._pattern, self.blocks)
+            if self.gas_blocks is not None:
+                self._H.data = self._H.data + _matvec(_gas_map(self._pattern),
+                                                      self.gas_blocks.ravel())
         return self._H
 
 
@@ -256,7 +381,14 @@ def evaluate_state(x, network: Network, sc: SpringConstants, pattern: HessianPat
     gfull = _matvec(pattern.incidence, np.concatenate([c * dx, c * dy]))
     wx = w * dx
     blocks = np.concatenate([wx * dx + c, wx * dy, w * dy * dy + c])
-    return State(E, gfull[pattern.free], gfull, l, blocks, nx, ny, pattern)
+    gb = None
+    if sc.gas is not None:
+        xx = X.reshape(-1, 2)
+        parts = _gas_parts(xx, sc.gas)          # one pass for E, gradient and blocks
+        E += parts[0]
+        gfull = gfull + gas_gradient(xx, sc.gas, len(xx), parts).reshape(-1)
+        gb = gas_hessian_blocks(xx, sc.gas, parts=parts)
+    return State(E, gfull[pattern.free], gfull, l, blocks, nx, ny, pattern, gb)
 
 
 def assemble_blocks(pattern: HessianPattern, blocks) -> sp.csc_matrix:

@@ -275,17 +275,33 @@ class FastSolver:
         self.far = int(np.argmax(np.linalg.norm(ref - ref[a], axis=1)))
         fixed = np.zeros(2 * network.n_nodes, dtype=bool)
         fixed[[2 * a, 2 * a + 1, 2 * self.far + 1]] = True
-        self.pattern = physics.hessian_pattern(network, np.flatnonzero(~fixed))
+        self._free = np.flatnonzero(~fixed)
         self.backend = backend
-        pat = self.pattern     # data slot of every diagonal entry (each column has one)
-        cols = np.repeat(np.arange(pat.size), np.diff(pat.indptr))
-        self._diag = np.flatnonzero(pat.indices == cols)
-        assert len(self._diag) == pat.size
+        self._set_pattern(gas=False)
         self.two_factors = self.pattern.size <= MARGIN_UNIFORM_MAX_DOFS
+        self._gas_on = False    # the spring constants of the current solve have a gas term
         self.reset()
         self._capped = network.kind != LINK
         ends = self.pattern.ends[:, self._capped]
         self._cap_ends = ends
+
+    def _set_pattern(self, gas: bool) -> None:
+        self.pattern = physics.hessian_pattern(self.network, self._free, gas=gas)
+        pat = self.pattern     # data slot of every diagonal entry (each column has one)
+        cols = np.repeat(np.arange(pat.size), np.diff(pat.indptr))
+        self._diag = np.flatnonzero(pat.indices == cols)
+        assert len(self._diag) == pat.size
+
+    def _use_gas(self, gas: bool) -> None:
+        """A solve with a gas term needs every perimeter pair in the pattern: the first one
+        rebuilds the pattern (and so forgets the adaptive state and the symbolic analysis);
+        the pattern stays (a superset serves spring-only solves too). With gas the kept
+        factor never certifies (its check is per spring block): every answer is certified
+        by a pivot-checked factorisation of its own Hessian."""
+        if gas and self.pattern.gas_scatter is None:
+            self._set_pattern(gas=True)
+            self.reset()
+        self._gas_on = gas
 
     def reset(self) -> None:
         """Forget every adaptive state (class docstring): the next solve behaves as in a new
@@ -353,6 +369,7 @@ class FastSolver:
         factorisation at the answer, which is then kept as certificate and preconditioner.
         A stationary point that is not certified is left along negative curvature when there
         is some (``_escape``, at most ``max_escapes`` times), else refused."""
+        self._use_gas(sc.gas is not None)
         net, pat = self.network, self.pattern
         free = pat.free
         x = x0.copy()
@@ -620,7 +637,7 @@ class FastSolver:
         """Every spring block K_e(x) - M_e is positive semidefinite (2 x 2: both diagonal
         entries >= 0 and the determinant >= 0); then H(x) = M + sum_e P^T B_e^T (K_e - M_e)
         B_e P is M plus a positive semidefinite matrix, so positive definite because M is."""
-        if self._cert_blocks is None:
+        if self._cert_blocks is None or self._gas_on:
             return False
         S = self.network.n_springs
         C = blocks - self._cert_blocks
@@ -642,6 +659,10 @@ class FastSolver:
         (half the time and memory). False: H(x) is not positive definite (no factor kept),
         or, without ``fallback``, M was not (H(x) itself then not tried)."""
         self.factor = self._cert_blocks = None   # free the old factor first (memory)
+        if self._gas_on:        # the margins are per spring block: H(x) itself
+            F = self._factor(st.H)
+            self.factor = F
+            return F is not None
         if self.two_factors:
             F = self._factor(st.H)
             if F is None:
@@ -798,6 +819,10 @@ def solve_equilibrium(network: Network, levels, params: Params, x0=None, *,
     """
     if solver not in SOLVERS:
         raise InputError(f"solver {solver!r}: expected one of {', '.join(SOLVERS)}")
+    if solver == "trf" and params.gas.fraction > 0:
+        raise InputError(f"solver 'trf' with [gas] fraction = {params.gas.fraction:g}: the "
+                         "paper's least-squares solver has no gas term; expected solver 'fast' "
+                         "or fraction 0")
     levels = check_levels(levels, network.n_modules)
     if x0 is None:
         x0 = lattice_guess(network, levels, params)
