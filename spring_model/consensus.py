@@ -41,7 +41,7 @@ from .errors import ConvergenceError, InputError
 from .layout import bent_levels, check_levels
 from .network import Network
 from .records import to_json
-from .sensors import sensor_readings
+from .sensors import sensor_output
 from .solvers import FastSolver, solve_equilibrium
 
 LAWS = ("communication", "proprioceptive")
@@ -269,9 +269,9 @@ def run_consensus(network, params, levels0, law: str, *, alpha: float | None = N
         warnings.simplefilter("ignore", RuntimeWarning)     # counted from in_regime
         res = solve_equilibrium(network, s, params, x0=x0, workspace=ws)
         n_out = int(not res.in_regime)
-        rd = sensor_readings(res.x, network, s, params)
-        x_init, out_init = res.x, rd.output
-        eps = rd.module_strain
+        out = sensor_output(res.x, network, s, params)
+        x_init, out_init = res.x, out
+        eps = out.mean(axis=1)
         S, Lv = [eps], [s.copy()]
         b = bend_metrics(res.x, network)
         B, K, R = [b["bend_angle_deg"]], [b["mean_curvature"]], [b["row_chord_angle_deg"]]
@@ -281,7 +281,7 @@ def run_consensus(network, params, levels0, law: str, *, alpha: float | None = N
         k = 0
         for k in range(1, max_iterations + 1):
             meas = eps if noise == 0 else (
-                rd.output + noise * rng.standard_normal(rd.output.shape)).mean(axis=1)
+                out + noise * rng.standard_normal(out.shape)).mean(axis=1)
             s = consensus_step(s, feedback(law, meas, nb, eps_star), alpha, stuck=stuck_mask)
             try:
                 if retry:
@@ -295,8 +295,8 @@ def run_consensus(network, params, levels0, law: str, *, alpha: float | None = N
                 k -= 1
                 break
             n_out += not res.in_regime
-            rd = sensor_readings(res.x, network, s, params)
-            eps = rd.module_strain
+            out = sensor_output(res.x, network, s, params)
+            eps = out.mean(axis=1)
             d = float(eps.std())
             b = bend_metrics(res.x, network)
             S.append(eps)
@@ -322,7 +322,7 @@ def run_consensus(network, params, levels0, law: str, *, alpha: float | None = N
         strain=S, levels=np.array(Lv), disagreement=np.array(D),
         bend_angle_deg=np.array(B), mean_curvature=np.array(K),
         row_chord_angle_deg=np.array(R), mean_strain=S.mean(axis=1), x_initial=x_init,
-        x_final=res.x, output_initial=out_init, output_final=rd.output,
+        x_final=res.x, output_initial=out_init, output_final=out,
         steps_out_of_regime=int(n_out), solver_retries=retries[0])
 
 
@@ -456,7 +456,7 @@ def strain_jacobian(network, params, levels, x0, workspace, h: float = 1e-5,
                 sk = s.copy()
                 sk[k] += dv
                 r = solve_equilibrium(network, sk, pt, x0=base.x, workspace=workspace)
-                e.append(sensor_readings(r.x, network, sk, pt).module_strain)
+                e.append(sensor_output(r.x, network, sk, pt).mean(axis=1))
             J[:, k] = (e[0] - e[1]) / (hp + hm)
     return J
 

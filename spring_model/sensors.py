@@ -146,7 +146,9 @@ class _Terms:
     membrane_strain: np.ndarray   # (M, 6)
 
 
-def _terms(x, network: Network, levels, params: Params) -> _Terms:
+def _terms(x, network: Network, levels, params: Params, squeeze: bool = True) -> _Terms:
+    """``squeeze=False``: leave the normal squeeze out (NaN), for readings that do not use it
+    (it needs its own pass over every spring)."""
     km = params.module.k_membrane
     sc = spring_constants(network, levels, params)
     f = spring_forces(x, network, sc)                        # tension [N]
@@ -173,7 +175,8 @@ def _terms(x, network: Network, levels, params: Params) -> _Terms:
     attached = has_nb | network.on_sleeve
     strain_e = l[network.membrane] / sc.l0[network.membrane] - 1.0
     return _Terms(edge_tension=km * ext, P=P, f_int=f_int, f_beta=f_beta, attached=attached,
-                  squeeze=normal_squeeze(x, network, f) * attached,
+                  squeeze=(normal_squeeze(x, network, f) * attached if squeeze
+                           else np.full(attached.shape, np.nan)),
                   membrane_strain=0.5 * (strain_e + _ahead(strain_e, -1)))
 
 
@@ -198,6 +201,15 @@ def sensor_readings(x: np.ndarray, network: Network, levels, params: Params) -> 
                           compression_magnitude=comp_mag, squeeze=t.squeeze,
                           membrane_strain=t.membrane_strain,
                           module_strain=output.mean(axis=1))
+
+
+def sensor_output(x: np.ndarray, network: Network, levels, params: Params) -> np.ndarray:
+    """Eq. (1)'s output (M, 6), equal to ``sensor_readings(...).output``, computing only the
+    terms of the parameters' reading (the loops of consensus and actuation read nothing else)."""
+    sp = params.sensor
+    t = _terms(x, network, levels, params, squeeze=sp.compression == "squeeze")
+    stretch = stretch_term(t.edge_tension, t.P, sp.weighting)
+    return np.linalg.norm(stretch, axis=-1) + _compression(t, sp.compression, sp.A)
 
 
 def sensor_parts(x: np.ndarray, network: Network, levels, params: Params):

@@ -65,3 +65,17 @@ def test_vector_mode_cancels_equal_squeezes_and_magnitude_adds_them():
     assert mag.compression_magnitude[0, 0] == pytest.approx(2 * squeeze, rel=1e-12)
     assert mag.compression_magnitude[0, 1] == 0.0            # free sensor
     assert np.allclose(vec.module_strain, vec.output.mean(axis=1))
+
+
+@pytest.mark.parametrize("mode", ["vector", "magnitude", "squeeze"])
+def test_sensor_output_equals_sensor_readings(mode):
+    """The loops' shortcut (only the reading's own terms) gives Eq. (1) bit for bit."""
+    from spring_model.layout import hex7
+    from spring_model.network import network_for
+    from spring_model.sensors import sensor_output
+    from spring_model.solvers import solve_equilibrium
+    p = default_params().replace(sensor={"compression": mode})
+    lv = np.array([0.5, 1.0, 0.3, 0.5, 0.5, 0.5, 0.2])
+    net = network_for(hex7(), p, lv, sleeve=True)
+    x = solve_equilibrium(net, lv, p).x
+    assert np.array_equal(sensor_output(x, net, lv, p), sensor_readings(x, net, lv, p).output)
