@@ -35,7 +35,7 @@ def cluster(workers: int = 2, scheduler: str | None = None, connect_timeout: flo
     given, else on a fresh LocalCluster of ``workers`` single-threaded process workers with
     ``config`` (default LOCAL_CONFIG)."""
     import dask
-    from dask.distributed import Client, LocalCluster
+    from dask.distributed import Client
     if scheduler is not None:
         try:
             client = Client(scheduler, timeout=f"{connect_timeout}s")
@@ -50,8 +50,7 @@ def cluster(workers: int = 2, scheduler: str | None = None, connect_timeout: flo
     if not (isinstance(workers, int) and workers >= 1):
         raise ValueError(f"workers = {workers!r}: expected an integer >= 1")
     with dask.config.set(LOCAL_CONFIG if config is None else config):
-        lc = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                          dashboard_address=":0", silence_logs=logging.CRITICAL)
+        lc = _start_local(workers)
         try:
             client = Client(lc)
             try:
@@ -60,6 +59,30 @@ def cluster(workers: int = 2, scheduler: str | None = None, connect_timeout: flo
                 client.close()
         finally:
             lc.close()
+
+
+def _start_local(workers: int):
+    """A started LocalCluster. If its start is interrupted (a SIGINT lands inside it as
+    KeyboardInterrupt) or fails, the half-built cluster is taken out of distributed's exit
+    hook, which would otherwise try to close it at interpreter exit and print a traceback
+    (``AssertionError: Status.init``: workers still starting; distributed 2026.11), and the
+    asyncio noise of its failed start is silenced; its worker processes are daemons and end
+    with this process. The exception itself propagates unchanged."""
+    from dask.distributed import LocalCluster
+    from distributed.deploy.spec import SpecCluster
+    before = set(SpecCluster._instances)
+    try:
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                            dashboard_address=":0", silence_logs=logging.CRITICAL)
+    except BaseException:
+        logging.getLogger("asyncio").setLevel(logging.CRITICAL)
+        for half in set(SpecCluster._instances) - before:
+            SpecCluster._instances.discard(half)
+            try:
+                half.close(timeout=5)
+            except BaseException:       # it is being abandoned either way
+                pass
+        raise
 
 
 def check_scheduler(address: str) -> None:
