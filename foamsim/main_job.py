@@ -432,7 +432,8 @@ def bound_section(tmp, params, params_text, progress, full_json=None,
             shown = shown.relative_to(root) if shown.is_relative_to(root) else path
             lines += [f"**Full envelope, {what}** (`{shown}`, written by `foamsim compare` "
                       "with the current FEM code; not run now): "
-                      f"{headline_text(frec)}.", "", *_fold_rows(frec), ""]
+                      f"{headline_text(frec)}.", "", *_fold_rows(frec), "",
+                      *_reference_lines(frec)]
             summary["full"] = {"path": str(path), "headline": frec["output_headline"],
                                "label": what}
             break
@@ -445,6 +446,31 @@ def bound_section(tmp, params, params_text, progress, full_json=None,
                   "cold ~40 min on 2 cores).", ""]
     lines += ["Data: `bound/compare.json`. Method and caveats: docs/compare.md.", ""]
     return lines, summary
+
+
+def _reference_lines(frec) -> list[str]:
+    """What the full result says about its own reference and fits (issue 11 items 2, 6)."""
+    out = []
+    u = frec.get("reference_uncertainty", {})
+    if u.get("status") == "embedded":
+        named = [f"{q} ({', '.join(x['input'] for x in v['uncertain_inputs'])}: up to "
+                 f"{v['largest']:.3g}, {v['ratio_to_bound']:.2f} x the bound)"
+                 for q, v in u["quantities"].items() if v["uncertain_inputs"]]
+        out.append("- Uncertainty of the reference (assumed FEM inputs moved one at a time): "
+                   + ("; ".join(named) if named else "no input moves a quantity by more than "
+                      "a fifth of its bound") + ".")
+    w = frec.get("fem_discretisation_error", {}).get("worst_sleeved", {})
+    if w.get("status") == "embedded":
+        r = [v["ratio_to_bound"] for v in w["quantities"].values()
+             if v.get("ratio_to_bound") is not None]
+        out.append(f"- FEM discretisation error on `{w['configuration']['id']}` (h = "
+                   + ", ".join(f"{h:g}" for h in w["configuration"]["h_values"])
+                   + f" mm): at most {max(r):.3f} x the bound where estimated.")
+    und = frec.get("calibrated_parameters", {}).get("undetermined")
+    if und:
+        out.append(f"- Not determined by the calibration data: {', '.join(und)} (a flat "
+                   "cost valley; see compare_report.md).")
+    return out + [""] if out else out
 
 
 DIAGNOSIS_CASE = {"effects": ("transient", "leak"), "seed": 3, "trials": 3}

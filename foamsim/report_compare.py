@@ -1,6 +1,7 @@
 """The Markdown report of ``foamsim compare`` (a pure function of compare.json's content)."""
 from __future__ import annotations
 
+from comparisons.bound.calibrate import FITTED
 from comparisons.bound.quantities import CLASSES, QUANTITIES, UNITS
 
 
@@ -57,6 +58,23 @@ def markdown(res: dict) -> str:
                  f"{_f(fb['squeeze_force']['max'])} | {_f(fb['stretch_force']['max'])} | "
                  f"{_f(fb['membrane_strain']['max'])} | {_f(fb['output']['rms'])} | "
                  f"`{f['extension']['name']}` |")
+    cp = res["calibrated_parameters"]
+    if "profile_factor" in cp:
+        L += ["", "How well the calibration data determine the fitted parameters: the factor "
+              "by which each can move, the others re-fitted, with the cost within 1 % "
+              "(Gauss-Newton profile at the fit, `calibrate.profile_factors`); "
+              + (", ".join(f"**{k}**" for k in cp["undetermined"]) + " is not determined by "
+                 "the calibration data in at least one fold (" + cp["undetermined_rule"] + "); "
+                 "read its fitted values as one point of a flat valley, not as a measurement."
+                 if cp["undetermined"] else "every fitted parameter is determined in every fold."),
+              "", "| withheld family | " + " | ".join(FITTED) + " | evaluations |",
+              "|---|" + "---|" * (len(FITTED) + 1)]
+        for f in res["folds"]:
+            pf = f["calibrated_parameters"].get("profile_factor") or {}
+            L.append(f"| {f['withheld_family']} | " + " | ".join(
+                "unbounded" if pf.get(k, 0) is None else f"x{_f(pf.get(k), '.3g')}"
+                for k in FITTED)
+                + f" | {f['calibrated_parameters']['nfev']} |")
     L += ["", "Nearest calibration configuration of each withheld one (same layout; max level "
           "difference over the modules):", ""]
     for f in res["folds"]:
@@ -107,15 +125,19 @@ def markdown(res: dict) -> str:
         L.append(f"Not in this run: {w['status']} (`{w.get('command', '')}`).")
     else:
         hv = ", ".join(f"{x:g}" for x in w["configuration"]["h_values"])
-        L += [f"`{w['configuration']['id']}` at h = {hv} mm ({w['method']}):", "",
-              "| quantity | observed order | error at h (max) | bound | ratio | < 1/5? |",
-              "|---|---|---|---|---|---|"]
+        hb = w.get("error_at_bound_h", {}).get("h", d["h"])
+        L += [f"`{w['configuration']['id']}` at h = {hv} mm ({w['method']}); the error at "
+              f"this run's h = {hb:g} mm:", "",
+              f"| quantity | observed order | error at h = {hb:g} mm (max) | bound | ratio | "
+              "< 1/5? |", "|---|---|---|---|---|---|"]
         for q, v in w["quantities"].items():
             bf = v["below_fifth"]
+            e = v.get("error_at_bound_h", v.get("error_at_h"))
             L.append(f"| {q} | {_f(v['observed_order'], '.2f')} | "
-                     f"{_f(v['error_at_h']) if v['error_at_h'] is not None else 'none (not asymptotic)'}"
+                     f"{_f(e) if e is not None else 'none (not asymptotic)'}"
                      f" | {_f(v['bound_max'])} | {_f(v['ratio_to_bound'], '.3f')} | "
                      f"{'-' if bf is None else 'yes' if bf else '**no**'} |")
+    L += uncertainty_section(res.get("reference_uncertainty", {"status": "not run"}))
     L += ["", "## Where the gap lies", "", res["largest_sources_note"] + ":", ""]
     for k, src in enumerate(res["largest_sources"], 1):
         sb = src["errors"].get("squeeze_force", {})
@@ -126,7 +148,23 @@ def markdown(res: dict) -> str:
     e = res["extension"]
     L += ["", f"## Extension ({e['name']})", "",
           "Chosen and fitted inside each fold on its calibration set: "
-          + ", ".join(f"{k}: `{v}`" for k, v in e["per_fold"].items()) + ".", "",
+          + ", ".join(f"{k}: `{v}`" for k, v in e["per_fold"].items()) + ".", ""]
+    if any("candidates" in f["extension"] for f in res["folds"]):
+        names = list(dict.fromkeys(c["name"] for f in res["folds"]
+                                   for c in f["extension"].get("candidates", [])))
+        L += ["Calibration cost of every candidate fitted in each fold (the candidates that "
+              "address the fold's top calibration source; -: not one of them; the lowest is "
+              "taken; the base model's for scale):", "",
+              "| withheld family | base | " + " | ".join(names) + " | taken |",
+              "|---|---|" + "---|" * len(names) + "---|"]
+        for f in res["folds"]:
+            x = f["extension"]
+            costs = {c["name"]: c["calibration_cost"] for c in x.get("candidates", [])}
+            L.append(f"| {f['withheld_family']} | {_f(x.get('base_calibration_cost'))} | "
+                     + " | ".join(_f(costs[n]) if n in costs else "-" for n in names)
+                     + f" | `{x['name']}` |")
+        L.append("")
+    L += [
           "| quantity | pooled withheld RMS before | after | change | max before | after |",
           "|---|---|---|---|---|---|"]
     for q in QUANTITIES:
@@ -152,3 +190,24 @@ def markdown(res: dict) -> str:
           f"- Wall time {res['seconds']:.0f} s; FEM runs computed this time: "
           f"{len(res['fem']['computed'])}, from cache: {len(res['fem']['cached'])}.", ""]
     return "\n".join(L) + "\n"
+
+
+def uncertainty_section(u: dict) -> list:
+    """The reference's own uncertainty (issue 11 item 2) beside the bound."""
+    L = ["", "## Uncertainty of the reference", ""]
+    if u["status"] != "embedded":
+        return L + [f"Not in this run: {u['status']} (`{u.get('command', '')}`)."]
+    L += ["Each assumed FEM input moved over its stated range, one at a time, on "
+          + ", ".join(f"`{c}`" for c in u["configurations"]) + f" at h = {u['h']:g} mm "
+          f"(`{u['command']}`; ranges in docs/fem.md). {u['rule'][0].upper() + u['rule'][1:]}.",
+          "",
+          "| quantity | bound (max) | largest change | by | ratio | inputs above bound / 5 |",
+          "|---|---|---|---|---|---|"]
+    for q, v in u["quantities"].items():
+        named = ", ".join(f"{x['input']} ({_f(x['change'])})" for x in v["uncertain_inputs"])
+        L.append(f"| {q} | {_f(v['bound_max'])} | {_f(v['largest'])} | {v['largest_input']} "
+                 f"(`{v['where']}`) | {_f(v['ratio_to_bound'], '.2f')} | {named or 'none'} |")
+    if u.get("failed"):
+        L += ["", "Failed solves (not in the table): " + "; ".join(
+            f"`{k}`: {m}" for k, m in u["failed"].items())]
+    return L

@@ -13,10 +13,10 @@ APP_ONLY = {"foamsim", "argparse", "matplotlib", "pyvista", "vtk"}
 # Known exceptions, each with its reason; the test fails on any other.
 TRANSITIONAL = set()
 PRIVATE_ACROSS = set()
-PRINTS = {
-    "comparisons/bound/fem_job.py",      # the sweep worker's one-line error for its parent
-}
-ARGV = {"comparisons/bound/fem_job.py"}  # the sweep worker process's entry point
+# the FEM worker processes' entry points (one-line error for the parent task, argv)
+JOBS = {"comparisons/bound/fem_job.py", "comparisons/bound/uncertainty_job.py"}
+PRINTS = set(JOBS)
+ARGV = set(JOBS)
 
 
 def _modules():

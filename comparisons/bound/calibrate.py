@@ -140,8 +140,9 @@ class SpringEvaluator:
         for i, c in enumerate(self.configs):
             net, x, lv = self.nets[i], self.x[i], np.array(c.levels)
             act = self.active[i]
-            if self._patterns[i] is None:
-                self._patterns[i] = physics.hessian_pattern(net)
+            gas = p0.gas.fraction > 0
+            if self._patterns[i] is None or (self._patterns[i].gas_scatter is not None) != gas:
+                self._patterns[i] = physics.hessian_pattern(net, gas=gas)
             pat = self._patterns[i]
             free = pat.free
             sc0 = physics.spring_constants(net, lv, p0, boundary_active=act)
@@ -163,6 +164,28 @@ class SpringEvaluator:
         return qs, out
 
 
+# A parameter is "not determined" by the calibration data when the cost stays within
+# PROFILE_RISE of its value while the parameter moves by more than UNDETERMINED_FACTOR
+# (the other parameters re-fitted; ``profile_factors``).
+PROFILE_RISE = 0.01
+UNDETERMINED_FACTOR = 2.0
+
+
+def profile_factors(J, cost: float, rise: float = PROFILE_RISE) -> np.ndarray:
+    """Per parameter (log space), the factor exp(d) by which it can move, the others re-fitted,
+    before the cost 1/2 |r|^2 rises by ``rise`` x cost, from the Gauss-Newton model of the
+    cost at the fit (G = J^T J): the profile of parameter i is 1/2 d^2 / (G^-1)_ii, so
+    d = sqrt(2 rise cost (G^-1)_ii). A singular G (a direction the data do not see) gives inf.
+    Local: exact for a quadratic cost, an estimate on a curved valley."""
+    J = np.asarray(J, float)
+    w, V = np.linalg.eigh(J.T @ J)
+    keep = w > w.max() * 1e-14 if w.max() > 0 else np.zeros(len(w), bool)
+    d2 = 2 * rise * cost * (V[:, keep] ** 2 / w[keep]).sum(axis=1)    # (G^-1)_ii on range(G)
+    blind = (V[:, ~keep] ** 2).sum(axis=1) > 1e-12
+    with np.errstate(over="ignore"):
+        return np.where(blind, np.inf, np.exp(np.sqrt(d2)))
+
+
 @dataclass(frozen=True)
 class Calibration:
     theta: dict
@@ -171,6 +194,14 @@ class Calibration:
     success: bool
     message: str
     perturbed: tuple = ()      # configurations that needed a perturbed cold start
+    # {name: factor} from ``profile_factors``; None where it is unbounded (no curvature of
+    # the cost along the parameter, or a factor beyond float range): JSON has no infinity
+    profile_factor: dict | None = None
+
+    def undetermined(self) -> list:
+        """The fitted parameters the calibration data do not determine (see PROFILE_RISE)."""
+        return [k for k, f in (self.profile_factor or {}).items()
+                if f is None or f > UNDETERMINED_FACTOR]
 
 
 def calibrate(configs: list[Config], reference, params: Params, theta0=None,
@@ -246,6 +277,13 @@ def calibrate(configs: list[Config], reference, params: Params, theta0=None,
                         bounds=(lo, np.inf), method="trf", x_scale=1.0,
                         diff_step=DIFF_STEP, xtol=1e-10, ftol=1e-12, gtol=1e-10, max_nfev=200)
     th = full(res.x)
+    # the profile in (log k_min, log k_max, log extras): z -> that basis is linear
+    T = np.eye(len(z0))
+    T[1, 0] = 1.0                                    # log k_max = z0 + z1
+    Jlog = res.jac @ np.linalg.inv(T)
+    pf = profile_factors(Jlog, float(res.cost))
     return Calibration(theta=dict(zip(names, map(float, th))), cost=float(res.cost),
                        nfev=int(res.nfev), success=bool(res.success), message=res.message,
-                       perturbed=tuple(sorted(ev.perturbed)))
+                       perturbed=tuple(sorted(ev.perturbed)),
+                       profile_factor={k: float(f) if np.isfinite(f) else None
+                                       for k, f in zip(names, pf)})

@@ -35,7 +35,8 @@ from spring_model.records import to_json
 from . import extension as ext
 from spring_model.params import COMPRESSIONS
 
-from .calibrate import FITTED, QUANTITIES_FITTED, SpringEvaluator, calibrate, with_theta
+from .calibrate import (FITTED, PROFILE_RISE, QUANTITIES_FITTED, UNDETERMINED_FACTOR,
+                        SpringEvaluator, calibrate, with_theta)
 from .configs import Config, envelope, folds, nearest_calibration
 from .fem_sweep import raise_failures
 from .metrics import entry_errors, error_stats, stats_by_class
@@ -51,6 +52,8 @@ DISC_CONFIG = "uniform_0.7"          # in both the full set and the CI subset
 # `python -m foamsim.discretisation_check`; its committed result is embedded when current.
 DISC_WORST = "unequal_centre_low_sleeve"
 DISC_FILE = Path(__file__).resolve().parents[2] / "docs" / "data" / "discretisation_check.json"
+# Issue 11 item 2: `python -m foamsim.reference_uncertainty`; embedded when current.
+UNC_FILE = Path(__file__).resolve().parents[2] / "docs" / "data" / "reference_uncertainty.json"
 A_GRID = tuple(round(0.1 * k, 10) for k in range(31))      # 0, 0.1, ..., 3.0
 LEVEL_BINS = (0.0, 0.25, 0.5, 0.75, 1.0001)
 DIFF_BINS = (-1.0001, -0.4, -0.1, 0.1, 0.4, 1.0001)
@@ -177,6 +180,14 @@ def loadcell_params(params: Params, lc: dict) -> tuple[Params, dict]:
                "source": "FEM virtual load cell (fem_reference.loadcell) at the sweep's mesh"}
 
 
+def embedded_uncertainty(withheld: dict, version: str, path: Path = UNC_FILE) -> dict:
+    """The committed reference-uncertainty study (``uncertainty``) beside this run's bound,
+    if it is of the current FEM code; else why not."""
+    from . import uncertainty
+    rec = json.loads(path.read_text()) if path.is_file() else None
+    return uncertainty.embed(rec, withheld, version, "python -m foamsim.reference_uncertainty")
+
+
 def embedded_discretisation(h: float, withheld: dict, path: Path = DISC_FILE) -> dict:
     """The committed h / h/2 / h/4 study (``discretisation.study``) beside this run's bound,
     if it is of the current FEM code and this h; else why not."""
@@ -187,12 +198,16 @@ def embedded_discretisation(h: float, withheld: dict, path: Path = DISC_FILE) ->
     rec = json.loads(path.read_text())
     if rec.get("code_version") != code_version():
         return {"status": "stale: the FEM code changed since it ran", "command": cmd}
-    if rec.get("h") != h:
+    # the study's coarsest mesh is h (error at h) or 2 h (error at its middle mesh, h)
+    at = "error_at_h" if rec.get("h") == h else "error_at_h2" if rec.get("h") == 2 * h else None
+    if at is None:
         return {"status": f"measured at h = {rec.get('h')} mm, this run uses {h} mm",
                 "command": cmd}
+    rec["error_at_bound_h"] = {"h": h, "key": at}
     for q, r in rec["quantities"].items():
         b = withheld.get(q, {}).get("max")
-        e = r["error_at_h"]
+        e = r.get(at)
+        r["error_at_bound_h"] = e
         r["bound_max"] = b
         r["ratio_to_bound"] = e / b if (e is not None and b) else None
         r["below_fifth"] = None if e is None or not b else bool(e < b / 5)
@@ -284,11 +299,12 @@ def run_fold(fold, by_id, fem_q, ctx, p_km: Params) -> tuple[dict, dict]:
         held_q = ev_held.quantities(p_cal)
     qs = list(QUANTITIES)
     sources = largest_sources(cal_q, ref_cal, [(i, ctx[i]) for i in fold.calibration])
-    chosen = ext.choose(sources)
-    top = next((s_["name"] for s_ in sources if s_["name"] in chosen.targets), "none")
+    cands = ext.candidates_for(sources)
+    top = next((s_["name"] for s_ in sources if s_["name"] in cands[0].targets), "none")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        ex = ext.calibrate_candidate(chosen, cal_cfgs, ref_cal, p_km, cal.theta)
+        fits = [ext.calibrate_candidate(c, cal_cfgs, ref_cal, p_km, cal.theta) for c in cands]
+        ex = ext.choose_fitted(fits)
         ev_ex = SpringEvaluator(held_cfgs, ex["params"])
         ex_q = ev_ex.quantities(ex["params"])
     before = relative_rms(summary(stats_by_class(held_q, ref_held, qs)), ref_held)
@@ -299,12 +315,18 @@ def run_fold(fold, by_id, fem_q, ctx, p_km: Params) -> tuple[dict, dict]:
         "withheld_family": fold.withheld_family,
         "calibration_configs": list(fold.calibration), "withheld_configs": list(fold.withheld),
         "calibrated_parameters": {"k_membrane": p_km.module.k_membrane, **cal.theta,
-                                  "cost": cal.cost, "nfev": cal.nfev, "success": cal.success},
+                                  "cost": cal.cost, "nfev": cal.nfev, "success": cal.success,
+                                  "profile_factor": cal.profile_factor,
+                                  "undetermined": cal.undetermined()},
         "bound": strip(before), "bound_by_class": {q: before[q]["by_class"] for q in qs},
         "largest_sources_calibration": sources,
         "extension": {"name": ex["name"], "description": ex["description"],
                       "targets": ex["targets"], "parameters": ex["theta"],
-                      "chosen_because": f"addresses the top-ranked calibration source {top}",
+                      "chosen_because": f"lowest calibration cost of the candidates "
+                                        f"addressing the top-ranked calibration source {top}",
+                      "candidates": [{"name": f["name"], "calibration_cost": f["theta"]["cost"],
+                                      "parameters": f["theta"]} for f in fits],
+                      "base_calibration_cost": cal.cost,
                       "withheld_after": strip(after)},
         "nearest_calibration": {c.id: nearest_calibration(c, cal_cfgs) for c in held_cfgs},
         # configurations whose spring solve needed a perturbed cold start (a symmetric saddle)
@@ -423,6 +445,7 @@ def run(subset="full", *, h=1.0, workers=2, scheduler=None, cache_dir=None, para
         disc["quantities"] = est
         disc["all_below_fifth"] = all(est[q]["below_fifth"] for q in qs)
     disc["worst_sleeved"] = embedded_discretisation(h, withheld)
+    unc = embedded_uncertainty(withheld, sw["code_version"])
 
     err_map = {i: entry_errors(m["output"], r["output"]) for i, m, r in
                zip(held_ids, held_q, ref_held)}
@@ -458,12 +481,21 @@ def run(subset="full", *, h=1.0, workers=2, scheduler=None, cache_dir=None, para
         "fem_loadcell": {k: lc[k] for k in ("levels", "k_module", "k_membrane",
                                             "k_membrane_initial")},
         "fem_discretisation_error": disc,
+        "reference_uncertainty": unc,
         "calibrated_parameters": {
             "k_membrane": km_fem, "k_membrane_source": "FEM membrane pull (fixed, not fitted)",
             "fitted": list(FITTED), "fitted_quantities": list(QUANTITIES_FITTED),
             "fitted_on": "each fold's calibration configurations only",
             "per_fold": {f["withheld_family"]: {k: f["calibrated_parameters"][k]
-                                                for k in FITTED} for f in fold_recs}},
+                                                for k in FITTED} for f in fold_recs},
+            # how far each parameter can move, the others re-fitted, within 1 % of the cost
+            "profile_factor": {f["withheld_family"]: f["calibrated_parameters"]["profile_factor"]
+                               for f in fold_recs},
+            "undetermined": sorted({k for f in fold_recs
+                                    for k in f["calibrated_parameters"]["undetermined"]}),
+            "undetermined_rule": f"the cost stays within {PROFILE_RISE:.0%} while the "
+                                 f"parameter moves by more than x{UNDETERMINED_FACTOR:g} "
+                                 "(calibrate.profile_factors)"},
         "uncalibrated_parameters": {
             "defaults": {"k_membrane": params.module.k_membrane,
                          "k_internal_min": params.module.k_internal_min,

@@ -38,17 +38,20 @@ def order_and_error(q_h, q_h2, q_h4) -> dict:
     out = {"diff_h_h2": {"max": float(d1.max()) if len(d1) else 0.0, "rms": r1},
            "diff_h2_h4": {"max": float(d2.max()) if len(d2) else 0.0, "rms": r2}}
     if r1 == 0.0 and r2 == 0.0:
-        out.update(observed_order=None, error_at_h=0.0, error_at_h_rms=0.0,
-                   asymptotic=True, note="identical on all three meshes")
+        out.update(observed_order=None, error_at_h=0.0, error_at_h_rms=0.0, error_at_h2=0.0,
+                   error_at_h2_rms=0.0, asymptotic=True, note="identical on all three meshes")
         return out
     p = math.log2(r1 / r2) if r1 > 0 and r2 > 0 else (math.inf if r2 == 0 else -math.inf)
     out["observed_order"] = p if math.isfinite(p) else None
     if p >= P_MIN:
+        # Q_h = Q + C h^p: error at h = d1 / (1 - 2^-p), at h/2 = d2 / (1 - 2^-p)
         f = 1.0 / (1.0 - 2.0 ** (-p)) if math.isfinite(p) else 1.0
         out.update(error_at_h=out["diff_h_h2"]["max"] * f, error_at_h_rms=r1 * f,
+                   error_at_h2=out["diff_h2_h4"]["max"] * f, error_at_h2_rms=r2 * f,
                    asymptotic=True)
     else:
-        out.update(error_at_h=None, error_at_h_rms=None, asymptotic=False,
+        out.update(error_at_h=None, error_at_h_rms=None, error_at_h2=None,
+                   error_at_h2_rms=None, asymptotic=False,
                    note=f"differences do not shrink with h (observed order {p:.2f} < "
                         f"{P_MIN}): no estimate")
     return out

@@ -12,7 +12,15 @@ parameter fitted on a fold's calibration set only; A is never fitted).
   own sensor nodes, joined by a zero-rest-length spring of fitted stiffness k_link (the
   spring model's ``[attachment] mode = "link"``), compliant like the FEM's bonded patch.
 
-Neither changes the solver or Eq. (1): both are parameter-file settings of the existing model.
+- ``gas``: air sealed in each module (``[gas] fraction`` fitted; ``physics.GasTerm``): the
+  isothermal stiffness of a fixed amount of air against a change of the module's area, its
+  free-state pressure carried by the springs, so the free radius stays r*(s). The FEM's
+  modules are gas-filled rings; this gives the spring model the same kind of area stiffness.
+  Off in the default mechanics (issue 11 item 7: the folds' evidence decides later).
+
+None changes Eq. (1); all are parameter-file settings of the model. In each fold every
+candidate that addresses the top-ranked calibration source is fitted on that calibration set,
+and the one with the lowest calibration cost is taken (``choose_fitted``).
 """
 from __future__ import annotations
 
@@ -48,6 +56,12 @@ CANDIDATES = (
               ("stronger_neighbour", "weaker_neighbour", "similar_neighbour"),
               "k_link", 20.0, lambda p, v: p.replace(attachment={"k_link": v}),
               lambda p: p.replace(attachment={"mode": "link"})),
+    Candidate("gas",
+              "air sealed in each module: the isothermal area stiffness of a fixed gas amount "
+              "(fraction of an ideal gas in a cavity of fixed height) fitted, free radius kept",
+              ("stronger_neighbour", "weaker_neighbour", "similar_neighbour", "sleeve",
+               "high_inflation"),
+              "gas_fraction", 0.5, lambda p, v: p.replace(gas={"fraction": v})),
 )
 
 
@@ -63,10 +77,17 @@ def calibrate_candidate(cand: Candidate, cal_configs, reference, params_km: Para
             "perturbed": cal.perturbed}
 
 
-def choose(sources: list) -> Candidate:
-    """The candidate addressing the highest-ranked source (the first candidate if none does)."""
+def candidates_for(sources: list) -> list:
+    """Every candidate addressing the highest-ranked source that any candidate addresses
+    (all candidates if none does), in CANDIDATES order."""
     for s in sources:
-        for c in CANDIDATES:
-            if s["name"] in c.targets:
-                return c
-    return CANDIDATES[0]
+        hit = [c for c in CANDIDATES if s["name"] in c.targets]
+        if hit:
+            return hit
+    return list(CANDIDATES)
+
+
+def choose_fitted(fits: list) -> dict:
+    """Of ``calibrate_candidate`` results on one calibration set, the lowest cost (ties: the
+    first). Calibration data only: nothing withheld enters."""
+    return min(fits, key=lambda f: f["theta"]["cost"])

@@ -129,3 +129,29 @@ def test_calibration_recovers_known_parameters_from_a_spring_reference(jacobian)
     got = [cal.theta[k] for k in ("k_internal_min", "k_internal_max")]
     assert cal.success
     assert np.allclose(got, truth, rtol=1e-4), got
+
+
+def test_profile_factors_closed_forms():
+    """cost = 1/2 |J d|^2 + c0: with J diagonal the profile of parameter i rises by 1 % of
+    c0 at d_i = sqrt(0.02 c0) / J_ii; a direction J does not see gives inf; correlated
+    columns widen the profile (the other parameter re-fitted) beyond the conditional width."""
+    from comparisons.bound.calibrate import profile_factors
+    f = profile_factors(np.diag([2.0, 4.0]), 3.0)
+    assert f == pytest.approx(np.exp(np.sqrt(0.02 * 3.0) / np.array([2.0, 4.0])), rel=1e-12)
+    f = profile_factors([[1.0, 0.0], [1.0, 0.0]], 1.0)
+    assert f[0] == pytest.approx(np.exp(np.sqrt(0.02) / np.sqrt(2))) and np.isinf(f[1])
+    J = np.array([[1.0, 0.9], [0.9, 1.0]])
+    cond = np.exp(np.sqrt(0.02 / (J.T @ J)[0, 0]))
+    assert profile_factors(J, 1.0)[0] > cond * 2
+    # a flat direction so flat that the factor overflows: inf, never a float error
+    assert np.isinf(profile_factors([[1.0, 1e-200], [1.0, 0.0]], 1.0)[1])
+
+
+def test_calibration_record_is_json_safe_when_a_parameter_is_unbounded():
+    """An unbounded profile is None (compare.json has no infinity) and counts as undetermined."""
+    import json
+    from comparisons.bound.calibrate import Calibration
+    c = Calibration(theta={}, cost=1.0, nfev=1, success=True, message="",
+                    profile_factor={"k_internal_min": None, "k_internal_max": 1.1})
+    assert c.undetermined() == ["k_internal_min"]
+    json.dumps({"p": c.profile_factor}, allow_nan=False)

@@ -20,6 +20,7 @@ def test_richardson_recovers_a_known_order_and_error():
         r = order_and_error(*q)
         assert r["observed_order"] == pytest.approx(p, rel=1e-9)
         assert r["error_at_h"] == pytest.approx(np.abs(C * h ** p).max(), rel=1e-9)
+        assert r["error_at_h2"] == pytest.approx(np.abs(C * (h / 2) ** p).max(), rel=1e-9)
         assert r["asymptotic"]
 
 
@@ -57,3 +58,12 @@ def test_compare_embeds_only_a_current_study(tmp_path):
     assert e["quantities"]["output"]["below_fifth"] is False           # 3 > 10 / 5
     assert e["quantities"]["output"]["ratio_to_bound"] == pytest.approx(0.3)
     assert e["all_below_fifth"] is False
+    # a study from 2 h: the error at its middle mesh is this run's
+    rec["h"] = 2.0
+    rec["quantities"] = {"radius": {"error_at_h": 0.5, "error_at_h2": 0.1},
+                         "output": {"error_at_h": 9.0, "error_at_h2": 1.0}}
+    f.write_text(json.dumps(rec))
+    e = cmp.embedded_discretisation(1.0, withheld, f)
+    assert e["status"] == "embedded" and e["error_at_bound_h"]["key"] == "error_at_h2"
+    assert e["quantities"]["output"]["ratio_to_bound"] == pytest.approx(0.1)
+    assert e["all_below_fifth"] is True

@@ -91,3 +91,23 @@ def test_background_bound_run_reports_its_failure_and_leaves_nothing(tmp_path):
     t = time.monotonic()
     bg.close()
     assert bg.p.poll() is not None and time.monotonic() - t < 25 and not bg.dir.exists()
+
+
+def test_bound_section_states_the_references_own_uncertainty():
+    """The full result's reference uncertainty, worst-sleeved discretisation error and
+    undetermined parameters reach the main job's bound section (from a constructed record)."""
+    from foamsim.main_job import _reference_lines
+    rec = {"reference_uncertainty": {"status": "embedded", "quantities": {
+               "hoop_force": {"largest": 9.9, "ratio_to_bound": 1.7,
+                              "uncertain_inputs": [{"input": "fabric_k_f"}, {"input": "wall"}]},
+               "radius": {"largest": 0.06, "ratio_to_bound": 0.01, "uncertain_inputs": []}}},
+           "fem_discretisation_error": {"worst_sleeved": {
+               "status": "embedded", "configuration": {"id": "c", "h_values": [2, 1, 0.5]},
+               "quantities": {"a": {"ratio_to_bound": 0.02}, "b": {"ratio_to_bound": None}}}},
+           "calibrated_parameters": {"undetermined": ["k_internal_min"]}}
+    text = "\n".join(_reference_lines(rec))
+    assert "hoop_force (fabric_k_f, wall: up to 9.9, 1.70 x the bound)" in text
+    assert "radius" not in text
+    assert "at most 0.020 x the bound" in text and "h = 2, 1, 0.5 mm" in text
+    assert "k_internal_min" in text
+    assert _reference_lines({}) == []
