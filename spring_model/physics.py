@@ -223,75 +223,86 @@ def free_dofs(network: Network) -> np.ndarray:
 def hessian_pattern(network: Network, free: np.ndarray | None = None,
                     gas: bool = False) -> HessianPattern:
     """The reduced Hessian's structure; ``gas``: with every perimeter pair of each module
-    (the gas term's 12 x 12 blocks) and ``gas_scatter``."""
+    (the gas term's 12 x 12 blocks) and ``gas_scatter``.
+
+    Built at the level of 2 x 2 node blocks, never of all dof entries at once, in int32
+    where the sizes allow: its peak memory stays near what it returns (at 1e5 modules
+    ~0.5 GB kept; the entry-level construction peaked at 2.0 GB)."""
     free = free_dofs(network) if free is None else free
     n = network.n_nodes
-    nfull = 2 * n
     S = network.n_springs
     a, b = network.springs[:, 0], network.springs[:, 1]
-    # Node-block sparsity first (4 S keys, not 16 S): blocks (aa, ab, ba, bb) per spring.
-    rn = np.stack([a, a, b, b], axis=1).reshape(-1)
-    cn = np.stack([a, b, a, b], axis=1).reshape(-1)
-    if gas:     # blocks (P_j, P_k) of every module, all 36 (j, k)
-        per = network.perimeter
-        gr = np.repeat(per, 6, axis=1).reshape(-1)
-        gc = np.tile(per, (1, 6)).reshape(-1)
-        rn, cn = np.concatenate([rn, gr]), np.concatenate([cn, gc])
-    ukey, binv = np.unique(rn * n + cn, return_inverse=True)      # sorted by (row, col)
-    binv = binv.reshape(-1)
-    brow = ukey // n
-    bcol = ukey % n
-    cnt = np.bincount(brow, minlength=n)
-    start = np.concatenate([[0], np.cumsum(cnt)[:-1]])
-    k = np.arange(len(ukey)) - start[brow]                          # position in node row
-    # Full dof CSR (before removing fixed dofs): dof row 2i+u holds, for each block (i, j)
-    # in column order, the entries (2j, 2j+1).
-    u = np.array([0, 0, 1, 1])
-    v = np.array([0, 1, 0, 1])
-    full_idx = (4 * start[brow][:, None] + u * 2 * cnt[brow][:, None] + 2 * k[:, None] + v)
-    dof_row = (2 * brow[:, None] + u).reshape(-1)
-    dof_col = (2 * bcol[:, None] + v).reshape(-1)
-    # full_idx is a bijection onto 0 .. 4 nblocks - 1: its inverse is the sort order
-    fi = full_idx.reshape(-1)
-    order = np.empty(len(fi), dtype=np.int64)
-    order[fi] = np.arange(len(fi))
-    red = -np.ones(nfull, dtype=np.int64)
-    red[free] = np.arange(len(free))
-    keep_sorted = (red[dof_row[order]] >= 0) & (red[dof_col[order]] >= 0)
-    compact = -np.ones(4 * len(ukey), dtype=np.int64)
-    compact[order[keep_sorted]] = np.arange(int(keep_sorted.sum()))
-    f = len(free)
-    rows_kept = red[dof_row[order[keep_sorted]]]
-    indptr = np.concatenate([[0], np.cumsum(np.bincount(rows_kept, minlength=f))])
-    indices = red[dof_col[order[keep_sorted]]].astype(np.int32)
-    # Per spring entry (block q of the spring, u, v): data slot, sign, component xx/xy/yy.
-    slot = compact.reshape(-1, 4)[binv[:4 * S]].reshape(S, 4, 4)    # (spring, block, uv)
+    # Node blocks (aa, ab, ba, bb) per spring, then (gas) all 36 (P_j, P_k) of each module.
+    key = np.stack([a * n + a, a * n + b, b * n + a, b * n + b], axis=1).reshape(-1)
+    if gas:
+        per = network.perimeter.astype(np.int64)
+        key = np.concatenate([key, (per[:, :, None] * n + per[:, None, :]).reshape(-1)])
+    ukey, binv = np.unique(key, return_inverse=True)          # sorted by (row, col)
+    del key
+    binv = binv.reshape(-1).astype(np.int32)
+    brow = (ukey // n).astype(np.int32)
+    bcol = (ukey % n).astype(np.int32)
+    del ukey
+    red = np.full(2 * n, -1, dtype=np.int32)                   # full dof -> unknown, or -1
+    red[free] = np.arange(len(free), dtype=np.int32)
+    kept = (red >= 0).astype(np.int32)
+    # Reduced dof row 2i+u holds, for each block (i, j) in column order, its kept columns
+    # (2j, 2j+1): the block's first entry sits after the kept columns of the row's earlier
+    # blocks, and every kept row of node i has the same length.
+    w = kept[2 * bcol] + kept[2 * bcol + 1]
+    row_len = np.bincount(brow, weights=w, minlength=n).astype(np.int64)
+    before = np.cumsum(w) - w                                   # kept columns before, in all rows
+    first = np.searchsorted(brow, brow)                         # first block of its node row
+    before -= before[first]
+    lens = np.repeat(row_len, 2)[free]                          # per unknown row
+    indptr = np.concatenate([[0], np.cumsum(lens)])
+    nnz_h = int(indptr[-1])
+    indices = np.empty(nnz_h, dtype=np.int32)
+    slot = {}            # (u, v) -> (blocks,) data slot of entry (2i+u, 2j+v), or -1
+    for u in (0, 1):
+        r = red[2 * brow + u]
+        base = np.where(r >= 0, indptr[np.maximum(r, 0)], -1)
+        for v in (0, 1):
+            c = red[2 * bcol + v]
+            s = base + before + (kept[2 * bcol] if v else 0)
+            s = np.where((r >= 0) & (c >= 0), s, -1).astype(np.int32)
+            indices[s[s >= 0]] = c[s >= 0]
+            slot[u, v] = s
+    del base, before, r, c
+    # Per spring (block q = aa, ab, ba, bb) the data slots of its Kxx, Kxy, Kyy entries.
     # Built column by column (column c S + e: component c of spring e), so that no sort of
     # the 16 S entries is needed: CSC straight from the arrays.
-    sign = np.broadcast_to(np.array([1.0, -1.0, -1.0, 1.0])[None, :], (S, 4))
-    per_comp = [slot[:, :, 0], slot[:, :, 1:3].reshape(S, 8), slot[:, :, 3]]
-    rows = np.concatenate([q.reshape(-1) for q in per_comp])
-    vals = np.concatenate([sign.reshape(-1), np.repeat(sign, 2, axis=1).reshape(-1),
-                           sign.reshape(-1)])
-    ok = rows >= 0
-    counts = np.concatenate([(q >= 0).sum(axis=1) for q in per_comp])    # per column
+    bq = binv[:4 * S].reshape(S, 4)
+    sign = np.array([1, -1, -1, 1], dtype=np.int8)
+    cols = [slot[0, 0][bq],
+            np.stack([slot[0, 1][bq], slot[1, 0][bq]], axis=2).reshape(S, 8),
+            slot[1, 1][bq]]
+    signs = [np.broadcast_to(sign, (S, 4)), np.broadcast_to(np.repeat(sign, 2), (S, 8)),
+             np.broadcast_to(sign, (S, 4))]
+    counts = np.concatenate([(q >= 0).sum(axis=1) for q in cols])        # per column
+    rows = np.concatenate([q[q >= 0] for q in cols])
+    vals = np.concatenate([g[q >= 0] for q, g in zip(cols, signs)]).astype(float)
+    del cols
     cptr = np.concatenate([[0], np.cumsum(counts)])
-    nnz_h = len(indices)
-    scatter = sp.csc_matrix((vals[ok], rows[ok].astype(np.int32), cptr.astype(np.int64)),
-                            shape=(nnz_h, 3 * S))
+    scatter = sp.csc_matrix((vals, rows, cptr), shape=(nnz_h, 3 * S))
+    del rows, vals
     # dE/dx: node b gets +f n, node a gets -f n, per axis.
     fr = np.concatenate([2 * b, 2 * b + 1, 2 * a, 2 * a + 1])
     fc = np.concatenate([np.arange(S), S + np.arange(S), np.arange(S), S + np.arange(S)])
     fv = np.concatenate([np.ones(2 * S), -np.ones(2 * S)])
-    incidence = sp.csr_matrix((fv, (fr, fc)), shape=(nfull, 2 * S))
+    incidence = sp.csr_matrix((fv, (fr, fc)), shape=(2 * n, 2 * S))
+    del fr, fc, fv
     ends = np.ascontiguousarray(np.stack([2 * b, 2 * b + 1, 2 * a, 2 * a + 1]))
+    f = len(free)
     indptr = indptr.astype(np.int32)
-    template = sp.csc_matrix((np.zeros(len(indices)), indices, indptr), shape=(f, f))
+    template = sp.csc_matrix((np.zeros(nnz_h), indices, indptr), shape=(f, f))
     gas_scatter = None
     if gas:
         # module m, block (j, k), entry (u, v) -> column 144 m + 12 (2 j + u) + 2 k + v
         M = len(network.perimeter)
-        gslot = compact.reshape(-1, 4)[binv[4 * S:]].reshape(M, 6, 6, 2, 2)  # (m, j, k, u, v)
+        gb = binv[4 * S:]
+        gslot = np.stack([np.stack([slot[u, v][gb] for v in (0, 1)], axis=-1)
+                          for u in (0, 1)], axis=-2).reshape(M, 6, 6, 2, 2)  # (m, j, k, u, v)
         col = np.arange(144 * M).reshape(M, 6, 2, 6, 2).transpose(0, 1, 3, 2, 4)
         ok = gslot >= 0
         gas_scatter = sp.csc_matrix((np.ones(int(ok.sum())), (gslot[ok], col[ok])),

@@ -444,11 +444,13 @@ class FastSolver:
                         Hc = physics.hessian(x, net, sc, pat, psd=True)
                         scale = float(np.abs(H.diagonal()).mean()) or 1.0
                     self.factor = self._cert_blocks = None      # one factor alive at a time
-                    F = self.factor = self._factor(self._shifted(Hc, (lam + 1e-12) * scale))
-                    if F is None:
+                    # held by self.factor only: a local name would keep it alive beside
+                    # the certificate's new factor (two factors: +0.8 GB at 1e5 modules)
+                    self.factor = self._factor(self._shifted(Hc, (lam + 1e-12) * scale))
+                    if self.factor is None:
                         lam = max(4 * lam, 1e-8)
                         continue
-                    p = -F.solve(g)
+                    p = -self.factor.solve(g)
                     if not self._step_within_cap(l, p):
                         lam = max(4 * lam, 1e-6)
                         continue
