@@ -372,6 +372,10 @@ def build_parser() -> ArgumentParser:
                    help="repetitions for the 209 sheet")
     p.add_argument("--timeout", type=finite_float(1, what="a time [s]"), default=3600.0,
                    help="seconds before a large-size worker is stopped and reported")
+    p.add_argument("--backend", choices=("cholmod", "superlu", "amg"), default=None,
+                   help="linear algebra of the large cold solves (default: CHOLMOD if "
+                        "installed, else SuperLU; amg: PETSc GAMG preconditioner and a "
+                        "MUMPS-inertia certificate, memory O(n))")
     p.add_argument("--out", default=None, help="also write the table as JSON here")
     p.set_defaults(func=c.cmd_bench)
     return ap

@@ -159,6 +159,9 @@ def cmd_bench(a) -> int:
     from spring_model.bench import bench_209, bench_large, load_average
     from spring_model.records import to_json
     from spring_model.solvers import HAVE_CHOLMOD
+    if a.backend == "amg":
+        from spring_model.petsc_linalg import require_petsc
+        require_petsc()                   # petsc4py with MUMPS, or a one-line error now
     out = OutputFile(a.out) if a.out is not None else None
     pr = Progress()
     warnings.simplefilter("ignore", RuntimeWarning)
@@ -182,12 +185,13 @@ def cmd_bench(a) -> int:
     print(f"load average {b['load_average']}", flush=True)
     large = []
     if a.sizes:
-        print("\nfast solver, cold, seeded random levels in [0.2, 0.8]")
+        print("\nfast solver, cold, seeded random levels in [0.2, 0.8]; linear algebra "
+              + (a.backend or ("cholmod" if HAVE_CHOLMOD else "superlu")))
         print(f"{'modules':>9}{'layout':>16}{'dofs':>10}{'solve':>10}{'steps':>7}{'factor.':>8}"
               f"{'CG':>5}{'peak RSS':>11}{'load':>17}", flush=True)
     for i, n in enumerate(a.sizes):
         pr("bench large sheets", i, len(a.sizes), f"{n} modules (worker process)")
-        r = bench_large(n, timeout=a.timeout)
+        r = bench_large(n, timeout=a.timeout, backend=a.backend)
         large.append(r)
         if "error" in r:
             print(f"{r['modules']:9d}{r['layout']:>16}  FAILED: {r['error']}", flush=True)

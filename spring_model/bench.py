@@ -99,7 +99,7 @@ def bench_209(repeats: int = 5, params=None) -> dict:
     return out
 
 
-def _large_child(n, q):
+def _large_child(n, q, backend):
     warnings.simplefilter("ignore", RuntimeWarning)
     params = default_params()
     lay = square_sheet(n)
@@ -108,10 +108,11 @@ def _large_child(n, q):
     net = network_for(lay, params, levels)
     t1 = time.perf_counter()
     try:
-        ws = FastSolver(net)
+        ws = FastSolver(net, backend=backend)
         res = solve_equilibrium(net, levels, params, workspace=ws)
         t2 = time.perf_counter()
         q.put({"modules": lay.n_modules, "layout": lay.name, "dofs": 2 * net.n_nodes - 3,
+               "backend": ws.linalg.backend,
                "build_network": t1 - t0, "solve_cold": t2 - t1,
                "iterations": res.iterations, "factorisations": ws.factorisations,
                "cg_iterations": ws.cg_iterations, "load_average": load_average(),
@@ -123,16 +124,17 @@ def _large_child(n, q):
                "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024})
 
 
-def bench_large(n: int, timeout: float = 3600.0) -> dict:
+def bench_large(n: int, timeout: float = 3600.0, backend: str | None = None) -> dict:
     """The cold solve of an about-square sheet of ``n`` modules in a child process (its own
-    peak RSS). A child that dies (a crash, an out-of-memory kill) or runs past ``timeout``
-    seconds is reported in the row ("error"), never waited on forever; if the caller is
-    interrupted the child is killed."""
+    peak RSS), with the fast solver's linear-algebra ``backend`` (default: its own). A child
+    that dies (a crash, an out-of-memory kill) or runs past ``timeout`` seconds is reported
+    in the row ("error"), never waited on forever; if the caller is interrupted the child is
+    killed."""
     if not (isinstance(n, int) and n >= 1):
         raise ValueError(f"n = {n!r}: expected a module count >= 1")
     ctx = mp.get_context("fork")
     q = ctx.Queue()
-    p = ctx.Process(target=_large_child, args=(n, q), daemon=True)
+    p = ctx.Process(target=_large_child, args=(n, q, backend), daemon=True)
     p.start()
     t0 = time.monotonic()
     try:

@@ -25,6 +25,9 @@ and Newton goes on (``saddle_escapes`` in the result; at most ``max_escapes`` pe
 Without negative curvature (a singular Hessian: a mechanism) or out of escapes, it raises.
 Every matrix handed to the factorisation has the workspace's fixed sparsity pattern (CHOLMOD's
 numeric factorisation assumes the analysed pattern; see ``LinearAlgebra.factor_spd``).
+``FastSolver(network, backend="amg")`` (opt-in; petsc4py with MUMPS) keeps the same logic with
+memory O(nnz): the preconditioner is one algebraic-multigrid V-cycle and every certificate is
+the inertia of a MUMPS LDL^T whose factor is discarded as it is made (``petsc_linalg``).
 """
 from __future__ import annotations
 
@@ -180,26 +183,53 @@ def _pivots_positive(d) -> bool:
 
 
 class _Factor:
-    """Sparse SPD factorisation; ``None`` from ``factor_spd`` means not positive definite."""
+    """What a factorisation gives the solver: ``solve`` (the preconditioner, for CG) and
+    ``solve_exact`` (a linear solve, for Levenberg-Marquardt steps): both the factor's
+    solve for a Cholesky factor; one AMG V-cycle and a CG with it for ``amg``.
+    ``None`` from ``factor_spd`` means not positive definite."""
 
-    def __init__(self, solve):
+    def __init__(self, solve, solve_exact=None):
         self.solve = solve
+        self.solve_exact = solve_exact or solve
+
+
+BACKENDS = ("cholmod", "superlu", "amg")
+AMG_EXACT_RTOL = 1e-10   # relative residual of the ``amg`` backend's LM solves
+AMG_EXACT_MAXITER = 500
+AMG_CG_MAXITER = 300     # Steihaug iterations per Newton step with the V-cycle
 
 
 class LinearAlgebra:
     """Sparse Cholesky for one sparsity pattern (symbolic analysis done once). Each call
     returns a new numeric factor (CHOLMOD's in-place refactorisation measured slower here);
-    callers drop the old factor first so that one is alive at a time."""
+    callers drop the old factor first so that one is alive at a time.
 
-    def __init__(self, backend: str | None = None):
+    ``amg`` (petsc4py with MUMPS; ``petsc_linalg``): memory O(nnz) instead of the Cholesky
+    factor's fill. Positive definiteness is decided by the inertia of a MUMPS LDL^T whose
+    factor is discarded as it is made, and the "factor" is an algebraic-multigrid
+    preconditioner; ``near_null`` (F, 3): the rigid motions over the unknowns."""
+
+    def __init__(self, backend: str | None = None, near_null: np.ndarray | None = None):
         self.backend = backend or ("cholmod" if HAVE_CHOLMOD else "superlu")
+        if self.backend not in BACKENDS:
+            raise InputError(f"backend {self.backend!r}: expected one of {', '.join(BACKENDS)}")
         if self.backend == "cholmod" and not HAVE_CHOLMOD:
             raise InputError("backend cholmod: scikit-sparse is not installed")
+        if self.backend == "amg":
+            from . import petsc_linalg
+            petsc_linalg.require_petsc()          # a clear error now, not at the first solve
+            if near_null is None:
+                raise InputError("backend amg: near_null (the rigid motions) is required")
+        self._near_null = near_null
         self._symbolic = None
         self._pattern = None   # (indptr, indices) of the analysed matrix
 
-    def factor_spd(self, H: sp.csc_matrix):
-        """A factor of H if H is positive definite, else None."""
+    def factor_spd(self, H: sp.csc_matrix, certify: bool = True):
+        """A factor of H if H is positive definite, else None. ``certify=False``: H is
+        known to be positive definite up to round-off (a shifted PSD model) and only a
+        preconditioner is wanted; the Cholesky backends check it anyway (it is free)."""
+        if self.backend == "amg":
+            return self._amg(H, certify)
         if self.backend == "cholmod":
             if self._symbolic is not None and not (
                     H.indices is self._pattern[1] or (
@@ -234,6 +264,32 @@ class LinearAlgebra:
         if not np.array_equal(lu.perm_r, lu.perm_c) or not _pivots_positive(lu.U.diagonal()):
             return None
         return _Factor(lu.solve)
+
+    def _amg(self, H: sp.csc_matrix, certify: bool):
+        from . import petsc_linalg
+        if certify and not petsc_linalg.positive_definite(H):
+            return None
+        P = petsc_linalg.AmgPreconditioner(H, self._near_null)
+
+        def exact(b):
+            """Preconditioned CG on H with the V-cycle, to AMG_EXACT_RTOL."""
+            x = np.zeros_like(b)
+            r = b.copy()
+            z = P.apply(r)
+            d, rz, bn = z, r @ z, math.sqrt(b @ b)
+            for _ in range(AMG_EXACT_MAXITER):
+                if math.sqrt(r @ r) <= AMG_EXACT_RTOL * bn:
+                    return x
+                Hd = physics.sym_matvec(H, d)
+                alpha = rz / (d @ Hd)
+                x = x + alpha * d
+                r = r - alpha * Hd
+                z = P.apply(r)
+                rz, rz_old = r @ z, rz
+                d = z + (rz / rz_old) * d
+            raise ConvergenceError(f"amg: the CG of a Levenberg-Marquardt step did not reach "
+                                   f"rtol {AMG_EXACT_RTOL:g} in {AMG_EXACT_MAXITER} iterations")
+        return _Factor(P.apply, exact)
 
 
 class FastSolver:
@@ -277,6 +333,13 @@ class FastSolver:
         fixed[[2 * a, 2 * a + 1, 2 * self.far + 1]] = True
         self._free = np.flatnonzero(~fixed)
         self.backend = backend
+        # rigid motions (x, y translation, rotation about the anchor) over the unknowns, at
+        # the reference lattice: the AMG backend's near null space
+        rel = ref - ref[a]
+        rigid = np.zeros((2 * network.n_nodes, 3))
+        rigid[0::2, 0] = rigid[1::2, 1] = 1.0
+        rigid[0::2, 2], rigid[1::2, 2] = -rel[:, 1], rel[:, 0]
+        self._near_null = rigid[self._free] if backend == "amg" else None
         self._set_pattern(gas=False)
         self.two_factors = self.pattern.size <= MARGIN_UNIFORM_MAX_DOFS
         self._gas_on = False    # the spring constants of the current solve have a gas term
@@ -306,7 +369,7 @@ class FastSolver:
     def reset(self) -> None:
         """Forget every adaptive state (class docstring): the next solve behaves as in a new
         workspace (the pattern and the symbolic analysis are rebuilt on first use)."""
-        self.linalg = LinearAlgebra(self.backend)
+        self.linalg = LinearAlgebra(self.backend, self._near_null)
         self.factor = None  # last Cholesky factor: the preconditioner of the next solve
         # Per-spring Hessian blocks (3 S,) of the matrix M that ``factor`` factorises, when
         # M was verified positive definite (every pivot checked); None for a PSD-model factor.
@@ -446,11 +509,12 @@ class FastSolver:
                     self.factor = self._cert_blocks = None      # one factor alive at a time
                     # held by self.factor only: a local name would keep it alive beside
                     # the certificate's new factor (two factors: +0.8 GB at 1e5 modules)
-                    self.factor = self._factor(self._shifted(Hc, (lam + 1e-12) * scale))
+                    self.factor = self._factor(self._shifted(Hc, (lam + 1e-12) * scale),
+                                               certify=False)
                     if self.factor is None:
                         lam = max(4 * lam, 1e-8)
                         continue
-                    p = -self.factor.solve(g)
+                    p = -self.factor.solve_exact(g)
                     if not self._step_within_cap(l, p):
                         lam = max(4 * lam, 1e-6)
                         continue
@@ -502,7 +566,7 @@ class FastSolver:
         Hc = physics.hessian(x, self.network, sc, self.pattern, psd=True)
         s = float(np.abs(Hc.diagonal()).mean()) or 1.0
         for shift in (1e-8, 1e-6, 1e-4):
-            F = self._factor(self._shifted(Hc, shift * s))
+            F = self._factor(self._shifted(Hc, shift * s), certify=False)
             if F is not None:
                 return F
         return None
@@ -596,9 +660,9 @@ class FastSolver:
         model's gradient to 0.1 gtol (the step that should end the solve)."""
         return max(min(1e-2, gnorm), min(0.1 * gtol / math.sqrt(g @ g), 1e-2))
 
-    def _factor(self, A):
+    def _factor(self, A, certify: bool = True):
         self.factorisations += 1
-        return self.linalg.factor_spd(A)
+        return self.linalg.factor_spd(A, certify)
 
     def _margins(self, st: physics.State, sc: physics.SpringConstants, D=None,
                  uniform: bool = True):
@@ -717,6 +781,8 @@ class FastSolver:
         rtol), "boundary" (negative curvature or the radius met), "no convergence"
         (truncated after maxiter: still a descent step)."""
         precond = self.factor.solve
+        if self.backend == "amg":       # a V-cycle, not an exact solve of a nearby matrix
+            maxiter = max(maxiter, AMG_CG_MAXITER)
         lmin = float(l[self._capped].min())
         p = np.zeros_like(g)
         r = -g
