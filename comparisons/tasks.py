@@ -66,16 +66,27 @@ def _start_local(workers: int):
     KeyboardInterrupt) or fails, the half-built cluster is taken out of distributed's exit
     hook, which would otherwise try to close it at interpreter exit and print a traceback
     (``AssertionError: Status.init``: workers still starting; distributed 2026.11), and the
-    asyncio noise of its failed start is silenced; its worker processes are daemons and end
-    with this process. The exception itself propagates unchanged."""
+    asyncio noise of its failed start is silenced, and the worker processes it spawned are
+    killed and reaped first: one still unpickling its start-up state when the cluster's
+    objects are freed finds their semaphores unlinked and prints ``FileNotFoundError``
+    (seen on a loaded machine). The
+    exception itself propagates unchanged."""
+    import multiprocessing as mp
     from dask.distributed import LocalCluster
     from distributed.deploy.spec import SpecCluster
     before = set(SpecCluster._instances)
+    children = set(mp.active_children())
     try:
         return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                             dashboard_address=":0", silence_logs=logging.CRITICAL)
     except BaseException:
         logging.getLogger("asyncio").setLevel(logging.CRITICAL)
+        # first the workers: closing the cluster frees the semaphores they may still read
+        spawned = [c for c in mp.active_children() if c not in children]
+        for c in spawned:
+            c.kill()
+        for c in spawned:
+            c.join(5)
         for half in set(SpecCluster._instances) - before:
             SpecCluster._instances.discard(half)
             try:
