@@ -266,16 +266,24 @@ class LinearAlgebra:
         return _Factor(lu.solve)
 
     def _amg(self, H: sp.csc_matrix, certify: bool):
+        """The certificate now; the V-cycle's setup on first use (a certificate's matrix
+        M is kept as the next solve's preconditioner, which a single cold solve never
+        applies: its setup, ~12 s at 1e5 modules, is then never paid)."""
         from . import petsc_linalg
         if certify and not petsc_linalg.positive_definite(H):
             return None
-        P = petsc_linalg.AmgPreconditioner(H, self._near_null)
+        amg = []
+
+        def vcycle(r):
+            if not amg:
+                amg.append(petsc_linalg.AmgPreconditioner(H, self._near_null))
+            return amg[0].apply(r)
 
         def exact(b):
             """Preconditioned CG on H with the V-cycle, to AMG_EXACT_RTOL."""
             x = np.zeros_like(b)
             r = b.copy()
-            z = P.apply(r)
+            z = vcycle(r)
             d, rz, bn = z, r @ z, math.sqrt(b @ b)
             for _ in range(AMG_EXACT_MAXITER):
                 if math.sqrt(r @ r) <= AMG_EXACT_RTOL * bn:
@@ -284,12 +292,12 @@ class LinearAlgebra:
                 alpha = rz / (d @ Hd)
                 x = x + alpha * d
                 r = r - alpha * Hd
-                z = P.apply(r)
+                z = vcycle(r)
                 rz, rz_old = r @ z, rz
                 d = z + (rz / rz_old) * d
             raise ConvergenceError(f"amg: the CG of a Levenberg-Marquardt step did not reach "
                                    f"rtol {AMG_EXACT_RTOL:g} in {AMG_EXACT_MAXITER} iterations")
-        return _Factor(P.apply, exact)
+        return _Factor(vcycle, exact)
 
 
 class FastSolver:
