@@ -192,8 +192,9 @@ class HessianPattern:
     incidence : (2 N, 2 S) sparse map from per-spring force vectors to dE/dx
     ends : (4, S) flat dof index of (b x, b y, a x, a y) of every spring a -> b (flat 1-D
         gathers are ~10x faster than 2-D fancy indexing of (N, 2) positions)
-    template : an F x F CSC matrix with this structure; assembled Hessians are shallow
-        copies of it with their own ``data`` (no per-call format checks)
+    template : an F x F CSC matrix with this structure (its ``data`` a read-only zero-stride
+        view); assembled Hessians are shallow copies of it with their own ``data`` (no
+        per-call format checks)
     gas_scatter : (nnz, 144 M) sparse map from the gas term's per-module 12 x 12 blocks
         (``gas_hessian_blocks``, flattened) to the matrix data; None if the pattern was built
         without the gas term (then every perimeter pair of a module is not in it)
@@ -295,7 +296,10 @@ def hessian_pattern(network: Network, free: np.ndarray | None = None,
     ends = np.ascontiguousarray(np.stack([2 * b, 2 * b + 1, 2 * a, 2 * a + 1]))
     f = len(free)
     indptr = indptr.astype(np.int32)
-    template = sp.csc_matrix((np.zeros(nnz_h), indices, indptr), shape=(f, f))
+    # its data is never read (assemble_blocks gives each copy its own): a zero-stride view
+    # instead of nnz zeros (0.9 kB per module)
+    template = sp.csc_matrix((np.broadcast_to(np.zeros(1), (nnz_h,)), indices, indptr),
+                             shape=(f, f))
     gas_scatter = None
     if gas:
         # module m, block (j, k), entry (u, v) -> column 144 m + 12 (2 j + u) + 2 k + v

@@ -31,6 +31,7 @@ the inertia of a MUMPS LDL^T whose factor is discarded as it is made (``petsc_li
 """
 from __future__ import annotations
 
+import copy
 import math
 import time
 import warnings
@@ -353,8 +354,9 @@ class FastSolver:
         self._gas_on = False    # the spring constants of the current solve have a gas term
         self.reset()
         self._capped = network.kind != LINK
-        ends = self.pattern.ends[:, self._capped]
-        self._cap_ends = ends
+        # a view, not a copy, when every spring is capped (0.4 kB per module)
+        self._cap_ends = (self.pattern.ends if self._capped.all()
+                          else self.pattern.ends[:, self._capped])
 
     def _set_pattern(self, gas: bool) -> None:
         self.pattern = physics.hessian_pattern(self.network, self._free, gas=gas)
@@ -657,7 +659,8 @@ class FastSolver:
         """A + shift I on the fixed pattern. (``A + shift * eye`` would drop A's explicit
         zeros, e.g. the xy entries of axis-aligned springs on the lattice, and so change the
         sparsity pattern that the symbolic factorisation was analysed for.)"""
-        B = A.copy()
+        B = copy.copy(A)          # shares A's index arrays (the pattern's): a new data only
+        B.data = A.data.copy()
         B.data[self._diag] += shift
         return B
 
