@@ -267,9 +267,9 @@ class LinearAlgebra:
         return _Factor(lu.solve)
 
     def _amg(self, H: sp.csc_matrix, certify: bool):
-        """The certificate now; the V-cycle's setup on first use (a certificate's matrix
-        M is kept as the next solve's preconditioner, which a single cold solve never
-        applies: its setup, ~12 s at 1e5 modules, is then never paid)."""
+        """The certificate now; the V-cycle's setup (~10 s at 1e5 modules) on first use:
+        a certificate's matrix M is kept as the preconditioner of what follows, and the
+        last certificate of the last solve is never applied."""
         from . import petsc_linalg
         if certify and not petsc_linalg.positive_definite(H):
             return None
@@ -290,7 +290,11 @@ class LinearAlgebra:
                 if math.sqrt(r @ r) <= AMG_EXACT_RTOL * bn:
                     return x
                 Hd = physics.sym_matvec(H, d)
-                alpha = rz / (d @ Hd)
+                dHd = d @ Hd
+                if not dHd > 0:      # H, taken as positive definite, is not: never a guess
+                    raise ConvergenceError("amg: the matrix of a Levenberg-Marquardt step is "
+                                           f"not positive definite (d.H.d = {dHd:.3g})")
+                alpha = rz / dHd
                 x = x + alpha * d
                 r = r - alpha * Hd
                 z = vcycle(r)

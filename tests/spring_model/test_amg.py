@@ -109,3 +109,14 @@ def test_amg_backend_from_a_saddle_start_and_at_a_mechanism(monkeypatch):
     hinge = build_network(L.sheet(2, 1))
     with pytest.raises(ConvergenceError, match="mechanism"):
         solve_equilibrium(hinge, [0.3, 0.6], PARAMS, workspace=FastSolver(hinge, backend="amg"))
+
+
+def test_amg_exact_solve_refuses_an_indefinite_matrix():
+    """Without the certificate (LM steps), an indefinite matrix is an error, never a step."""
+    net = build_network(L.hex7())
+    sc = P.spring_constants(net, np.full(7, 1.0), PARAMS)
+    H = P.hessian(lattice_positions(net, 30.0), net, sc, P.hessian_pattern(net))
+    F = LinearAlgebra("amg", FastSolver(net, backend="amg")._near_null).factor_spd(
+        H, certify=False)
+    with pytest.raises(ConvergenceError, match="not positive definite"):
+        F.solve_exact(np.ones(H.shape[0]))
