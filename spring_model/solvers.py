@@ -305,6 +305,16 @@ class LinearAlgebra:
         return _Factor(vcycle, exact)
 
 
+def _rigid_motions(ref: np.ndarray, anchor: int) -> np.ndarray:
+    """(2 N, 3): x and y translation and the rotation about the anchor at positions ref,
+    over all dofs (the AMG backend's near null space, once restricted to the unknowns)."""
+    rel = ref - ref[anchor]
+    rigid = np.zeros((2 * len(ref), 3))
+    rigid[0::2, 0] = rigid[1::2, 1] = 1.0
+    rigid[0::2, 2], rigid[1::2, 2] = -rel[:, 1], rel[:, 0]
+    return rigid
+
+
 class FastSolver:
     """Newton solver workspace for one network: the Hessian pattern and the symbolic
     factorisation are built once and reused for every solve (warm starts, time steps).
@@ -346,13 +356,7 @@ class FastSolver:
         fixed[[2 * a, 2 * a + 1, 2 * self.far + 1]] = True
         self._free = np.flatnonzero(~fixed)
         self.backend = backend
-        # rigid motions (x, y translation, rotation about the anchor) over the unknowns, at
-        # the reference lattice: the AMG backend's near null space
-        rel = ref - ref[a]
-        rigid = np.zeros((2 * network.n_nodes, 3))
-        rigid[0::2, 0] = rigid[1::2, 1] = 1.0
-        rigid[0::2, 2], rigid[1::2, 2] = -rel[:, 1], rel[:, 0]
-        self._near_null = rigid[self._free] if backend == "amg" else None
+        self._near_null = _rigid_motions(ref, a)[self._free] if backend == "amg" else None
         self._set_pattern(gas=False)
         self.two_factors = self.pattern.size <= MARGIN_UNIFORM_MAX_DOFS
         self._gas_on = False    # the spring constants of the current solve have a gas term
