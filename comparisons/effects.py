@@ -222,16 +222,16 @@ def level_lookup(s, out):
     the longest strictly monotone run of s (a ramp), plus its end points; returns
     (s_sorted (G,), out_sorted (G, C))."""
     ds = np.sign(np.diff(s))
-    best, start = (0, 0), 0
-    for k in range(1, len(ds) + 1):
-        if k == len(ds) or ds[k] != ds[start] or ds[start] == 0:
-            if ds[start] != 0 and k - start > best[1] - best[0]:
-                best = (start, k)
-            start = k
-    i0, i1 = best
-    idx = np.arange(i0, i1 + 1)
-    if len(idx) < 2:
+    if len(ds) == 0:
         return None
+    # maximal runs of one sign of ds; the first longest run of nonzero sign
+    cut = np.flatnonzero(ds[1:] != ds[:-1]) + 1
+    starts, ends = np.r_[0, cut], np.r_[cut, len(ds)]
+    length = np.where(ds[starts] != 0, ends - starts, 0)
+    j = int(np.argmax(length))
+    if length[j] == 0:
+        return None
+    idx = np.arange(starts[j], ends[j] + 1)
     order = np.argsort(s[idx])
     return s[idx][order], out[idx][order]
 

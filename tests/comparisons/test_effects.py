@@ -99,3 +99,40 @@ def test_windows_fixed_for_validation7_and_derived_otherwise():
     names = [x[0] for x in windows_for(q)]
     assert names == ["baseline", "inflating", "hold", "deflating", "late"]
     assert windows_for(q)[2][1:] == (26.0, 30.0)
+
+
+def _level_lookup_loop(s, out):
+    """The ramp search as a plain loop over samples (an independent oracle)."""
+    ds = np.sign(np.diff(s))
+    best, start = (0, 0), 0
+    for k in range(1, len(ds) + 1):
+        if k == len(ds) or ds[k] != ds[start] or ds[start] == 0:
+            if ds[start] != 0 and k - start > best[1] - best[0]:
+                best = (start, k)
+            start = k
+    idx = np.arange(best[0], best[1] + 1)
+    if len(idx) < 2:
+        return None
+    order = np.argsort(s[idx])
+    return s[idx][order], out[idx][order]
+
+
+def test_level_lookup_finds_the_longest_ramp():
+    # hold 0.2, ramp up to 0.8 over 61 samples, hold, shorter ramp down: the up-ramp
+    s = np.r_[np.full(10, 0.2), np.linspace(0.2, 0.8, 61)[1:], np.full(20, 0.8),
+              np.linspace(0.8, 0.5, 31)[1:], np.full(5, 0.5)]
+    out = np.column_stack([s ** 2, -s])
+    sg, og = fx.level_lookup(s, out)
+    np.testing.assert_allclose(sg, np.linspace(0.2, 0.8, 61))
+    np.testing.assert_allclose(og[:, 0], sg ** 2)
+    assert fx.level_lookup(np.full(7, 0.3), out[:7]) is None
+    assert fx.level_lookup(np.array([0.3]), out[:1]) is None
+    rng = np.random.default_rng(11)
+    for _ in range(200):     # plateaus, ties and sign flips against the loop
+        s = np.cumsum(rng.choice([-1.0, 0.0, 1.0], size=rng.integers(1, 40)))
+        out = rng.normal(size=(len(s), 2))
+        a, b = fx.level_lookup(s, out), _level_lookup_loop(s, out)
+        assert (a is None) == (b is None)
+        if a is not None:
+            np.testing.assert_array_equal(a[0], b[0])
+            np.testing.assert_array_equal(a[1], b[1])
