@@ -216,8 +216,8 @@ def consensus_section(rec, figs, prefix="consensus/") -> list[str]:
 
 # Time budget per section [s] on the 2-core machine (printed in the index beside the time taken)
 # (targets on an idle machine; the bound's child runs beside the serial sections, so the
-# sections do not sum to the total. The diagnosis was 30 s: it takes 38 s alone and 41 s
-# beside the bound's child (2026-12-17), its fits are one after another)
+# sections do not sum to the total. The diagnosis was 30 s: it takes 31 s alone and 33 s
+# beside the bound's child (2026-12-17), its fits one after another)
 BUDGET_S = {"validation": 40, "consensus": 150, "demo": 20, "diagnosis": 45, "fem": 90,
             "bound": 60, "total": 300}
 # the FEM section shows the CI subset's sleeved configuration (module 1 at 0.25, as in the
