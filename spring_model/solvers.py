@@ -80,6 +80,14 @@ MARGIN_FLOOR_TRANSVERSE = 1e-5
 REFRESH_GTOL = 1e3   # 1e4 (two steps before the end) left the answer uncovered at 1e5 modules
 REFRESH_CG = 8
 REFRESH_GAMMA = 10.0
+# Cholesky backends, large sheets: a Newton step whose CG took this many iterations gets a
+# fresh factor for the next, about half what a factorisation costs in CG iterations. That
+# cost grows with the sheet (measured ~14 at 1e5 modules, ~20 at 3e5): 8 up to
+# REFACTOR_CG_DOFS unknowns, REFACTOR_CG_LARGE above. Cold solves (2026-12-17): 1e5 modules
+# 34 -> 26 s, 3e5 111 -> 108 s (8 there: 125 s), 3e4 8.3 -> 7.2 s, 1e4 1.76 -> 1.62 s.
+REFACTOR_CG = 8
+REFACTOR_CG_LARGE = 12
+REFACTOR_CG_DOFS = 1_500_000
 REFRESH_MIN_DOFS = 20000   # below, CG iterations are cheap: the last factorisation certifies
 NESDIS_MIN_DOFS = 200000
 # Saddle escape (FastSolver._escape): a stationary point whose Hessian is not certified is
@@ -444,8 +452,10 @@ class FastSolver:
         compressed springs) to the boundary otherwise. Without one (a cold start), or after
         repeated rejections, the step is Levenberg-Marquardt on the PSD model Hessian
         (transverse stiffness of compressed springs clamped at 0), whose factor then becomes
-        the preconditioner; a CG that stalls refreshes it. The answer is accepted only when
-        its reduced Hessian is certified positive definite (``_certify``): by the kept
+        the preconditioner; a CG that stalls, or on large sheets one that costs about half a
+        factorisation (``REFACTOR_CG``), refreshes it (by H itself when positive definite).
+        The answer is accepted only when its reduced Hessian is certified positive definite
+        (``_certify``): by the kept
         verified matrix M (H = M + PSD, checked spring by spring) or by a new pivot-checked
         factorisation at the answer, which is then kept as certificate and preconditioner.
         A stationary point that is not certified is left along negative curvature when there
@@ -495,6 +505,22 @@ class FastSolver:
             if stale:       # the CG stalled last step: a fresh preconditioner, true H if PD
                 self._factor_true(st, sc)
                 stale = False
+            elif (pat.size > REFRESH_MIN_DOFS and self.backend != "amg" and lam == 0.0
+                  and self.factor is not None and gnorm > REFRESH_GTOL * gtol
+                  and last_cg >= (REFACTOR_CG if pat.size <= REFACTOR_CG_DOFS
+                                  else REFACTOR_CG_LARGE)):
+                # large sheets, Cholesky: the last CG took about half what a factorisation
+                # costs. H itself when positive definite (then Newton steps take 1-5 CG
+                # iterations; the PSD model would take ~10), else the PSD model.
+                # held by self.factor only (one factor alive at a time; a local name would
+                # keep it beside the certificate's: +0.7 GB at 1e5 modules)
+                self.factor = self._cert_blocks = None
+                self.factor = self._factor(st.H)
+                if self.factor is not None:
+                    self._cert_blocks = st.blocks
+                else:
+                    self.factor = self._psd_model_factor(x, sc)
+                last_cg = 0
             elif (not refreshed and pat.size > REFRESH_MIN_DOFS and self.factor is not None
                   and self._cert_blocks is None
                   and lam == 0.0 and prev_blocks is not None and last_cg >= REFRESH_CG

@@ -464,3 +464,55 @@ def test_workspace_adaptive_state_is_explicit_and_resettable():
     assert ws.adaptive_state() == fresh
     again = solve_equilibrium(net, target, PARAMS, workspace=ws)
     assert np.array_equal(again.x, new.x)
+
+
+def test_large_sheet_refactors_after_a_long_cg_and_keeps_the_answer(monkeypatch):
+    # Above REFRESH_MIN_DOFS a Newton step whose CG took >= REFACTOR_CG iterations gets a
+    # fresh factor: more factorisations, fewer CG iterations, the same certified minimum.
+    from spring_model import solvers
+    lay = L.square_sheet(3000)
+    levels = np.random.default_rng(1).uniform(0.2, 0.8, lay.n_modules)
+    params = PARAMS.replace(solver={"gtol": 1e-9})
+    net = network_for(lay, params, levels)
+    runs = {}
+    for rule in (solvers.REFACTOR_CG, 10 ** 9):
+        monkeypatch.setattr(solvers, "REFACTOR_CG", rule)
+        ws = FastSolver(net)
+        assert ws.pattern.size > solvers.REFRESH_MIN_DOFS
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            r = solve_equilibrium(net, levels, params, workspace=ws)
+        runs[rule] = (r.x, ws.factorisations, ws.cg_iterations)
+    (x_on, f_on, cg_on), (x_off, f_off, cg_off) = runs.values()
+    assert f_on > f_off and cg_on < cg_off
+    assert np.abs(x_on - x_off).max() < 1e-8
+
+
+def test_large_sheet_keeps_one_factor_alive_at_a_time(monkeypatch):
+    # Above MARGIN_UNIFORM_MAX_DOFS no factorisation may start while an earlier factor is
+    # still referenced (two CHOLMOD factors of a 1e5-module sheet are +0.7 GB).
+    import gc
+    import weakref
+    from spring_model import solvers
+    lay = L.square_sheet(3000)
+    levels = np.random.default_rng(1).uniform(0.2, 0.8, lay.n_modules)
+    net = network_for(lay, PARAMS, levels)
+    made, alive_at_start = [], []
+    orig = solvers.LinearAlgebra.factor_spd
+
+    def counting(self, H, certify=True):
+        gc.collect()
+        alive_at_start.append(sum(r() is not None for r in made))
+        f = orig(self, H, certify)
+        if f is not None:
+            made.append(weakref.ref(f))
+        return f
+
+    monkeypatch.setattr(solvers.LinearAlgebra, "factor_spd", counting)
+    ws = FastSolver(net)
+    assert ws.pattern.size > solvers.MARGIN_UNIFORM_MAX_DOFS and not ws.two_factors
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        solve_equilibrium(net, levels, PARAMS, workspace=ws)
+    assert len(alive_at_start) >= 3 and ws.factorisations >= 3
+    assert max(alive_at_start) == 0, alive_at_start
