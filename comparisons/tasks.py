@@ -66,11 +66,13 @@ def _start_local(workers: int):
     KeyboardInterrupt) or fails, the half-built cluster is taken out of distributed's exit
     hook, which would otherwise try to close it at interpreter exit and print a traceback
     (``AssertionError: Status.init``: workers still starting; distributed 2026.11), and the
-    asyncio noise of its failed start is silenced, and the worker processes it spawned are
-    killed and reaped first: one still unpickling its start-up state when the cluster's
-    objects are freed finds their semaphores unlinked and prints ``FileNotFoundError``
-    (seen on a loaded machine). The
-    exception itself propagates unchanged."""
+    asyncio noise of its failed start is silenced. A worker process still unpickling its
+    start-up state opens the cluster's semaphores by name; closing the cluster would unlink
+    them, and it would print ``FileNotFoundError`` (seen on a loaded machine, also from
+    workers a nanny restarts or a start thread spawns after the interrupt). So every
+    semaphore alive then is kept until interpreter exit (``_KEPT``; exit unlinks them), the
+    spawned workers are killed and reaped before and after the close. The exception itself
+    propagates unchanged."""
     import multiprocessing as mp
     from dask.distributed import LocalCluster
     from distributed.deploy.spec import SpecCluster
@@ -80,20 +82,32 @@ def _start_local(workers: int):
         return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                             dashboard_address=":0", silence_logs=logging.CRITICAL)
     except BaseException:
+        import gc
+        from multiprocessing.synchronize import SemLock
         logging.getLogger("asyncio").setLevel(logging.CRITICAL)
-        # first the workers: closing the cluster frees the semaphores they may still read
-        spawned = [c for c in mp.active_children() if c not in children]
-        for c in spawned:
-            c.kill()
-        for c in spawned:
-            c.join(5)
+        _KEPT.extend(o for o in gc.get_objects() if isinstance(o, SemLock))
+        _kill_spawned(mp, children)
         for half in set(SpecCluster._instances) - before:
             SpecCluster._instances.discard(half)
             try:
                 half.close(timeout=5)
             except BaseException:       # it is being abandoned either way
                 pass
+        _kill_spawned(mp, children)
         raise
+
+
+_KEPT: list = []    # semaphores of interrupted cluster starts, unlinked at interpreter exit
+
+
+def _kill_spawned(mp, before) -> None:
+    """Kill and reap the multiprocessing children started since ``before`` (a set of
+    ``mp.active_children()``)."""
+    spawned = [c for c in mp.active_children() if c not in before]
+    for c in spawned:
+        c.kill()
+    for c in spawned:
+        c.join(5)
 
 
 def check_scheduler(address: str) -> None:
