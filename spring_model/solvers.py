@@ -83,8 +83,8 @@ REFRESH_GAMMA = 10.0
 # Cholesky backends, large sheets: a Newton step whose CG took this many iterations gets a
 # fresh factor for the next, about half what a factorisation costs in CG iterations. That
 # cost grows with the sheet (measured ~14 at 1e5 modules, ~20 at 3e5): 8 up to
-# REFACTOR_CG_DOFS unknowns, REFACTOR_CG_LARGE above. Cold solves (2026-12-17): 1e5 modules
-# 34 -> 26 s, 3e5 111 -> 108 s (8 there: 125 s), 3e4 8.3 -> 7.2 s, 1e4 1.76 -> 1.62 s.
+# REFACTOR_CG_DOFS unknowns, REFACTOR_CG_LARGE above. `foamsim bench`, cold, one session:
+# 1e5 modules 35.4 -> 30.3 s, 1e4 1.76 -> 1.64 s, 3e5 111 s both (with 8 there: 125 s).
 REFACTOR_CG = 8
 REFACTOR_CG_LARGE = 12
 REFACTOR_CG_DOFS = 1_500_000
