@@ -112,12 +112,19 @@ def non_empty(what):
 SEED_TYPE = bounded_int(0, 2 ** 63 - 1, what="a seed (integer >= 0)")
 
 
-def _common(p):
+def _common(p, petsc: bool = False):
     p.add_argument("--layout", default="single", type=non_empty("a layout"),
                    help="single | hex7 | sheet:CxR | CSV file of centres (x,y in lattice units)")
     p.add_argument("--params", default=None, help="parameter TOML (default: built-in defaults)")
-    p.add_argument("--solver", default="fast", choices=["fast", "trf"],
-                   help="fast: our Newton solver (default); trf: the paper's least_squares TRF")
+    if petsc:
+        p.add_argument("--solver", default="fast", choices=["fast", "trf", "petsc"],
+                       help="fast: our Newton solver (default); trf: the paper's "
+                            "least_squares TRF; petsc: the fast solver's logic on distributed "
+                            "PETSc objects (used by default under mpirun -n N > 1)")
+    else:
+        p.add_argument("--solver", default="fast", choices=["fast", "trf"],
+                       help="fast: our Newton solver (default); trf: the paper's "
+                            "least_squares TRF")
     p.add_argument("--sleeve", action="store_true", help="add the compliant sleeve")
     _allow_large(p)
 
@@ -133,8 +140,11 @@ def build_parser() -> ArgumentParser:
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("solve", help="equilibrium of a layout at given levels",
-                       description="Solve one equilibrium and write its JSON record.")
-    _common(p)
+                       description="Solve one equilibrium and write its JSON record. "
+                                   "Under mpirun -n N (N > 1) the network is partitioned "
+                                   "over the ranks and solved on distributed PETSc objects; "
+                                   "rank 0 writes the one result.")
+    _common(p, petsc=True)
     p.add_argument("--setpoints", default="0.5",
                    help="LEVEL in [0, 1] | bent | file with one level per module id")
     p.add_argument("--out", required=True, help="result JSON path")
@@ -392,8 +402,16 @@ def subcommands(parser: argparse.ArgumentParser | None = None) -> dict:
 
 # --------------------------------------------------------------------------- errors -> exit
 def _rank0() -> bool:
+    """Rank 0 of an MPI job, or not in one: mpi4py's rank once imported, else the
+    launcher's (an error before mpi4py is imported is printed once, not once per rank)."""
     mpi = sys.modules.get("mpi4py.MPI")
-    return mpi is None or mpi.COMM_WORLD.rank == 0
+    if mpi is not None:
+        return mpi.COMM_WORLD.rank == 0
+    for var in ("OMPI_COMM_WORLD_RANK", "PMI_RANK"):
+        v = os.environ.get(var, "")
+        if v.isdigit():
+            return int(v) == 0
+    return True
 
 
 def _fail(message: str, status: int) -> int:

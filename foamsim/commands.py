@@ -56,23 +56,77 @@ def _warn_regime(res) -> None:
 
 
 # --------------------------------------------------------------------------- spring model
+def mpi_ranks() -> int:
+    """The size of the MPI job this process was launched in (1 outside one), read from the
+    launcher's environment (Open MPI, MPICH/Hydra) so that mpi4py is imported only then."""
+    import os
+    for var in ("OMPI_COMM_WORLD_SIZE", "PMI_SIZE"):
+        v = os.environ.get(var, "")
+        if v.isdigit():
+            return int(v)
+    return 1
+
+
+def _collective(comm, fn):
+    """fn() on every rank. InputError and ConvergenceError are collective (every rank
+    raises the same, from global values) and propagate; anything else is one rank's and
+    would leave the others waiting in a collective call: report it and abort the job."""
+    from spring_model.errors import ConvergenceError
+    try:
+        return fn()
+    except (InputError, ConvergenceError):
+        raise
+    except BaseException as e:
+        if comm.size == 1:
+            raise
+        status = 130 if isinstance(e, KeyboardInterrupt) else 1
+        sys.stderr.write(f"foamsim: error: MPI rank {comm.rank}: {type(e).__name__}: "
+                         f"{' '.join(str(e).split())}; aborting the job, nothing written\n")
+        sys.stderr.flush()
+        comm.Abort(status)
+        raise                                  # pragma: no cover - Abort does not return
+
+
 def cmd_solve(a) -> int:
     from spring_model import network_for, parse_setpoints, sensor_readings, solve_equilibrium
     from spring_model.records import to_json
     from spring_model.report import equilibrium_record
+    ranks = mpi_ranks()
+    if ranks > 1 and a.solver == "trf":
+        raise InputError(f"--solver trf under mpirun with {ranks} ranks: the paper's solver "
+                         "is serial; expected --solver fast or petsc (distributed)")
+    petsc = a.solver == "petsc" or ranks > 1
     out = OutputFile(a.out)
     params = _params(a.params)
     layout = _layout(a.layout, a.allow_large)
     levels = parse_setpoints(a.setpoints, layout)
+    if petsc:
+        from spring_model import distributed as D
+        D.check_supported(params)
     net = network_for(layout, params, levels, sleeve=a.sleeve)
+    rank0, where, dist = True, "", None
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        res = solve_equilibrium(net, levels, params, solver=a.solver)
+        if petsc:
+            comm = D.world()
+            rank0, where = comm.rank == 0, f" on {comm.size} MPI ranks"
+            ws = _collective(comm, lambda: D.DistributedSolver(net, comm))
+            res = _collective(comm, lambda: D.solve_equilibrium_distributed(
+                net, levels, params, workspace=ws))
+            dist = {"ranks": comm.size, "unknowns": ws.part.n_free,
+                    "rows_per_rank": comm.gather(ws.part.n_rows),
+                    "cg_iterations": ws.cg_iterations, "preconditioner_setups": ws.pc_setups}
+        else:
+            res = solve_equilibrium(net, levels, params, solver=a.solver)
+    if not rank0:
+        return 0
     _warn_regime(res)
     rec = equilibrium_record(net, levels, res, sensor_readings(res.x, net, levels, params))
+    if dist is not None:
+        rec["distributed"] = dist
     out.write(to_json(rec))
-    print(f"solve: {layout.n_modules} modules, {res.solver}, {res.iterations} iterations, "
-          f"{res.seconds * 1e3:.1f} ms, max|dE/dx| = {res.gradient_norm:.2e} N, "
+    print(f"solve: {layout.n_modules} modules, {res.solver}{where}, {res.iterations} "
+          f"iterations, {res.seconds * 1e3:.1f} ms, max|dE/dx| = {res.gradient_norm:.2e} N, "
           f"in_regime = {res.in_regime} -> {a.out}")
     return 0
 

@@ -1,0 +1,593 @@
+"""MPI-distributed equilibrium solves on PETSc (``mpirun -n N foamsim solve ...``).
+
+Partition: contiguous blocks of module ids, equal in count (a sheet is numbered row-major,
+so a block is a band of rows). A rank owns the nodes its modules use first (a node shared
+with a lower block goes to the lower rank) and their free dofs: a contiguous range of the
+reduced Hessian's rows. It evaluates every spring touching a node it owns (a spring across
+two ranks on both; its energy is counted on the rank owning its first node), so the
+gradient and the Hessian rows it owns need only the positions of the ghost nodes at the
+springs' other ends.
+
+The Newton logic is the fast solver's (``solvers.FastSolver.minimise``) on PETSc objects:
+Steihaug's truncated CG on the true reduced Hessian (a distributed AIJ matrix) inside the
+trust region measured in spring strain (each rank's largest, then the global max),
+preconditioned by one GAMG V-cycle of the PSD model Hessian (rebuilt when the CG gets
+long); the same inexact-Newton tolerance and step acceptance. An answer is accepted at
+max |dE/dx| <= gtol only if the inertia of a parallel MUMPS LDL^T of the reduced Hessian
+(its factor discarded) has no negative and no null pivot: a certified minimum, as in the
+serial solver. The gauge is the serial solver's: the anchor pinned, the far node's y held
+(``FastSolver``), the answer then rotated into the public gauge and its gradient checked
+there; the strain-limiting boundary's active set is iterated as in ``solve_equilibrium``.
+
+What the serial solver has and this one does not is refused, never approximated: the gas
+term (``[gas] fraction > 0``) and saddle escapes (a stationary point that is not a minimum
+raises ConvergenceError). Every rank holds the network record and the spring constants
+(topology, O(modules)); the Hessian, the GAMG hierarchy, MUMPS's work space and the
+vectors are distributed. petsc4py and mpi4py are imported on first use.
+"""
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import physics
+from .errors import ConvergenceError, InputError
+from .layout import check_levels
+from .network import LINK, Network, lattice_positions
+from .params import Params
+from .petsc_linalg import NULL_PIVOT, require_petsc
+from .solvers import (AMG_CG_MAXITER, EquilibriumResult, _rotate_to_axis, check_regime,
+                      lattice_guess)
+
+PC_REBUILD_CG = 60      # a CG this long: rebuild the V-cycle at the new x (setup ~ 5-10 CG)
+MAX_STRAIN = 0.5        # the trust region's cap, as FastSolver's default
+
+
+def world():
+    """MPI.COMM_WORLD (mpi4py, imported here: before petsc4py, which then shares it)."""
+    from mpi4py import MPI
+    return MPI.COMM_WORLD
+
+
+def node_owner(network: Network, size: int) -> np.ndarray:
+    """(N,) rank owning each node: module ids in ``size`` contiguous blocks of equal count;
+    a node belongs to the lowest block among the modules using it."""
+    m = network.n_modules
+    if not (isinstance(size, int) and 1 <= size <= m):
+        raise InputError(f"{size} MPI ranks for {m} modules: expected 1 to {m} ranks")
+    mod_rank = (np.arange(m) * size) // m
+    owner = np.full(network.n_nodes, size, dtype=np.int64)
+    owner[network.centre] = mod_rank
+    np.minimum.at(owner, network.perimeter.ravel(), np.repeat(mod_rank, 6))
+    return owner
+
+
+@dataclass(frozen=True)
+class Partition:
+    """One rank's share of the reduced problem (arrays over its local nodes: owned first,
+    then ghosts).
+
+    nodes : (n,) natural node ids; n_owned nodes of them owned
+    spring_ids : (s,) the springs touching an owned node; ends (4, s): flat local dofs of
+        (b x, b y, a x, a y); counted (s,): its energy counted here; capped (s,): not a link
+    gindex : (2 n,) global row of each local dof in the reduced system, -1 if held (gauge)
+    vpos : (2 n,) position of each local dof in a ghosted vector's local form, -1 if held
+    rstart, n_rows : this rank's rows [rstart, rstart + n_rows) of n_free; ghosts : global
+        rows of the ghost dofs, in local-form order
+    indptr, indices, slot, src, sign : the owned rows' CSR structure (global columns) and,
+        per Hessian entry of a spring, its data slot, source (component c S + spring) and sign
+    diag_slot : (n_rows,) data slot of each owned row's diagonal entry
+    """
+    nodes: np.ndarray
+    n_owned: int
+    spring_ids: np.ndarray
+    ends: np.ndarray
+    counted: np.ndarray
+    capped: np.ndarray
+    gindex: np.ndarray
+    vpos: np.ndarray
+    rstart: int
+    n_rows: int
+    n_free: int
+    ghosts: np.ndarray
+    indptr: np.ndarray
+    indices: np.ndarray
+    slot: np.ndarray
+    src: np.ndarray
+    sign: np.ndarray
+    diag_slot: np.ndarray
+
+
+def partition(network: Network, fixed_dofs, rank: int, size: int) -> Partition:
+    """Rank ``rank``'s share (``Partition``) with the dofs ``fixed_dofs`` held."""
+    owner = node_owner(network, size)
+    N = network.n_nodes
+    order = np.lexsort((np.arange(N), owner))          # nodes by (owner, id)
+    free = np.ones(2 * N, dtype=bool)
+    free[np.asarray(fixed_dofs)] = False
+    dof_order = (2 * order[:, None] + np.arange(2)).ravel()
+    g_of_dof = np.full(2 * N, -1, dtype=np.int64)
+    fo = free[dof_order]
+    g_of_dof[dof_order[fo]] = np.arange(int(fo.sum()))
+    n_free = int(fo.sum())
+    counts = np.bincount(owner[dof_order[fo] // 2], minlength=size)
+    rstart = int(counts[:rank].sum())
+    n_rows = int(counts[rank])
+
+    own = owner == rank
+    a, b = network.springs[:, 0], network.springs[:, 1]
+    sid = np.flatnonzero(own[a] | own[b])
+    owned_nodes = np.flatnonzero(own)
+    ends_nat = np.concatenate([a[sid], b[sid]])
+    ghost_nodes = np.setdiff1d(ends_nat, owned_nodes)
+    nodes = np.concatenate([owned_nodes, ghost_nodes])
+    local = np.full(N, -1, dtype=np.int64)
+    local[nodes] = np.arange(len(nodes))
+    la, lb = local[a[sid]], local[b[sid]]
+    ends = np.stack([2 * lb, 2 * lb + 1, 2 * la, 2 * la + 1])
+    dofs = (2 * nodes[:, None] + np.arange(2)).ravel()
+    gindex = g_of_dof[dofs]
+    n_own_dofs = 2 * len(owned_nodes)
+    vpos = np.full(len(dofs), -1, dtype=np.int64)
+    ow = np.flatnonzero(gindex[:n_own_dofs] >= 0)
+    vpos[ow] = gindex[ow] - rstart
+    gh = n_own_dofs + np.flatnonzero(gindex[n_own_dofs:] >= 0)
+    vpos[gh] = n_rows + np.arange(len(gh))
+    ghosts = gindex[gh]
+
+    # Hessian entries: node blocks (a a +), (a b -), (b a -), (b b +) of K_e, 4 dofs each.
+    s_loc = len(sid)
+    rows, cols, src, sign = [], [], [], []
+    for ra, ca, sg in ((la, la, 1.0), (la, lb, -1.0), (lb, la, -1.0), (lb, lb, 1.0)):
+        for i, j, comp in ((0, 0, 0), (0, 1, 1), (1, 0, 1), (1, 1, 2)):
+            rows.append(2 * ra + i)
+            cols.append(2 * ca + j)
+            src.append(comp * s_loc + np.arange(s_loc))
+            sign.append(np.full(s_loc, sg))
+    rows, cols = np.concatenate(rows), np.concatenate(cols)
+    src, sign = np.concatenate(src), np.concatenate(sign)
+    gr, gc = gindex[rows], gindex[cols]
+    keep = (rows < n_own_dofs) & (gr >= 0) & (gc >= 0)
+    lr, gc, src, sign = gr[keep] - rstart, gc[keep], src[keep], sign[keep]
+    key = lr * n_free + gc
+    uniq, slot = np.unique(key, return_inverse=True)
+    ur, uc = uniq // n_free, uniq % n_free
+    indptr = np.concatenate([[0], np.cumsum(np.bincount(ur, minlength=n_rows))])
+    diag = np.flatnonzero(uc == ur + rstart)    # one per row (checked by the solver)
+    it = np.int32 if n_free < 2 ** 31 else np.int64
+    small = np.int32 if max(len(uniq), 3 * s_loc) < 2 ** 31 else np.int64
+    return Partition(
+        nodes=nodes, n_owned=len(owned_nodes), spring_ids=sid, ends=ends,
+        counted=own[a[sid]], capped=network.kind[sid] != LINK, gindex=gindex, vpos=vpos,
+        rstart=rstart, n_rows=n_rows, n_free=n_free, ghosts=ghosts.astype(it),
+        indptr=indptr.astype(it), indices=uc.astype(it), slot=slot.astype(small),
+        src=src.astype(small), sign=sign.astype(np.int8),
+        diag_slot=diag)
+
+
+class _State:
+    """One point x of the distributed problem: E (global), g (PETSc Vec, owned rows), l, the
+    per-spring geometry and Hessian blocks (3 s,) over the local springs."""
+    __slots__ = ("X", "E", "g", "l", "dx", "dy", "c", "blocks")
+
+
+class DistributedSolver:
+    """Newton workspace for one network on ``comm`` (module docstring)."""
+
+    def __init__(self, network: Network, comm=None, max_strain: float = MAX_STRAIN):
+        self.PETSc = require_petsc()
+        self.comm = world() if comm is None else comm
+        self.network = network
+        self.max_strain = max_strain
+        # the serial fast solver's internal gauge (its docstring): anchor and far node's y
+        ref = lattice_positions(network, 1.0)
+        a = network.anchor
+        self.far = int(np.argmax(np.linalg.norm(ref - ref[a], axis=1)))
+        fixed = [2 * a, 2 * a + 1, 2 * self.far + 1]
+        self.part = partition(network, fixed, self.comm.rank, self.comm.size)
+        pt = self.part
+        from mpi4py import MPI
+        if not self.comm.allreduce(len(pt.diag_slot) == pt.n_rows, op=MPI.LAND):
+            raise InputError("a free node without springs: the reduced Hessian is singular")
+        self._vec = self.PETSc.Vec().createGhost(pt.ghosts, size=(pt.n_rows, pt.n_free),
+                                                 comm=self.comm)
+        self._near_null = self._rigid_motions(ref)
+        self.cg_iterations = 0
+        self.pc_setups = 0
+        self.certificates = 0
+
+    # -- vectors -----------------------------------------------------------------------
+    def new_vec(self):
+        v = self._vec.duplicate()
+        v.set(0.0)
+        return v
+
+    def _local(self, v) -> np.ndarray:
+        """v at every local dof (2 n,): owned and ghost values, 0 at held dofs."""
+        v.ghostUpdate(addv=self.PETSc.InsertMode.INSERT, mode=self.PETSc.ScatterMode.FORWARD)
+        with v.localForm() as lf:
+            arr = lf.getArray(readonly=True)
+            out = np.zeros(len(self.part.vpos))
+            ok = self.part.vpos >= 0
+            out[ok] = arr[self.part.vpos[ok]]
+        return out
+
+    def _rigid_motions(self, ref):
+        """x, y translations and the rotation about the anchor on the owned rows,
+        orthonormalised (GAMG's near null space)."""
+        pt = self.part
+        own = np.flatnonzero(pt.gindex[:2 * pt.n_owned] >= 0)
+        node = pt.nodes[own // 2]
+        comp = own % 2
+        rel = ref[node] - ref[self.network.anchor]
+        cols = [np.where(comp == 0, 1.0, 0.0), np.where(comp == 1, 1.0, 0.0),
+                np.where(comp == 0, -rel[:, 1], rel[:, 0])]
+        rows = pt.gindex[own] - pt.rstart
+        vecs = []
+        for c in cols:
+            v = self.PETSc.Vec().createMPI((pt.n_rows, pt.n_free), comm=self.comm)
+            arr = np.zeros(pt.n_rows)
+            arr[rows] = c
+            v.setArray(arr)
+            for w in vecs:                       # Gram-Schmidt, global dots
+                v.axpy(-v.dot(w), w)
+            v.scale(1.0 / v.norm())
+            vecs.append(v)
+        return vecs
+
+    # -- physics on the local springs ---------------------------------------------------
+    def evaluate(self, X, k, l0) -> _State:
+        pt = self.part
+        e = pt.ends
+        dx = X[e[0]] - X[e[2]]
+        dy = X[e[1]] - X[e[3]]
+        l2 = dx * dx + dy * dy
+        l = np.sqrt(l2)
+        dl = l - l0
+        E = self.comm.allreduce(float(0.5 * np.dot(k[pt.counted], (dl * dl)[pt.counted])))
+        if len(l) == 0 or l.min() > 0:
+            inv = 1.0 / l
+            kl = k * l0 * inv
+            c = k - kl                     # f / l = k (1 - l0 / l)
+            w = kl * inv * inv             # (k - c) / l^2
+        else:                              # zero-length springs (links at rest)
+            c = physics._tension_over_length(k, l0, l)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                w = np.where(l > 0, (k - c) / l2, 0.0)
+        n = len(X)
+        gl = (np.bincount(e[0], c * dx, n) - np.bincount(e[2], c * dx, n)
+              + np.bincount(e[1], c * dy, n) - np.bincount(e[3], c * dy, n))
+        g = self.PETSc.Vec().createMPI((pt.n_rows, pt.n_free), comm=self.comm)
+        own = np.flatnonzero(pt.gindex[:2 * pt.n_owned] >= 0)
+        arr = np.empty(pt.n_rows)
+        arr[pt.vpos[own]] = gl[own]
+        g.setArray(arr)
+        st = _State()
+        wx = w * dx
+        st.X, st.E, st.g, st.l, st.dx, st.dy, st.c = X, E, g, l, dx, dy, c
+        st.blocks = np.concatenate([wx * dx + c, wx * dy, w * dy * dy + c])
+        return st
+
+    def _psd_blocks(self, st: _State, k) -> np.ndarray:
+        """The PSD model's blocks: compressed springs' transverse stiffness clamped at 0."""
+        c = np.maximum(st.c, 0.0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            w = np.where(st.l > 0, (k - c) / (st.l * st.l), 0.0)
+        wx = w * st.dx
+        return np.concatenate([wx * st.dx + c, wx * st.dy, w * st.dy * st.dy + c])
+
+    def matrix(self, blocks, shift: float = 0.0):
+        """The reduced Hessian (distributed AIJ) from local spring blocks (3 s,)."""
+        pt = self.part
+        data = np.bincount(pt.slot, weights=pt.sign * blocks[pt.src], minlength=len(pt.indices))
+        if shift:
+            data[pt.diag_slot] += shift
+        A = self.PETSc.Mat().createAIJ(size=((pt.n_rows, pt.n_free), (pt.n_rows, pt.n_free)),
+                                       csr=(pt.indptr, pt.indices, data), comm=self.comm)
+        A.assemble()
+        A.setOption(self.PETSc.Mat.Option.SYMMETRIC, True)
+        return A
+
+    def _mean_diag(self, blocks) -> float:
+        pt = self.part
+        data = np.bincount(pt.slot, weights=pt.sign * blocks[pt.src], minlength=len(pt.indices))
+        tot = self.comm.allreduce(float(np.abs(data[pt.diag_slot]).sum()))
+        return tot / max(pt.n_free, 1) or 1.0
+
+    def amg(self, st: _State, k):
+        """One GAMG V-cycle of the slightly shifted PSD model at st (a preconditioner)."""
+        PETSc = self.PETSc
+        b = self._psd_blocks(st, k)
+        A = self.matrix(b, 1e-8 * self._mean_diag(b))
+        A.setNearNullSpace(PETSc.NullSpace().create(vectors=self._near_null, comm=self.comm))
+        pc = PETSc.PC().create(comm=self.comm)
+        pc.setOperators(A)
+        pc.setType("gamg")
+        pc.setUp()
+        self.pc_setups += 1
+        return pc, A
+
+    def positive_definite(self, H) -> bool:
+        """No negative and no null pivot in a parallel MUMPS LDL^T of H (factor discarded):
+        H is positive definite (Sylvester's law of inertia); see ``petsc_linalg.inertia``."""
+        PETSc = self.PETSc
+        self.certificates += 1
+        ksp = PETSc.KSP().create(comm=self.comm)
+        try:
+            ksp.setOperators(H)
+            ksp.setType("preonly")
+            pc = ksp.getPC()
+            pc.setType("cholesky")
+            pc.setFactorSolverType("mumps")
+            pc.setFactorSetUpSolverType()
+            F = pc.getFactorMatrix()
+            F.setMumpsIcntl(4, 0)
+            F.setMumpsIcntl(13, 1)          # no ScaLAPACK root: PETSc's parallel inertia
+            F.setMumpsIcntl(31, 1)          # discard the factors
+            F.setMumpsIcntl(24, 1)
+            F.setMumpsCntl(3, NULL_PIVOT)
+            try:
+                pc.setUp()
+            except PETSc.Error as e:
+                raise ArithmeticError(f"MUMPS factorisation of the {H.getSize()[0]}-row "
+                                      f"Hessian failed (INFOG(1) = {F.getMumpsInfog(1)}): "
+                                      f"{e}") from None
+            neg, zero, pos = (int(v) for v in F.getInertia())
+        finally:
+            ksp.destroy()
+        n = H.getSize()[0]
+        if neg + zero + pos != n:            # pragma: no cover - a PETSc contract
+            raise ArithmeticError(f"MUMPS inertia {neg, zero, pos} does not add up to {n}")
+        return neg == 0 and zero == 0
+
+    # -- the trust region in spring strain ----------------------------------------------
+    def _change(self, vl) -> np.ndarray:
+        """Change (s, 2) of every local capped spring vector for local dof values vl."""
+        e = self.part.ends[:, self.part.capped]
+        return np.stack([vl[e[0]] - vl[e[2]], vl[e[1]] - vl[e[3]]], axis=1)
+
+    def _strain(self, l, a) -> float:
+        lc = l[self.part.capped]
+        loc = float((np.sqrt(np.einsum("ij,ij->i", a, a)) / lc).max()) if len(lc) else 0.0
+        return self.comm.allreduce(loc, op=self._max())
+
+    def _to_boundary(self, l, a, b, delta: float) -> float:
+        """Largest tau >= 0 with strain(p + tau d) <= delta (a, b: changes of p and d)."""
+        lc = l[self.part.capped]
+        bb = np.einsum("ij,ij->i", b, b)
+        ab = np.einsum("ij,ij->i", a, b)
+        aa = np.einsum("ij,ij->i", a, a)
+        ok = bb > 0
+        disc = np.maximum(ab[ok] ** 2 - bb[ok] * (aa[ok] - (delta * lc[ok]) ** 2), 0.0)
+        tau = (-ab[ok] + np.sqrt(disc)) / bb[ok]
+        t = self.comm.allreduce(float(tau.min()) if len(tau) else math.inf, op=self._min())
+        return max(t, 0.0) if math.isfinite(t) else 0.0
+
+    def _max(self):
+        from mpi4py import MPI
+        return MPI.MAX
+
+    def _min(self):
+        from mpi4py import MPI
+        return MPI.MIN
+
+    def _steihaug(self, H, g, l, delta: float, rtol: float, pc, maxiter: int):
+        """Steihaug-Toint truncated preconditioned CG (``FastSolver._steihaug``) on PETSc
+        vectors. Returns (p, status)."""
+        p, r, z, d, Hd = (self.new_vec() for _ in range(5))
+        g.copy(r)
+        r.scale(-1.0)
+        pc.apply(r, z)
+        z.copy(d)
+        rz = r.dot(z)
+        gn = g.norm()
+        a = np.zeros((int(self.part.capped.sum()), 2))
+        try:
+            for _ in range(maxiter):
+                self.cg_iterations += 1
+                H.mult(d, Hd)
+                dHd = d.dot(Hd)
+                b = self._change(self._local(d))
+                if dHd <= 0:
+                    p.axpy(self._to_boundary(l, a, b, delta), d)
+                    return p.copy(), "boundary"
+                alpha = rz / dHd
+                a_new = a + alpha * b
+                if self._strain(l, a_new) > delta:
+                    p.axpy(self._to_boundary(l, a, b, delta), d)
+                    return p.copy(), "boundary"
+                p.axpy(alpha, d)
+                a = a_new
+                r.axpy(-alpha, Hd)
+                if r.norm() <= rtol * gn:
+                    return p.copy(), "interior"
+                pc.apply(r, z)
+                rz_new = r.dot(z)
+                d.aypx(rz_new / rz, z)
+                rz = rz_new
+            return p.copy(), "no convergence"
+        finally:
+            for v in (p, r, z, d, Hd):
+                v.destroy()
+
+    # -- Newton -------------------------------------------------------------------------
+    def minimise(self, x0, sc: physics.SpringConstants, gtol: float, max_iterations: int):
+        """Trust-region Newton from x0 (N, 2, internal gauge) at the spring constants sc.
+        Returns (x (N, 2) on every rank, E, iterations, energy history)."""
+        if sc.gas is not None:
+            raise InputError("distributed solve with a gas term: not distributed; expected "
+                             "[gas] fraction = 0, or a serial solve")
+        pt = self.part
+        k, l0 = sc.k[pt.spring_ids], sc.l0[pt.spring_ids]
+        X0 = np.ascontiguousarray(x0[pt.nodes], dtype=float).reshape(-1)
+        st = self.evaluate(X0, k, l0)
+        history = [st.E]
+        delta = self.max_strain
+        pc = pcA = None
+        last_cg, stale = 0, False
+        eps = np.finfo(float).eps
+        maxiter = AMG_CG_MAXITER
+        try:
+            for it in range(max_iterations + 1):
+                gnorm = st.g.norm(self.PETSc.NormType.NORM_INFINITY)
+                if gnorm <= gtol:
+                    H = self.matrix(st.blocks)
+                    try:
+                        ok = self.positive_definite(H)
+                    finally:
+                        H.destroy()
+                    if ok:
+                        return self._gather(st.X), st.E, it, tuple(history)
+                    raise ConvergenceError(
+                        f"stationary point after {it} Newton steps (max |dE/dx| = {gnorm:.2e} "
+                        "N) is not a minimum: the reduced Hessian is not positive definite "
+                        "(the distributed solver has no saddle escapes; a serial solve has)")
+                if it == max_iterations:
+                    break
+                if pc is None or stale or last_cg >= PC_REBUILD_CG:
+                    for o in (pc, pcA):
+                        if o is not None:
+                            o.destroy()
+                    pc = pcA = None
+                    pc, pcA = self.amg(st, k)
+                    stale = False
+                H = self.matrix(st.blocks)
+                try:
+                    for _ in range(80):
+                        c0 = self.cg_iterations
+                        p, status = self._steihaug(H, st.g, st.l, delta,
+                                                   _cg_rtol(st.g.norm(), gnorm, gtol), pc,
+                                                   maxiter)
+                        last_cg = self.cg_iterations - c0
+                        stale = status == "no convergence"
+                        Hp = p.duplicate()
+                        H.mult(p, Hp)
+                        pred = -(st.g.dot(p) + 0.5 * p.dot(Hp))
+                        Hp.destroy()
+                        pl = self._local(p)
+                        Y = st.X + pl
+                        sy = self.evaluate(Y, k, l0)
+                        noise = 1e3 * eps * abs(st.E)
+                        if pred <= noise or abs(st.E - sy.E) <= noise:
+                            if (sy.E <= st.E + noise and sy.g.norm(
+                                    self.PETSc.NormType.NORM_INFINITY) < gnorm):
+                                p.destroy()
+                                break
+                            rho = -1.0
+                        else:
+                            rho = (st.E - sy.E) / pred
+                        if rho > 1e-4:
+                            if rho > 0.75 and status == "boundary":
+                                delta = min(2 * delta, self.max_strain)
+                            elif rho < 0.25:
+                                delta *= 0.25
+                            p.destroy()
+                            break
+                        delta = 0.25 * self._strain(st.l, self._change(pl))
+                        p.destroy()
+                        sy.g.destroy()
+                        if delta < 1e-12:
+                            raise ConvergenceError(f"the trust region collapsed at Newton step "
+                                                   f"{it} (max |dE/dx| = {gnorm:.2e} N)")
+                    else:
+                        raise ConvergenceError(f"no acceptable step at Newton step {it} "
+                                               f"(max |dE/dx| = {gnorm:.2e} N)")
+                finally:
+                    H.destroy()
+                st.g.destroy()
+                st = sy
+                history.append(st.E)
+            raise ConvergenceError(f"no convergence in {max_iterations} Newton steps "
+                                   f"(max |dE/dx| = {gnorm:.2e} N > gtol = {gtol:g} N)")
+        finally:
+            for o in (pc, pcA):
+                if o is not None:
+                    o.destroy()
+
+    def _gather(self, X) -> np.ndarray:
+        """The owned nodes' positions from every rank: x (N, 2) on every rank."""
+        pt = self.part
+        own = pt.nodes[:pt.n_owned]
+        parts = self.comm.allgather((own, X[:2 * pt.n_owned].reshape(-1, 2)))
+        x = np.empty((self.network.n_nodes, 2))
+        for ids, pos in parts:
+            x[ids] = pos
+        return x
+
+
+def _cg_rtol(g2: float, gnorm: float, gtol: float) -> float:
+    """``FastSolver._cg_rtol`` with |g|_2 given (a global norm)."""
+    return max(min(1e-2, gnorm), min(0.1 * gtol / g2, 1e-2))
+
+
+def check_supported(params: Params) -> None:
+    """InputError unless the distributed solver has every term ``params`` switches on."""
+    if params.gas.fraction > 0:
+        raise InputError(f"distributed solve with [gas] fraction = {params.gas.fraction:g}: "
+                         "the gas term is not distributed; expected fraction = 0, or a "
+                         "serial solve")
+
+
+def solve_equilibrium_distributed(network: Network, levels, params: Params, x0=None, *,
+                                  workspace: DistributedSolver | None = None,
+                                  comm=None) -> EquilibriumResult:
+    """``solvers.solve_equilibrium`` (its contract: gtol on the public gauge's gradient, a
+    certified minimum, the boundary's active set) on every rank of ``comm``: a collective
+    call; every rank returns the same result (solver "petsc")."""
+    levels = check_levels(levels, network.n_modules)
+    check_supported(params)
+    ws = DistributedSolver(network, comm) if workspace is None else workspace
+    if ws.network is not network:
+        raise InputError("workspace was built for another network")
+    x0 = lattice_guess(network, levels, params) if x0 is None else np.asarray(x0, dtype=float)
+    if x0.shape != (network.n_nodes, 2) or not np.isfinite(x0).all():
+        raise InputError(f"x0 has shape {x0.shape} or non-finite values; expected finite "
+                         f"({network.n_nodes}, 2)")
+    gtol, itmax = params.solver.gtol, params.solver.max_iterations
+    P = params.boundary.max_perimeter
+    active = False
+    a, s = network.anchor, network.anchor_edge_node
+    free_pub = physics.free_dofs(network)
+    t0 = time.perf_counter()
+    x = _rotate_to_axis(x0, a, s)
+    seen = set()
+    iters = 0
+    for _ in range(20):
+        sc = physics.spring_constants(network, levels, params, boundary_active=active)
+        tol, xi = 0.5 * gtol, _rotate_to_axis(x, a, ws.far)
+        while True:
+            xi, E, it, hist = ws.minimise(xi, sc, tol, itmax)
+            iters += it
+            x = _rotate_to_axis(xi, a, s)
+            g = physics.gradient(x, network, sc).reshape(-1)[free_pub]
+            if np.abs(g).max() <= gtol or tol < 1e-14:
+                break
+            tol *= 0.01
+        per = physics.outer_perimeter(x, network)
+        seen.add(active)
+        want = P > 0 and (per > P if not active else
+                          physics.spring_forces(x, network, sc)[network.boundary].sum() > 0)
+        if want == active:
+            break
+        if want in seen:
+            raise ConvergenceError(f"strain-limiting boundary cycles on/off at perimeter "
+                                   f"{per:.4f} mm (max {P} mm)")
+        active = want
+    seconds = time.perf_counter() - t0
+    gnorm = float(np.abs(g).max()) if len(g) else 0.0
+    if gnorm > gtol:
+        raise ConvergenceError(f"petsc stopped with max |dE/dx| = {gnorm:.2e} N > gtol = "
+                               f"{gtol:g} N")
+    ok, msgs = check_regime(x, network, params)
+    if not ok:
+        warnings.warn("equilibrium outside the model's regime: " + "; ".join(msgs),
+                      RuntimeWarning, stacklevel=2)
+    x.setflags(write=False)
+    return EquilibriumResult(x=x, energy=physics.energy(x, network, sc), converged=True,
+                             in_regime=ok, regime_messages=msgs, iterations=iters,
+                             seconds=seconds, gradient_norm=gnorm, solver="petsc",
+                             boundary_active=active, perimeter=per, energy_history=hist)

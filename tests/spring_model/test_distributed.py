@@ -1,0 +1,235 @@
+"""MPI-distributed spring solves (``spring_model.distributed``, ``mpirun -n N foamsim solve``):
+the partition's rows against the serial reduced Hessian, two ranks against the serial fast
+solver at gtol 1e-9 N, the parallel certificate on definite and indefinite Hessians, the
+refusals."""
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from spring_model import layout as L
+from spring_model import petsc_linalg
+from spring_model import physics as P
+from spring_model.distributed import node_owner, partition
+from spring_model.network import build_network, lattice_positions, network_for
+from spring_model.params import default_params
+from spring_model.solvers import FastSolver
+
+pytestmark = pytest.mark.skipif(not petsc_linalg.available(),
+                                reason="petsc4py with MUMPS is not installed")
+ROOT = Path(__file__).resolve().parents[2]
+PARAMS = default_params()
+
+
+def _mpirun(n, args, timeout=600):
+    mpirun = shutil.which("mpirun")
+    assert mpirun, "mpirun not found: install openmpi-bin (it comes with python3-dolfinx)"
+    cmd = [mpirun, "--allow-run-as-root", "--oversubscribe", "-n", str(n), sys.executable,
+           *args]
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout,
+                          cwd=ROOT)
+
+
+def _foamsim(args, n=None):
+    if n is None:
+        return subprocess.run([sys.executable, "-m", "foamsim.cli", *args], cwd=ROOT,
+                              capture_output=True, text=True, timeout=600,
+                              env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    return _mpirun(n, ["-m", "foamsim.cli", *args])
+
+
+def _gtol_params(tmp_path, gtol=1e-9, gas=None):
+    text = subprocess.run([sys.executable, "-m", "foamsim.cli", "params"], cwd=ROOT,
+                          capture_output=True, text=True, check=True).stdout
+    lines = [f"gtol = {gtol:g}" if ln.startswith("gtol =") else ln for ln in text.splitlines()]
+    if gas is not None:
+        lines = [f"fraction = {gas:g}" if ln.startswith("fraction =") else ln for ln in lines]
+    p = tmp_path / "params.toml"
+    p.write_text("\n".join(lines) + "\n")
+    return p
+
+
+@pytest.mark.parametrize("size", [2, 3])
+def test_partition_rows_cover_the_serial_reduced_hessian(size):
+    """The ranks' rows are disjoint, contiguous and balanced, and together they are the
+    serial reduced Hessian (same gauge) at a deformed state, entry for entry."""
+    lay = L.sheet(7, 5)
+    levels = np.random.default_rng(3).uniform(0.2, 0.8, lay.n_modules)
+    net = network_for(lay, PARAMS, levels, sleeve=True)        # sleeve springs cross ranks
+    ws = FastSolver(net)
+    fixed = np.setdiff1d(np.arange(2 * net.n_nodes), ws.pattern.free)
+    sc = P.spring_constants(net, levels, PARAMS)
+    x = lattice_positions(net, 40.0) + np.random.default_rng(4).normal(0, 2.0, (net.n_nodes, 2))
+    H = P.hessian(x, net, sc, ws.pattern).toarray()
+    K = P.spring_hessian_blocks(x, net, sc)                     # (S, 2, 2)
+    F = len(ws.pattern.free)
+    pos = np.full(2 * net.n_nodes, -1)
+    pos[ws.pattern.free] = np.arange(F)
+    G = np.zeros((F, F))
+    starts, seen = [], np.zeros(F, dtype=int)
+    for r in range(size):
+        pt = partition(net, fixed, r, size)
+        starts.append((pt.rstart, pt.n_rows))
+        assert pt.n_rows < 0.6 * pt.n_free if size == 2 else pt.n_rows < 0.45 * pt.n_free
+        Kl = K[pt.spring_ids]
+        blocks = np.concatenate([Kl[:, 0, 0], Kl[:, 0, 1], Kl[:, 1, 1]])
+        data = np.bincount(pt.slot, weights=pt.sign * blocks[pt.src], minlength=len(pt.indices))
+        # global row of the reduced system -> natural free index
+        nat = np.full(pt.n_free, -1)
+        dofs = (2 * pt.nodes[:, None] + np.arange(2)).ravel()
+        ok = pt.gindex >= 0
+        nat[pt.gindex[ok]] = pos[dofs[ok]]
+        for i in range(pt.n_rows):
+            cols = pt.indices[pt.indptr[i]:pt.indptr[i + 1]]
+            row = nat[pt.rstart + i]
+            seen[row] += 1
+            G[row, pos_of(nat, cols)] = data[pt.indptr[i]:pt.indptr[i + 1]]
+    assert (seen == 1).all()                                    # every row on one rank
+    assert [s for s, _ in starts] == list(np.cumsum([0] + [n for _, n in starts])[:-1])
+    assert np.abs(G - H).max() <= 1e-12 * np.abs(H).max()
+
+
+def pos_of(nat, cols):
+    out = nat[cols]
+    assert (out >= 0).all()
+    return out
+
+
+def test_node_owner_blocks_and_bad_rank_count():
+    """Module ids in equal blocks; a perimeter node goes to the lowest block using it."""
+    net = build_network(L.sheet(4, 3))
+    own = node_owner(net, 3)
+    block = np.repeat([0, 1, 2], 4)                              # one row each
+    assert (own[net.centre] == block).all()
+    users = {}
+    for m in range(net.n_modules):
+        for n in net.perimeter[m]:
+            users.setdefault(int(n), []).append(block[m])
+    assert all(own[n] == min(b) for n, b in users.items())
+    assert any(len(set(b)) > 1 for b in users.values())          # shared across blocks
+    from spring_model.errors import InputError
+    with pytest.raises(InputError, match="13 MPI ranks for 12 modules"):
+        node_owner(net, 13)
+
+
+@pytest.mark.parametrize("case", ["bent_sleeve_19x11", "random_30x20"])
+def test_two_ranks_agree_with_the_serial_solver(tmp_path, case):
+    """``mpirun -n 2 foamsim solve`` and a plain ``foamsim solve`` at gtol = 1e-9 N: every
+    module centre to 1e-8 mm; each rank holds < 60 % of the rows; one result written."""
+    params = _gtol_params(tmp_path)
+    if case == "bent_sleeve_19x11":
+        args = ["--layout", "sheet:19x11", "--setpoints", "bent", "--sleeve"]
+    else:
+        lv = np.random.default_rng(11).uniform(0.2, 0.8, 600)
+        (tmp_path / "levels.txt").write_text("\n".join(f"{v:.17g}" for v in lv) + "\n")
+        args = ["--layout", "sheet:30x20", "--setpoints", str(tmp_path / "levels.txt")]
+    args += ["--params", str(params)]
+    ser = _foamsim(["solve", *args, "--out", str(tmp_path / "serial.json")])
+    assert ser.returncode == 0, ser.stderr
+    par = _foamsim(["solve", *args, "--out", str(tmp_path / "two.json")], n=2)
+    assert par.returncode == 0, par.stderr[-3000:]
+    assert par.stdout.count("solve:") == 1 and "petsc on 2 MPI ranks" in par.stdout
+    a = json.loads((tmp_path / "serial.json").read_text())
+    b = json.loads((tmp_path / "two.json").read_text())
+    assert a["solver"] == "fast" and b["solver"] == "petsc"
+    assert a["gradient_norm"] <= 1e-9 and b["gradient_norm"] <= 1e-9
+    ca = np.array([m["center"] for m in a["modules"]])
+    cb = np.array([m["center"] for m in b["modules"]])
+    d = np.abs(ca - cb).max()
+    print(f"{case}: max |serial - 2 ranks| = {d:.2e} mm")
+    assert d < 1e-8
+    dist = b["distributed"]
+    assert dist["ranks"] == 2 and sum(dist["rows_per_rank"]) == dist["unknowns"]
+    assert max(dist["rows_per_rank"]) < 0.6 * dist["unknowns"]
+    assert sorted(p.name for p in tmp_path.iterdir() if p.suffix == ".json") == [
+        "serial.json", "two.json"]
+
+
+def test_one_rank_petsc_solver_agrees_with_fast(tmp_path):
+    params = _gtol_params(tmp_path)
+    args = ["--layout", "hex7", "--setpoints", "0.6", "--params", str(params)]
+    assert _foamsim(["solve", *args, "--out", str(tmp_path / "a.json")]).returncode == 0
+    r = _foamsim(["solve", *args, "--solver", "petsc", "--out", str(tmp_path / "b.json")])
+    assert r.returncode == 0, r.stderr
+    a = json.loads((tmp_path / "a.json").read_text())
+    b = json.loads((tmp_path / "b.json").read_text())
+    assert b["distributed"]["ranks"] == 1
+    assert np.abs(np.array([m["center"] for m in a["modules"]])
+                  - np.array([m["center"] for m in b["modules"]])).max() < 1e-8
+
+
+CERT_SCRIPT = """
+import json, sys, warnings
+import numpy as np
+from spring_model import layout as L, physics as P
+from spring_model.distributed import DistributedSolver, solve_equilibrium_distributed, world
+from spring_model.errors import ConvergenceError
+from spring_model.network import build_network, lattice_positions
+from spring_model.params import default_params
+comm = world()
+params = default_params()
+net = build_network(L.hex7())
+levels = np.full(7, 1.0)
+ws = DistributedSolver(net, comm)
+pt = ws.part
+sc = P.spring_constants(net, levels, params)
+k, l0 = sc.k[pt.spring_ids], sc.l0[pt.spring_ids]
+out = {}
+for name, x in (("squeezed", lattice_positions(net, 30.0)),):
+    st = ws.evaluate(np.ascontiguousarray(x[pt.nodes]).reshape(-1), k, l0)
+    out[name] = ws.positive_definite(ws.matrix(st.blocks))
+res = solve_equilibrium_distributed(net, levels, params, workspace=ws)
+st = ws.evaluate(np.ascontiguousarray(res.x[pt.nodes]).reshape(-1), k, l0)
+out["answer"] = ws.positive_definite(ws.matrix(st.blocks))
+ws.positive_definite = lambda H: False          # a stationary point taken for a saddle
+try:
+    solve_equilibrium_distributed(net, levels, params, workspace=ws)
+    out["refused"] = None
+except ConvergenceError as e:
+    out["refused"] = str(e)
+if comm.rank == 0:
+    open(sys.argv[1], "w").write(json.dumps(out))
+"""
+
+
+def test_parallel_certificate_and_refusal_on_two_ranks(tmp_path):
+    """The MUMPS inertia across 2 ranks: the squeezed hex7 (compressed springs) is not
+    positive definite, the solved one is; a stationary point that fails it is refused."""
+    script = tmp_path / "cert.py"
+    script.write_text(CERT_SCRIPT)
+    r = _mpirun(2, ["-m", "mpi4py", str(script), str(tmp_path / "out.json")])
+    assert r.returncode == 0, r.stderr[-3000:]
+    out = json.loads((tmp_path / "out.json").read_text())
+    assert out["squeezed"] is False and out["answer"] is True
+    assert out["refused"] and "not a minimum" in out["refused"]
+    # the squeezed Hessian is indeed indefinite (dense eigenvalues, serial)
+    net = build_network(L.hex7())
+    sc = P.spring_constants(net, np.full(7, 1.0), PARAMS)
+    H = P.hessian(lattice_positions(net, 30.0), net, sc, P.hessian_pattern(net)).toarray()
+    assert np.linalg.eigvalsh(H).min() < 0
+
+
+def test_refusals_are_one_line_with_status_2_and_no_output(tmp_path):
+    out = tmp_path / "r.json"
+    r = _foamsim(["solve", "--layout", "hex7", "--solver", "trf", "--out", str(out)], n=2)
+    assert r.returncode == 2
+    lines = [ln for ln in r.stderr.splitlines() if ln.startswith("foamsim:")]
+    assert lines == ["foamsim: error: --solver trf under mpirun with 2 ranks: the paper's "
+                     "solver is serial; expected --solver fast or petsc (distributed)"]
+    gas = _gtol_params(tmp_path, gtol=1e-5, gas=1.0)
+    r = _foamsim(["solve", "--layout", "hex7", "--solver", "petsc", "--params", str(gas),
+                  "--out", str(out)])
+    assert r.returncode == 2
+    assert r.stderr.strip().splitlines() == [
+        "foamsim: error: distributed solve with [gas] fraction = 1: the gas term is not "
+        "distributed; expected fraction = 0, or a serial solve"]
+    assert not out.exists() and list(tmp_path.iterdir()) == [gas]
+    r = _foamsim(["solve", "--layout", "single", "--out", str(out)], n=2)
+    assert r.returncode == 2 and "2 MPI ranks for 1 modules" in r.stderr
+    assert not out.exists()
