@@ -43,6 +43,8 @@ from .petsc_linalg import NULL_PIVOT, require_petsc
 from .solvers import (AMG_CG_MAXITER, EquilibriumResult, _rotate_to_axis, check_regime,
                       lattice_guess)
 
+AMG_PREFIX = "foamsim_amg_"    # PETSc options of the V-cycle, e.g. -foamsim_amg_pc_gamg_threshold
+CERT_PREFIX = "foamsim_cert_"  # ... and of the certificate's MUMPS, -foamsim_cert_mat_mumps_icntl_28
 PC_REBUILD_CG = 60      # a CG this long: rebuild the V-cycle at the new x (setup ~ 5-10 CG)
 MAX_STRAIN = 0.5        # the trust region's cap, as FastSolver's default
 
@@ -78,8 +80,11 @@ class Partition:
     vpos : (2 n,) position of each local dof in a ghosted vector's local form, -1 if held
     rstart, n_rows : this rank's rows [rstart, rstart + n_rows) of n_free; ghosts : global
         rows of the ghost dofs, in local-form order
-    indptr, indices, slot, src, sign : the owned rows' CSR structure (global columns) and,
-        per Hessian entry of a spring, its data slot, source (component c S + spring) and sign
+    indptr, indices : the owned rows' CSR structure (global columns)
+    n_blocks, blk_inv, blk_spring, blk_neg : node blocks (row node, column node) of the owned
+        rows; per spring entry (4 per spring, where the row is owned) its block, local
+        spring and sign (-K_e off the diagonal)
+    gmap : (nnz,) source of each CSR entry: component c n_blocks + block (c: xx, xy, yy)
     diag_slot : (n_rows,) data slot of each owned row's diagonal entry
     """
     nodes: np.ndarray
@@ -96,9 +101,11 @@ class Partition:
     ghosts: np.ndarray
     indptr: np.ndarray
     indices: np.ndarray
-    slot: np.ndarray
-    src: np.ndarray
-    sign: np.ndarray
+    n_blocks: int
+    blk_inv: np.ndarray
+    blk_spring: np.ndarray
+    blk_neg: np.ndarray
+    gmap: np.ndarray
     diag_slot: np.ndarray
 
 
@@ -139,34 +146,80 @@ def partition(network: Network, fixed_dofs, rank: int, size: int) -> Partition:
     vpos[gh] = n_rows + np.arange(len(gh))
     ghosts = gindex[gh]
 
-    # Hessian entries: node blocks (a a +), (a b -), (b a -), (b b +) of K_e, 4 dofs each.
+    # Node blocks of the owned rows: (a a +), (a b -), (b a -), (b b +) of each spring's K_e,
+    # one per (row node, column node) pair (entries of 4 s springs, never of 16 s dofs).
     s_loc = len(sid)
-    rows, cols, src, sign = [], [], [], []
-    for ra, ca, sg in ((la, la, 1.0), (la, lb, -1.0), (lb, la, -1.0), (lb, lb, 1.0)):
-        for i, j, comp in ((0, 0, 0), (0, 1, 1), (1, 0, 1), (1, 1, 2)):
-            rows.append(2 * ra + i)
-            cols.append(2 * ca + j)
-            src.append(comp * s_loc + np.arange(s_loc))
-            sign.append(np.full(s_loc, sg))
-    rows, cols = np.concatenate(rows), np.concatenate(cols)
-    src, sign = np.concatenate(src), np.concatenate(sign)
-    gr, gc = gindex[rows], gindex[cols]
-    keep = (rows < n_own_dofs) & (gr >= 0) & (gc >= 0)
-    lr, gc, src, sign = gr[keep] - rstart, gc[keep], src[keep], sign[keep]
-    key = lr * n_free + gc
-    uniq, slot = np.unique(key, return_inverse=True)
-    ur, uc = uniq // n_free, uniq % n_free
-    indptr = np.concatenate([[0], np.cumsum(np.bincount(ur, minlength=n_rows))])
-    diag = np.flatnonzero(uc == ur + rstart)    # one per row (checked by the solver)
-    it = np.int32 if n_free < 2 ** 31 else np.int64
-    small = np.int32 if max(len(uniq), 3 * s_loc) < 2 ** 31 else np.int64
+    n_own = len(owned_nodes)
+    ent = np.concatenate([la, la, lb, lb])
+    ent = np.flatnonzero(ent < n_own).astype(np.int64)       # rows owned here
+    grp, spr = ent // s_loc, ent % s_loc
+    R = np.where(grp < 2, la[spr], lb[spr])
+    C = np.where((grp == 0) | (grp == 2), la[spr], lb[spr])
+    rank_of = np.empty(N, dtype=np.int64)
+    rank_of[order] = np.arange(N)
+    ublk, blk_inv = np.unique(R * N + rank_of[nodes[C]], return_inverse=True)
+    del R, C
+    nb = len(ublk)
+    bR = ublk // N                                   # local row node, blocks sorted by it
+    bC = order[ublk % N]                             # natural column node, then by its rank
+    del ublk
+    gr = g_of_dof[2 * nodes[bR][:, None] + np.arange(2)]     # (nb, 2) global rows, -1 held
+    gc = g_of_dof[2 * bC[:, None] + np.arange(2)]            # (nb, 2) global columns
+    # CSR in place: row (R, i) holds, for its blocks in order, the free columns (C, 0), (C, 1)
+    # (sorted, as the nodes' global rank orders their dofs)
+    fc = gc >= 0
+    nfc = fc.sum(axis=1)
+    first = np.searchsorted(bR, np.arange(n_own))
+    cum = np.concatenate([[0], np.cumsum(nfc)])
+    off = cum[:-1] - cum[first[bR]]                  # columns before block b in its row
+    rowlen = np.zeros(n_rows, dtype=np.int64)
+    own_g = g_of_dof[2 * owned_nodes[:, None] + np.arange(2)]  # (n_own, 2)
+    tot = cum[np.append(first[1:], nb)] - cum[first]           # columns per row node
+    ok = own_g >= 0
+    rowlen[own_g[ok] - rstart] = np.broadcast_to(tot[:, None], own_g.shape)[ok]
+    indptr = np.concatenate([[0], np.cumsum(rowlen)])
+    nnz = int(indptr[-1])
+    it = np.int32 if max(n_free, nnz) < 2 ** 31 else np.int64
+    small = np.int32 if 3 * nb < 2 ** 31 else np.int64
+    indices = np.empty(nnz, dtype=it)
+    gmap = np.empty(nnz, dtype=small)
+    for i in range(2):
+        bi = np.flatnonzero(gr[:, i] >= 0)
+        pos = indptr[gr[bi, i] - rstart] + off[bi]
+        for j in range(2):
+            sel = fc[bi, j]
+            p = pos[sel] + (fc[bi[sel], 0] if j == 1 else 0)
+            indices[p] = gc[bi[sel], j]
+            gmap[p] = (i + j) * nb + bi[sel]          # component xx | xy | yy of block b
+    diag = np.flatnonzero(indices == np.repeat(np.arange(rstart, rstart + n_rows), rowlen))
     return Partition(
-        nodes=nodes, n_owned=len(owned_nodes), spring_ids=sid, ends=ends,
+        nodes=nodes, n_owned=n_own, spring_ids=sid, ends=ends,
         counted=own[a[sid]], capped=network.kind[sid] != LINK, gindex=gindex, vpos=vpos,
         rstart=rstart, n_rows=n_rows, n_free=n_free, ghosts=ghosts.astype(it),
-        indptr=indptr.astype(it), indices=uc.astype(it), slot=slot.astype(small),
-        src=src.astype(small), sign=sign.astype(np.int8),
-        diag_slot=diag)
+        indptr=indptr.astype(it), indices=indices, n_blocks=nb,
+        blk_inv=blk_inv.astype(small), blk_spring=spr.astype(small), blk_neg=(grp == 1) | (grp == 2),
+        gmap=gmap, diag_slot=diag)
+
+
+def _release_free_memory() -> None:
+    """Return the C heap's free memory to the system (glibc ``malloc_trim``): the
+    partition's temporaries, ~3x its arrays, otherwise stay in the process's RSS (measured:
+    +0.6 GB at 1e5 modules on one rank). A no-op where glibc is absent."""
+    try:
+        import ctypes
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
+
+
+def hessian_data(pt: Partition, blocks: np.ndarray) -> np.ndarray:
+    """The owned rows' CSR data (``pt.indptr``, ``pt.indices``) from the local springs'
+    Hessian blocks (3 s,) = (Kxx | Kxy | Kyy): summed per node block, then gathered."""
+    s = len(pt.spring_ids)
+    w = np.where(pt.blk_neg, -1.0, 1.0)
+    sums = [np.bincount(pt.blk_inv, weights=w * blocks[c * s + pt.blk_spring],
+                        minlength=pt.n_blocks) for c in range(3)]
+    return np.concatenate(sums)[pt.gmap]
 
 
 class _State:
@@ -189,6 +242,7 @@ class DistributedSolver:
         self.far = int(np.argmax(np.linalg.norm(ref - ref[a], axis=1)))
         fixed = [2 * a, 2 * a + 1, 2 * self.far + 1]
         self.part = partition(network, fixed, self.comm.rank, self.comm.size)
+        _release_free_memory()
         pt = self.part
         from mpi4py import MPI
         if not self.comm.allreduce(len(pt.diag_slot) == pt.n_rows, op=MPI.LAND):
@@ -283,7 +337,7 @@ class DistributedSolver:
     def matrix(self, blocks, shift: float = 0.0):
         """The reduced Hessian (distributed AIJ) from local spring blocks (3 s,)."""
         pt = self.part
-        data = np.bincount(pt.slot, weights=pt.sign * blocks[pt.src], minlength=len(pt.indices))
+        data = hessian_data(pt, blocks)
         if shift:
             data[pt.diag_slot] += shift
         A = self.PETSc.Mat().createAIJ(size=((pt.n_rows, pt.n_free), (pt.n_rows, pt.n_free)),
@@ -294,7 +348,7 @@ class DistributedSolver:
 
     def _mean_diag(self, blocks) -> float:
         pt = self.part
-        data = np.bincount(pt.slot, weights=pt.sign * blocks[pt.src], minlength=len(pt.indices))
+        data = hessian_data(pt, blocks)
         tot = self.comm.allreduce(float(np.abs(data[pt.diag_slot]).sum()))
         return tot / max(pt.n_free, 1) or 1.0
 
@@ -306,7 +360,9 @@ class DistributedSolver:
         A.setNearNullSpace(PETSc.NullSpace().create(vectors=self._near_null, comm=self.comm))
         pc = PETSc.PC().create(comm=self.comm)
         pc.setOperators(A)
+        pc.setOptionsPrefix(AMG_PREFIX)
         pc.setType("gamg")
+        pc.setFromOptions()
         pc.setUp()
         self.pc_setups += 1
         return pc, A
@@ -319,6 +375,7 @@ class DistributedSolver:
         ksp = PETSc.KSP().create(comm=self.comm)
         try:
             ksp.setOperators(H)
+            ksp.setOptionsPrefix(CERT_PREFIX)
             ksp.setType("preonly")
             pc = ksp.getPC()
             pc.setType("cholesky")
@@ -330,6 +387,7 @@ class DistributedSolver:
             F.setMumpsIcntl(31, 1)          # discard the factors
             F.setMumpsIcntl(24, 1)
             F.setMumpsCntl(3, NULL_PIVOT)
+            ksp.setFromOptions()
             try:
                 pc.setUp()
             except PETSc.Error as e:
@@ -435,6 +493,11 @@ class DistributedSolver:
             for it in range(max_iterations + 1):
                 gnorm = st.g.norm(self.PETSc.NormType.NORM_INFINITY)
                 if gnorm <= gtol:
+                    for o in (pc, pcA):          # the V-cycle's memory, before MUMPS's
+                        if o is not None:
+                            o.destroy()
+                    pc = pcA = None
+                    _release_free_memory()
                     H = self.matrix(st.blocks)
                     try:
                         ok = self.positive_definite(H)

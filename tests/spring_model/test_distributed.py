@@ -15,7 +15,7 @@ import pytest
 from spring_model import layout as L
 from spring_model import petsc_linalg
 from spring_model import physics as P
-from spring_model.distributed import node_owner, partition
+from spring_model.distributed import hessian_data, node_owner, partition
 from spring_model.network import build_network, lattice_positions, network_for
 from spring_model.params import default_params
 from spring_model.solvers import FastSolver
@@ -79,7 +79,7 @@ def test_partition_rows_cover_the_serial_reduced_hessian(size):
         assert pt.n_rows < 0.6 * pt.n_free if size == 2 else pt.n_rows < 0.45 * pt.n_free
         Kl = K[pt.spring_ids]
         blocks = np.concatenate([Kl[:, 0, 0], Kl[:, 0, 1], Kl[:, 1, 1]])
-        data = np.bincount(pt.slot, weights=pt.sign * blocks[pt.src], minlength=len(pt.indices))
+        data = hessian_data(pt, blocks)
         # global row of the reduced system -> natural free index
         nat = np.full(pt.n_free, -1)
         dofs = (2 * pt.nodes[:, None] + np.arange(2)).ravel()
