@@ -107,8 +107,13 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=None, metavar="FILE", help="also write the rows as JSON")
     ap.add_argument("--child", nargs=2, default=None, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
-    if a.child:
+    if a.child:        # inside mpirun: an exception aborts the job (python -m mpi4py)
         return _child(int(a.child[0]), a.child[1])
+    from .cli import guarded
+    return guarded(lambda: _parent(a, ap))
+
+
+def _parent(a, ap) -> int:
     try:
         sizes = _ints(a.sizes, "module counts", 2)
         ranks = _ints(a.ranks, "rank counts", 1)

@@ -431,14 +431,23 @@ def _on_sigterm(signum, frame):
 
 def main(argv=None) -> int:
     """Run ``foamsim`` with ``argv`` (default sys.argv[1:]); returns the exit status."""
+    def command():
+        args = build_parser().parse_args(argv)
+        return args.func(args)
+    return guarded(command)
+
+
+def guarded(command) -> int:
+    """``command()`` (it returns an exit status) under the command line's one mapping of
+    errors to a line on stderr and an exit status (README, "Exit status"); SIGTERM raises
+    ``Terminated`` meanwhile. Used by ``main`` and by the ``python -m foamsim.X`` tools."""
     old = None
     try:
         old = signal.signal(signal.SIGTERM, _on_sigterm)
     except ValueError:          # not the main thread: leave signals alone
         pass
     try:
-        args = build_parser().parse_args(argv)
-        status = args.func(args)
+        status = command()
         sys.stdout.flush()
         return status
     except InputError as e:

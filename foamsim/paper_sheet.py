@@ -172,26 +172,12 @@ def run(argv=None) -> int:
 
 
 def main(argv=None) -> int:
-    """``run`` under the command line's one error -> exit mapping (README)."""
-    from spring_model.errors import ConvergenceError, InputError
-    import signal
-    from .cli import (EXIT_CONVERGENCE, EXIT_FAILURE, EXIT_INPUT, EXIT_SIGINT, EXIT_SIGTERM,
-                      Terminated, _fail, _on_sigterm)
-    signal.signal(signal.SIGTERM, _on_sigterm)
+    """``run`` under the command line's one error -> exit mapping (``cli.guarded``)."""
+    from .cli import guarded
     try:
-        return run(argv)
-    except SystemExit as e:            # --help
+        return guarded(lambda: run(argv))
+    except SystemExit as e:            # --help, or argparse's usage error
         return int(e.code or 0)
-    except InputError as e:
-        return _fail(e, EXIT_INPUT)
-    except ConvergenceError as e:
-        return _fail(f"no verified equilibrium: {e}", EXIT_CONVERGENCE)
-    except KeyboardInterrupt:
-        return _fail("interrupted (SIGINT); nothing written", EXIT_SIGINT)
-    except Terminated:
-        return _fail("terminated (SIGTERM); nothing written", EXIT_SIGTERM)
-    except Exception as e:
-        return _fail(f"{type(e).__name__}: {e}", EXIT_FAILURE)
 
 
 if __name__ == "__main__":
