@@ -19,9 +19,10 @@ serial solver. The gauge is the serial solver's: the anchor pinned, the far node
 (``FastSolver``), the answer then rotated into the public gauge and its gradient checked
 there; the strain-limiting boundary's active set is iterated as in ``solve_equilibrium``.
 
-What the serial solver has and this one does not is refused, never approximated: the gas
-term (``[gas] fraction > 0``) and saddle escapes (a stationary point that is not a minimum
-raises ConvergenceError). Every rank holds the network record and the spring constants
+A stationary point that fails the certificate is left along negative curvature, as in the
+serial solver (LOBPCG preconditioned by the V-cycle; at most ``max_escapes`` per solve). What
+the serial solver has and this one does not is refused, never approximated: the gas term
+(``[gas] fraction > 0``). Every rank holds the network record and the spring constants
 (topology, O(modules)); the Hessian, the GAMG hierarchy, MUMPS's work space and the
 vectors are distributed. petsc4py and mpi4py are imported on first use.
 """
@@ -40,7 +41,8 @@ from .layout import check_levels
 from .network import LINK, Network, lattice_positions
 from .params import Params
 from .petsc_linalg import NULL_PIVOT, require_petsc
-from .solvers import (AMG_CG_MAXITER, EquilibriumResult, _rotate_to_axis, check_regime,
+from .solvers import (AMG_CG_MAXITER, ESCAPE_CURVATURE, ESCAPE_LOBPCG_ITERATIONS,
+                      MAX_ESCAPES, EquilibriumResult, _rotate_to_axis, check_regime,
                       lattice_guess)
 
 AMG_PREFIX = "foamsim_amg_"    # PETSc options of the V-cycle, e.g. -foamsim_amg_pc_gamg_threshold
@@ -231,11 +233,14 @@ class _State:
 class DistributedSolver:
     """Newton workspace for one network on ``comm`` (module docstring)."""
 
-    def __init__(self, network: Network, comm=None, max_strain: float = MAX_STRAIN):
+    def __init__(self, network: Network, comm=None, max_strain: float = MAX_STRAIN,
+                 max_escapes: int = MAX_ESCAPES):
         self.PETSc = require_petsc()
         self.comm = world() if comm is None else comm
         self.network = network
         self.max_strain = max_strain
+        self.max_escapes = max_escapes
+        self.saddle_escapes = 0
         # the serial fast solver's internal gauge (its docstring): anchor and far node's y
         ref = lattice_positions(network, 1.0)
         a = network.anchor
@@ -487,6 +492,7 @@ class DistributedSolver:
         delta = self.max_strain
         pc = pcA = None
         last_cg, stale = 0, False
+        escapes = 0
         eps = np.finfo(float).eps
         maxiter = AMG_CG_MAXITER
         try:
@@ -505,10 +511,24 @@ class DistributedSolver:
                         H.destroy()
                     if ok:
                         return self._gather(st.X), st.E, it, tuple(history)
-                    raise ConvergenceError(
-                        f"stationary point after {it} Newton steps (max |dE/dx| = {gnorm:.2e} "
-                        "N) is not a minimum: the reduced Hessian is not positive definite "
-                        "(the distributed solver has no saddle escapes; a serial solve has)")
+                    esc = (self._escape(st, k, l0) if escapes < self.max_escapes
+                           and it < max_iterations else None)
+                    if esc is None:
+                        more = (f" (still a saddle after {escapes} escapes, the cap)"
+                                if escapes >= self.max_escapes > 0 else
+                                f" ({escapes} saddle escapes before)" if escapes else "")
+                        raise ConvergenceError(
+                            f"stationary point after {it} Newton steps (max |dE/dx| = "
+                            f"{gnorm:.2e} N) is not a minimum: the reduced Hessian is not "
+                            "positive definite (a saddle, or a floppy mechanism such as a "
+                            "module held by a single shared node)" + more)
+                    escapes += 1
+                    self.saddle_escapes += 1
+                    st.g.destroy()
+                    st = esc
+                    history.append(st.E)
+                    delta, stale, last_cg = self.max_strain, False, 0
+                    continue
                 if it == max_iterations:
                     break
                 if pc is None or stale or last_cg >= PC_REBUILD_CG:
@@ -571,6 +591,119 @@ class DistributedSolver:
                 if o is not None:
                     o.destroy()
 
+    # -- saddles -------------------------------------------------------------------------
+    def negative_curvature(self, st: _State, k):
+        """A unit direction v (PETSc Vec) with v.H v < ESCAPE_CURVATURE max(diag H), and its
+        Rayleigh quotient; None if none is found. LOBPCG with one vector (Rayleigh-Ritz on
+        x, the preconditioned residual and the last step), preconditioned by the V-cycle of
+        the PSD model (which exceeds H by the compressed springs' transverse terms), from a
+        seeded random start, as ``FastSolver._negative_curvature`` on large networks."""
+        import scipy.linalg as sla
+        H = self.matrix(st.blocks)
+        pc, A = self.amg(st, k)
+        vecs = []
+        try:
+            diag = H.getDiagonal()
+            thr = ESCAPE_CURVATURE * diag.norm(self.PETSc.NormType.NORM_INFINITY)
+            diag.destroy()
+            x = self.new_vec()
+            rng = np.random.default_rng([0, self.comm.rank])
+            x.setArray(rng.standard_normal(self.part.n_rows))
+            x.scale(1.0 / x.norm())
+            Hx, w, p = self.new_vec(), self.new_vec(), None
+            vecs += [x, Hx, w]
+            rho = math.inf
+            for _ in range(ESCAPE_LOBPCG_ITERATIONS):
+                H.mult(x, Hx)
+                rho = x.dot(Hx)
+                if rho < thr:
+                    break
+                Hx.axpy(-rho, x)                 # the residual
+                pc.apply(Hx, w)
+                basis = [x, w] + ([p] if p is not None else [])
+                Q = []                           # orthonormal (global dots), tiny dropped
+                for b in basis:
+                    q = b.copy()
+                    for u in Q:
+                        q.axpy(-q.dot(u), u)
+                    nq = q.norm()
+                    if nq > 1e-10:
+                        q.scale(1.0 / nq)
+                        Q.append(q)
+                    else:
+                        q.destroy()
+                HQ = []
+                for q in Q:
+                    t = q.duplicate()
+                    H.mult(q, t)
+                    HQ.append(t)
+                G = np.array([[a.dot(b) for b in HQ] for a in Q])
+                _, V = sla.eigh(0.5 * (G + G.T))
+                c = V[:, 0]
+                xn = self.new_vec()
+                for cj, q in zip(c, Q):
+                    xn.axpy(float(cj), q)
+                if p is not None:
+                    p.destroy()
+                p = xn.copy()
+                p.axpy(-xn.dot(x), x)            # the step: xn minus its part along x
+                x.destroy()
+                x = xn
+                x.scale(1.0 / x.norm())
+                vecs[0] = x
+                for v in Q + HQ:
+                    v.destroy()
+            if p is not None:
+                p.destroy()
+            if not rho < thr:
+                return None
+            return x.copy(), rho
+        finally:
+            for v in vecs:
+                v.destroy()
+            for o in (pc, A, H):
+                o.destroy()
+
+    def _escape(self, st: _State, k, l0):
+        """A step out of the saddle ``st`` along negative curvature, of either sign, inside
+        the strain trust region, halved until the energy falls beyond its round-off and by at
+        least 1e-4 of the model's prediction (``FastSolver._escape``); the new state or None."""
+        nc = self.negative_curvature(st, k)
+        if nc is None:
+            return None
+        v, q = nc
+        try:
+            if st.g.dot(v) > 0:
+                v.scale(-1.0)
+            vl = self._local(v)
+            b = self._change(vl)
+            tau = self._to_boundary(st.l, np.zeros_like(b), b, self.max_strain)
+            gv = st.g.dot(v)
+            vmax = v.norm(self.PETSc.NormType.NORM_INFINITY)
+            lmin = self.comm.allreduce(float(st.l.min()) if len(st.l) else math.inf,
+                                       op=self._min())
+            noise = 1e3 * np.finfo(float).eps * abs(st.E)
+            for _ in range(60):
+                best = None
+                for sgn in (1.0, -1.0):
+                    pred = -(sgn * tau * gv + 0.5 * q * tau * tau)
+                    sy = self.evaluate(st.X + sgn * tau * vl, k, l0)
+                    if sy.E < st.E - noise and st.E - sy.E >= 1e-4 * pred and (
+                            best is None or sy.E < best.E):
+                        if best is not None:
+                            best.g.destroy()
+                        best = sy
+                    else:
+                        sy.g.destroy()
+                if best is not None:
+                    return best
+                tau *= 0.5
+                if tau * vmax < 1e-12 * lmin:
+                    break
+            return None
+        finally:
+            v.destroy()
+
     def _gather(self, X) -> np.ndarray:
         """The owned nodes' positions from every rank: x (N, 2) on every rank."""
         pt = self.part
@@ -616,6 +749,7 @@ def solve_equilibrium_distributed(network: Network, levels, params: Params, x0=N
     a, s = network.anchor, network.anchor_edge_node
     free_pub = physics.free_dofs(network)
     t0 = time.perf_counter()
+    esc0 = ws.saddle_escapes
     x = _rotate_to_axis(x0, a, s)
     seen = set()
     iters = 0
@@ -653,4 +787,5 @@ def solve_equilibrium_distributed(network: Network, levels, params: Params, x0=N
     return EquilibriumResult(x=x, energy=physics.energy(x, network, sc), converged=True,
                              in_regime=ok, regime_messages=msgs, iterations=iters,
                              seconds=seconds, gradient_norm=gnorm, solver="petsc",
-                             boundary_active=active, perimeter=per, energy_history=hist)
+                             boundary_active=active, perimeter=per, energy_history=hist,
+                             saddle_escapes=ws.saddle_escapes - esc0)

@@ -181,9 +181,14 @@ pt = ws.part
 sc = P.spring_constants(net, levels, params)
 k, l0 = sc.k[pt.spring_ids], sc.l0[pt.spring_ids]
 out = {}
-for name, x in (("squeezed", lattice_positions(net, 30.0)),):
-    st = ws.evaluate(np.ascontiguousarray(x[pt.nodes]).reshape(-1), k, l0)
-    out[name] = ws.positive_definite(ws.matrix(st.blocks))
+x = lattice_positions(net, 30.0)
+st = ws.evaluate(np.ascontiguousarray(x[pt.nodes]).reshape(-1), k, l0)
+out["squeezed"] = ws.positive_definite(ws.matrix(st.blocks))
+v, q = ws.negative_curvature(st, k)
+out["rayleigh"] = q
+out["unit"] = v.norm()
+esc = ws._escape(st, k, l0)
+out["escape"] = [st.E, esc.E]
 res = solve_equilibrium_distributed(net, levels, params, workspace=ws)
 st = ws.evaluate(np.ascontiguousarray(res.x[pt.nodes]).reshape(-1), k, l0)
 out["answer"] = ws.positive_definite(ws.matrix(st.blocks))
@@ -198,9 +203,11 @@ if comm.rank == 0:
 """
 
 
-def test_parallel_certificate_and_refusal_on_two_ranks(tmp_path):
-    """The MUMPS inertia across 2 ranks: the squeezed hex7 (compressed springs) is not
-    positive definite, the solved one is; a stationary point that fails it is refused."""
+def test_parallel_certificate_escape_and_refusal_on_two_ranks(tmp_path):
+    """On 2 ranks: the MUMPS inertia says the squeezed hex7 (compressed springs) is not
+    positive definite and the solved one is; the negative-curvature search and the escape
+    work on the squeezed state; a stationary point without negative curvature that fails
+    the certificate is refused."""
     script = tmp_path / "cert.py"
     script.write_text(CERT_SCRIPT)
     r = _mpirun(2, ["-m", "mpi4py", str(script), str(tmp_path / "out.json")])
@@ -208,11 +215,18 @@ def test_parallel_certificate_and_refusal_on_two_ranks(tmp_path):
     out = json.loads((tmp_path / "out.json").read_text())
     assert out["squeezed"] is False and out["answer"] is True
     assert out["refused"] and "not a minimum" in out["refused"]
-    # the squeezed Hessian is indeed indefinite (dense eigenvalues, serial)
+    # the squeezed Hessian is indeed indefinite (dense eigenvalues, serial, the same gauge);
+    # the direction found has a negative Rayleigh quotient, bounded below by the lowest
+    # eigenvalue; the escape along it lowers the energy
     net = build_network(L.hex7())
     sc = P.spring_constants(net, np.full(7, 1.0), PARAMS)
-    H = P.hessian(lattice_positions(net, 30.0), net, sc, P.hessian_pattern(net)).toarray()
-    assert np.linalg.eigvalsh(H).min() < 0
+    ws = FastSolver(net)
+    H = P.hessian(lattice_positions(net, 30.0), net, sc, ws.pattern).toarray()
+    lo = np.linalg.eigvalsh(H).min()
+    assert lo < 0
+    assert out["unit"] == pytest.approx(1.0, abs=1e-12)
+    assert lo - 1e-9 <= out["rayleigh"] < -1e-9 * np.abs(np.diag(H)).max()
+    assert out["escape"][1] < out["escape"][0]
 
 
 def test_refusals_are_one_line_with_status_2_and_no_output(tmp_path):
