@@ -247,3 +247,25 @@ def test_refusals_are_one_line_with_status_2_and_no_output(tmp_path):
     r = _foamsim(["solve", "--layout", "single", "--out", str(out)], n=2)
     assert r.returncode == 2 and "2 MPI ranks for 1 modules" in r.stderr
     assert not out.exists()
+
+
+def test_bench_mpi_rows_on_one_and_two_ranks(tmp_path):
+    """``python -m foamsim.bench_mpi``: one row per rank count, the rows splitting the
+    unknowns, the seeded cold solve converged; a bad --sizes is one usage error, status 2."""
+    out = tmp_path / "b.json"
+    r = subprocess.run([sys.executable, "-m", "foamsim.bench_mpi", "--sizes", "60",
+                        "--ranks", "1,2", "--out", str(out)], cwd=ROOT, capture_output=True,
+                       text=True, timeout=600, env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    assert r.returncode == 0, r.stdout + r.stderr[-2000:]
+    rows = json.loads(out.read_text())["rows"]
+    assert [row["ranks"] for row in rows] == [1, 2]
+    for row in rows:
+        assert "error" not in row
+        assert sum(row["rows_per_rank"]) == row["unknowns"] == rows[0]["unknowns"]
+        assert row["gradient_norm"] <= 1e-5 and row["certificates"] >= 1
+        assert len(row["peak_rss_mb_per_rank"]) == row["ranks"]
+    assert r.stdout.count("modules (") == 2
+    bad = subprocess.run([sys.executable, "-m", "foamsim.bench_mpi", "--sizes", "0"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=60,
+                         env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    assert bad.returncode == 2 and "expected comma-separated module counts >= 2" in bad.stderr
