@@ -217,11 +217,13 @@ def _release_free_memory() -> None:
 def hessian_data(pt: Partition, blocks: np.ndarray) -> np.ndarray:
     """The owned rows' CSR data (``pt.indptr``, ``pt.indices``) from the local springs'
     Hessian blocks (3 s,) = (Kxx | Kxy | Kyy): summed per node block, then gathered."""
-    s = len(pt.spring_ids)
-    w = np.where(pt.blk_neg, -1.0, 1.0)
-    sums = [np.bincount(pt.blk_inv, weights=w * blocks[c * s + pt.blk_spring],
-                        minlength=pt.n_blocks) for c in range(3)]
-    return np.concatenate(sums)[pt.gmap]
+    s, nb = len(pt.spring_ids), pt.n_blocks
+    sums = np.empty(3 * nb)
+    for c in range(3):           # one temporary of 4 s entries at a time (memory at 1e6)
+        v = blocks[c * s:(c + 1) * s][pt.blk_spring]
+        np.negative(v, out=v, where=pt.blk_neg)
+        sums[c * nb:(c + 1) * nb] = np.bincount(pt.blk_inv, weights=v, minlength=nb)
+    return sums[pt.gmap]
 
 
 class _State:
@@ -503,8 +505,8 @@ class DistributedSolver:
                         if o is not None:
                             o.destroy()
                     pc = pcA = None
-                    _release_free_memory()
                     H = self.matrix(st.blocks)
+                    _release_free_memory()       # the assembly's temporaries, before MUMPS
                     try:
                         ok = self.positive_definite(H)
                     finally:
