@@ -44,12 +44,15 @@ def _foamsim(args, n=None):
     return _mpirun(n, ["-m", "foamsim.cli", *args])
 
 
-def _gtol_params(tmp_path, gtol=1e-9, gas=None):
+def _gtol_params(tmp_path, gtol=1e-9, gas=None, link=False):
     text = subprocess.run([sys.executable, "-m", "foamsim.cli", "params"], cwd=ROOT,
                           capture_output=True, text=True, check=True).stdout
     lines = [f"gtol = {gtol:g}" if ln.startswith("gtol =") else ln for ln in text.splitlines()]
     if gas is not None:
         lines = [f"fraction = {gas:g}" if ln.startswith("fraction =") else ln for ln in lines]
+    if link:
+        lines = ['mode = "link"' if ln.startswith('mode = "shared"') else ln for ln in lines]
+        assert 'mode = "link"' in lines
     p = tmp_path / "params.toml"
     p.write_text("\n".join(lines) + "\n")
     return p
@@ -118,12 +121,14 @@ def test_node_owner_blocks_and_bad_rank_count():
         node_owner(net, 13)
 
 
-@pytest.mark.parametrize("case", ["bent_sleeve_19x11", "random_30x20"])
+@pytest.mark.parametrize("case", ["bent_sleeve_19x11", "random_30x20", "link_6x4"])
 def test_two_ranks_agree_with_the_serial_solver(tmp_path, case):
     """``mpirun -n 2 foamsim solve`` and a plain ``foamsim solve`` at gtol = 1e-9 N: every
     module centre to 1e-8 mm; each rank holds < 60 % of the rows; one result written."""
-    params = _gtol_params(tmp_path)
-    if case == "bent_sleeve_19x11":
+    params = _gtol_params(tmp_path, link=case == "link_6x4")
+    if case == "link_6x4":      # magnet links: zero-length springs at the start
+        args = ["--layout", "sheet:6x4", "--setpoints", "bent"]
+    elif case == "bent_sleeve_19x11":
         args = ["--layout", "sheet:19x11", "--setpoints", "bent", "--sleeve"]
     else:
         lv = np.random.default_rng(11).uniform(0.2, 0.8, 600)
