@@ -324,15 +324,22 @@ def cmd_paper_check(a) -> int:
     return 0
 
 
-def parse_sheet(spec: str, allow_large: bool = False):
+def sheet_shape(spec: str, flag: str, min_cols: int = 1, min_rows: int = 1) -> tuple[int, int]:
+    """(columns, rows) of a sheet given as "CxR" to option ``flag``, or InputError."""
     try:
         c, r = (int(v) for v in spec.lower().split("x"))
     except ValueError:
-        raise InputError(f"--sheet {spec}: expected CxR with whole numbers, e.g. 19x11") from None
-    if c < 3 or r < 2:
-        raise InputError(f"--sheet {spec}: expected at least 3 columns and 2 rows")
+        raise InputError(f"{flag} {spec!r}: expected CxR with whole numbers, e.g. 19x11") from None
+    if c < min_cols or r < min_rows:
+        raise InputError(f"{flag} {spec!r}: expected at least {min_cols} columns and "
+                         f"{min_rows} rows")
+    return c, r
+
+
+def parse_sheet(spec: str, allow_large: bool = False):
+    c, r = sheet_shape(spec, "--sheet", 3, 2)     # consensus needs interior modules
     if not allow_large and c * r > CONSENSUS_MAX_MODULES:
-        raise InputError(f"--sheet {spec}: {c * r} modules; expected at most "
+        raise InputError(f"--sheet {spec!r}: {c * r} modules; expected at most "
                          f"{CONSENSUS_MAX_MODULES} (--allow-large lifts it)")
     return c, r
 

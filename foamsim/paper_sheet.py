@@ -75,14 +75,8 @@ def run_fem(layout: str, setpoints: Path, out: Path, *, ranks: int, h: float,
 
 
 def _sheet(spec: str) -> tuple[int, int]:
-    from spring_model.errors import InputError
-    try:
-        c, r = (int(v) for v in spec.lower().split("x"))
-    except ValueError:
-        raise InputError(f"--sheets {spec!r}: expected CxR, e.g. 19x11") from None
-    if c < 1 or r < 1:
-        raise InputError(f"--sheets {spec!r}: expected at least 1 column and 1 row")
-    return c, r
+    from .commands import sheet_shape
+    return sheet_shape(spec, "--sheets")
 
 
 def _plot(path: Path, runs: list) -> None:

@@ -70,5 +70,5 @@ def test_command_refuses_a_bad_sheet_before_computing(tmp_path):
                         "--out", str(out)], capture_output=True, text=True)
     assert p.returncode == 2
     assert p.stderr.strip().splitlines() == [
-        "foamsim: error: --sheets '19by11': expected CxR, e.g. 19x11"]
+        "foamsim: error: --sheets '19by11': expected CxR with whole numbers, e.g. 19x11"]
     assert not out.exists() and list(tmp_path.iterdir()) == []

@@ -199,7 +199,7 @@ def test_consensus_command_writes_json_plots_and_renders(tmp_path, capsys):
         assert (out / f).stat().st_size > 1000, f
     capsys.readouterr()
     assert main(["consensus", "--out", str(tmp_path / "d"), "--sheet", "19by11"]) == 2
-    assert "--sheet 19by11" in capsys.readouterr().err
+    assert "--sheet '19by11'" in capsys.readouterr().err
     assert not (tmp_path / "d").exists()
 
 
