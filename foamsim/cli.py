@@ -407,11 +407,22 @@ def _rank0() -> bool:
     mpi = sys.modules.get("mpi4py.MPI")
     if mpi is not None:
         return mpi.COMM_WORLD.rank == 0
-    for var in ("OMPI_COMM_WORLD_RANK", "PMI_RANK"):
+    return _launcher("OMPI_COMM_WORLD_RANK", "PMI_RANK", default=0) == 0
+
+
+def mpi_ranks() -> int:
+    """The size of the MPI job this process was launched in (1 outside one), from the
+    launcher's environment, so that mpi4py is imported only under mpirun."""
+    return _launcher("OMPI_COMM_WORLD_SIZE", "PMI_SIZE", default=1)
+
+
+def _launcher(*names, default: int) -> int:
+    """The first of the MPI launcher's variables ``names`` (Open MPI, MPICH/Hydra) set."""
+    for var in names:
         v = os.environ.get(var, "")
         if v.isdigit():
-            return int(v) == 0
-    return True
+            return int(v)
+    return default
 
 
 def _fail(message: str, status: int) -> int:

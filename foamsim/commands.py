@@ -56,17 +56,6 @@ def _warn_regime(res) -> None:
 
 
 # --------------------------------------------------------------------------- spring model
-def mpi_ranks() -> int:
-    """The size of the MPI job this process was launched in (1 outside one), read from the
-    launcher's environment (Open MPI, MPICH/Hydra) so that mpi4py is imported only then."""
-    import os
-    for var in ("OMPI_COMM_WORLD_SIZE", "PMI_SIZE"):
-        v = os.environ.get(var, "")
-        if v.isdigit():
-            return int(v)
-    return 1
-
-
 def _collective(comm, fn):
     """fn() on every rank. InputError and ConvergenceError are collective (every rank
     raises the same, from global values) and propagate; anything else is one rank's and
@@ -91,6 +80,7 @@ def cmd_solve(a) -> int:
     from spring_model import network_for, parse_setpoints, sensor_readings, solve_equilibrium
     from spring_model.records import to_json
     from spring_model.report import equilibrium_record
+    from .cli import mpi_ranks
     ranks = mpi_ranks()
     if ranks > 1 and a.solver == "trf":
         raise InputError(f"--solver trf under mpirun with {ranks} ranks: the paper's solver "

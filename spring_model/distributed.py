@@ -40,10 +40,10 @@ from .errors import ConvergenceError, InputError
 from .layout import check_levels
 from .network import LINK, Network, lattice_positions
 from .params import Params
-from .petsc_linalg import NULL_PIVOT, require_petsc
+from .petsc_linalg import mat_inertia, require_petsc
 from .solvers import (AMG_CG_MAXITER, ESCAPE_CURVATURE, ESCAPE_LOBPCG_ITERATIONS,
-                      MAX_ESCAPES, EquilibriumResult, _rotate_to_axis, check_regime,
-                      lattice_guess)
+                      MAX_ESCAPES, EquilibriumResult, _rotate_to_axis, active_set_solve,
+                      check_regime, lattice_guess, public_gauge_solve)
 
 AMG_PREFIX = "foamsim_amg_"    # PETSc options of the V-cycle, e.g. -foamsim_amg_pc_gamg_threshold
 CERT_PREFIX = "foamsim_cert_"  # ... and of the certificate's MUMPS, -foamsim_cert_mat_mumps_icntl_28
@@ -376,37 +376,9 @@ class DistributedSolver:
 
     def positive_definite(self, H) -> bool:
         """No negative and no null pivot in a parallel MUMPS LDL^T of H (factor discarded):
-        H is positive definite (Sylvester's law of inertia); see ``petsc_linalg.inertia``."""
-        PETSc = self.PETSc
+        H is positive definite (Sylvester's law of inertia; ``petsc_linalg.mat_inertia``)."""
         self.certificates += 1
-        ksp = PETSc.KSP().create(comm=self.comm)
-        try:
-            ksp.setOperators(H)
-            ksp.setOptionsPrefix(CERT_PREFIX)
-            ksp.setType("preonly")
-            pc = ksp.getPC()
-            pc.setType("cholesky")
-            pc.setFactorSolverType("mumps")
-            pc.setFactorSetUpSolverType()
-            F = pc.getFactorMatrix()
-            F.setMumpsIcntl(4, 0)
-            F.setMumpsIcntl(13, 1)          # no ScaLAPACK root: PETSc's parallel inertia
-            F.setMumpsIcntl(31, 1)          # discard the factors
-            F.setMumpsIcntl(24, 1)
-            F.setMumpsCntl(3, NULL_PIVOT)
-            ksp.setFromOptions()
-            try:
-                pc.setUp()
-            except PETSc.Error as e:
-                raise ArithmeticError(f"MUMPS factorisation of the {H.getSize()[0]}-row "
-                                      f"Hessian failed (INFOG(1) = {F.getMumpsInfog(1)}): "
-                                      f"{e}") from None
-            neg, zero, pos = (int(v) for v in F.getInertia())
-        finally:
-            ksp.destroy()
-        n = H.getSize()[0]
-        if neg + zero + pos != n:            # pragma: no cover - a PETSc contract
-            raise ArithmeticError(f"MUMPS inertia {neg, zero, pos} does not add up to {n}")
+        neg, zero, _ = mat_inertia(H, CERT_PREFIX)
         return neg == 0 and zero == 0
 
     # -- the trust region in spring strain ----------------------------------------------
@@ -746,36 +718,21 @@ def solve_equilibrium_distributed(network: Network, levels, params: Params, x0=N
         raise InputError(f"x0 has shape {x0.shape} or non-finite values; expected finite "
                          f"({network.n_nodes}, 2)")
     gtol, itmax = params.solver.gtol, params.solver.max_iterations
-    P = params.boundary.max_perimeter
-    active = False
-    a, s = network.anchor, network.anchor_edge_node
     free_pub = physics.free_dofs(network)
     t0 = time.perf_counter()
     esc0 = ws.saddle_escapes
-    x = _rotate_to_axis(x0, a, s)
-    seen = set()
-    iters = 0
-    for _ in range(20):
-        sc = physics.spring_constants(network, levels, params, boundary_active=active)
-        tol, xi = 0.5 * gtol, _rotate_to_axis(x, a, ws.far)
-        while True:
+
+    def solve_at(sc, x):
+        def minimise(xi, tol):
             xi, E, it, hist = ws.minimise(xi, sc, tol, itmax)
-            iters += it
-            x = _rotate_to_axis(xi, a, s)
-            g = physics.gradient(x, network, sc).reshape(-1)[free_pub]
-            if np.abs(g).max() <= gtol or tol < 1e-14:
-                break
-            tol *= 0.01
-        per = physics.outer_perimeter(x, network)
-        seen.add(active)
-        want = P > 0 and (per > P if not active else
-                          physics.spring_forces(x, network, sc)[network.boundary].sum() > 0)
-        if want == active:
-            break
-        if want in seen:
-            raise ConvergenceError(f"strain-limiting boundary cycles on/off at perimeter "
-                                   f"{per:.4f} mm (max {P} mm)")
-        active = want
+            return xi, E, it, None, hist
+        return public_gauge_solve(
+            minimise, network, x, ws.far, gtol,
+            lambda x, rot, _: physics.gradient(x, network, sc).reshape(-1)[free_pub])
+
+    x, E, iters, g, hist, active, per, sc = active_set_solve(
+        network, levels, params, _rotate_to_axis(x0, network.anchor, network.anchor_edge_node),
+        False, solve_at)
     seconds = time.perf_counter() - t0
     gnorm = float(np.abs(g).max()) if len(g) else 0.0
     if gnorm > gtol:

@@ -66,14 +66,26 @@ def _mat(H: sp.spmatrix):
 
 def inertia(H: sp.spmatrix) -> tuple[int, int, int]:
     """(negative, zero, positive) pivot counts of a sparse LDL^T of the symmetric H."""
-    PETSc = require_petsc()
-    n = H.shape[0]
-    if n == 0:
+    if H.shape[0] == 0:
         return 0, 0, 0
     A = _mat(H)
-    ksp = PETSc.KSP().create(comm=PETSc.COMM_SELF)
+    try:
+        return mat_inertia(A)
+    finally:
+        A.destroy()
+
+
+def mat_inertia(A, prefix: str | None = None) -> tuple[int, int, int]:
+    """``inertia`` of a symmetric PETSc matrix A, sequential or distributed over A's
+    communicator (then with ICNTL(13) = 1, which PETSc needs for the global inertia).
+    ``prefix``: the options prefix under which PETSc options reach the factorisation."""
+    PETSc = require_petsc()
+    n = A.getSize()[0]
+    ksp = PETSc.KSP().create(comm=A.getComm())
     try:
         ksp.setOperators(A)
+        if prefix:
+            ksp.setOptionsPrefix(prefix)
         ksp.setType("preonly")
         pc = ksp.getPC()
         pc.setType("cholesky")
@@ -81,9 +93,13 @@ def inertia(H: sp.spmatrix) -> tuple[int, int, int]:
         pc.setFactorSetUpSolverType()
         F = pc.getFactorMatrix()
         F.setMumpsIcntl(4, 0)            # no MUMPS messages
+        if A.getComm().getSize() > 1:
+            F.setMumpsIcntl(13, 1)       # no ScaLAPACK root: PETSc's parallel inertia
         F.setMumpsIcntl(31, 1)           # discard the factors: only the inertia is wanted
         F.setMumpsIcntl(24, 1)           # null pivot detection ...
         F.setMumpsCntl(3, NULL_PIVOT)    # ... below NULL_PIVOT x ||H||
+        if prefix:
+            ksp.setFromOptions()
         try:
             pc.setUp()
         except PETSc.Error as e:         # e.g. MUMPS out of work space: never a silent "yes"
@@ -92,7 +108,6 @@ def inertia(H: sp.spmatrix) -> tuple[int, int, int]:
         neg, zero, pos = (int(v) for v in F.getInertia())
     finally:
         ksp.destroy()
-        A.destroy()
     if neg + zero + pos != n:            # pragma: no cover - a PETSc contract
         raise ArithmeticError(f"MUMPS inertia {neg, zero, pos} does not add up to n = {n}")
     return neg, zero, pos

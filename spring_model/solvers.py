@@ -916,6 +916,50 @@ def _trf_minimise(network: Network, x0, sc, gtol: float, max_iterations: int, pa
     return embed(res.x), int(res.nfev), res.message
 
 
+def public_gauge_solve(minimise, network: Network, x, far: int, gtol: float, public_g):
+    """Minimise in the internal gauge (anchor pinned, ``far`` node's y held; ``FastSolver``)
+    and return the answer in the public one (anchor edge at 0 deg). The held dof carries a
+    reaction ~ the sum of the residual torques, so the tolerance starts at gtol / 2 and
+    tightens 100x until the public gauge's gradient meets gtol too (or it is below 1e-14).
+    ``minimise(xi, tol)`` -> (xi, E, iterations, extra, history); ``public_g(x, rot, extra)``
+    -> the gradient over the public gauge's free dofs at the rotated answer x.
+    Returns (x, E, iterations, g, history)."""
+    a, s = network.anchor, network.anchor_edge_node
+    tol, iters, xi = 0.5 * gtol, 0, _rotate_to_axis(x, a, far)
+    while True:
+        xi, E, it, extra, hist = minimise(xi, tol)
+        iters += it
+        x, rot = _rotate_to_axis(xi, a, s, with_rotation=True)
+        g = public_g(x, rot, extra)
+        if np.abs(g).max() <= gtol or tol < 1e-14:
+            return x, E, iters, g, hist
+        tol *= 0.01
+
+
+def active_set_solve(network: Network, levels, params: Params, x, active: bool, solve_at):
+    """Iterate the strain-limiting boundary's active set to consistency: on while the
+    boundary would exceed its perimeter P, off once it goes slack. ``solve_at(sc, x)`` ->
+    (x, E, iterations, g, history) at spring constants sc from x. Returns (x, E, iterations
+    and g and history of the last pass, history, active, perimeter, sc); ConvergenceError
+    when the set cycles."""
+    P = params.boundary.max_perimeter
+    seen = set()
+    for _ in range(20):
+        sc = physics.spring_constants(network, levels, params, boundary_active=active)
+        x, E, iters, g, hist = solve_at(sc, x)
+        per = physics.outer_perimeter(x, network)
+        seen.add(active)
+        want = P > 0 and (per > P if not active else
+                          physics.spring_forces(x, network, sc)[network.boundary].sum() > 0)
+        if want == active:
+            break
+        if want in seen:
+            raise ConvergenceError(f"strain-limiting boundary cycles on/off at perimeter "
+                                   f"{per:.4f} mm (max {P} mm)")
+        active = want
+    return x, E, iters, g, hist, active, per, sc
+
+
 def solve_equilibrium(network: Network, levels, params: Params, x0=None, *,
                       solver: str = "fast", workspace: FastSolver | None = None,
                       boundary_active: bool | None = None) -> EquilibriumResult:
@@ -953,39 +997,22 @@ def solve_equilibrium(network: Network, levels, params: Params, x0=None, *,
     t0 = time.perf_counter()
     x = apply_gauge(x0, network)
     esc0 = workspace.saddle_escapes if solver == "fast" else 0
-    seen = set()
-    for _ in range(20):
-        sc = physics.spring_constants(network, levels, params, boundary_active=active)
+    msg = ""
+
+    def solve_at(sc, x):
+        nonlocal msg
         if solver == "fast":
-            # The internal gauge's held dof carries a reaction ~ the sum of the residual
-            # torques; tighten until the public-gauge gradient meets gtol too.
-            tol, iters, xi = 0.5 * gtol, 0, workspace.to_internal(x)
             free_pub = physics.free_dofs(network)
-            while True:
-                xi, E, it, gfull, hist = workspace.minimise(xi, sc, tol, itmax)
-                iters += it
-                x, rot = _rotate_to_axis(xi, network.anchor, network.anchor_edge_node,
-                                         with_rotation=True)
-                g = (gfull.reshape(-1, 2) @ rot.T).reshape(-1)[free_pub]
-                if np.abs(g).max() <= gtol or tol < 1e-14:
-                    break
-                tol *= 0.01
-        else:
-            xt, iters, msg = _trf_minimise(network, x, sc, gtol, itmax, params)
-            x = apply_gauge(xt, network)
-            E = physics.energy(x, network, sc)
-            hist = ()
-        per = physics.outer_perimeter(x, network)
-        seen.add(active)
-        # Active set: on while the boundary would exceed P, off once it goes slack.
-        want = P > 0 and (per > P if not active else
-                          physics.spring_forces(x, network, sc)[network.boundary].sum() > 0)
-        if want == active:
-            break
-        if want in seen:
-            raise ConvergenceError(f"strain-limiting boundary cycles on/off at perimeter "
-                                   f"{per:.4f} mm (max {P} mm)")
-        active = want
+            return public_gauge_solve(
+                lambda xi, tol: workspace.minimise(xi, sc, tol, itmax), network, x,
+                workspace.far, gtol,
+                lambda x, rot, gfull: (gfull.reshape(-1, 2) @ rot.T).reshape(-1)[free_pub])
+        xt, iters, msg = _trf_minimise(network, x, sc, gtol, itmax, params)
+        x = apply_gauge(xt, network)
+        return x, physics.energy(x, network, sc), iters, None, ()
+
+    x, E, iters, g, hist, active, per, sc = active_set_solve(network, levels, params, x,
+                                                             active, solve_at)
     seconds = time.perf_counter() - t0
     # The shared post-check: gradient on the energy (for fast, the loop's last one, at the
     # same x), and a minimum (a Cholesky factorisation succeeds: fast did it at x already).
