@@ -21,11 +21,13 @@ import os
 import re
 import signal
 import sys
+import time
 
 from spring_model.errors import ConvergenceError, InputError
 
 EXIT_FAILURE, EXIT_INPUT, EXIT_CONVERGENCE = 1, 2, 3
 EXIT_SIGINT, EXIT_SIGTERM = 130, 143
+RANK_EXIT_DELAY = 1.0   # [s] a failing rank other than 0 waits this long before it exits
 
 
 class Terminated(BaseException):
@@ -433,6 +435,10 @@ def _fail(message: str, status: int) -> int:
             sys.stderr.flush()
         except OSError:
             pass
+    elif mpi_ranks() > 1:
+        # mpirun ends the job when a rank exits non-zero, which can kill rank 0 before its
+        # line is out (seen once on Debian 13's Open MPI 5): the other ranks exit later
+        time.sleep(RANK_EXIT_DELAY)
     return status
 
 
