@@ -10,12 +10,12 @@ Unknowns: the P2 displacement u and one gauge pressure p_i per cavity. Equations
     R_i = (p_i + p_atm) A_i(u) - G_i = 0                                 (isothermal gas)
 
 with A_i the deformed cavity area (exact for the discrete boundary) and G_i = n(s_i) p_atm
-A0_i from the frozen table in ``fem_reference.gas``. Newton solves the bordered system by
-block elimination: one LU factorisation of K = dR_u/du (pressures fixed) and M + 1 solves,
-then an M x M system for the pressure increments. Inflation is gas-controlled, so the
-pressure limit point of pressure control does not arise. Rigid motions are removed by three
-statically determinate supports on module 0's cavity (u_y = 0 at 0 and 180 deg, u_x = 0 at
-90 deg), which carry no load at equilibrium because every load is internal.
+A0_i from the frozen table in ``fem_reference.gas``. Newton solves the bordered system (u and
+the M pressures) as one sparse matrix: one LU factorisation and one solve per iteration.
+Inflation is gas-controlled, so the pressure limit point of pressure control does not arise.
+Rigid motions are removed by three statically determinate supports on module 0's cavity
+(u_y = 0 at 0 and 180 deg, u_x = 0 at 90 deg), which carry no load at equilibrium because
+every load is internal.
 """
 from __future__ import annotations
 
@@ -280,6 +280,7 @@ class Model:
         self.q_module[self.qdof[owned_cells]] = mod[owned_cells]
         self.q_tag[self.qdof[owned_cells]] = self.cell_tag[owned_cells]
         self.p = np.zeros(self.M)
+        self._kb = None     # (bordered matrix, its CSR pattern): reused while the pattern holds
         self.A0 = self.areas()
         # penalty contact: on by default with a sleeve (modules otherwise pass through it)
         self.contact = None
@@ -338,13 +339,19 @@ class Model:
     # -- Newton ----------------------------------------------------------------------------
     def _newton(self, G, progress=None):
         """Newton on (u, p) at gas amounts G (M,); returns iterations, raises on failure.
-        ``progress`` (with FOAMSIM_FEM_DEBUG set): called per iteration on rank 0."""
+        ``progress`` (with FOAMSIM_FEM_DEBUG set): called per iteration on rank 0.
+
+        Each iteration solves the bordered system in one (``_bordered``)::
+
+            [ K          -B     ] [du]   [ -R_u ]
+            [ diag(c) B^T diag(A)] [dp] = [ -R_p ],   B = [a_1 ... a_M], c = p + p_atm
+
+        (a_i = dA_i/du, nonzero on cavity i's dofs only): one sparse LU, one solve, instead of
+        eliminating dp with M + 1 solves and M^2 dot products of full vectors."""
         opt = self.options
         uvec = compat.petsc_vec(self.u)
         du = uvec.duplicate()
-        x0 = uvec.duplicate()
-        Y = [uvec.duplicate() for _ in range(self.M)]
-        avecs = [uvec.duplicate() for _ in range(self.M)]
+        rhs = sol = None
         try:
             for it in range(1, opt.max_iterations + 1):
                 # residual
@@ -362,37 +369,35 @@ class Model:
                 c = self.p + P_ATM
                 Rp = c * A - G
                 barr = self.bvec.getArray(readonly=True)
-                for i in range(self.M):
-                    avecs[i].set(0.0)
-                    arr = avecs[i].getArray()
-                    arr[self.cav_dofs[i]] = barr[self.cav_dofs[i]]
-                    avecs[i].setArray(arr)
                 # tangent
                 self.A.zeroEntries()
                 fpetsc.assemble_matrix(self.A, self.J_form, bcs=self.bcs)
                 self.A.assemble()
                 if self.contact is not None:
                     self.contact.add_to(self.Rvec, self.A)
-                self.ksp.setOperators(self.A)
                 self.Rvec.scale(-1.0)
                 rn = self.Rvec.norm()
                 if not np.isfinite(rn):
                     raise ConvergenceError("non-finite residual (inverted elements?)")
+                for o in (rhs, sol):
+                    if o is not None:
+                        o.destroy()
+                Kb = self._bordered(c, A, barr)
+                rhs, sol = Kb.createVecRight(), Kb.createVecLeft()
+                last = self.comm.rank == self.comm.size - 1
+                rhs.setArray(np.concatenate([self.Rvec.getArray(readonly=True),
+                                             -Rp if last else np.zeros(0)]))
+                self.ksp.setOperators(Kb)
                 try:
-                    self._solve_many([self.Rvec] + avecs, [x0] + Y)
+                    self.ksp.solve(rhs, sol)
                 except PETSc.Error as e:
                     raise ConvergenceError(f"linear solve failed (PETSc error {e.ierr}: "
                                            "singular or non-finite tangent)") from None
-                S = np.diag(A).astype(float)
-                rhs = -Rp.copy()
-                for i in range(self.M):
-                    rhs[i] -= c[i] * avecs[i].dot(x0)
-                    for k in range(self.M):
-                        S[i, k] += c[i] * avecs[i].dot(Y[k])
-                dp = np.linalg.solve(S, rhs)
-                x0.copy(du)
-                for k in range(self.M):
-                    du.axpy(dp[k], Y[k])
+                sarr = sol.getArray(readonly=True)
+                n_loc = du.getLocalSize()
+                du.setArray(sarr[:n_loc].copy())
+                dp = self.comm.bcast(sarr[n_loc:].copy() if last else None,
+                                     root=self.comm.size - 1)
                 dnorm = du.norm(PETSc.NormType.NORM_INFINITY)
                 if not (np.isfinite(dnorm) and np.all(np.isfinite(dp))):
                     raise ConvergenceError("non-finite Newton increment")
@@ -411,31 +416,68 @@ class Model:
                     return it
             raise ConvergenceError(f"no convergence in {opt.max_iterations} Newton iterations")
         finally:
-            for w in [du, x0] + Y + avecs:
-                w.destroy()
+            for o in (du, rhs, sol):
+                if o is not None:
+                    o.destroy()
 
-    def _solve_many(self, rhs, sol):
-        """Solve K x = b for several b with one factorisation (MUMPS multi-RHS when possible)."""
-        n_loc, n = rhs[0].getLocalSize(), rhs[0].getSize()
-        k = len(rhs)
-        if k > 2:
-            B = PETSc.Mat().createDense([(n_loc, n), (None, k)], comm=self.comm)
-            B.setUp()
-            Bd = B.getDenseArray()
-            for j, b in enumerate(rhs):
-                Bd[:, j] = b.getArray(readonly=True)
-            B.assemble()
-            X = B.duplicate()
-            self.ksp.setUp()
-            self.ksp.getPC().getFactorMatrix().matSolve(B, X)
-            Xd = X.getDenseArray()
-            for j, x in enumerate(sol):
-                x.setArray(Xd[:, j].copy())
-            B.destroy()
-            X.destroy()
-            return
-        for b, x in zip(rhs, sol):
-            self.ksp.solve(b, x)
+    def _bordered(self, c, A, barr):
+        """The bordered Newton matrix (``_newton``) as one distributed AIJ matrix: K's rows
+        (``self.A``, global rows 0..n-1 as dolfinx numbers them) each with its cavity's border
+        entry -a_i in column n + i, then the M pressure rows n + i = (c_i a_i, A_i) on the
+        last rank. ``barr``: the owned entries of the area derivatives (bc dofs zeroed)."""
+        comm, K, M = self.comm, self.A, self.M
+        it = PETSc.IntType
+        n_loc, n = K.getLocalSize()[0], K.getSize()[0]
+        r0 = K.getOwnershipRange()[0]
+        last = comm.rank == comm.size - 1
+        ai, aj, av = K.getValuesCSR()
+        bcol = np.full(n_loc, -1, dtype=np.int64)
+        for i, d in enumerate(self.cav_dofs):
+            bcol[d] = n + i
+        has = bcol >= 0
+        nai = np.concatenate([[0], np.cumsum(np.diff(ai) + has)])
+        naj = np.empty(nai[-1], dtype=it)
+        nav = np.empty(nai[-1])
+        lens = np.diff(ai)
+        row = np.repeat(np.arange(n_loc), lens)
+        pos = nai[row] + (np.arange(len(aj)) - ai[row])
+        naj[pos], nav[pos] = aj, av
+        br = np.flatnonzero(has)
+        naj[nai[br + 1] - 1] = bcol[br]                  # after K's columns (< n): sorted
+        nav[nai[br + 1] - 1] = -barr[br]
+        # pressure rows: each cavity's (global dof, a_i) gathered on the last rank
+        mine = [(r0 + d, barr[d]) for d in self.cav_dofs]
+        parts = comm.gather(mine, root=comm.size - 1)
+        if last:
+            pj, pv, pl = [], [], []
+            for i in range(M):
+                cols = np.concatenate([p[i][0] for p in parts])
+                vals = np.concatenate([p[i][1] for p in parts])
+                o = np.argsort(cols)
+                pj += [cols[o], [n + i]]
+                pv += [c[i] * vals[o], [A[i]]]
+                pl.append(len(cols) + 1)
+            nai = np.concatenate([nai, nai[-1] + np.cumsum(pl)])
+            naj = np.concatenate([naj, np.concatenate(pj).astype(it)])
+            nav = np.concatenate([nav, np.concatenate(pv)])
+        m_loc = n_loc + (M if last else 0)
+        nai = nai.astype(it)
+        old = self._kb
+        if old is not None and np.array_equal(old[1], nai) and np.array_equal(old[2], naj):
+            # the same pattern: new values in the same matrix, so that the factorisation's
+            # symbolic analysis is reused (contact can add entries: then a new matrix)
+            Kb = old[0]
+            Kb.zeroEntries()
+            Kb.setValuesCSR(nai, naj, nav)
+            Kb.assemble()
+            return Kb
+        if old is not None:
+            old[0].destroy()
+        Kb = PETSc.Mat().createAIJ(size=((m_loc, n + M), (m_loc, n + M)),
+                                   csr=(nai, naj, nav), comm=comm)
+        Kb.assemble()
+        self._kb = (Kb, nai, naj)
+        return Kb
 
     def solve(self, levels, *, t_start=0.0, prefix="inflation", progress=None):
         """Inflate from the current state at load t_start (0: level 0) to ``levels``.
