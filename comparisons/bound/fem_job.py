@@ -31,7 +31,7 @@ def main(argv):
         rec = loadcell_fem(np.array(c["levels"], float), params, h=float(spec["h"]),
                            comm=MPI.COMM_SELF)
         rec["config_id"] = c["id"]
-        _write_json(rec, out)
+        write_json(rec, out)
         return 0
     rest = c.get("sleeve_rest") or c["levels"]
     rec, model = run_configuration(c["layout"], np.array(c["levels"], float),
@@ -46,11 +46,12 @@ def main(argv):
     np.savez_compressed(tmp, points=pts, triangles=tris, max_principal_strain=vals)
     os.replace(tmp, out + ".npz")
     rec["config_id"] = c["id"]
-    _write_json(rec, out)
+    write_json(rec, out)
     return 0
 
 
-def _write_json(rec, out):
+def write_json(rec, out):
+    """OUT.json through a temporary file: its appearance marks the job's success."""
     import numpy as np
     fd, tmp = tempfile.mkstemp(dir=os.path.dirname(out), prefix=os.path.basename(out) + ".",
                                suffix=".tmp.json")
@@ -61,10 +62,16 @@ def _write_json(rec, out):
     os.replace(tmp, out + ".json")
 
 
-if __name__ == "__main__":
+def run_job(job, argv) -> None:
+    """Exit with ``job(argv)``'s status; any error as one line on stderr (for the sweep's
+    failure table) and exit 3 (no verified equilibrium), 2 (bad input) or 1."""
     from spring_model.errors import ConvergenceError, InputError
     try:
-        sys.exit(main(sys.argv[1:]))
-    except Exception as e:          # one line for the sweep's failure table
+        sys.exit(job(argv))
+    except Exception as e:
         print(f"{type(e).__name__}: {' '.join(str(e).split())}", file=sys.stderr)
         sys.exit(3 if isinstance(e, ConvergenceError) else 2 if isinstance(e, InputError) else 1)
+
+
+if __name__ == "__main__":
+    run_job(main, sys.argv[1:])

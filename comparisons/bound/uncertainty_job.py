@@ -8,14 +8,13 @@ input) or 1 (anything else) with the error on stderr otherwise.
 from __future__ import annotations
 
 import json
-import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
+from .fem_job import run_job, write_json
 from .uncertainty import H, Variant
 
 
@@ -58,18 +57,9 @@ def _job_main(argv) -> int:
     v = spec["variant"]
     variant = Variant(**{k: tuple(tuple(p) for p in v[k]) if k in ("material", "fabric", "mesh")
                          else v[k] for k in v})
-    rec = solve_variant(spec["config"], variant)
-    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(out), suffix=".tmp.json")
-    with os.fdopen(fd, "w") as f:
-        f.write(json.dumps(rec) + "\n")
-    os.replace(tmp, out + ".json")
+    write_json(solve_variant(spec["config"], variant), out)
     return 0
 
 
 if __name__ == "__main__":
-    from spring_model.errors import ConvergenceError, InputError
-    try:
-        sys.exit(_job_main(sys.argv[1:]))
-    except Exception as e:          # one line for the study's failure table
-        print(f"{type(e).__name__}: {' '.join(str(e).split())}", file=sys.stderr)
-        sys.exit(3 if isinstance(e, ConvergenceError) else 2 if isinstance(e, InputError) else 1)
+    run_job(_job_main, sys.argv[1:])
