@@ -463,9 +463,11 @@ class Model:
         m_loc = n_loc + (M if last else 0)
         nai = nai.astype(it)
         old = self._kb
-        if old is not None and np.array_equal(old[1], nai) and np.array_equal(old[2], naj):
-            # the same pattern: new values in the same matrix, so that the factorisation's
-            # symbolic analysis is reused (contact can add entries: then a new matrix)
+        same = old is not None and np.array_equal(old[1], nai) and np.array_equal(old[2], naj)
+        if comm.allreduce(same, op=MPI.LAND):
+            # the same pattern on every rank: new values in the same matrix, so that the
+            # factorisation's symbolic analysis is reused (contact can add entries on one
+            # rank: then a new matrix, on all, since both paths are collective)
             Kb = old[0]
             Kb.zeroEntries()
             Kb.setValuesCSR(nai, naj, nav)
