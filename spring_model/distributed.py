@@ -47,6 +47,7 @@ from .solvers import (AMG_CG_MAXITER, ESCAPE_CURVATURE, ESCAPE_LOBPCG_ITERATIONS
 
 AMG_PREFIX = "foamsim_amg_"    # PETSc options of the V-cycle, e.g. -foamsim_amg_pc_gamg_threshold
 CERT_PREFIX = "foamsim_cert_"  # ... and of the certificate's MUMPS, -foamsim_cert_mat_mumps_icntl_28
+FILL_ROWS = 1 << 16     # rows per batch of matrix values (the batch's values: ~5 MB)
 PC_REBUILD_CG = 60      # a CG this long: rebuild the V-cycle at the new x (setup ~ 5-10 CG)
 MAX_STRAIN = 0.5        # the trust region's cap, as FastSolver's default
 
@@ -84,8 +85,8 @@ class Partition:
         rows of the ghost dofs, in local-form order
     indptr, indices : the owned rows' CSR structure (global columns)
     n_blocks, blk_inv, blk_spring, blk_neg : node blocks (row node, column node) of the owned
-        rows; per spring entry (4 per spring, where the row is owned) its block, local
-        spring and sign (-K_e off the diagonal)
+        rows, sorted by row node; per spring entry (4 per spring, where the row is owned),
+        sorted by block: its block, local spring and sign (-K_e off the diagonal)
     gmap : (nnz,) source of each CSR entry: component c n_blocks + block (c: xx, xy, yy)
     diag_slot : (n_rows,) data slot of each owned row's diagonal entry
     """
@@ -161,6 +162,9 @@ def partition(network: Network, fixed_dofs, rank: int, size: int) -> Partition:
     rank_of[order] = np.arange(N)
     ublk, blk_inv = np.unique(R * N + rank_of[nodes[C]], return_inverse=True)
     del R, C
+    by_blk = np.argsort(blk_inv, kind="stable")  # entries by block: a row range's entries
+    blk_inv, grp, spr = blk_inv[by_blk], grp[by_blk], spr[by_blk]   # are contiguous
+    del by_blk
     nb = len(ublk)
     bR = ublk // N                                   # local row node, blocks sorted by it
     bC = order[ublk % N]                             # natural column node, then by its rank
@@ -214,16 +218,28 @@ def _release_free_memory() -> None:
         pass
 
 
+def block_sums(pt: Partition, blocks: np.ndarray, b0: int = 0, b1: int | None = None,
+               e0: int = 0, e1: int | None = None) -> np.ndarray:
+    """(3, b1 - b0) the local springs' Hessian blocks (3 s,) = (Kxx | Kxy | Kyy) summed per
+    node block b0 <= b < b1 of the owned rows (default all), from the spring entries
+    e0 <= e < e1 (those of these blocks: ``pt.blk_inv`` is sorted)."""
+    s = len(pt.spring_ids)
+    b1 = pt.n_blocks if b1 is None else b1
+    sl = slice(e0, len(pt.blk_inv) if e1 is None else e1)
+    inv = pt.blk_inv[sl] - b0
+    sums = np.empty((3, b1 - b0))
+    for c in range(3):
+        v = blocks[c * s:(c + 1) * s][pt.blk_spring[sl]]
+        np.negative(v, out=v, where=pt.blk_neg[sl])
+        sums[c] = np.bincount(inv, weights=v, minlength=b1 - b0)
+    return sums
+
+
 def hessian_data(pt: Partition, blocks: np.ndarray) -> np.ndarray:
     """The owned rows' CSR data (``pt.indptr``, ``pt.indices``) from the local springs'
-    Hessian blocks (3 s,) = (Kxx | Kxy | Kyy): summed per node block, then gathered."""
-    s, nb = len(pt.spring_ids), pt.n_blocks
-    sums = np.empty(3 * nb)
-    for c in range(3):           # one temporary of 4 s entries at a time (memory at 1e6)
-        v = blocks[c * s:(c + 1) * s][pt.blk_spring]
-        np.negative(v, out=v, where=pt.blk_neg)
-        sums[c * nb:(c + 1) * nb] = np.bincount(pt.blk_inv, weights=v, minlength=nb)
-    return sums[pt.gmap]
+    Hessian blocks (3 s,): ``block_sums`` gathered (the whole matrix at once: for tests;
+    the solver fills its matrices by row batches, ``DistributedSolver.matrix``)."""
+    return block_sums(pt, blocks).ravel()[pt.gmap]
 
 
 class _State:
@@ -257,6 +273,7 @@ class DistributedSolver:
         self._vec = self.PETSc.Vec().createGhost(pt.ghosts, size=(pt.n_rows, pt.n_free),
                                                  comm=self.comm)
         self._near_null = self._rigid_motions(ref)
+        self._mats = {}
         self.cg_iterations = 0
         self.pc_setups = 0
         self.certificates = 0
@@ -302,68 +319,125 @@ class DistributedSolver:
 
     # -- physics on the local springs ---------------------------------------------------
     def evaluate(self, X, k, l0) -> _State:
+        # in place where it costs nothing (the same arithmetic, in the same order): a few
+        # spring-sized temporaries alive at a time, not ~15 (the peak memory at 1e6 modules)
         pt = self.part
         e = pt.ends
-        dx = X[e[0]] - X[e[2]]
-        dy = X[e[1]] - X[e[3]]
-        l2 = dx * dx + dy * dy
-        l = np.sqrt(l2)
+        dx = X[e[0]]
+        dx -= X[e[2]]
+        dy = X[e[1]]
+        dy -= X[e[3]]
+        l = dx * dx
+        l += dy * dy
+        np.sqrt(l, out=l)
         dl = l - l0
         E = self.comm.allreduce(float(0.5 * np.dot(k[pt.counted], (dl * dl)[pt.counted])))
+        del dl
         if len(l) == 0 or l.min() > 0:
             inv = 1.0 / l
-            kl = k * l0 * inv
-            c = k - kl                     # f / l = k (1 - l0 / l)
-            w = kl * inv * inv             # (k - c) / l^2
+            w = k * l0
+            w *= inv                       # k l0 / l
+            c = k - w                      # f / l = k (1 - l0 / l)
+            w *= inv
+            w *= inv                       # (k - c) / l^2
+            del inv
         else:                              # zero-length springs (links at rest)
             c = physics._tension_over_length(k, l0, l)
             with np.errstate(divide="ignore", invalid="ignore"):
-                w = np.where(l > 0, (k - c) / l2, 0.0)
-        n = len(X)
-        gl = (np.bincount(e[0], c * dx, n) - np.bincount(e[2], c * dx, n)
-              + np.bincount(e[1], c * dy, n) - np.bincount(e[3], c * dy, n))
+                w = np.where(l > 0, (k - c) / (l * l), 0.0)
+        n, s = len(X), len(l)
+        f = c * dx
+        gl = np.bincount(e[0], f, n)
+        gl -= np.bincount(e[2], f, n)
+        np.multiply(c, dy, out=f)
+        gl += np.bincount(e[1], f, n)
+        gl -= np.bincount(e[3], f, n)
         g = self.PETSc.Vec().createMPI((pt.n_rows, pt.n_free), comm=self.comm)
         own = np.flatnonzero(pt.gindex[:2 * pt.n_owned] >= 0)
         arr = np.empty(pt.n_rows)
         arr[pt.vpos[own]] = gl[own]
         g.setArray(arr)
+        del gl
+        blocks = np.empty(3 * s)           # (wx dx + c | wx dy | w dy dy + c), wx = w dx
+        np.multiply(w, dx, out=f)
+        np.multiply(f, dx, out=blocks[:s])
+        blocks[:s] += c
+        np.multiply(f, dy, out=blocks[s:2 * s])
+        np.multiply(w, dy, out=blocks[2 * s:])
+        blocks[2 * s:] *= dy
+        blocks[2 * s:] += c
+        del f, w
         st = _State()
-        wx = w * dx
-        st.X, st.E, st.g, st.l, st.dx, st.dy, st.c = X, E, g, l, dx, dy, c
-        st.blocks = np.concatenate([wx * dx + c, wx * dy, w * dy * dy + c])
+        st.X, st.E, st.g, st.l, st.dx, st.dy, st.c, st.blocks = X, E, g, l, dx, dy, c, blocks
         return st
 
     def _psd_blocks(self, st: _State, k) -> np.ndarray:
-        """The PSD model's blocks: compressed springs' transverse stiffness clamped at 0."""
+        """The PSD model's blocks: compressed springs' transverse stiffness clamped at 0
+        (built in place, as ``evaluate``)."""
         c = np.maximum(st.c, 0.0)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            w = np.where(st.l > 0, (k - c) / (st.l * st.l), 0.0)
-        wx = w * st.dx
-        return np.concatenate([wx * st.dx + c, wx * st.dy, w * st.dy * st.dy + c])
+        pos = st.l > 0
+        w = k - c
+        l2 = st.l * st.l
+        np.divide(w, l2, out=w, where=pos)
+        w[~pos] = 0.0                      # (k - c) / l^2, 0 at zero length
+        del pos
+        s = len(c)
+        blocks = np.empty(3 * s)
+        np.multiply(w, st.dx, out=l2)      # wx
+        np.multiply(l2, st.dx, out=blocks[:s])
+        blocks[:s] += c
+        np.multiply(l2, st.dy, out=blocks[s:2 * s])
+        np.multiply(w, st.dy, out=blocks[2 * s:])
+        blocks[2 * s:] *= st.dy
+        blocks[2 * s:] += c
+        return blocks
 
-    def matrix(self, blocks, shift: float = 0.0):
-        """The reduced Hessian (distributed AIJ) from local spring blocks (3 s,)."""
+    def matrix(self, blocks, role: str = "H"):
+        """The reduced Hessian (distributed AIJ) from local spring blocks (3 s,), in the
+        workspace's matrix for ``role`` ("H": the Hessian; "P": the V-cycle's PSD model; the
+        workspace owns both, see ``release``). Each is preallocated once from the CSR
+        pattern, which never changes, and refilled by batches of FILL_ROWS rows, each from
+        its own node blocks' sums: no array of the matrix's size exists outside PETSc."""
         pt = self.part
-        data = hessian_data(pt, blocks)
-        if shift:
-            data[pt.diag_slot] += shift
-        A = self.PETSc.Mat().createAIJ(size=((pt.n_rows, pt.n_free), (pt.n_rows, pt.n_free)),
-                                       csr=(pt.indptr, pt.indices, data), comm=self.comm)
+        PETSc = self.PETSc
+        it = PETSc.IntType
+        nb = pt.n_blocks
+        A = self._mats.get(role)
+        if A is None:
+            A = PETSc.Mat().createAIJ(size=((pt.n_rows, pt.n_free), (pt.n_rows, pt.n_free)),
+                                      csr=(pt.indptr.astype(it), pt.indices.astype(it)),
+                                      comm=self.comm)
+            A.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, True)
+            self._mats[role] = A
+        for r0 in range(0, pt.n_rows, FILL_ROWS):
+            r1 = min(r0 + FILL_ROWS, pt.n_rows)
+            p0, p1 = int(pt.indptr[r0]), int(pt.indptr[r1])
+            if p1 == p0:
+                continue
+            comp, blk = np.divmod(pt.gmap[p0:p1].astype(np.int64), nb)
+            b0, b1 = int(blk.min()), int(blk.max()) + 1    # the rows' blocks (sorted by row)
+            e0, e1 = (int(e) for e in np.searchsorted(pt.blk_inv, [b0, b1]))
+            v = block_sums(pt, blocks, b0, b1, e0, e1)[comp, blk - b0]
+            A.setValuesIJV((pt.indptr[r0:r1 + 1] - p0).astype(it), pt.indices[p0:p1].astype(it),
+                           v, rowmap=np.arange(pt.rstart + r0, pt.rstart + r1, dtype=it))
         A.assemble()
-        A.setOption(self.PETSc.Mat.Option.SYMMETRIC, True)
+        _release_free_memory()
+        A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
         return A
 
-    def _mean_diag(self, blocks) -> float:
-        pt = self.part
-        data = hessian_data(pt, blocks)
-        tot = self.comm.allreduce(float(np.abs(data[pt.diag_slot]).sum()))
-        return tot / max(pt.n_free, 1) or 1.0
+    def release(self, role: str) -> None:
+        """Free the workspace's matrix for ``role`` (made again by the next ``matrix``)."""
+        A = self._mats.pop(role, None)
+        if A is not None:
+            A.destroy()
 
     def amg(self, st: _State, k):
         """One GAMG V-cycle of the slightly shifted PSD model at st (a preconditioner)."""
         PETSc = self.PETSc
-        b = self._psd_blocks(st, k)
-        A = self.matrix(b, 1e-8 * self._mean_diag(b))
+        A = self.matrix(self._psd_blocks(st, k), role="P")
+        d = A.getDiagonal()
+        A.shift(1e-8 * (d.norm(PETSc.NormType.NORM_1) / max(self.part.n_free, 1) or 1.0))
+        d.destroy()
         A.setNearNullSpace(PETSc.NullSpace().create(vectors=self._near_null, comm=self.comm))
         pc = PETSc.PC().create(comm=self.comm)
         pc.setOperators(A)
@@ -372,7 +446,7 @@ class DistributedSolver:
         pc.setFromOptions()
         pc.setUp()
         self.pc_setups += 1
-        return pc, A
+        return pc
 
     def positive_definite(self, H) -> bool:
         """No negative and no null pivot in a parallel MUMPS LDL^T of H (factor discarded):
@@ -464,7 +538,7 @@ class DistributedSolver:
         st = self.evaluate(X0, k, l0)
         history = [st.E]
         delta = self.max_strain
-        pc = pcA = None
+        pc = None
         last_cg, stale = 0, False
         escapes = 0
         eps = np.finfo(float).eps
@@ -473,16 +547,13 @@ class DistributedSolver:
             for it in range(max_iterations + 1):
                 gnorm = st.g.norm(self.PETSc.NormType.NORM_INFINITY)
                 if gnorm <= gtol:
-                    for o in (pc, pcA):          # the V-cycle's memory, before MUMPS's
-                        if o is not None:
-                            o.destroy()
-                    pc = pcA = None
+                    if pc is not None:           # the V-cycle's memory, before MUMPS's
+                        pc.destroy()
+                    pc = None
+                    self.release("P")
                     H = self.matrix(st.blocks)
                     _release_free_memory()       # the assembly's temporaries, before MUMPS
-                    try:
-                        ok = self.positive_definite(H)
-                    finally:
-                        H.destroy()
+                    ok = self.positive_definite(H)
                     if ok:
                         return self._gather(st.X), st.E, it, tuple(history)
                     esc = (self._escape(st, k, l0) if escapes < self.max_escapes
@@ -506,64 +577,59 @@ class DistributedSolver:
                 if it == max_iterations:
                     break
                 if pc is None or stale or last_cg >= PC_REBUILD_CG:
-                    for o in (pc, pcA):
-                        if o is not None:
-                            o.destroy()
-                    pc = pcA = None
-                    pc, pcA = self.amg(st, k)
+                    if pc is not None:
+                        pc.destroy()
+                    pc = None
+                    pc = self.amg(st, k)
                     stale = False
-                H = self.matrix(st.blocks)
-                try:
-                    for _ in range(80):
-                        c0 = self.cg_iterations
-                        p, status = self._steihaug(H, st.g, st.l, delta,
-                                                   _cg_rtol(st.g.norm(), gnorm, gtol), pc,
-                                                   maxiter)
-                        last_cg = self.cg_iterations - c0
-                        stale = status == "no convergence"
-                        Hp = p.duplicate()
-                        H.mult(p, Hp)
-                        pred = -(st.g.dot(p) + 0.5 * p.dot(Hp))
-                        Hp.destroy()
-                        pl = self._local(p)
-                        Y = st.X + pl
-                        sy = self.evaluate(Y, k, l0)
-                        noise = 1e3 * eps * abs(st.E)
-                        if pred <= noise or abs(st.E - sy.E) <= noise:
-                            if (sy.E <= st.E + noise and sy.g.norm(
-                                    self.PETSc.NormType.NORM_INFINITY) < gnorm):
-                                p.destroy()
-                                break
-                            rho = -1.0
-                        else:
-                            rho = (st.E - sy.E) / pred
-                        if rho > 1e-4:
-                            if rho > 0.75 and status == "boundary":
-                                delta = min(2 * delta, self.max_strain)
-                            elif rho < 0.25:
-                                delta *= 0.25
+                H = self.matrix(st.blocks)          # the workspace's; refilled per step
+                for _ in range(80):
+                    c0 = self.cg_iterations
+                    p, status = self._steihaug(H, st.g, st.l, delta,
+                                               _cg_rtol(st.g.norm(), gnorm, gtol), pc,
+                                               maxiter)
+                    last_cg = self.cg_iterations - c0
+                    stale = status == "no convergence"
+                    Hp = p.duplicate()
+                    H.mult(p, Hp)
+                    pred = -(st.g.dot(p) + 0.5 * p.dot(Hp))
+                    Hp.destroy()
+                    pl = self._local(p)
+                    Y = st.X + pl
+                    sy = self.evaluate(Y, k, l0)
+                    noise = 1e3 * eps * abs(st.E)
+                    if pred <= noise or abs(st.E - sy.E) <= noise:
+                        if (sy.E <= st.E + noise and sy.g.norm(
+                                self.PETSc.NormType.NORM_INFINITY) < gnorm):
                             p.destroy()
                             break
-                        delta = 0.25 * self._strain(st.l, self._change(pl))
-                        p.destroy()
-                        sy.g.destroy()
-                        if delta < 1e-12:
-                            raise ConvergenceError(f"the trust region collapsed at Newton step "
-                                                   f"{it} (max |dE/dx| = {gnorm:.2e} N)")
+                        rho = -1.0
                     else:
-                        raise ConvergenceError(f"no acceptable step at Newton step {it} "
-                                               f"(max |dE/dx| = {gnorm:.2e} N)")
-                finally:
-                    H.destroy()
+                        rho = (st.E - sy.E) / pred
+                    if rho > 1e-4:
+                        if rho > 0.75 and status == "boundary":
+                            delta = min(2 * delta, self.max_strain)
+                        elif rho < 0.25:
+                            delta *= 0.25
+                        p.destroy()
+                        break
+                    delta = 0.25 * self._strain(st.l, self._change(pl))
+                    p.destroy()
+                    sy.g.destroy()
+                    if delta < 1e-12:
+                        raise ConvergenceError(f"the trust region collapsed at Newton step "
+                                               f"{it} (max |dE/dx| = {gnorm:.2e} N)")
+                else:
+                    raise ConvergenceError(f"no acceptable step at Newton step {it} "
+                                           f"(max |dE/dx| = {gnorm:.2e} N)")
                 st.g.destroy()
                 st = sy
                 history.append(st.E)
             raise ConvergenceError(f"no convergence in {max_iterations} Newton steps "
                                    f"(max |dE/dx| = {gnorm:.2e} N > gtol = {gtol:g} N)")
         finally:
-            for o in (pc, pcA):
-                if o is not None:
-                    o.destroy()
+            if pc is not None:
+                pc.destroy()
 
     # -- saddles -------------------------------------------------------------------------
     def negative_curvature(self, st: _State, k):
@@ -574,7 +640,7 @@ class DistributedSolver:
         seeded random start, as ``FastSolver._negative_curvature`` on large networks."""
         import scipy.linalg as sla
         H = self.matrix(st.blocks)
-        pc, A = self.amg(st, k)
+        pc = self.amg(st, k)
         vecs = []
         try:
             diag = H.getDiagonal()
@@ -635,8 +701,7 @@ class DistributedSolver:
         finally:
             for v in vecs:
                 v.destroy()
-            for o in (pc, A, H):
-                o.destroy()
+            pc.destroy()
 
     def _escape(self, st: _State, k, l0):
         """A step out of the saddle ``st`` along negative curvature, of either sign, inside
