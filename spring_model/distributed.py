@@ -418,8 +418,9 @@ class DistributedSolver:
             b0, b1 = int(blk.min()), int(blk.max()) + 1    # the rows' blocks (sorted by row)
             e0, e1 = (int(e) for e in np.searchsorted(pt.blk_inv, [b0, b1]))
             v = block_sums(pt, blocks, b0, b1, e0, e1)[comp, blk - b0]
-            A.setValuesIJV((pt.indptr[r0:r1 + 1] - p0).astype(it), pt.indices[p0:p1].astype(it),
-                           v, rowmap=np.arange(pt.rstart + r0, pt.rstart + r1, dtype=it))
+            A.setValuesIJV((pt.indptr[r0:r1 + 1] - p0).astype(it, copy=False),
+                           pt.indices[p0:p1].astype(it, copy=False), v,
+                           rowmap=np.arange(pt.rstart + r0, pt.rstart + r1, dtype=it))
         A.assemble()
         _release_free_memory()
         A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
@@ -551,8 +552,7 @@ class DistributedSolver:
                         pc.destroy()
                     pc = None
                     self.release("P")
-                    H = self.matrix(st.blocks)
-                    _release_free_memory()       # the assembly's temporaries, before MUMPS
+                    H = self.matrix(st.blocks)   # (trims the heap, before MUMPS)
                     ok = self.positive_definite(H)
                     if ok:
                         return self._gather(st.X), st.E, it, tuple(history)
@@ -579,7 +579,7 @@ class DistributedSolver:
                 if pc is None or stale or last_cg >= PC_REBUILD_CG:
                     if pc is not None:
                         pc.destroy()
-                    pc = None
+                    pc = None                    # (never a destroyed pc if amg raises)
                     pc = self.amg(st, k)
                     stale = False
                 H = self.matrix(st.blocks)          # the workspace's; refilled per step
