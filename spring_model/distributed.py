@@ -77,8 +77,9 @@ class Partition:
     then ghosts).
 
     nodes : (n,) natural node ids; n_owned nodes of them owned
-    spring_ids : (s,) the springs touching an owned node; ends (4, s): flat local dofs of
-        (b x, b y, a x, a y); counted (s,): its energy counted here; capped (s,): not a link
+    spring_ids : (s,) the springs touching an owned node, the n_capped capped ones (not
+        links) first; ends (4, s): flat local dofs of (b x, b y, a x, a y); counted (s,):
+        its energy counted here
     gindex : (2 n,) global row of each local dof in the reduced system, -1 if held (gauge)
     vpos : (2 n,) position of each local dof in a ghosted vector's local form, -1 if held
     rstart, n_rows : this rank's rows [rstart, rstart + n_rows) of n_free; ghosts : global
@@ -95,7 +96,7 @@ class Partition:
     spring_ids: np.ndarray
     ends: np.ndarray
     counted: np.ndarray
-    capped: np.ndarray
+    n_capped: int
     gindex: np.ndarray
     vpos: np.ndarray
     rstart: int
@@ -130,7 +131,11 @@ def partition(network: Network, fixed_dofs, rank: int, size: int) -> Partition:
 
     own = owner == rank
     a, b = network.springs[:, 0], network.springs[:, 1]
-    sid = np.flatnonzero(own[a] | own[b])
+    touch = own[a] | own[b]
+    link = network.kind == LINK
+    sid = np.concatenate([np.flatnonzero(touch & ~link), np.flatnonzero(touch & link)])
+    n_capped = int(np.count_nonzero(touch & ~link))     # capped first: views, not copies
+    del touch, link
     owned_nodes = np.flatnonzero(own)
     ends_nat = np.concatenate([a[sid], b[sid]])
     ghost_nodes = np.setdiff1d(ends_nat, owned_nodes)
@@ -200,7 +205,7 @@ def partition(network: Network, fixed_dofs, rank: int, size: int) -> Partition:
     diag = np.flatnonzero(indices == np.repeat(np.arange(rstart, rstart + n_rows), rowlen))
     return Partition(
         nodes=nodes, n_owned=n_own, spring_ids=sid, ends=ends,
-        counted=own[a[sid]], capped=network.kind[sid] != LINK, gindex=gindex, vpos=vpos,
+        counted=own[a[sid]], n_capped=n_capped, gindex=gindex, vpos=vpos,
         rstart=rstart, n_rows=n_rows, n_free=n_free, ghosts=ghosts.astype(it),
         indptr=indptr.astype(it), indices=indices, n_blocks=nb,
         blk_inv=blk_inv.astype(small), blk_spring=spr.astype(small), blk_neg=(grp == 1) | (grp == 2),
@@ -289,10 +294,10 @@ class DistributedSolver:
         v.ghostUpdate(addv=self.PETSc.InsertMode.INSERT, mode=self.PETSc.ScatterMode.FORWARD)
         with v.localForm() as lf:
             arr = lf.getArray(readonly=True)
-            out = np.zeros(len(self.part.vpos))
-            ok = self.part.vpos >= 0
-            out[ok] = arr[self.part.vpos[ok]]
-        return out
+            ext = np.empty(len(arr) + 1)
+            ext[:-1] = arr
+            ext[-1] = 0.0
+        return ext[self.part.vpos]           # vpos -1 (held) reads the trailing 0
 
     def _rigid_motions(self, ref):
         """x, y translations and the rotation about the anchor on the owned rows,
@@ -416,7 +421,8 @@ class DistributedSolver:
                 continue
             comp, blk = np.divmod(pt.gmap[p0:p1].astype(np.int64), nb)
             b0, b1 = int(blk.min()), int(blk.max()) + 1    # the rows' blocks (sorted by row)
-            e0, e1 = (int(e) for e in np.searchsorted(pt.blk_inv, [b0, b1]))
+            e0, e1 = (int(e) for e in np.searchsorted(      # (its dtype: no cast of blk_inv)
+                pt.blk_inv, np.array([b0, b1], dtype=pt.blk_inv.dtype)))
             v = block_sums(pt, blocks, b0, b1, e0, e1)[comp, blk - b0]
             A.setValuesIJV((pt.indptr[r0:r1 + 1] - p0).astype(it, copy=False),
                            pt.indices[p0:p1].astype(it, copy=False), v,
@@ -457,22 +463,39 @@ class DistributedSolver:
         return neg == 0 and zero == 0
 
     # -- the trust region in spring strain ----------------------------------------------
+    # (every CG iteration: in place, on the capped springs as a leading slice)
     def _change(self, vl) -> np.ndarray:
-        """Change (s, 2) of every local capped spring vector for local dof values vl."""
-        e = self.part.ends[:, self.part.capped]
-        return np.stack([vl[e[0]] - vl[e[2]], vl[e[1]] - vl[e[3]]], axis=1)
+        """Change (2, c) (x; y) of the local capped springs' vectors for local dof values vl."""
+        e, c = self.part.ends, self.part.n_capped
+        out = np.empty((2, c))
+        for i in range(2):
+            np.take(vl, e[i, :c], out=out[i])
+            out[i] -= vl[e[i + 2, :c]]
+        return out
 
-    def _strain(self, l, a) -> float:
-        lc = l[self.part.capped]
-        loc = float((np.sqrt(np.einsum("ij,ij->i", a, a)) / lc).max()) if len(lc) else 0.0
+    def _inv_l2(self, l) -> np.ndarray:
+        """1 / l^2 of the local capped springs."""
+        lc = l[:self.part.n_capped]
+        return 1.0 / (lc * lc)
+
+    def _strain(self, l, a, inv_l2=None) -> float:
+        """max |a| / l over the capped springs (a: their changes (2, c)), on every rank."""
+        inv_l2 = self._inv_l2(l) if inv_l2 is None else inv_l2
+        if len(inv_l2):
+            q = a[0] * a[0]
+            q += a[1] * a[1]
+            q *= inv_l2
+            loc = math.sqrt(float(q.max()))
+        else:
+            loc = 0.0
         return self.comm.allreduce(loc, op=self._max())
 
     def _to_boundary(self, l, a, b, delta: float) -> float:
         """Largest tau >= 0 with strain(p + tau d) <= delta (a, b: changes of p and d)."""
-        lc = l[self.part.capped]
-        bb = np.einsum("ij,ij->i", b, b)
-        ab = np.einsum("ij,ij->i", a, b)
-        aa = np.einsum("ij,ij->i", a, a)
+        lc = l[:self.part.n_capped]
+        bb = b[0] * b[0] + b[1] * b[1]
+        ab = a[0] * b[0] + a[1] * b[1]
+        aa = a[0] * a[0] + a[1] * a[1]
         ok = bb > 0
         disc = np.maximum(ab[ok] ** 2 - bb[ok] * (aa[ok] - (delta * lc[ok]) ** 2), 0.0)
         tau = (-ab[ok] + np.sqrt(disc)) / bb[ok]
@@ -497,7 +520,9 @@ class DistributedSolver:
         z.copy(d)
         rz = r.dot(z)
         gn = g.norm()
-        a = np.zeros((int(self.part.capped.sum()), 2))
+        a = np.zeros((2, self.part.n_capped))
+        a_new = np.empty_like(a)                 # a + alpha b, swapped with a when taken
+        inv_l2 = self._inv_l2(l)
         try:
             for _ in range(maxiter):
                 self.cg_iterations += 1
@@ -508,12 +533,13 @@ class DistributedSolver:
                     p.axpy(self._to_boundary(l, a, b, delta), d)
                     return p.copy(), "boundary"
                 alpha = rz / dHd
-                a_new = a + alpha * b
-                if self._strain(l, a_new) > delta:
+                np.multiply(b, alpha, out=a_new)
+                a_new += a
+                if self._strain(l, a_new, inv_l2) > delta:
                     p.axpy(self._to_boundary(l, a, b, delta), d)
                     return p.copy(), "boundary"
                 p.axpy(alpha, d)
-                a = a_new
+                a, a_new = a_new, a
                 r.axpy(-alpha, Hd)
                 if r.norm() <= rtol * gn:
                     return p.copy(), "interior"

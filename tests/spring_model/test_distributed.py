@@ -98,6 +98,24 @@ def test_partition_rows_cover_the_serial_reduced_hessian(size):
     assert np.abs(G - H).max() <= 1e-12 * np.abs(H).max()
 
 
+def test_partition_puts_the_capped_springs_first():
+    """Every spring touching an owned node once, the capped ones (not links) a leading
+    slice: the trust region reads them as views (``DistributedSolver._change``)."""
+    from spring_model.network import LINK
+    net = build_network(L.sheet(6, 4), attachment="link")
+    assert (net.kind == LINK).any()
+    fixed = [0, 1, 3]
+    for size in (1, 2):
+        seen = []
+        for r in range(size):
+            pt = partition(net, fixed, r, size)
+            kind = net.kind[pt.spring_ids]
+            assert (kind[:pt.n_capped] != LINK).all() and (kind[pt.n_capped:] == LINK).all()
+            assert 0 < pt.n_capped < len(kind)
+            seen.append(pt.spring_ids[pt.counted])
+        assert np.array_equal(np.sort(np.concatenate(seen)), np.arange(len(net.kind)))
+
+
 def pos_of(nat, cols):
     out = nat[cols]
     assert (out >= 0).all()
