@@ -6,7 +6,8 @@ The sheets and levels of ``foamsim bench``'s large rows (an about-square sheet o
 levels seeded uniform in [0.2, 0.8], default parameters, gtol 1e-5 N), solved by the
 distributed solver (``spring_model.distributed``: what ``mpirun -n R foamsim solve`` runs),
 each (size, ranks) in its own ``mpirun -n R`` job. A row: modules, unknowns, rows per rank,
-seconds to build the network and the partition, seconds of the solve (the slowest rank),
+seconds to build the network and the partition, seconds of the solve (the slowest rank)
+and of its certificates (the MUMPS inertia; the converged solve is the difference),
 Newton steps, CG iterations, V-cycle setups, peak RSS per rank and their sum (an upper
 bound of the job's peak); a job that fails or passes --timeout is a row with its error.
 """
@@ -48,12 +49,15 @@ def _child(n: int, out: str) -> int:
     rows = comm.gather(ws.part.n_rows)
     setup = comm.allreduce(t1 - t0, op=MPI.MAX)
     solve = comm.allreduce(t2 - t1, op=MPI.MAX)
+    cert = comm.allreduce(ws.certificate_seconds, op=MPI.MAX)
     if comm.rank == 0:
         row = {"modules": lay.n_modules, "layout": lay.name, "ranks": comm.size,
                "unknowns": ws.part.n_free, "rows_per_rank": rows, "setup_seconds": setup,
                "solve_seconds": solve, "iterations": res.iterations,
                "cg_iterations": ws.cg_iterations, "preconditioner_setups": ws.pc_setups,
-               "certificates": ws.certificates, "gradient_norm": res.gradient_norm,
+               "certificates": ws.certificates,
+               "certificate_seconds": cert,
+               "gradient_norm": res.gradient_norm,
                "in_regime": res.in_regime, "peak_rss_mb_per_rank": rss,
                "peak_rss_mb_sum": sum(rss)}
         with open(out, "w") as f:
@@ -135,7 +139,8 @@ def _parent(a, ap) -> int:
                 continue
             rss = " + ".join(f"{v / 1024:.2f}" for v in row["peak_rss_mb_per_rank"])
             print(f"{row['modules']} modules ({row['unknowns']} unknowns), {r} rank(s): "
-                  f"setup {row['setup_seconds']:.1f} s, solve {row['solve_seconds']:.1f} s, "
+                  f"setup {row['setup_seconds']:.1f} s, solve {row['solve_seconds']:.1f} s "
+                  f"(certificate {row['certificate_seconds']:.1f} s), "
                   f"{row['iterations']} Newton steps, {row['cg_iterations']} CG, "
                   f"{row['preconditioner_setups']} V-cycle setups, peak RSS {rss} GB, "
                   f"rows {row['rows_per_rank']}", flush=True)

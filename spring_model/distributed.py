@@ -282,6 +282,7 @@ class DistributedSolver:
         self.cg_iterations = 0
         self.pc_setups = 0
         self.certificates = 0
+        self.certificate_seconds = 0.0     # in positive_definite (the MUMPS inertia)
 
     # -- vectors -----------------------------------------------------------------------
     def new_vec(self):
@@ -459,7 +460,9 @@ class DistributedSolver:
         """No negative and no null pivot in a parallel MUMPS LDL^T of H (factor discarded):
         H is positive definite (Sylvester's law of inertia; ``petsc_linalg.mat_inertia``)."""
         self.certificates += 1
+        t0 = time.perf_counter()
         neg, zero, _ = mat_inertia(H, CERT_PREFIX)
+        self.certificate_seconds += time.perf_counter() - t0
         return neg == 0 and zero == 0
 
     # -- the trust region in spring strain ----------------------------------------------

@@ -286,6 +286,7 @@ def test_bench_mpi_rows_on_one_and_two_ranks(tmp_path):
         assert "error" not in row
         assert sum(row["rows_per_rank"]) == row["unknowns"] == rows[0]["unknowns"]
         assert row["gradient_norm"] <= 1e-5 and row["certificates"] >= 1
+        assert 0 < row["certificate_seconds"] < row["solve_seconds"]
         assert len(row["peak_rss_mb_per_rank"]) == row["ranks"]
     assert r.stdout.count("modules (") == 2
     bad = subprocess.run([sys.executable, "-m", "foamsim.bench_mpi", "--sizes", "0"],
