@@ -24,6 +24,7 @@ import sys
 import time
 
 from spring_model.errors import ConvergenceError, InputError
+from spring_model.solvers import LARGE_SHEET_MODULES
 
 EXIT_FAILURE, EXIT_INPUT, EXIT_CONVERGENCE = 1, 2, 3
 EXIT_SIGINT, EXIT_SIGTERM = 130, 143
@@ -385,9 +386,12 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--timeout", type=finite_float(1, what="a time [s]"), default=3600.0,
                    help="seconds before a large-size worker is stopped and reported")
     p.add_argument("--backend", choices=("cholmod", "superlu", "amg"), default=None,
-                   help="linear algebra of the large cold solves (default: CHOLMOD if "
-                        "installed, else SuperLU; amg: PETSc GAMG preconditioner and a "
-                        "MUMPS-inertia certificate, memory O(n))")
+                   help="linear algebra of the large cold solves (default: what "
+                        "solve_equilibrium takes: CHOLMOD if installed, else SuperLU, and "
+                        f"from {LARGE_SHEET_MODULES} modules the distributed solver on one "
+                        "rank if petsc4py "
+                        "is installed; amg: the serial solver with a PETSc GAMG "
+                        "preconditioner and a MUMPS-inertia certificate)")
     p.add_argument("--out", default=None, help="also write the table as JSON here")
     p.set_defaults(func=c.cmd_bench)
     return ap

@@ -202,7 +202,7 @@ def cmd_loadcell(a) -> int:
 def cmd_bench(a) -> int:
     from spring_model.bench import bench_209, bench_large, load_average
     from spring_model.records import to_json
-    from spring_model.solvers import HAVE_CHOLMOD
+    from spring_model.solvers import HAVE_CHOLMOD, LARGE_SHEET_MODULES
     if a.backend == "amg":
         from spring_model.petsc_linalg import require_petsc
         require_petsc()                   # petsc4py with MUMPS, or a one-line error now
@@ -230,9 +230,11 @@ def cmd_bench(a) -> int:
     large = []
     if a.sizes:
         print("\nfast solver, cold, seeded random levels in [0.2, 0.8]; linear algebra "
-              + (a.backend or ("cholmod" if HAVE_CHOLMOD else "superlu")))
-        print(f"{'modules':>9}{'layout':>16}{'dofs':>10}{'solve':>10}{'steps':>7}{'factor.':>8}"
-              f"{'CG':>5}{'peak RSS':>11}{'load':>17}", flush=True)
+              + (a.backend or ("cholmod" if HAVE_CHOLMOD else "superlu") + ", from "
+                 f"{LARGE_SHEET_MODULES} modules petsc (the distributed solver on one rank, "
+                 "if petsc4py is installed; factor. = its certificates)"))
+        print(f"{'modules':>9}{'layout':>16}{'dofs':>10}{'path':>9}{'solve':>10}{'steps':>7}"
+              f"{'factor.':>8}{'CG':>5}{'peak RSS':>11}{'load':>17}", flush=True)
     for i, n in enumerate(a.sizes):
         pr("bench large sheets", i, len(a.sizes), f"{n} modules (worker process)")
         r = bench_large(n, timeout=a.timeout, backend=a.backend)
@@ -240,9 +242,12 @@ def cmd_bench(a) -> int:
         if "error" in r:
             print(f"{r['modules']:9d}{r['layout']:>16}  FAILED: {r['error']}", flush=True)
         else:
-            print(f"{r['modules']:9d}{r['layout']:>16}{r['dofs']:10d}{r['solve_cold']:9.2f}s"
-                  f"{r['iterations']:7d}{r['factorisations']:8d}{r['cg_iterations']:5d}"
-                  f"{r['peak_rss_mb']:9.0f}MB{r['load_average']:>17}", flush=True)
+            print(f"{r['modules']:9d}{r['layout']:>16}{r['dofs']:10d}{r['backend']:>9}"
+                  f"{r['solve_cold']:9.2f}s{r['iterations']:7d}{r['factorisations']:8d}"
+                  f"{r['cg_iterations']:5d}{r['peak_rss_mb']:9.0f}MB{r['load_average']:>17}",
+                  flush=True)
+            if "certificate_seconds" in r:
+                print(f"{'':9}(of the solve, {r['certificate_seconds']:.2f} s certificate)")
             if r["saddle_escapes"]:
                 print(f"{'':9}(left {r['saddle_escapes']} saddles along negative curvature)")
     if out is not None:

@@ -28,7 +28,7 @@ import numpy as np
 from .layout import bent_levels, sheet, square_sheet
 from .network import network_for
 from .params import default_params
-from .solvers import HAVE_CHOLMOD, FastSolver, solve_equilibrium
+from .solvers import HAVE_CHOLMOD, FastSolver, large_sheet_path, solve_equilibrium
 
 
 def load_average() -> str:
@@ -108,13 +108,22 @@ def _large_child(n, q, backend):
     net = network_for(lay, params, levels)
     t1 = time.perf_counter()
     try:
-        ws = FastSolver(net, backend=backend)
-        res = solve_equilibrium(net, levels, params, workspace=ws)
+        if backend is None and large_sheet_path(net, params):   # what solve_equilibrium takes
+            from .distributed import (DistributedSolver, self_comm,
+                                      solve_equilibrium_distributed)
+            ws = DistributedSolver(net, self_comm())
+            res = solve_equilibrium_distributed(net, levels, params, workspace=ws)
+            name, factorisations = "petsc", ws.certificates    # MUMPS inertias
+            extra = {"certificate_seconds": ws.certificate_seconds}
+        else:
+            ws = FastSolver(net, backend=backend)
+            res = solve_equilibrium(net, levels, params, workspace=ws)
+            name, factorisations, extra = ws.linalg.backend, ws.factorisations, {}
         t2 = time.perf_counter()
         q.put({"modules": lay.n_modules, "layout": lay.name, "dofs": 2 * net.n_nodes - 3,
-               "backend": ws.linalg.backend,
+               "backend": name,
                "build_network": t1 - t0, "solve_cold": t2 - t1,
-               "iterations": res.iterations, "factorisations": ws.factorisations,
+               "iterations": res.iterations, "factorisations": factorisations, **extra,
                "cg_iterations": ws.cg_iterations, "load_average": load_average(),
                "gradient_norm": res.gradient_norm, "saddle_escapes": res.saddle_escapes,
                "in_regime": res.in_regime,

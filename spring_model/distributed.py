@@ -58,6 +58,13 @@ def world():
     return MPI.COMM_WORLD
 
 
+def self_comm():
+    """MPI.COMM_SELF: a solve on this process alone, whatever the launcher started (a serial
+    caller's large sheet, ``solvers.large_sheet_path``)."""
+    from mpi4py import MPI
+    return MPI.COMM_SELF
+
+
 def node_owner(network: Network, size: int) -> np.ndarray:
     """(N,) rank owning each node: module ids in ``size`` contiguous blocks of equal count;
     a node belongs to the lowest block among the modules using it."""

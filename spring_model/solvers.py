@@ -28,6 +28,10 @@ numeric factorisation assumes the analysed pattern; see ``LinearAlgebra.factor_s
 ``FastSolver(network, backend="amg")`` (opt-in; petsc4py with MUMPS) keeps the same logic with
 memory O(nnz): the preconditioner is one algebraic-multigrid V-cycle and every certificate is
 the inertia of a MUMPS LDL^T whose factor is discarded as it is made (``petsc_linalg``).
+Large sheets: a ``fast`` solve of LARGE_SHEET_MODULES modules or more without a workspace runs
+the distributed solver on this process alone (``distributed``: the same logic on PETSc
+objects, CG with a GAMG V-cycle, the MUMPS-inertia certificate) when petsc4py with MUMPS is
+installed and the gas term is off; its result says solver "petsc".
 """
 from __future__ import annotations
 
@@ -55,6 +59,12 @@ except ImportError:  # pragma: no cover - exercised where scikit-sparse is absen
     HAVE_CHOLMOD = False
 
 SOLVERS = ("fast", "trf")
+# From this size a cold "fast" solve takes the distributed solver on one rank (module
+# docstring): where the two cost the same time, the distributed one ~40 % less memory.
+# Cold, seeded random levels, CHOLMOD vs distributed, 2026-12-17 (docs/performance.md):
+# 1e4 1.5 vs 2.6 s, 3e4 6.9 vs 8.4 s, 1e5 25.8 vs 29.6 s (1.88 vs 1.24 GB),
+# 3e5 106 vs 108 s (5.65 vs 3.51 GB); 1e6 ~19 GB with CHOLMOD, 11.2 GB distributed.
+LARGE_SHEET_MODULES = 300_000
 # Certificate margins (see FastSolver._margins): the kept factor is of M = H - T, T a sum of
 # per-spring PSD blocks, so it certifies every later Hessian whose spring blocks exceed M's
 # (in the PSD order). Uniform part, as fractions of each spring's stiffness: on the bent 209
@@ -960,6 +970,20 @@ def active_set_solve(network: Network, levels, params: Params, x, active: bool, 
     return x, E, iters, g, hist, active, per, sc
 
 
+def large_sheet_path(network: Network, params: Params) -> bool:
+    """True where a cold "fast" solve takes the distributed solver on one rank
+    (``solve_equilibrium``): LARGE_SHEET_MODULES modules or more, no gas term, petsc4py with
+    MUMPS installed (imported only then: it initialises MPI)."""
+    if network.n_modules < LARGE_SHEET_MODULES or params.gas.fraction > 0:
+        return False
+    try:
+        from mpi4py import MPI  # noqa: F401  (before petsc4py: it then shares MPI's state)
+    except ImportError:
+        return False
+    from .petsc_linalg import available
+    return available()
+
+
 def solve_equilibrium(network: Network, levels, params: Params, x0=None, *,
                       solver: str = "fast", workspace: FastSolver | None = None,
                       boundary_active: bool | None = None) -> EquilibriumResult:
@@ -972,6 +996,10 @@ def solve_equilibrium(network: Network, levels, params: Params, x0=None, *,
         answer agrees with a fresh workspace's to the tolerance.
     boundary_active : starting state of the strain-limiting boundary springs (default off);
         the active set is then iterated to consistency.
+    A "fast" solve of a network of LARGE_SHEET_MODULES modules or more, without a workspace
+    or a boundary_active start, runs ``distributed.solve_equilibrium_distributed`` on this
+    process alone if petsc4py with MUMPS is installed and the gas term is off (the module
+    docstring; result solver "petsc").
     Raises ConvergenceError when no verified minimum is found; warns when not in regime.
     """
     if solver not in SOLVERS:
@@ -987,6 +1015,10 @@ def solve_equilibrium(network: Network, levels, params: Params, x0=None, *,
     if x0.shape != (network.n_nodes, 2) or not np.isfinite(x0).all():
         raise InputError(f"x0 has shape {x0.shape} or non-finite values; expected finite "
                          f"({network.n_nodes}, 2)")
+    if large_sheet_path(network, params) and solver == "fast" and workspace is None \
+            and boundary_active is None:
+        from .distributed import self_comm, solve_equilibrium_distributed
+        return solve_equilibrium_distributed(network, levels, params, x0, comm=self_comm())
     gtol, itmax = params.solver.gtol, params.solver.max_iterations
     P = params.boundary.max_perimeter
     active = bool(boundary_active) and P > 0

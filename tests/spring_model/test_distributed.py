@@ -187,6 +187,32 @@ def test_one_rank_petsc_solver_agrees_with_fast(tmp_path):
                   - np.array([m["center"] for m in b["modules"]])).max() < 1e-8
 
 
+def test_large_sheets_take_the_distributed_path_on_one_rank(monkeypatch):
+    """From LARGE_SHEET_MODULES modules a cold fast solve without a workspace is the
+    distributed solver on this process alone (the threshold lowered here to a 7x5 sheet):
+    the serial fast solver's minimum; with a workspace or the gas term, the serial solver;
+    ``foamsim bench``'s large rows take the same path."""
+    from spring_model import bench
+    from spring_model import solvers as S
+    lay = L.sheet(7, 5)
+    levels = np.random.default_rng(5).uniform(0.2, 0.8, lay.n_modules)
+    params = PARAMS.replace(solver={"gtol": 1e-9})
+    net = network_for(lay, params, levels, sleeve=True)
+    ref = S.solve_equilibrium(net, levels, params)
+    assert ref.solver == "fast"
+    monkeypatch.setattr(S, "LARGE_SHEET_MODULES", lay.n_modules)
+    res = S.solve_equilibrium(net, levels, params)
+    assert res.solver == "petsc" and res.gradient_norm <= 1e-9
+    assert np.abs(res.x - ref.x).max() < 1e-8
+    assert S.solve_equilibrium(net, levels, params,
+                               workspace=S.FastSolver(net)).solver == "fast"
+    gas = params.replace(gas={"fraction": 0.5})
+    assert S.solve_equilibrium(network_for(lay, gas, levels), levels, gas).solver == "fast"
+    monkeypatch.setattr(S, "LARGE_SHEET_MODULES", 2)
+    row = bench.bench_large(30, timeout=300)              # a forked child: the same path
+    assert row["backend"] == "petsc" and 0 < row["certificate_seconds"] < row["solve_cold"]
+
+
 CERT_SCRIPT = """
 import json, sys, warnings
 import numpy as np
