@@ -1015,8 +1015,8 @@ def solve_equilibrium(network: Network, levels, params: Params, x0=None, *,
     if x0.shape != (network.n_nodes, 2) or not np.isfinite(x0).all():
         raise InputError(f"x0 has shape {x0.shape} or non-finite values; expected finite "
                          f"({network.n_nodes}, 2)")
-    if large_sheet_path(network, params) and solver == "fast" and workspace is None \
-            and boundary_active is None:
+    if solver == "fast" and workspace is None and boundary_active is None \
+            and large_sheet_path(network, params):
         from .distributed import self_comm, solve_equilibrium_distributed
         return solve_equilibrium_distributed(network, levels, params, x0, comm=self_comm())
     gtol, itmax = params.solver.gtol, params.solver.max_iterations
