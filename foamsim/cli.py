@@ -385,13 +385,13 @@ def build_parser() -> ArgumentParser:
                    help="repetitions for the 209 sheet")
     p.add_argument("--timeout", type=finite_float(1, what="a time [s]"), default=3600.0,
                    help="seconds before a large-size worker is stopped and reported")
-    p.add_argument("--backend", choices=("cholmod", "superlu", "amg"), default=None,
+    p.add_argument("--backend", choices=("cholmod", "superlu", "amg", "petsc"), default=None,
                    help="linear algebra of the large cold solves (default: what "
                         "solve_equilibrium takes: CHOLMOD if installed, else SuperLU, and "
                         f"from {LARGE_SHEET_MODULES} modules the distributed solver on one "
-                        "rank if petsc4py "
-                        "is installed; amg: the serial solver with a PETSc GAMG "
-                        "preconditioner and a MUMPS-inertia certificate)")
+                        "rank if petsc4py is installed; petsc: that solver at every size; "
+                        "amg: the serial solver with a PETSc GAMG preconditioner and a "
+                        "MUMPS-inertia certificate)")
     p.add_argument("--out", default=None, help="also write the table as JSON here")
     p.set_defaults(func=c.cmd_bench)
     return ap

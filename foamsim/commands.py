@@ -206,6 +206,12 @@ def cmd_bench(a) -> int:
     if a.backend == "amg":
         from spring_model.petsc_linalg import require_petsc
         require_petsc()                   # petsc4py with MUMPS, or a one-line error now
+    elif a.backend == "petsc":            # not imported here: MPI starts in the workers
+        import importlib.util
+        if importlib.util.find_spec("petsc4py") is None or \
+                importlib.util.find_spec("mpi4py") is None:
+            raise InputError("--backend petsc needs petsc4py and mpi4py (Debian: apt-get "
+                             "install python3-petsc4py)")
     out = OutputFile(a.out) if a.out is not None else None
     pr = Progress()
     warnings.simplefilter("ignore", RuntimeWarning)

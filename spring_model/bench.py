@@ -108,7 +108,7 @@ def _large_child(n, q, backend):
     net = network_for(lay, params, levels)
     t1 = time.perf_counter()
     try:
-        if backend is None and large_sheet_path(net, params):   # what solve_equilibrium takes
+        if backend == "petsc" or (backend is None and large_sheet_path(net, params)):
             from .distributed import (DistributedSolver, self_comm,
                                       solve_equilibrium_distributed)
             ws = DistributedSolver(net, self_comm())
@@ -135,7 +135,8 @@ def _large_child(n, q, backend):
 
 def bench_large(n: int, timeout: float = 3600.0, backend: str | None = None) -> dict:
     """The cold solve of an about-square sheet of ``n`` modules in a child process (its own
-    peak RSS), with the fast solver's linear-algebra ``backend`` (default: its own). A child
+    peak RSS), with the fast solver's linear-algebra ``backend`` (default: what
+    ``solve_equilibrium`` takes; "petsc": the distributed solver on one rank at any size). A child
     that dies (a crash, an out-of-memory kill) or runs past ``timeout`` seconds is reported
     in the row ("error"), never waited on forever; if the caller is interrupted the child is
     killed."""

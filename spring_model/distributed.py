@@ -140,9 +140,10 @@ def partition(network: Network, fixed_dofs, rank: int, size: int) -> Partition:
     a, b = network.springs[:, 0], network.springs[:, 1]
     touch = own[a] | own[b]
     link = network.kind == LINK
-    sid = np.concatenate([np.flatnonzero(touch & ~link), np.flatnonzero(touch & link)])
-    n_capped = int(np.count_nonzero(touch & ~link))     # capped first: views, not copies
-    del touch, link
+    capped = np.flatnonzero(touch & ~link)               # capped first: views, not copies
+    sid = np.concatenate([capped, np.flatnonzero(touch & link)])
+    n_capped = len(capped)
+    del touch, link, capped
     owned_nodes = np.flatnonzero(own)
     ends_nat = np.concatenate([a[sid], b[sid]])
     ghost_nodes = np.setdiff1d(ends_nat, owned_nodes)

@@ -211,6 +211,9 @@ def test_large_sheets_take_the_distributed_path_on_one_rank(monkeypatch):
     monkeypatch.setattr(S, "LARGE_SHEET_MODULES", 2)
     row = bench.bench_large(30, timeout=300)              # a forked child: the same path
     assert row["backend"] == "petsc" and 0 < row["certificate_seconds"] < row["solve_cold"]
+    monkeypatch.setattr(S, "LARGE_SHEET_MODULES", 10 ** 9)
+    assert bench.bench_large(30, timeout=300)["backend"] == "cholmod"
+    assert bench.bench_large(30, timeout=300, backend="petsc")["backend"] == "petsc"
 
 
 CERT_SCRIPT = """
