@@ -467,6 +467,13 @@ def _reference_lines(frec) -> list[str]:
         out.append(f"- FEM discretisation error on `{w['configuration']['id']}` (h = "
                    + ", ".join(f"{h:g}" for h in w["configuration"]["h_values"])
                    + f" mm): at most {max(r):.3f} x the bound where estimated.")
+    floor = {fam: v for fam, v in frec.get("calibrated_parameters", {}).get("at_floor",
+                                                                            {}).items() if v}
+    if floor:
+        names = sorted({k for v in floor.values() for k in v})
+        out.append(f"- At the floor k_internal_min = k_membrane (paper Fig. 2e) in "
+                   f"{len(floor)} of {len(frec.get('folds', []))} folds: the data would take "
+                   f"{', '.join(names)} lower.")
     und = frec.get("calibrated_parameters", {}).get("undetermined")
     if und:
         out.append(f"- Not determined by the calibration data: {', '.join(und)} (a flat "

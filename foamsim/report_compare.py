@@ -59,6 +59,24 @@ def markdown(res: dict) -> str:
                  f"{_f(fb['membrane_strain']['max'])} | {_f(fb['output']['rms'])} | "
                  f"`{f['extension']['name']}` |")
     cp = res["calibrated_parameters"]
+    floor = sorted({k for v in cp.get("at_floor", {}).values() for k in v})
+    if floor:
+        L += ["", f"Fit: {cp['method']}. At the floor k_internal_min = k_membrane (paper Fig. "
+              "2e: the membrane's spring constant is below the module's) in the folds "
+              + ", ".join(f"`{k}`" for k, v in cp["at_floor"].items() if v)
+              + ": there the calibration data would take k_internal_min lower, and the "
+              "floor, a hardware fact, sets it."]
+    multi = [(f["withheld_family"], cid, m) for f in res["folds"]
+             for cid, m in f.get("multistable", {}).items()]
+    if multi:
+        L += ["", "Configurations with more than one stable state at their fold's calibrated "
+              "parameters (seeded perturbed starts, `SpringEvaluator.other_states`; the bound "
+              "uses the cold start from the lattice). Energy of the state used / of the others "
+              "[N mm] (= marks a copy under a symmetry of the configuration):", ""]
+        for fam, cid, m in multi:
+            L.append(f"- fold {fam}: `{cid}` {_f(m['energy'], '.1f')} / " + ", ".join(
+                ("=" if o["same_energy"] else _f(o["energy"], ".1f"))
+                + f" ({_f(o['max_spring_change_mm'], '.2g')} mm)" for o in m["others"]))
     if "profile_factor" in cp:
         L += ["", "How well the calibration data determine the fitted parameters: the factor "
               "by which each can move, the others re-fitted, with the cost within 1 % "

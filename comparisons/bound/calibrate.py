@@ -1,10 +1,11 @@
 """Calibrate the spring model's free parameters to a reference on calibration configs only.
 
 Equilibrium depends only on stiffness ratios, so k_membrane stays fixed (from the virtual
-membrane pull); fitted: k_internal_min and k_internal_max, spring-model parameters only. A and
-the sensor reading are never fitted (A would enter both sides' Eq. (1) and a fit removes the
-compression term; issue 11): the Eq. (1) output is compared as a function of A instead
-(``compare.output_error_by_A``). Residuals: each quantity's error divided by that
+membrane pull); fitted: k_internal_min and k_internal_max, spring-model parameters only, with
+k_membrane <= k_internal_min <= k_internal_max (paper Fig. 2e), by Nelder-Mead on cold
+solves. A and the sensor reading are never fitted (A would enter both sides' Eq. (1) and a
+fit removes the compression term; issue 11): the Eq. (1) output is compared as a function of
+A instead (``compare.output_error_by_A``). Residuals: each quantity's error divided by that
 quantity's RMS over the reference, so strains and forces weigh alike; radius and sensor
 positions (x, y relative to the centre) by the RMS of the radius growth r - r_min, so that
 geometry counts by how far the modules inflate, not by their size. ``contact_force`` and
@@ -12,11 +13,12 @@ geometry counts by how far the modules inflate, not by their size. ``contact_for
 """
 from __future__ import annotations
 
+import time
 import warnings
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import least_squares
+from scipy.optimize import least_squares, minimize
 
 from spring_model.layout import parse_layout
 from spring_model.network import network_for
@@ -36,13 +38,10 @@ FITTED = ("k_internal_min", "k_internal_max")
 QUANTITIES_FITTED = ("radius", "rel_position", "membrane_strain", "hoop_force")
 GEOMETRIC = ("radius", "rel_position")   # normalised by the RMS inflation r - r_min
 # Solves to EVAL_GTOL, far tighter than the parameter file's gtol (1e-5 N): the fit's
-# derivatives are taken at these equilibria (implicitly, or by the cross-check's finite
-# differences of relative step DIFF_STEP in log parameters, where a warm solve at gtol could
-# return its start unchanged, a zero derivative). Clear of float64's floor: a stiff trial
-# point in a fold stalled at 7.8e-9 N (2026-12-16; the solver aims at gtol / 2). 1e-7 N:
-# positions to ~1e-7 mm.
+# derivatives are taken at these equilibria (implicitly). Clear of float64's floor: a stiff
+# trial point in a fold stalled at 7.8e-9 N (2026-12-16; the solver aims at gtol / 2).
+# 1e-7 N: positions to ~1e-7 mm.
 EVAL_GTOL = 1e-7     # [N]
-DIFF_STEP = 1e-4
 IMPLICIT_EPS = 1e-5  # step of the implicit derivatives' central differences (no solves)
 # A cold start on a symmetric lattice can land on a symmetric saddle whose negative curvature
 # is too weak for the solver's escape (unequal_centre_high at k_i 1.06 / 21.8 N/mm: the soft
@@ -50,6 +49,14 @@ IMPLICIT_EPS = 1e-5  # step of the implicit derivatives' central differences (no
 # are tried, and the configurations that needed one are reported.
 PERTURBED_STARTS = 3
 PERTURBATION_MM = 0.05
+# Multistability probe (``SpringEvaluator.other_states``): per configuration PROBE_SEEDS
+# seeded starts at each perturbation scale; distinct states differ by > DISTINCT_MM in some
+# spring length (near a bifurcation one state's solves scatter by ~0.03 mm along the soft
+# mode: unequal_centre_high at the floor, 2026-12-18).
+PROBE_SEEDS = 4
+PROBE_SCALES_MM = (1.0, 3.0, 6.0)
+PROBE_SHIFT_MM = 6.0
+DISTINCT_MM = 0.1
 
 
 def with_theta(params: Params, theta) -> Params:
@@ -58,38 +65,42 @@ def with_theta(params: Params, theta) -> Params:
 
 
 class SpringEvaluator:
-    """Spring-model quantities of many configurations, warm-started across parameter sets,
-    solved to EVAL_GTOL. A failed warm solve is retried from the lattice with a fresh
-    workspace, then from PERTURBED_STARTS seeded perturbed lattices; ``perturbed`` names the
-    configurations that needed one."""
+    """Spring-model quantities of many configurations, solved to EVAL_GTOL, each solve cold:
+    from the lattice with a fresh workspace, so the state is a function of the parameters
+    (a warm start, or a kept workspace's factor, changes the Newton path and, where a
+    configuration has several stable states, the state: issue 11, random7_4 alternated
+    between two minima on repeated evaluations of one point). Where a fresh cold solve was
+    compared with the FEM's own path (a 10-step ramp of the levels from the rest state) they
+    agreed to 2e-8 mm (4 multistable cases, 2026-12-17). A cold solve that fails is retried
+    from PERTURBED_STARTS seeded perturbed lattices; ``perturbed`` names the configurations
+    that needed one."""
 
     def __init__(self, configs: list[Config], params: Params):
         self.configs = configs
         self.params = params
-        self.nets, self.ws, self.x = [], [], []
+        self.nets, self.x = [], []
         for c in configs:
             lay = parse_layout(c.layout)
             net = network_for(lay, params, np.array(c.rest_levels()), sleeve=c.sleeve)
             self.nets.append(net)
-            self.ws.append(FastSolver(net))
             self.x.append(None)
         self.active = [False] * len(configs)   # strain-limiting boundary at the last answer
+        self.energy = [None] * len(configs)    # [N mm] at the last answer
         self._patterns = [None] * len(configs)  # reduced-Hessian patterns (jacobian)
         self._last = (None, None)               # (params, fitted quantities) of the last call
         self.perturbed: set = set()
 
     def _cold(self, i: int, lv, tight: Params):
-        self.ws[i] = FastSolver(self.nets[i])
         try:
-            return solve_equilibrium(self.nets[i], lv, tight, workspace=self.ws[i])
+            return solve_equilibrium(self.nets[i], lv, tight, workspace=FastSolver(self.nets[i]))
         except ConvergenceError as first:
             x0 = lattice_guess(self.nets[i], lv, tight)
             for seed in range(PERTURBED_STARTS):
                 xp = x0 + np.random.default_rng(seed).normal(scale=PERTURBATION_MM,
                                                              size=x0.shape)
-                self.ws[i] = FastSolver(self.nets[i])
                 try:
-                    r = solve_equilibrium(self.nets[i], lv, tight, x0=xp, workspace=self.ws[i])
+                    r = solve_equilibrium(self.nets[i], lv, tight, x0=xp,
+                                          workspace=FastSolver(self.nets[i]))
                 except ConvergenceError:
                     continue
                 self.perturbed.add(self.configs[i].id)
@@ -106,16 +117,57 @@ class SpringEvaluator:
             tight = params.replace(solver={"gtol": EVAL_GTOL})
             for i, c in enumerate(self.configs):
                 lv = np.array(c.levels)
-                try:
-                    r = solve_equilibrium(self.nets[i], lv, tight, x0=self.x[i],
-                                          workspace=self.ws[i])
-                except ConvergenceError:
-                    # a warm start can sit on the far side of a saddle of the new parameters:
-                    # cold starts (class docstring), else raise
-                    r = self._cold(i, lv, tight)
-                self.x[i], self.active[i] = r.x, r.boundary_active
+                r = self._cold(i, lv, tight)
+                self.x[i], self.active[i], self.energy[i] = r.x, r.boundary_active, r.energy
                 out.append(qfun(r.x, self.nets[i], lv, params))
         self._last = (params, out) if fitted_only else (None, None)
+        return out
+
+    def other_states(self, params: Params, seeds: int = PROBE_SEEDS,
+                     scales=PROBE_SCALES_MM) -> dict:
+        """Certified minima other than the one ``quantities`` returned at ``params`` (call it
+        first), found from seeded perturbed lattices (normal, sd ``scales`` mm per
+        coordinate) and from lattices with one module's centre node moved PROBE_SHIFT_MM
+        (each module, 3 directions): {config id: {"energy": the used state's [N mm],
+        "others": [{"energy", "max_spring_change_mm", "same_energy"}]}}, for the
+        multistable configurations only. States
+        are told apart by their spring lengths (blind to rigid motions), distinct where one
+        differs by more than DISTINCT_MM; ``same_energy`` (to 1e-9 relative) marks a copy
+        of a state under a symmetry of the configuration. A probe, not a proof: a state no
+        start reaches is not seen."""
+        from spring_model.physics import spring_geometry
+        tight = params.replace(solver={"gtol": EVAL_GTOL})
+        out = {}
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            for i, c in enumerate(self.configs):
+                net, lv = self.nets[i], np.array(c.levels)
+                x0 = lattice_guess(net, lv, tight)
+                found = [spring_geometry(self.x[i], net)[1]]
+                others = []
+                starts = [x0 + np.random.default_rng(seed).normal(scale=sc_mm, size=x0.shape)
+                          for sc_mm in scales for seed in range(seeds)]
+                for m in net.centre:
+                    for a in (0.0, 2 * np.pi / 3, 4 * np.pi / 3):
+                        xs = x0.copy()
+                        xs[m] += PROBE_SHIFT_MM * np.array([np.cos(a), np.sin(a)])
+                        starts.append(xs)
+                for xp in starts:
+                    try:
+                        r = solve_equilibrium(net, lv, tight, x0=xp,
+                                              workspace=FastSolver(net))
+                    except ConvergenceError:
+                        continue
+                    ln = spring_geometry(r.x, net)[1]
+                    if min(np.abs(ln - f).max() for f in found) > DISTINCT_MM:
+                        found.append(ln)
+                        others.append({
+                            "energy": float(r.energy),
+                            "max_spring_change_mm": float(np.abs(ln - found[0]).max()),
+                            "same_energy": bool(abs(r.energy - self.energy[i])
+                                                <= 1e-9 * abs(self.energy[i]))})
+                if others:
+                    out[c.id] = {"energy": float(self.energy[i]), "others": others}
         return out
 
     def jacobian(self, curves, eps: float = IMPLICIT_EPS,
@@ -168,6 +220,7 @@ class SpringEvaluator:
 # PROFILE_RISE of its value while the parameter moves by more than UNDETERMINED_FACTOR
 # (the other parameters re-fitted; ``profile_factors``).
 PROFILE_RISE = 0.01
+PROFILE_STEP = 1e-3      # central-difference step of the profile's Jacobian, log parameters
 UNDETERMINED_FACTOR = 2.0
 
 
@@ -197,24 +250,58 @@ class Calibration:
     # {name: factor} from ``profile_factors``; None where it is unbounded (no curvature of
     # the cost along the parameter, or a factor beyond float range): JSON has no infinity
     profile_factor: dict | None = None
+    at_floor: tuple = ()       # parameters the fit left at their lower bound
+    at_cap: bool = False       # k_internal_max ended at K_INTERNAL_CAP
+    seconds: float = 0.0       # wall time of the fit
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Calibration":
+        """The inverse of ``dataclasses.asdict`` through JSON (tuples come back as lists)."""
+        return cls(**{**d, "perturbed": tuple(d["perturbed"]), "at_floor": tuple(d["at_floor"])})
 
     def undetermined(self) -> list:
-        """The fitted parameters the calibration data do not determine (see PROFILE_RISE)."""
+        """The fitted parameters the calibration data do not determine (see PROFILE_RISE);
+        a parameter at its floor is set by the floor, not by the data (``at_floor``)."""
         return [k for k, f in (self.profile_factor or {}).items()
-                if f is None or f > UNDETERMINED_FACTOR]
+                if (f is None or f > UNDETERMINED_FACTOR) and k not in self.at_floor]
+
+
+# Nelder-Mead in the log unknowns (``calibrate``): no derivatives, so a configuration passing
+# through a bifurcation inside the fitted range (issue 11: unequal_centre_high's smallest
+# reduced-Hessian eigenvalue 2.6e-9 N/mm at 4.64 / 15.64 N/mm, where its implicit derivatives
+# are 14-134x the finite differences) cannot stall the fit; TRF stopped there as "converged"
+# in the uniform fold (cost 24.03, Nelder-Mead 21.62 from 3 of 3 starts; 2026-12-17).
+NM_XATOL = 1e-5          # in log parameters: relative 1e-5
+NM_FATOL = 1e-7          # in the cost 1/2 |r|^2 (costs here 0-30)
+NM_STEP = 0.2            # initial simplex: +0.2 in each log unknown (x1.22)
+NM_MAXFEV_PER_UNKNOWN = 200
+AT_FLOOR_TOL = 1e-4      # a log unknown within this of its lower bound is at the floor
+# k_internal_max above K_INTERNAL_CAP is an infeasible trial point: the internal springs are
+# then rigid to 0.1 % of the membrane's compliance (k_m ~1.2 N/mm), and the link_contact fits
+# crawled to 1.8e5 N/mm along a flat valley at 170 s a fit (2026-12-18). A numerical limit,
+# not a hardware fact: a fit that ends there is reported ``at_cap``.
+K_INTERNAL_CAP = 1e3     # [N/mm]
 
 
 def calibrate(configs: list[Config], reference, params: Params, theta0=None,
-              extra=(), jacobian: str = "implicit") -> Calibration:
-    """Least-squares fit of (k_internal_min, k_internal_max) in log space.
+              extra=(), method: str = "nelder-mead") -> Calibration:
+    """Fit of (k_internal_min, k_internal_max) in log space, minimising 1/2 |r|^2.
 
-    ``reference``: a list of per-config quantity dicts (QUANTITIES_FITTED), with
-    k_internal_max >= k_internal_min enforced. ``extra``: further fitted
-    parameters as (name, setter(params, value) -> params, initial value > 0), e.g. a spring-
-    model extension's stiffness. Entries NaN in the reference (undefined there) are skipped.
-    ``jacobian``: "implicit" (``SpringEvaluator.jacobian``, default) or "2-point" (finite
-    differences of solves, relative step DIFF_STEP; ~3x the solves, kept as a cross-check).
+    ``reference``: a list of per-config quantity dicts (QUANTITIES_FITTED). Bounds:
+    k_internal_max >= k_internal_min >= k_membrane (the floor; paper Fig. 2e measured the
+    membrane's spring constant below the module's, and without it the fits ran towards
+    near-mechanisms, k_internal_min 0.02-0.2 N/mm, where the cost is flat and the spring model
+    bifurcates). ``extra``: further fitted parameters as (name, setter(params, value) ->
+    params, initial value > 0), e.g. a spring-model extension's stiffness. Entries NaN in the
+    reference (undefined there) are skipped. An extra may carry a fourth entry, its lower
+    bound (> 0; e.g. a gas fraction the data would take to 0). ``method``: "nelder-mead" (default, see NM_*) or
+    "trf" (least squares with the implicit Jacobian ``SpringEvaluator.jacobian``; fast where
+    the equilibria are smooth in the parameters, kept as a cross-check). The profile factors
+    come from central differences of the residual at the optimum either way.
     """
+    if method not in ("nelder-mead", "trf"):
+        raise ValueError(f"method {method!r}: expected 'nelder-mead' or 'trf'")
+    t_start = time.perf_counter()
     ev = SpringEvaluator(configs, params)
     ref0 = reference
     masks = [{q: np.isfinite(np.ravel(r[q])) for q in QUANTITIES_FITTED} for r in ref0]
@@ -228,27 +315,30 @@ def calibrate(configs: list[Config], reference, params: Params, theta0=None,
     t0 = np.array(list(theta0 if theta0 is not None else
                        [params.module.k_internal_min, params.module.k_internal_max])
                   + [e[2] for e in extra], dtype=float)
-    # unknowns: log k_internal_min, log(k_internal_max / k_internal_min) >= 0 (k_i rises with
-    # the level, paper Fig. 2e; the parameter file refuses the reverse), log of each extra
+    # unknowns: log k_internal_min >= log k_membrane, log(k_internal_max / k_internal_min)
+    # >= 0 (k_i rises with the level, paper Fig. 2e; the parameter file refuses the reverse),
+    # log of each extra
     def full(z):
         return np.concatenate([[np.exp(z[0]), np.exp(z[0] + z[1])], np.exp(z[2:])])
 
     def params_of(th):
         p = with_theta(params, th[:2])
-        for (name, setter, _), v in zip(extra, th[2:]):
-            p = setter(p, float(v))
+        for e, v in zip(extra, th[2:]):
+            p = e[1](p, float(v))
         return p
 
     n_res = []
 
     def resid(z):
         th = full(z)
+        if th[1] > K_INTERNAL_CAP * (1 + 1e-12) and n_res:
+            return np.full(n_res[0], 1e3)        # infeasible (K_INTERNAL_CAP)
         try:
             qs = ev.quantities(params_of(th), fitted_only=True)
         except ConvergenceError:
             # no verified minimum at this trial point (e.g. a soft module buckles): an
-            # infeasible step, which the trust region rejects; the accepted fit is checked
-            # by the callers' own solves
+            # infeasible point, which both methods reject; the accepted fit is checked by
+            # the callers' own solves
             if not n_res:
                 raise
             return np.full(n_res[0], 1e3)
@@ -259,8 +349,7 @@ def calibrate(configs: list[Config], reference, params: Params, theta0=None,
 
     def jac(z):
         # the residuals' derivatives in z by implicit differentiation (SpringEvaluator.
-        # jacobian): the warm solves at z return at once (least_squares asks for the
-        # Jacobian where it has just evaluated the residuals)
+        # jacobian), at the equilibria of the last residual evaluation when it was at z
         eye = np.eye(len(z))
         curves = [lambda t, j=j: params_of(full(z + t * eye[j])) for j in range(len(z))]
         # z[1] = log(k_max / k_min) >= 0: one-sided at its bound
@@ -270,20 +359,54 @@ def calibrate(configs: list[Config], reference, params: Params, theta0=None,
                 for j in range(len(z))]
         return np.column_stack(cols)
 
-    z0 = np.concatenate([[np.log(t0[0]), max(np.log(t0[1] / t0[0]), 1e-6)], np.log(t0[2:])])
+    floor = np.log(params.module.k_membrane)
+    z0 = np.concatenate([[max(np.log(t0[0]), floor), max(np.log(t0[1] / t0[0]), 1e-6)],
+                         np.log(t0[2:])])
     lo = np.full(len(z0), -np.inf)
-    lo[1] = 0.0
-    res = least_squares(resid, z0, jac=jac if jacobian == "implicit" else "2-point",
-                        bounds=(lo, np.inf), method="trf", x_scale=1.0,
-                        diff_step=DIFF_STEP, xtol=1e-10, ftol=1e-12, gtol=1e-10, max_nfev=200)
-    th = full(res.x)
+    lo[0], lo[1] = floor, 0.0
+    for k, e in enumerate(extra):
+        if len(e) > 3:
+            lo[2 + k] = np.log(e[3])
+            z0[2 + k] = max(z0[2 + k], lo[2 + k])
+    if method == "trf":
+        res = least_squares(resid, z0, jac=jac, bounds=(lo, np.inf), method="trf",
+                            x_scale=1.0, xtol=1e-10, ftol=1e-12, gtol=1e-10, max_nfev=200)
+        z, cost, nfev, ok, msg = res.x, float(res.cost), int(res.nfev), bool(res.success), \
+            res.message
+    else:
+        simplex = np.vstack([z0] + [z0 + NM_STEP * e for e in np.eye(len(z0))])
+        res = minimize(lambda z: 0.5 * float(np.sum(resid(z) ** 2)), z0, method="Nelder-Mead",
+                       bounds=[(b if np.isfinite(b) else None, None) for b in lo],
+                       options={"xatol": NM_XATOL, "fatol": NM_FATOL,
+                                "maxfev": NM_MAXFEV_PER_UNKNOWN * len(z0),
+                                "initial_simplex": simplex})
+        z, cost, nfev, ok, msg = res.x, float(res.fun), int(res.nfev), bool(res.success), \
+            str(res.message)
+    th = full(z)
+    r = resid(z)
+    # the profile's Jacobian by central differences of the (cold, so path-free) residual:
+    # the implicit one is wrong next to a bifurcation (14-134x at unequal_centre_high), and
+    # at the floor it made the profile factors ~1.00002 (2026-12-18)
+    # (one-sided where k_internal_max = k_internal_min: the parameter file refuses the reverse)
+    cols = []
+    for j, e in enumerate(np.eye(len(z))):
+        if j == 1 and z[1] < PROFILE_STEP:
+            cols.append((resid(z + PROFILE_STEP * e) - r) / PROFILE_STEP)
+        else:
+            cols.append((resid(z + PROFILE_STEP * e) - resid(z - PROFILE_STEP * e))
+                        / (2 * PROFILE_STEP))
+    J = np.column_stack(cols)
     # the profile in (log k_min, log k_max, log extras): z -> that basis is linear
     T = np.eye(len(z0))
     T[1, 0] = 1.0                                    # log k_max = z0 + z1
-    Jlog = res.jac @ np.linalg.inv(T)
-    pf = profile_factors(Jlog, float(res.cost))
-    return Calibration(theta=dict(zip(names, map(float, th))), cost=float(res.cost),
-                       nfev=int(res.nfev), success=bool(res.success), message=res.message,
-                       perturbed=tuple(sorted(ev.perturbed)),
+    pf = profile_factors(J @ np.linalg.inv(T), 0.5 * float(r @ r))
+    at_floor = tuple(n for n, zi, b in zip(names, z, lo) if zi - b < AT_FLOOR_TOL)
+    # z1 at 0 means k_max = k_min, not a floor of k_max
+    at_floor = tuple(n for n in at_floor if n != "k_internal_max")
+    at_cap = th[1] > K_INTERNAL_CAP * (1 - 1e-3)
+    return Calibration(theta=dict(zip(names, map(float, th))), cost=cost, nfev=nfev,
+                       success=ok, message=msg, perturbed=tuple(sorted(ev.perturbed)),
                        profile_factor={k: float(f) if np.isfinite(f) else None
-                                       for k, f in zip(names, pf)})
+                                       for k, f in zip(names, pf)},
+                       at_floor=at_floor, at_cap=bool(at_cap),
+                       seconds=time.perf_counter() - t_start)

@@ -18,6 +18,7 @@ Pipeline (pure functions on records; files only in the application layer):
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import time
 import warnings
@@ -35,10 +36,10 @@ from spring_model.records import to_json
 from . import extension as ext
 from spring_model.params import COMPRESSIONS
 
-from .calibrate import (FITTED, PROFILE_RISE, QUANTITIES_FITTED, UNDETERMINED_FACTOR,
+from .calibrate import (FITTED, Calibration, PROFILE_RISE, QUANTITIES_FITTED, UNDETERMINED_FACTOR,
                         SpringEvaluator, calibrate, with_theta)
 from .configs import Config, envelope, folds, nearest_calibration
-from .fem_sweep import raise_failures
+from .fem_sweep import default_cache_dir, raise_failures
 from .metrics import entry_errors, error_stats, stats_by_class
 from .quantities import CLASSES, QUANTITIES, UNITS, fem_quantities, sensor_classes
 
@@ -283,27 +284,51 @@ class ComparisonResult:
         return to_json(self.record)
 
 
-def run_fold(fold, by_id, fem_q, ctx, p_km: Params) -> tuple[dict, dict]:
+def fits_key(fold, keys: dict, params_text: str) -> str:
+    """Cache key of one fold's fits: its calibration configurations' FEM cache keys (which
+    hold the configuration, mesh, FEM code), the load cell's (k_membrane), the whole
+    parameter file and the spring-side code (spring_model, comparisons/bound)."""
+    h = hashlib.sha256(json.dumps({"cal": [keys[i] for i in fold.calibration],
+                                   "loadcell": keys["loadcell"], "params": params_text},
+                                  sort_keys=True).encode())
+    root = Path(__file__).resolve().parents[2]
+    for d in ("spring_model", "comparisons/bound"):
+        for f in sorted((root / d).glob("*.py")):
+            h.update(f.name.encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()[:20]
+
+
+def run_fold(fold, by_id, fem_q, ctx, p_km: Params, fits: dict | None = None
+             ) -> tuple[dict, dict]:
     """One leave-one-family-out fold: calibration, error sources and extension choice on the
-    calibration configurations only; errors on the withheld family. Returns (record, arrays)."""
+    calibration configurations only; errors on the withheld family. ``fits``: this fold's
+    fits from an earlier run of the same inputs (``fits_key``; {"base": Calibration dict,
+    "candidates": {name: Calibration dict}}), used instead of fitting. Returns (record,
+    arrays; arrays["fits"] the fits made or reused)."""
     cal_cfgs = [by_id[i] for i in fold.calibration]
     held_cfgs = [by_id[i] for i in fold.withheld]
     ref_cal = [fem_q[i] for i in fold.calibration]
     ref_held = [fem_q[i] for i in fold.withheld]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        cal = calibrate(cal_cfgs, ref_cal, p_km)
+        cal = (Calibration.from_dict(fits["base"]) if fits else
+               calibrate(cal_cfgs, ref_cal, p_km))
         p_cal = with_theta(p_km, [cal.theta[k] for k in FITTED])
         ev_cal, ev_held = SpringEvaluator(cal_cfgs, p_cal), SpringEvaluator(held_cfgs, p_cal)
         cal_q = ev_cal.quantities(p_cal)
         held_q = ev_held.quantities(p_cal)
+        multistable = {**ev_cal.other_states(p_cal), **ev_held.other_states(p_cal)}
     qs = list(QUANTITIES)
     sources = largest_sources(cal_q, ref_cal, [(i, ctx[i]) for i in fold.calibration])
     cands = ext.candidates_for(sources)
     top = next((s_["name"] for s_ in sources if s_["name"] in cands[0].targets), "none")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        fits = [ext.calibrate_candidate(c, cal_cfgs, ref_cal, p_km, cal.theta) for c in cands]
+        old = (fits or {}).get("candidates", {})
+        fits = [ext.calibrate_candidate(c, cal_cfgs, ref_cal, p_km, cal.theta,
+                                        Calibration.from_dict(old[c.name]) if c.name in old
+                                        else None) for c in cands]
         ex = ext.choose_fitted(fits)
         ev_ex = SpringEvaluator(held_cfgs, ex["params"])
         ex_q = ev_ex.quantities(ex["params"])
@@ -316,8 +341,13 @@ def run_fold(fold, by_id, fem_q, ctx, p_km: Params) -> tuple[dict, dict]:
         "calibration_configs": list(fold.calibration), "withheld_configs": list(fold.withheld),
         "calibrated_parameters": {"k_membrane": p_km.module.k_membrane, **cal.theta,
                                   "cost": cal.cost, "nfev": cal.nfev, "success": cal.success,
+                                  "seconds": cal.seconds, "method": "nelder-mead", "at_floor": list(cal.at_floor),
+                                  "at_cap": cal.at_cap,
                                   "profile_factor": cal.profile_factor,
                                   "undetermined": cal.undetermined()},
+        # other certified minima of the spring model at the calibrated parameters (a probe,
+        # SpringEvaluator.other_states); the bound uses the cold start's state
+        "multistable": multistable,
         "bound": strip(before), "bound_by_class": {q: before[q]["by_class"] for q in qs},
         "largest_sources_calibration": sources,
         "extension": {"name": ex["name"], "description": ex["description"],
@@ -325,7 +355,8 @@ def run_fold(fold, by_id, fem_q, ctx, p_km: Params) -> tuple[dict, dict]:
                       "chosen_because": f"lowest calibration cost of the candidates "
                                         f"addressing the top-ranked calibration source {top}",
                       "candidates": [{"name": f["name"], "calibration_cost": f["theta"]["cost"],
-                                      "parameters": f["theta"]} for f in fits],
+                                      "parameters": f["theta"], "fit": f["fit"]}
+                                     for f in fits],
                       "base_calibration_cost": cal.cost,
                       "withheld_after": strip(after)},
         "nearest_calibration": {c.id: nearest_calibration(c, cal_cfgs) for c in held_cfgs},
@@ -335,11 +366,15 @@ def run_fold(fold, by_id, fem_q, ctx, p_km: Params) -> tuple[dict, dict]:
                              "extension_fit": list(ex["perturbed"]),
                              "extension_model": sorted(ev_ex.perturbed)},
     }
-    return rec, {"held_q": held_q, "ref_held": ref_held, "params": p_cal, "ext_q": ex_q}
+    made = {"base": asdict(cal), "candidates": {f["name"]: asdict(f["calibration"])
+                                                for f in fits}}
+    return rec, {"held_q": held_q, "ref_held": ref_held, "params": p_cal, "ext_q": ex_q,
+                 "fits": made}
 
 
 def run(subset="full", *, h=1.0, workers=2, scheduler=None, cache_dir=None, params: Params,
-        params_text: str, progress=None, renders=True, mapper=None) -> ComparisonResult:
+        params_text: str, progress=None, renders=True, mapper=None,
+        fit_cache: bool = True) -> ComparisonResult:
     """The comparison: FEM sweep (cached), leave-one-family-out folds, uncalibrated models.
 
     workers, scheduler : the FEM sweep's Dask cluster (``fem_sweep.run_sweep``): ``workers``
@@ -348,6 +383,9 @@ def run(subset="full", *, h=1.0, workers=2, scheduler=None, cache_dir=None, para
         ``spring_model.consensus.serial_map``; a parallel one gives the same record).
     progress : optional callback ``progress(stage, done, total, note)`` (the FEM sweep's
         runs, then one call per fold as it ends).
+    fit_cache : reuse each fold's fits from ``<cache_dir>/fits/<fits_key>.json`` when its
+        inputs and the spring-side code are unchanged (written here, as the FEM cache); the
+        folds' statistics, probes and figures are recomputed either way.
     Raises ConvergenceError when an FEM run found no verified equilibrium, RuntimeError
     when one failed otherwise (the failing configurations named)."""
     def note(stage, text, done=None, total=None):
@@ -386,9 +424,25 @@ def run(subset="full", *, h=1.0, workers=2, scheduler=None, cache_dir=None, para
         n_done[0] += 1
         note("compare", f"fold {fds[k].withheld_family} withheld done (calibrated on "
                         f"{len(fds[k].calibration)})", n_done[0], len(fds))
-    note("compare", f"{len(fds)} folds: each family withheld in turn", 0, len(fds))
-    results = (mapper or serial_map)(run_fold, [(fd, by_id, fem_q, ctx, p_km) for fd in fds],
+    fit_dir = Path(cache_dir or default_cache_dir()) / "fits"
+    fkeys = [fits_key(fd, sw["keys"], params_text) for fd in fds]
+    old = []
+    for k in fkeys:
+        try:
+            old.append(json.loads((fit_dir / f"{k}.json").read_text()) if fit_cache else None)
+        except (OSError, ValueError):
+            old.append(None)
+    note("compare", f"{len(fds)} folds: each family withheld in turn ("
+                    f"{sum(o is not None for o in old)} with cached fits)", 0, len(fds))
+    results = (mapper or serial_map)(run_fold, [(fd, by_id, fem_q, ctx, p_km, o)
+                                                for fd, o in zip(fds, old)],
                                      on_done=fold_done)
+    for k, o, (_, farr) in zip(fkeys, old, results):
+        if o is None and fit_cache:
+            fit_dir.mkdir(parents=True, exist_ok=True)
+            tmp = fit_dir / f".{k}.json.tmp"
+            tmp.write_text(to_json(farr["fits"]))
+            tmp.replace(fit_dir / f"{k}.json")
     for fd, (frec, farr) in zip(fds, results):
         fold_recs.append(frec)
         held_ids += list(fd.withheld)
@@ -486,6 +540,10 @@ def run(subset="full", *, h=1.0, workers=2, scheduler=None, cache_dir=None, para
             "k_membrane": km_fem, "k_membrane_source": "FEM membrane pull (fixed, not fitted)",
             "fitted": list(FITTED), "fitted_quantities": list(QUANTITIES_FITTED),
             "fitted_on": "each fold's calibration configurations only",
+            "method": "Nelder-Mead on cold solves, k_membrane <= k_internal_min <= "
+                      "k_internal_max (calibrate.calibrate)",
+            "at_floor": {f["withheld_family"]: f["calibrated_parameters"]["at_floor"]
+                         for f in fold_recs},
             "per_fold": {f["withheld_family"]: {k: f["calibrated_parameters"][k]
                                                 for k in FITTED} for f in fold_recs},
             # how far each parameter can move, the others re-fitted, within 1 % of the cost
@@ -502,6 +560,8 @@ def run(subset="full", *, h=1.0, workers=2, scheduler=None, cache_dir=None, para
                          "k_internal_max": params.module.k_internal_max},
             "loadcell": lc_theta},
         "folds": fold_recs,
+        # folds whose fits came from the fit cache (run(fit_cache)); the rest were fitted now
+        "fold_fits_cached": [fd.withheld_family for fd, o in zip(fds, old) if o is not None],
         "bound": {"withheld": withheld, "withheld_pooled": pooled,
                   "uncalibrated": uncal, "uncalibrated_loadcell": uncal_lc},
         "output_error_by_A": by_A,

@@ -29,7 +29,7 @@ from typing import Callable
 
 from spring_model.params import Params
 
-from .calibrate import FITTED, calibrate, with_theta
+from .calibrate import FITTED, Calibration, calibrate, with_theta
 
 
 @dataclass(frozen=True)
@@ -41,6 +41,7 @@ class Candidate:
     initial: float
     setter: Callable
     prepare: Callable = lambda p: p
+    lower: float | None = None     # the parameter's lower bound in the fit (None: > 0)
 
 
 CANDIDATES = (
@@ -61,20 +62,28 @@ CANDIDATES = (
               "(fraction of an ideal gas in a cavity of fixed height) fitted, free radius kept",
               ("stronger_neighbour", "weaker_neighbour", "similar_neighbour", "sleeve",
                "high_inflation"),
-              "gas_fraction", 0.5, lambda p, v: p.replace(gas={"fraction": v})),
+              "gas_fraction", 0.5, lambda p, v: p.replace(gas={"fraction": v}),
+              # 1e-3: an area stiffness ~0.1 % of the sealed module's; the fits went to 0
+              # (2026-12-18), which log space cannot reach: at the bound means "no gas"
+              lower=1e-3),
 )
 
 
 def calibrate_candidate(cand: Candidate, cal_configs, reference, params_km: Params,
-                        base_theta: dict) -> dict:
-    """Fit one candidate on the calibration configs, from the base model's fitted values."""
+                        base_theta: dict, cached: Calibration | None = None) -> dict:
+    """Fit one candidate on the calibration configs, from the base model's fitted values
+    (``cached``: that fit's result from an earlier run of the same inputs, not refitted)."""
     p0 = cand.prepare(params_km)
-    cal = calibrate(cal_configs, reference, p0, theta0=[base_theta[k] for k in FITTED],
-                    extra=((cand.parameter, cand.setter, cand.initial),))
+    ex = (cand.parameter, cand.setter, cand.initial) + (() if cand.lower is None
+                                                        else (cand.lower,))
+    cal = cached or calibrate(cal_configs, reference, p0,
+                              theta0=[base_theta[k] for k in FITTED], extra=(ex,))
     p = cand.setter(with_theta(p0, [cal.theta[k] for k in FITTED]), cal.theta[cand.parameter])
     return {"name": cand.name, "description": cand.description, "targets": list(cand.targets),
-            "theta": {**cal.theta, "cost": cal.cost, "success": cal.success}, "params": p,
-            "perturbed": cal.perturbed}
+            "theta": {**cal.theta, "cost": cal.cost, "success": cal.success},
+            "fit": {"nfev": cal.nfev, "seconds": cal.seconds, "at_floor": list(cal.at_floor),
+                    "at_cap": cal.at_cap, "message": cal.message}, "params": p,
+            "perturbed": cal.perturbed, "calibration": cal}
 
 
 def candidates_for(sources: list) -> list:

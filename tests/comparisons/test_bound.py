@@ -119,12 +119,12 @@ def test_implicit_derivatives_match_finite_differences_of_solves():
                                            err_msg=f"{cfgs[i].id} {j} {q}")
 
 
-@pytest.mark.parametrize("jacobian", ["implicit", "2-point"])
-def test_calibration_recovers_known_parameters_from_a_spring_reference(jacobian):
+@pytest.mark.parametrize("method", ["nelder-mead", "trf"])
+def test_calibration_recovers_known_parameters_from_a_spring_reference(method):
     cfgs = [c for c in envelope() if c.family in ("one_neighbour", "random7")][:6]
     truth = (2.5, 7.0)
     ref = SpringEvaluator(cfgs, PARAMS).quantities(with_theta(PARAMS, truth))
-    cal = calibrate(cfgs, ref, PARAMS, jacobian=jacobian)
+    cal = calibrate(cfgs, ref, PARAMS, method=method)
     assert set(cal.theta) == {"k_internal_min", "k_internal_max"}      # A is never fitted
     got = [cal.theta[k] for k in ("k_internal_min", "k_internal_max")]
     assert cal.success
@@ -155,3 +155,35 @@ def test_calibration_record_is_json_safe_when_a_parameter_is_unbounded():
                     profile_factor={"k_internal_min": None, "k_internal_max": 1.1})
     assert c.undetermined() == ["k_internal_min"]
     json.dumps({"p": c.profile_factor}, allow_nan=False)
+
+
+def test_calibration_stops_at_the_membrane_floor():
+    """A reference whose k_internal_min lies below k_membrane: the fit ends on the floor
+    k_internal_min = k_membrane (paper Fig. 2e), names it ``at_floor`` and does not count it
+    as undetermined."""
+    cfgs = [c for c in envelope() if c.family in ("one_neighbour", "random7")][:4]
+    km = PARAMS.module.k_membrane
+    ref = SpringEvaluator(cfgs, PARAMS).quantities(with_theta(PARAMS, (0.4 * km, 7.0)))
+    cal = calibrate(cfgs, ref, PARAMS)
+    assert cal.success and cal.at_floor == ("k_internal_min",)
+    assert cal.theta["k_internal_min"] == pytest.approx(km, rel=1e-4)
+    assert "k_internal_min" not in cal.undetermined()
+    assert cal.cost > 1e-6                   # the truth is out of reach: a real residual
+
+
+def test_evaluator_state_is_a_function_of_the_parameters():
+    """Each evaluation is cold with a fresh workspace: the same parameters give identical
+    quantities whatever was evaluated before (random7_4 is bistable at these stiffnesses:
+    a kept workspace returned its two minima in turn)."""
+    c = [c for c in envelope() if c.id == "random7_4"]
+    p1 = with_theta(PARAMS.replace(module={"k_membrane": 1.1623}), (7.2, 16.75))
+    p2 = with_theta(p1, (1.43, 27.55))
+    ev = SpringEvaluator(c, p1)
+    first = ev.quantities(p1, fitted_only=True)[0]
+    ev.quantities(p2, fitted_only=True)
+    again = ev.quantities(p1, fitted_only=True)[0]
+    for q in first:
+        np.testing.assert_array_equal(first[q], again[q], err_msg=q)
+    other = ev.other_states(p1)["random7_4"]["others"]       # the second minimum is seen
+    assert any(not o["same_energy"] and o["max_spring_change_mm"] > 1.0 for o in other)
+    assert min(o["energy"] for o in other) > ev.energy[0]    # the cold state is the lower

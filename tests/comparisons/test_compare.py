@@ -194,8 +194,17 @@ def serial_folds(ci_run, monkeypatch_module):
     monkeypatch_module.setattr(cmp, "calibrate", spy)
     monkeypatch_module.setattr("comparisons.bound.extension.calibrate", spy)
     res = cmp.run("ci", h=1.5, workers=1, cache_dir=ci_run[2], params=default_params(),
-                  params_text=default_params_text())
+                  params_text=default_params_text(), fit_cache=False)
     return res.record, seen
+
+
+def _no_seconds(x):
+    """``x`` without its wall-time entries (``seconds``), which differ between runs."""
+    if isinstance(x, dict):
+        return {k: _no_seconds(v) for k, v in x.items() if k != "seconds"}
+    if isinstance(x, list):
+        return [_no_seconds(v) for v in x]
+    return x
 
 
 @pytest.fixture(scope="module")
@@ -235,8 +244,34 @@ def test_folds_on_a_two_worker_cluster_equal_the_serial_folds(ci_run, serial_fol
     d = json.loads((ci_run[1] / "compare.json").read_text())
     rec = json.loads(to_json(serial_folds[0]))
     assert rec["fem"]["computed"] == [] and len(rec["folds"]) == 5       # FEM from the cache
-    assert rec["folds"] == d["folds"]
+    assert rec["fold_fits_cached"] == [] and d["fold_fits_cached"] == []  # both fitted
+    assert _no_seconds(rec["folds"]) == _no_seconds(d["folds"])
     assert rec["bound"] == d["bound"]
+
+
+def test_a_rerun_reuses_the_folds_fits_and_gives_the_same_record(ci_run, monkeypatch):
+    """ci_run wrote every fold's fits to its cache: a rerun fits nothing and reproduces the
+    folds and the bound; another parameter file (a new key) fits again."""
+    from comparisons.bound import calibrate as cal_mod
+    d = json.loads((ci_run[1] / "compare.json").read_text())
+    calls = []
+    orig = cal_mod.calibrate
+
+    def spy(*a, **k):
+        calls.append(1)
+        return orig(*a, **k)
+    monkeypatch.setattr(cmp, "calibrate", spy)
+    monkeypatch.setattr("comparisons.bound.extension.calibrate", spy)
+    rec = json.loads(to_json(cmp.run("ci", h=1.5, workers=1, cache_dir=ci_run[2],
+                                     params=default_params(),
+                                     params_text=default_params_text(),
+                                     renders=False).record))
+    assert calls == [] and len(rec["fold_fits_cached"]) == 5
+    assert rec["folds"] == d["folds"] and rec["bound"] == d["bound"]
+    fd = folds([Config(**c) for c in d["configs"].values()])[0]
+    keys = {i: "k" + i for i in list(fd.calibration) + ["loadcell"]}
+    assert cmp.fits_key(fd, keys, default_params_text()) != \
+        cmp.fits_key(fd, keys, default_params_text() + "\n# another file\n")
 
 
 def test_no_withheld_configuration_reaches_calibration_or_extension_in_any_fold(serial_folds):
@@ -390,7 +425,7 @@ def test_evaluator_tries_seeded_perturbed_starts_after_a_symmetric_saddle(monkey
     ev = cal.SpringEvaluator([c], PARAMS)
     q = ev.quantities(PARAMS)
     assert ev.perturbed == {"unequal_centre_high"} and np.isfinite(q[0]["radius"]).all()
-    assert len(calls) == 3                # warm (none yet), cold lattice, first perturbed start
+    assert len(calls) == 2                # cold lattice, first perturbed start
 
     def never(*a, **k):
         raise ConvergenceError("planted")

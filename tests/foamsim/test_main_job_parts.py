@@ -104,8 +104,11 @@ def test_bound_section_states_the_references_own_uncertainty():
            "fem_discretisation_error": {"worst_sleeved": {
                "status": "embedded", "configuration": {"id": "c", "h_values": [2, 1, 0.5]},
                "quantities": {"a": {"ratio_to_bound": 0.02}, "b": {"ratio_to_bound": None}}}},
-           "calibrated_parameters": {"undetermined": ["k_internal_min"]}}
+           "calibrated_parameters": {"undetermined": ["k_internal_min"],
+                                     "at_floor": {"uniform": ["k_internal_min"], "b": []}},
+           "folds": [{}, {}]}
     text = "\n".join(_reference_lines(rec))
+    assert "At the floor k_internal_min = k_membrane (paper Fig. 2e) in 1 of 2 folds" in text
     assert "hoop_force (fabric_k_f, wall: up to 9.9, 1.70 x the bound)" in text
     assert "radius" not in text
     assert "at most 0.020 x the bound" in text and "h = 2, 1, 0.5 mm" in text
