@@ -992,8 +992,11 @@ def solve_equilibrium(network: Network, levels, params: Params, x0=None, *,
     x0 : (N, 2) start [mm]; default the lattice at the mean free radius. It is rotated
         about the anchor so that the anchor edge lies at 0 deg.
     workspace : a ``FastSolver`` for this network, reused across calls (warm solves); its
-        adaptive state (``FastSolver``) changes the path, not the accepted minimum; the
-        answer agrees with a fresh workspace's to the tolerance.
+        adaptive state (``FastSolver``) changes the Newton path. Where the start leads to one
+        minimum the answer agrees with a fresh workspace's to the tolerance; a network with
+        several stable states can end in another one (random7_4 at k_i 7.2 / 16.75 N/mm
+        alternated between two, 2026-12-17): pass a fresh workspace for a state that is a
+        function of (x0, levels, params) alone.
     boundary_active : starting state of the strain-limiting boundary springs (default off);
         the active set is then iterated to consistency.
     A "fast" solve of a network of LARGE_SHEET_MODULES modules or more, without a workspace

@@ -62,10 +62,11 @@ CANDIDATES = (
               "(fraction of an ideal gas in a cavity of fixed height) fitted, free radius kept",
               ("stronger_neighbour", "weaker_neighbour", "similar_neighbour", "sleeve",
                "high_inflation"),
-              "gas_fraction", 0.5, lambda p, v: p.replace(gas={"fraction": v}),
-              # 1e-3: an area stiffness ~0.1 % of the sealed module's; the fits went to 0
-              # (2026-12-18), which log space cannot reach: at the bound means "no gas"
-              lower=1e-3),
+              # from its lower bound 1e-3 (an area stiffness ~0.1 % of the sealed module's;
+              # at the bound means "no gas"): the fits went to 0, which log space cannot reach,
+              # and from 0.5 the unequal fold stopped at 0.49 above the base model's cost
+              # (22.84 vs 22.05; 2026-12-18); from the bound it starts at (nearly) the base fit
+              "gas_fraction", 1e-3, lambda p, v: p.replace(gas={"fraction": v}), lower=1e-3),
 )
 
 
