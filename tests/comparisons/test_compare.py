@@ -240,6 +240,30 @@ def test_compare_ci_writes_the_documented_outputs(ci_run):
     assert (out / "compare_report.md").read_text().startswith("# Spring model vs FEM")
 
 
+# The CI subset's fits and bound at h = 1.5 mm (2026-12-18, Debian 12, dolfinx 0.5.2; the fits
+# are Nelder-Mead on cold solves, so they do not depend on the evaluation order): a 1 % change
+# in the spring model, the FEM or the fit moves one of these.
+CI_FITS = {"uniform": (2.23876, 20.89933), "one_neighbour": (1.97591, 21.79379),
+           "random7": (6.33937, 17.92083), "bent_sheet": (2.40796, 20.26570),
+           "unequal": (1.16232, 24.75559)}
+CI_BOUND_MAX = {"squeeze_force": 39.9853, "stretch_force": 19.7319, "membrane_strain": 0.21920,
+                "hoop_force": 6.7834, "radius": 5.3387}
+
+
+def test_ci_subset_fits_and_bound_are_pinned(ci_run):
+    d = json.loads((ci_run[1] / "compare.json").read_text())
+    for f in d["folds"]:
+        p = f["calibrated_parameters"]
+        got = (p["k_internal_min"], p["k_internal_max"])
+        assert got == pytest.approx(CI_FITS[f["withheld_family"]], rel=1e-2), f["withheld_family"]
+        assert p["success"] and p["k_internal_min"] >= p["k_membrane"] * (1 - 1e-12)
+    # the unequal fold's calibration data would go below the floor k_internal_min = k_membrane
+    assert [f["calibrated_parameters"]["at_floor"] for f in d["folds"]] == \
+        [[], [], [], [], ["k_internal_min"]]
+    for q, v in CI_BOUND_MAX.items():
+        assert d["bound"]["withheld"][q]["max"] == pytest.approx(v, rel=1e-2), q
+
+
 def test_folds_on_a_two_worker_cluster_equal_the_serial_folds(ci_run, serial_folds):
     d = json.loads((ci_run[1] / "compare.json").read_text())
     rec = json.loads(to_json(serial_folds[0]))
