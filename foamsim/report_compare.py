@@ -156,6 +156,7 @@ def markdown(res: dict) -> str:
                      f" | {_f(v['bound_max'])} | {_f(v['ratio_to_bound'], '.3f')} | "
                      f"{'-' if bf is None else 'yes' if bf else '**no**'} |")
     L += uncertainty_section(res.get("reference_uncertainty", {"status": "not run"}))
+    L += plane_strain_section(res.get("plane_strain_check", {"status": "not run"}))
     L += ["", "## Where the gap lies", "", res["largest_sources_note"] + ":", ""]
     for k, src in enumerate(res["largest_sources"], 1):
         sb = src["errors"].get("squeeze_force", {})
@@ -228,4 +229,20 @@ def uncertainty_section(u: dict) -> list:
     if u.get("failed"):
         L += ["", "Failed solves (not in the table): " + "; ".join(
             f"`{k}`: {m}" for k, m in u["failed"].items())]
+    return L
+
+
+def plane_strain_section(p: dict) -> list:
+    """The 3D check of plane strain (compare.embedded_plane_strain)."""
+    L = ["", "## Plane strain checked in 3D", ""]
+    if p.get("status") == "not run" or not p.get("levels"):
+        return L + [f"Not in this run (`{p.get('command', '')}`)."]
+    L += [f"One module, 2D plane strain vs 3D (docs/fem.md); status: {p['status']} "
+          f"(`{p['command']}`). Squeeze stiffness k(s) [N/mm]:", "",
+          "| s | k 2D | k 3D | 3D / 2D |", "|---|---|---|---|"]
+    for s, a, b, r in zip(p["levels"], p["k_2d"], p["k_3d"], p["k_3d_over_k_2d"]):
+        L.append(f"| {s:g} | {_f(a)} | {_f(b)} | {_f(r, '.2f')} |")
+    km3 = ", ".join(f"{m['length']:g} x {m['width']:g} mm: {_f(m['k_m'])}"
+                    for m in p.get("k_membrane_3d") or [])
+    L += ["", f"Membrane strip k_m [N/mm]: 2D {_f(p['k_membrane_2d']['k_m'])}; 3D {km3}."]
     return L

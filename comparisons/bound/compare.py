@@ -55,6 +55,9 @@ DISC_WORST = "unequal_centre_low_sleeve"
 DISC_FILE = Path(__file__).resolve().parents[2] / "docs" / "data" / "discretisation_check.json"
 # Issue 11 item 2: `python -m foamsim.reference_uncertainty`; embedded when current.
 UNC_FILE = Path(__file__).resolve().parents[2] / "docs" / "data" / "reference_uncertainty.json"
+PSC_FILE = Path(__file__).resolve().parents[2] / "docs" / "data" / "plane_strain_check.json"
+PSC_KEYS = ("levels", "k_2d", "k_3d", "k_membrane_2d", "k_membrane_3d", "radius_2d",
+            "radius_3d", "assumptions", "k_3d_over_k_2d", "k_m_lt_k_i")
 A_GRID = tuple(round(0.1 * k, 10) for k in range(31))      # 0, 0.1, ..., 3.0
 LEVEL_BINS = (0.0, 0.25, 0.5, 0.75, 1.0001)
 DIFF_BINS = (-1.0001, -0.4, -0.1, 0.1, 0.4, 1.0001)
@@ -187,6 +190,22 @@ def embedded_uncertainty(withheld: dict, version: str, path: Path = UNC_FILE) ->
     from . import uncertainty
     rec = json.loads(path.read_text()) if path.is_file() else None
     return uncertainty.embed(rec, withheld, version, "python -m foamsim.reference_uncertainty")
+
+
+def embedded_plane_strain(path: Path = PSC_FILE) -> dict:
+    """The committed 3D check of plane strain (``fem_reference.plane_strain_check``, issue 11
+    item 3): its PSC_KEYS, with status "embedded" when its sources' hash is current, else
+    "stale" (the values are still shown: the study takes ~24 min)."""
+    from fem_reference.plane_strain_check import code_hash
+    cmd = "python -m foamsim.plane_strain_check --out docs/data/plane_strain_check.json"
+    if not path.is_file():
+        return {"status": "not run", "command": cmd}
+    rec = json.loads(path.read_text())
+    out = {k: rec.get(k) for k in PSC_KEYS}
+    out["status"] = ("embedded" if rec.get("code_hash") == code_hash() else
+                     "stale: its FEM sources changed since it ran")
+    out["command"] = cmd
+    return out
 
 
 def embedded_discretisation(h: float, withheld: dict, path: Path = DISC_FILE) -> dict:
@@ -536,6 +555,7 @@ def run(subset="full", *, h=1.0, workers=2, scheduler=None, cache_dir=None, para
                                             "k_membrane_initial")},
         "fem_discretisation_error": disc,
         "reference_uncertainty": unc,
+        "plane_strain_check": embedded_plane_strain(),
         "calibrated_parameters": {
             "k_membrane": km_fem, "k_membrane_source": "FEM membrane pull (fixed, not fitted)",
             "fitted": list(FITTED), "fitted_quantities": list(QUANTITIES_FITTED),
