@@ -25,6 +25,7 @@ def main(argv=None) -> int:
     from comparisons.bound.discretisation import study
     from comparisons.bound.fem_sweep import code_version, default_cache_dir, run_sweep
     from spring_model.params import default_params, default_params_text
+    from .outputs import cached_record, check_output_file, write_text
     from .progress import Progress
     ap = argparse.ArgumentParser(prog="python -m foamsim.discretisation_check")
     ap.add_argument("--config", default=compare.DISC_WORST)
@@ -38,22 +39,16 @@ def main(argv=None) -> int:
                  f"({', '.join(sorted(cfgs))})")
     if not (0.05 <= a.h <= 2.0):
         ap.error(f"--h {a.h}: expected a mesh size in [0.05, 2] mm")
-    out = Path(a.out)
-    if out.is_file() and not a.force:
-        try:
-            old = json.loads(out.read_text())
-        except ValueError:
-            old = {}
-        if (old.get("code_version") == code_version() and old.get("h") == a.h
-                and old.get("configuration", {}).get("id") == a.config):
-            print(f"discretisation_check: cached ({out})", file=sys.stderr)
-            return 0
+    out = check_output_file(a.out)
+    if not a.force and cached_record(out, lambda r: (
+            r.get("code_version") == code_version() and r.get("h") == a.h
+            and r.get("configuration", {}).get("id") == a.config)):
+        print(f"discretisation_check: cached ({out})", file=sys.stderr)
+        return 0
     rec = study(cfgs[a.config], h=a.h, params=default_params(),
                 params_text=default_params_text(), run_sweep=run_sweep,
                 cache_dir=default_cache_dir(), workers=1, progress=Progress())
-    tmp = out.with_suffix(out.suffix + ".tmp")
-    tmp.write_text(json.dumps(rec, indent=1) + "\n")
-    tmp.replace(out)
+    write_text(out, json.dumps(rec, indent=1) + "\n")
     for q, r in rec["quantities"].items():
         p = r["observed_order"]
         e = r["error_at_h"]
@@ -65,4 +60,5 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from .outputs import exit_status
+    sys.exit(exit_status(main))

@@ -15,7 +15,9 @@ Rules (README, "Bad input"):
 from __future__ import annotations
 
 import contextlib
+import json
 import os
+import sys
 import shutil
 import stat
 import tempfile
@@ -90,6 +92,26 @@ def check_output_dir(path, what: str = "--out") -> Path:
     parent = p.resolve().parent
     _writable_dir(parent, what)
     return p
+
+
+def exit_status(main, argv=None) -> int:
+    """``main(argv)`` of a ``python -m`` command, a bad input (InputError) reported as one line
+    and exit status 2 (as the ``foamsim`` CLI does)."""
+    try:
+        return main(argv)
+    except InputError as e:
+        print(f"foamsim: error: {e}", file=sys.stderr)
+        return 2
+
+
+def cached_record(path: Path, current) -> dict | None:
+    """The JSON record in ``path`` when ``current(record)`` says it is up to date, else None
+    (no file, not JSON, or stale): the cache test of the cached study commands."""
+    try:
+        old = json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return None
+    return old if isinstance(old, dict) and current(old) else None
 
 
 def write_text(path, text: str, what: str = "--out") -> Path:

@@ -9,28 +9,23 @@ from __future__ import annotations
 import json
 import sys
 import time
-from pathlib import Path
 
 
 def main(argv=None) -> int:
     import argparse
     from fem_reference.plane_strain_check import code_hash, run_study
     from spring_model.errors import ConvergenceError
+    from .outputs import cached_record, check_output_file, write_text
     ap = argparse.ArgumentParser(prog="python -m foamsim.plane_strain_check")
     ap.add_argument("--out", required=True)
     ap.add_argument("--force", action="store_true", help="recompute even if cached")
     ap.add_argument("--quick", action="store_true", help="3 levels, coarse mesh only")
     a = ap.parse_args(argv)
-    out = Path(a.out)
+    out = check_output_file(a.out)
     h = code_hash()
-    if out.is_file() and not a.force:
-        try:
-            old = json.loads(out.read_text())
-        except ValueError:
-            old = {}
-        if old.get("code_hash") == h:
-            print(f"plane_strain_check: cached ({out}, code_hash {h[:12]})", file=sys.stderr)
-            return 0
+    if not a.force and cached_record(out, lambda r: r.get("code_hash") == h):
+        print(f"plane_strain_check: cached ({out}, code_hash {h[:12]})", file=sys.stderr)
+        return 0
 
     def progress(msg):
         print(f"[{time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
@@ -39,12 +34,11 @@ def main(argv=None) -> int:
     except (ValueError, ConvergenceError) as e:
         print(f"plane_strain_check: error: {e}", file=sys.stderr)
         return 2
-    tmp = out.with_suffix(out.suffix + ".tmp")
-    tmp.write_text(json.dumps(rec, indent=1) + "\n")
-    tmp.replace(out)
+    write_text(out, json.dumps(rec, indent=1) + "\n")
     progress(f"wrote {out} in {rec['seconds']:.0f} s")
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from .outputs import exit_status
+    sys.exit(exit_status(main))

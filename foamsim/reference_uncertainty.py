@@ -23,7 +23,7 @@ def main(argv=None) -> int:
     from comparisons.bound.configs import envelope
     from comparisons.bound.fem_sweep import code_version, default_cache_dir
     from spring_model.params import default_params
-    from .outputs import check_output_file, write_text
+    from .outputs import cached_record, check_output_file, write_text
     from .progress import Progress
     ap = argparse.ArgumentParser(prog="python -m foamsim.reference_uncertainty")
     ap.add_argument("--out", default=str(DEFAULT_OUT))
@@ -33,15 +33,11 @@ def main(argv=None) -> int:
     if not 1 <= a.workers <= 64:
         ap.error(f"--workers {a.workers}: expected 1 .. 64")
     out = check_output_file(a.out)
-    if out.is_file() and not a.force:
-        try:
-            old = json.loads(out.read_text())
-        except ValueError:
-            old = {}
-        if (old.get("code_version") == code_version()
-                and old.get("study_version") == un.source_hash() and not old.get("failed")):
-            print(f"reference_uncertainty: cached ({out})", file=sys.stderr)
-            return 0
+    if not a.force and cached_record(out, lambda r: (
+            r.get("code_version") == code_version()
+            and r.get("study_version") == un.source_hash() and not r.get("failed"))):
+        print(f"reference_uncertainty: cached ({out})", file=sys.stderr)
+        return 0
     cfgs = {c.id: c for c in envelope()}
     configs = [cfgs[i] for i in un.CONFIG_IDS]
     sweep = un.run_study(configs, cache_dir=default_cache_dir(), workers=a.workers,
@@ -64,9 +60,5 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    from spring_model.errors import InputError
-    try:
-        sys.exit(main())
-    except InputError as e:
-        print(f"foamsim: error: {e}", file=sys.stderr)
-        sys.exit(2)
+    from .outputs import exit_status
+    sys.exit(exit_status(main))
