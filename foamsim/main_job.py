@@ -444,7 +444,8 @@ def bound_section(tmp, params, params_text, progress, full_json=None,
                         for p, r in seen)
         lines += [f"**Full envelope**: no result of the current FEM code ({why}); "
                   "`foamsim compare --out results/compare` makes one (40 FEM runs and "
-                  "one at h/2: cold 16 min on an idle 2-core machine, 2026-12-17).", ""]
+                  "one at h/2, and every fold's fits: cold 24 min on an idle 2-core machine, "
+                  "2026-12-18).", ""]
     lines += ["Data: `bound/compare.json`. Method and caveats: docs/compare.md.", ""]
     return lines, summary
 
