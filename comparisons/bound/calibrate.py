@@ -294,10 +294,11 @@ def calibrate(configs: list[Config], reference, params: Params, theta0=None,
     bifurcates). ``extra``: further fitted parameters as (name, setter(params, value) ->
     params, initial value > 0), e.g. a spring-model extension's stiffness. Entries NaN in the
     reference (undefined there) are skipped. An extra may carry a fourth entry, its lower
-    bound (> 0; e.g. a gas fraction the data would take to 0). ``method``: "nelder-mead" (default, see NM_*) or
-    "trf" (least squares with the implicit Jacobian ``SpringEvaluator.jacobian``; fast where
-    the equilibria are smooth in the parameters, kept as a cross-check). The profile factors
-    come from central differences of the residual at the optimum either way.
+    bound (> 0; e.g. a gas fraction the data would take to 0). ``method``: "nelder-mead"
+    (default, see NM_*) or "trf" (least squares with the implicit Jacobian
+    ``SpringEvaluator.jacobian``; fast where the equilibria are smooth in the parameters,
+    kept as a cross-check). The profile factors come from central differences of the
+    residual at the optimum either way.
     """
     if method not in ("nelder-mead", "trf"):
         raise ValueError(f"method {method!r}: expected 'nelder-mead' or 'trf'")

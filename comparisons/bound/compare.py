@@ -36,8 +36,8 @@ from spring_model.records import to_json
 from . import extension as ext
 from spring_model.params import COMPRESSIONS
 
-from .calibrate import (FITTED, Calibration, PROFILE_RISE, QUANTITIES_FITTED, UNDETERMINED_FACTOR,
-                        SpringEvaluator, calibrate, with_theta)
+from .calibrate import (FITTED, PROFILE_RISE, QUANTITIES_FITTED, UNDETERMINED_FACTOR,
+                        Calibration, SpringEvaluator, calibrate, with_theta)
 from .configs import Config, envelope, folds, nearest_calibration
 from .fem_sweep import default_cache_dir, raise_failures
 from .metrics import entry_errors, error_stats, stats_by_class
@@ -195,7 +195,7 @@ def embedded_uncertainty(withheld: dict, version: str, path: Path = UNC_FILE) ->
 def embedded_plane_strain(path: Path = PSC_FILE) -> dict:
     """The committed 3D check of plane strain (``fem_reference.plane_strain_check``, issue 11
     item 3): its PSC_KEYS, with status "embedded" when its sources' hash is current, else
-    "stale" (the values are still shown: the study takes ~24 min)."""
+    "stale" (the values are still shown: the study takes ~12 min)."""
     from fem_reference.plane_strain_check import code_hash
     cmd = "python -m foamsim.plane_strain_check --out docs/data/plane_strain_check.json"
     if not path.is_file():
@@ -360,8 +360,8 @@ def run_fold(fold, by_id, fem_q, ctx, p_km: Params, fits: dict | None = None
         "calibration_configs": list(fold.calibration), "withheld_configs": list(fold.withheld),
         "calibrated_parameters": {"k_membrane": p_km.module.k_membrane, **cal.theta,
                                   "cost": cal.cost, "nfev": cal.nfev, "success": cal.success,
-                                  "seconds": cal.seconds, "method": "nelder-mead", "at_floor": list(cal.at_floor),
-                                  "at_cap": cal.at_cap,
+                                  "seconds": cal.seconds, "method": "nelder-mead",
+                                  "at_floor": list(cal.at_floor), "at_cap": cal.at_cap,
                                   "profile_factor": cal.profile_factor,
                                   "undetermined": cal.undetermined()},
         # other certified minima of the spring model at the calibrated parameters (a probe,

@@ -16,7 +16,8 @@ def test_bad_out_is_one_line_and_status_2(mod, tmp_path, capsys):
     bad = tmp_path / "missing" / "x.json"
     assert exit_status(mod.main, ["--out", str(bad)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("foamsim: error: --out") and str(bad.parent) in err[0]
+    assert len(err) == 1 and err[0].startswith("foamsim: error: --out")
+    assert str(bad.parent) in err[0]
     assert not (tmp_path / "missing").exists()
 
 
