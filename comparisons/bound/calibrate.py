@@ -90,17 +90,23 @@ class SpringEvaluator:
         self._last = (None, None)               # (params, fitted quantities) of the last call
         self.perturbed: set = set()
 
+    def _fresh(self, i: int, lv, tight: Params, x0=None):
+        """One solve of configuration i from x0 (default the lattice), fresh workspace."""
+        return solve_equilibrium(self.nets[i], lv, tight, x0=x0,
+                                 workspace=FastSolver(self.nets[i]))
+
+    def _perturbed_lattices(self, i: int, lv, tight: Params, scale: float, seeds: int):
+        x0 = lattice_guess(self.nets[i], lv, tight)
+        return [x0 + np.random.default_rng(seed).normal(scale=scale, size=x0.shape)
+                for seed in range(seeds)]
+
     def _cold(self, i: int, lv, tight: Params):
         try:
-            return solve_equilibrium(self.nets[i], lv, tight, workspace=FastSolver(self.nets[i]))
+            return self._fresh(i, lv, tight)
         except ConvergenceError as first:
-            x0 = lattice_guess(self.nets[i], lv, tight)
-            for seed in range(PERTURBED_STARTS):
-                xp = x0 + np.random.default_rng(seed).normal(scale=PERTURBATION_MM,
-                                                             size=x0.shape)
+            for xp in self._perturbed_lattices(i, lv, tight, PERTURBATION_MM, PERTURBED_STARTS):
                 try:
-                    r = solve_equilibrium(self.nets[i], lv, tight, x0=xp,
-                                          workspace=FastSolver(self.nets[i]))
+                    r = self._fresh(i, lv, tight, xp)
                 except ConvergenceError:
                     continue
                 self.perturbed.add(self.configs[i].id)
@@ -145,8 +151,8 @@ class SpringEvaluator:
                 x0 = lattice_guess(net, lv, tight)
                 found = [spring_geometry(self.x[i], net)[1]]
                 others = []
-                starts = [x0 + np.random.default_rng(seed).normal(scale=sc_mm, size=x0.shape)
-                          for sc_mm in scales for seed in range(seeds)]
+                starts = [xp for sc_mm in scales
+                          for xp in self._perturbed_lattices(i, lv, tight, sc_mm, seeds)]
                 for m in net.centre:
                     for a in (0.0, 2 * np.pi / 3, 4 * np.pi / 3):
                         xs = x0.copy()
@@ -154,8 +160,7 @@ class SpringEvaluator:
                         starts.append(xs)
                 for xp in starts:
                     try:
-                        r = solve_equilibrium(net, lv, tight, x0=xp,
-                                              workspace=FastSolver(net))
+                        r = self._fresh(i, lv, tight, xp)
                     except ConvergenceError:
                         continue
                     ln = spring_geometry(r.x, net)[1]

@@ -1,4 +1,6 @@
 """Envelope and leave-one-family-out folds, metrics, calibration against a known reference."""
+import warnings
+
 import numpy as np
 import pytest
 
@@ -187,3 +189,23 @@ def test_evaluator_state_is_a_function_of_the_parameters():
     other = ev.other_states(p1)["random7_4"]["others"]       # the second minimum is seen
     assert any(not o["same_energy"] and o["max_spring_change_mm"] > 1.0 for o in other)
     assert min(o["energy"] for o in other) > ev.energy[0]    # the cold state is the lower
+
+
+def test_cold_solve_equals_the_quasi_static_ramp_of_the_levels():
+    """The evaluator's state (cold, fresh workspace) is the one the FEM's own load path
+    reaches: a 10-step ramp of the levels from the rest state, each step warm, ends in the
+    same state on the bistable random7_4 (SpringEvaluator docstring: 2e-8 mm)."""
+    from spring_model.solvers import FastSolver, solve_equilibrium
+    from comparisons.bound.calibrate import EVAL_GTOL
+    c = [c for c in envelope() if c.id == "random7_4"]
+    p = with_theta(PARAMS.replace(module={"k_membrane": 1.1623}), (7.2, 16.75))
+    ev = SpringEvaluator(c, p)
+    ev.quantities(p)
+    net, lv = ev.nets[0], np.array(c[0].levels)
+    tight = p.replace(solver={"gtol": EVAL_GTOL})
+    ws, x = FastSolver(net), None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)      # out-of-regime low levels
+        for t in np.linspace(0, 1, 11)[1:]:
+            x = solve_equilibrium(net, t * lv, tight, x0=x, workspace=ws).x
+    assert np.abs(x - ev.x[0]).max() < 1e-6
