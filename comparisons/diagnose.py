@@ -343,15 +343,43 @@ def simulate_base(protocol, params, channels) -> tuple:
 
 @dataclass(frozen=True)
 class Fit:
-    effects: tuple     # effect and refitted-parameter names
+    effects: tuple     # effect, refitted-parameter and STRUCTURE names
     scale: float
     params: dict       # name -> np.ndarray (a refitted parameter: [theta = log factor])
     cost: float
     x: np.ndarray
     mode: str | None = None   # the compression reading (None: the parameter file's)
+    struct: np.ndarray | None = None   # (C, STRUCT_DEGREE + 1) STRUCTURE coefficients:
+                                       # b_cp [% of R0], then w [% of R0 / sim unit] (the
+                                       # same in every row)
 
 
-ORDER = rf.REFIT_PARAMS + fx.NAMES      # names in a fitted set, in this order
+# --- the quasi-static structural term (issue 15): fixed in code before the validation run --
+STRUCTURE = "structure"
+STRUCT_DEGREE = 2     # q_c(t) = sum_p b_cp u(t)**p, u = active level - its level at rest:
+                      # a per-channel quadratic in the level state [% of R0]; u is the leaked
+                      # level when the set has a leak, and q goes through the relaxation
+                      # (a linear filter) when the set has one: the term is a correction of
+                      # the output as a function of the level, before the sensor path. The
+                      # term is orthogonal to the global scale's direction (d of all channels
+                      # stacked) over the training samples: q = sum_p b_cp phi_p - w d, so
+                      # the scale stays what the rest of the model gives
+
+ORDER = rf.REFIT_PARAMS + (STRUCTURE,) + fx.NAMES      # names in a fitted set, in this order
+
+
+def level_basis(base: fx.SimBase, level=None, relaxation=None) -> np.ndarray | None:
+    """(T, STRUCT_DEGREE) u**p on the simulation grid, u the active module's level (``level``,
+    default the simulated one) minus the simulated level's mean over t <= 5 s, through the
+    relaxation (g, tau) when given; None without an active module."""
+    if base.level is None:
+        return None
+    lv = base.level if level is None else level
+    u = lv - base.level[base.rest].mean()
+    phi = np.column_stack([u ** p for p in range(1, STRUCT_DEGREE + 1)])
+    if relaxation is not None:
+        phi = fx.prony(phi, base.dt, [tuple(relaxation)])
+    return phi - phi[base.rest].mean(axis=0)
 
 
 def _param_entries(sens) -> dict:
@@ -368,6 +396,14 @@ def _param_entries(sens) -> dict:
     return out
 
 
+def _at_grid(a, data: Data, k: int):
+    """a (T, P) channel-independent, at trial k's samples (N_k, P)."""
+    C = len(data.channels)
+    j = data.fi[k] // C
+    w = data.w[k][:, None]
+    return (1 - w) * a[j] + w * a[np.minimum(j + 1, len(a) - 1)]
+
+
 class Model:
     """Fits effect sets on trial subsets, cached by (effect set, training trials)."""
 
@@ -379,6 +415,12 @@ class Model:
         self.prior_sigma = max(sigma, MIN_PRIOR_NOISE)
         self.scale0 = scale0
         self.cache = {}
+        self.phi = level_basis(base)
+        if self.phi is not None:        # no nonlinear parameter: solved in closed form
+            self.cat[STRUCTURE] = fx.Effect(STRUCTURE, (), (), (), ((),))
+            self.phi_k = [_at_grid(self.phi, data, k) for k in range(len(data.trials))]
+            self.ch_k = [[data.ch[k] == c for c in range(len(data.channels))]
+                         for k in range(len(data.trials))]
 
     def base_for(self, effects, x, mode=None, raw=None) -> fx.SimBase:
         """The SimBase with d from the refitted parameters in ``effects`` (theta in x) and
@@ -403,15 +445,72 @@ class Model:
             i += n
         return x[0], out
 
-    def predict(self, effects, x, mode=None, raw=None):
+    def predict(self, effects, x, mode=None, raw=None, struct=None):
+        """Model (T, C) [% of R0]; ``struct``: the STRUCTURE coefficients (Fit.struct),
+        required when STRUCTURE is in ``effects``."""
         scale, p = self._unpack(effects, x)
         base = self.base_for(effects, x, mode, raw)
-        return fx.predict(base, scale, {e: v for e, v in p.items() if e in fx.NAMES}, self.cat)
+        y = fx.predict(base, scale, {e: v for e, v in p.items() if e in fx.NAMES}, self.cat)
+        if STRUCTURE in effects:
+            y = y + self.structure_term(struct, effects, x, mode, raw)
+        return y
+
+    def predict_fit(self, fit: Fit, raw=None):
+        return self.predict(fit.effects, fit.x, fit.mode, raw, fit.struct)
+
+    def struct_basis(self, effects, x):
+        """(T, P) the STRUCTURE basis for the set ``effects`` at x: the level basis at the
+        leaked level (leak in the set) and through the relaxation (relaxation in the set)."""
+        if "leak" not in effects and "relaxation" not in effects:
+            return self.phi
+        _, p = self._unpack(effects, x)
+        lv = fx.leak_level(self.base, p["leak"][0]) if "leak" in effects else None
+        return level_basis(self.base, lv, p["relaxation"] if "relaxation" in effects else None)
+
+    def structure_term(self, struct, effects, x, mode=None, raw=None, nominal=False):
+        """(T, C) q_c(t) = sum_p b_cp phi_p(t) - w d_c(t) for coefficients ``struct``
+        (C, P + 1) (Fit.struct), d of the set's base (``base_for``); ``nominal``: phi at the
+        simulated level, without the leak and the relaxation (the quasi-static part)."""
+        d = self.base_for(effects, x, mode, raw).d
+        phi = self.phi if nominal else self.struct_basis(effects, x)
+        return phi @ struct[:, :-1].T - struct[0, -1] * d
+
+    def _project(self, effects, x, mode, train, res):
+        """Variable projection of STRUCTURE: the least-squares coefficients of the level
+        basis (one block per channel), made orthogonal to the stacked d over the training
+        samples, in closed form. Returns the projected residuals and Fit.struct."""
+        C, P = len(self.data.channels), STRUCT_DEGREE
+        phi = self.struct_basis(effects, x)
+        d = self.base_for(effects, x, mode).d
+        blocks, dd = [], []
+        for k in train:
+            pk = self.phi_k[k] if phi is self.phi else _at_grid(phi, self.data, k)
+            Bk = np.zeros((len(self.data.y[k]), C * P))
+            for c in range(C):
+                m = self.ch_k[k][c]
+                Bk[m, c * P:(c + 1) * P] = pk[m]
+            blocks.append(Bk)
+            dd.append(at_data(d, self.data, k))
+        B, D = np.concatenate(blocks), np.concatenate(dd)
+        r = np.concatenate(res)
+        DD = float(D @ D)
+        wv = (D @ B) / DD if DD > 0 else np.zeros(C * P)
+        Bo = B - D[:, None] * wv[None, :]
+        b = -np.linalg.lstsq(Bo, r, rcond=None)[0]
+        r = r + Bo @ b
+        coef = np.column_stack([b.reshape(C, P), np.full(C, float(wv @ b))])
+        cuts = np.cumsum([len(x_) for x_ in res])[:-1]
+        return list(np.split(r, cuts)), coef
 
     def _residual(self, effects, train, mode=None):
-        def r(x):
-            m = self.predict(effects, x, mode)
+        def r(x, coef=False):
+            m = self.predict(tuple(e for e in effects if e != STRUCTURE), x, mode)
             res = [at_data(m, self.data, k) - self.data.y[k] for k in train]
+            cf = None
+            if STRUCTURE in effects:
+                res, cf = self._project(effects, x, mode, train, res)
+            if coef:
+                return cf
             if "gain" in effects:
                 _, p = self._unpack(effects, x)
                 res.append(self.prior_sigma * (p["gain"] - 1.0) / fx.GAIN_PRIOR_SD)
@@ -443,7 +542,7 @@ class Model:
             modes = [m for m in rf.COMPRESSIONS if m != self.sens.mode0]
         else:
             modes = [None]
-        best, best_mode = None, None
+        best, best_mode, best_fun = None, None, None
         for mode in modes:
             fun = self._residual(effects, train, mode)
             for x0 in starts:
@@ -451,16 +550,17 @@ class Model:
                 res = least_squares(fun, x0, bounds=(lo, hi), x_scale="jac", max_nfev=200,
                                     diff_step=1e-4)
                 if best is None or res.cost < best.cost:
-                    best, best_mode = res, mode
+                    best, best_mode, best_fun = res, mode, fun
         scale, p = self._unpack(effects, best.x)
         f = Fit(effects, float(scale), {e: np.array(v) for e, v in p.items()},
-                float(best.cost), best.x, best_mode)
+                float(best.cost), best.x, best_mode,
+                best_fun(best.x, coef=True) if STRUCTURE in effects else None)
         self.cache[key] = f
         return f
 
     def heldout_residual(self, fit: Fit, k: int):
         """Model minus data at trial k's scored samples (t >= 5 s)."""
-        m = self.predict(fit.effects, fit.x, fit.mode)
+        m = self.predict_fit(fit)
         return (at_data(m, self.data, k) - self.data.y[k])[self.data.score[k]]
 
     def heldout_mse(self, fit: Fit, k: int) -> float:
@@ -646,13 +746,36 @@ def _residual_cells(data: Data, preds, cls_of, windows) -> dict:
                       windows)
 
 
+def _best_refit(model: Model, data: Data, pnames, trials, cls_of, windows):
+    """The best refit (all trials) of every refittable parameter under every reading;
+    returns its record and the residual cells."""
+    mech = tuple(n for n in pnames if n != "compression")
+    sets = [mech]
+    if "compression" in pnames:
+        sets.append(tuple(pnames))
+    best = min((model.fit(st, trials) for st in sets), key=lambda f: f.cost)
+    pred = model.predict_fit(best)
+    cells = _residual_cells(data, [(k, (data.y[k] - at_data(pred, data, k))[data.score[k]])
+                                   for k in trials], cls_of, windows)
+    rec = {"factors": {n: math.exp(float(best.params[n][0])) for n in mech},
+           "compression": best.mode or (model.sens.mode0 if model.sens else None),
+           "cost": best.cost,
+           "note": "every refittable parameter on the second-order expansion (bounds "
+                   f"{rf.FACTOR_BOUNDS[0]}..{rf.FACTOR_BOUNDS[1]}), all trials, without the "
+                   "structural term, fitted to the data minus the accepted effects' "
+                   "contribution in the final fit"}
+    return rec, cells
+
+
 def diagnose(logs: SensorLogs, protocol, params, *, candidates=fx.NAMES,
-             refit=rf.REFIT_PARAMS, progress=None) -> Diagnosis:
+             refit=rf.REFIT_PARAMS, structure=True, progress=None) -> Diagnosis:
     """Diagnose the gap between ``logs`` and the simulated ``protocol``.
 
     candidates : catalogued effects to consider (effects.NAMES or a subset).
     refit : simulator parameters the selection may refit (refit.REFIT_PARAMS or a subset;
         () for none); they compete with the effects in the same forward selection.
+    structure : whether the quasi-static structural term (STRUCTURE) is a candidate too
+        (needs a protocol with an active module).
     progress : optional callback ``progress(stage, done, total, note)``, once per candidate
         evaluated over the leave-one-trial-out folds (and per sensitivity simulation)."""
     t_start = time.perf_counter()
@@ -679,7 +802,37 @@ def diagnose(logs: SensorLogs, protocol, params, *, candidates=fx.NAMES,
     cur_fits, cur_mse = _cv(model, cur, folds)
     base_mse = cur_mse
     steps, checks = [], {}
-    remaining = [*pnames, *candidates]
+    use_struct = bool(structure) and model.phi is not None
+    remaining = [*pnames, *([STRUCTURE] if use_struct else []), *candidates]
+    def evaluate(e, given, given_fits, given_mse, alpha):
+        """Fold fits of given + e and the five rules against ``given``."""
+        gap = float(given_mse.mean() - s2)
+        fits, mse = _cv(model, given + (e,), folds, given_fits)
+        red = given_mse - mse
+        eff = model.cat[e]
+        if e == "compression":        # transfers: the same reading in every fold
+            signs = [f.mode for f in fits]
+            transfers = len(set(signs)) == 1
+        else:
+            signs = ([np.sign(f.params[e][eff.signed]) for f in fits]
+                     if eff.signed is not None else [1.0])
+            transfers = len(set(signs)) == 1 and signs[0] != 0
+        rules = {
+            "improves_every_fold": bool((red > 0).all()),
+            "closes_gap": bool(gap > 0 and red.mean() >= MIN_GAP_FRACTION * gap),
+            "above_noise": bool(red.mean() >= max(MIN_NOISE_FRACTION * s2,
+                                                  MIN_REDUCTION_ABS)),
+            "transfers": bool(transfers),
+        }
+        z, pval = significance(model, null, given_fits, fits, folds)
+        rules["significant"] = bool(pval <= alpha)
+        check = {"given": list(given), "heldout_mse_before": given_mse.tolist(),
+                 "z": _num(z), "p_value": pval, "alpha": alpha,
+                 "heldout_mse_after": mse.tolist(), "gap_before": gap,
+                 "gap_closed": float(red.mean() / gap) if gap > 0 else None,
+                 **rules, "accepted": False}
+        return (fits, mse, red, rules, pval, z), check
+
     while remaining:
         gap = float(cur_mse.mean() - s2)
         alpha = BOOT_FAMILY_ALPHA / len(remaining)
@@ -688,40 +841,30 @@ def diagnose(logs: SensorLogs, protocol, params, *, candidates=fx.NAMES,
             if progress is not None:
                 progress(f"diagnose step {len(steps) + 1}", i_e, len(remaining),
                          f"{len(folds)} folds: {e}")
-            fits, mse = _cv(model, cur + (e,), folds, cur_fits)
-            red = cur_mse - mse
-            eff = model.cat[e]
-            if e == "compression":        # transfers: the same reading in every fold
-                signs = [f.mode for f in fits]
-                transfers = len(set(signs)) == 1
-            else:
-                signs = ([np.sign(f.params[e][eff.signed]) for f in fits]
-                         if eff.signed is not None else [1.0])
-                transfers = len(set(signs)) == 1 and signs[0] != 0
-            rules = {
-                "improves_every_fold": bool((red > 0).all()),
-                "closes_gap": bool(gap > 0 and red.mean() >= MIN_GAP_FRACTION * gap),
-                "above_noise": bool(red.mean() >= max(MIN_NOISE_FRACTION * s2,
-                                                      MIN_REDUCTION_ABS)),
-                "transfers": bool(transfers),
-            }
-            z, pval = significance(model, null, cur_fits, fits, folds)
-            rules["significant"] = bool(pval <= alpha)
-            trials_here[e] = (fits, mse, red, rules, pval, z)
-            checks[e] = {"given": list(cur), "heldout_mse_before": cur_mse.tolist(),
-                         "z": _num(z), "p_value": pval, "alpha": alpha,
-                         "heldout_mse_after": mse.tolist(), "gap_before": gap,
-                         "gap_closed": float(red.mean() / gap) if gap > 0 else None,
-                         **rules, "accepted": False}
+            trials_here[e], checks[e] = evaluate(e, cur, cur_fits, cur_mse, alpha)
         ok = [e for e in remaining if all(trials_here[e][3].values())]
+        lookahead = None
         if any(e in rf.REFIT_PARAMS for e in ok):     # parameters first (PARAMETERS_FIRST)
             ok = [e for e in ok if e in rf.REFIT_PARAMS]
+        elif STRUCTURE in ok and any(e in fx.NAMES for e in ok):
+            # effects before the structural term when they explain it (STRUCTURE_LOOKAHEAD):
+            # the term is added only if it still passes once the best passing effect is in
+            e_best = max((e for e in ok if e in fx.NAMES),
+                         key=lambda e: trials_here[e][2].mean())
+            la, la_check = evaluate(STRUCTURE, cur + (e_best,), trials_here[e_best][0],
+                                    trials_here[e_best][1], alpha)
+            still = all(la[3].values())
+            lookahead = {"effect": e_best, "structure_still_passes": still,
+                         "mean_reduction": float(la[2].mean()), "z": _num(la[5]),
+                         **la[3]}
+            ok = [STRUCTURE] if still else [e_best]
         steps.append({"given": list(cur), "gap": gap,
                       "alpha": alpha,
                       "candidates": {e: {"mean_reduction": float(trials_here[e][2].mean()),
                                          "z": _num(trials_here[e][5]),
                                          "p_value": trials_here[e][4],
                                          **trials_here[e][3]} for e in remaining},
+                      "structure_lookahead": lookahead,
                       "added": None})
         if not ok:
             break
@@ -734,13 +877,14 @@ def diagnose(logs: SensorLogs, protocol, params, *, candidates=fx.NAMES,
     selected = list(cur)
     sel_eff = [e for e in selected if e in fx.NAMES]
     sel_par = [e for e in selected if e in rf.REFIT_PARAMS]
+    sel_struct = STRUCTURE in selected
 
     def expand(players):
         return tuple(x for p in players for x in (sel_par if p == PARAM_GROUP else [p]))
 
     # Shapley shares of the mean held-out MSE reduction from the base model; the refitted
     # parameters are one player
-    players = sel_eff + ([PARAM_GROUP] if sel_par else [])
+    players = sel_eff + ([PARAM_GROUP] if sel_par else []) + ([STRUCTURE] if sel_struct else [])
     shap = {}
     if players and len(players) <= MAX_SHAPLEY_EFFECTS:
         vals = {}
@@ -783,6 +927,11 @@ def diagnose(logs: SensorLogs, protocol, params, *, candidates=fx.NAMES,
                        "bounds": [eff.lower[i], eff.upper[i]]}
         eff_rec[e] = {**r, "shapley": float(shap.get(e, 0.0)) if e in selected else 0.0,
                       "params": prm, "selection_check": checks.get(e)}
+    struct_rec = None
+    if use_struct:
+        r, fa, full = compare_rec(STRUCTURE)
+        struct_rec = {**r, "shapley": float(shap.get(STRUCTURE, 0.0)),
+                      "selection_check": checks.get(STRUCTURE)}
     par_rec, comp_rec = {}, None
     for n in pnames:
         r, fa, full = compare_rec(n)
@@ -802,14 +951,17 @@ def diagnose(logs: SensorLogs, protocol, params, *, candidates=fx.NAMES,
                       "value": v0 * fac, "value_folds": [v0 * f for f in fv],
                       "selection_check": checks.get(n)}
     path, acc = [{"effects": [], "parameters": [],
-                  "heldout_rms": float(np.sqrt(base_mse.mean()))}], ()
+                  "structure": False, "heldout_rms": float(np.sqrt(base_mse.mean()))}], ()
     for e in selected:
         acc = acc + (e,)
         path.append({"effects": [x for x in acc if x in fx.NAMES],
-                     "parameters": [x for x in acc if x in rf.REFIT_PARAMS], "added": e,
+                     "parameters": [x for x in acc if x in rf.REFIT_PARAMS],
+                     "structure": STRUCTURE in acc, "added": e,
                      "heldout_rms": float(np.sqrt(_cv(model, acc, folds)[1].mean()))})
 
     def _name(n):
+        if n == STRUCTURE:
+            return "the quasi-static structural term"
         if n == "compression":
             return f"compression {final.mode}"
         if n in rf.REFIT_PARAMS:
@@ -817,7 +969,8 @@ def diagnose(logs: SensorLogs, protocol, params, *, candidates=fx.NAMES,
         return n
     shrink = []
     for e in selected:
-        r = eff_rec[e] if e in eff_rec else (comp_rec if e == "compression" else par_rec[e])
+        r = (eff_rec[e] if e in eff_rec else struct_rec if e == STRUCTURE else
+             comp_rec if e == "compression" else par_rec[e])
         shrink.append(f"held-out residual RMS falls from {r['heldout_rms_before']:.3g} to "
                       f"{r['heldout_rms_after']:.3g} % of R0 with {_name(e)}")
 
@@ -840,20 +993,38 @@ def diagnose(logs: SensorLogs, protocol, params, *, candidates=fx.NAMES,
                      "max_abs_pct_of_R0": float(np.max(np.abs(dif))),
                      "note": "re-simulated traces at the refitted parameters minus the "
                              "second-order expansion, x the final scale, t >= 5 s"}
-    final_pred = model.predict(final.effects, final.x, final.mode, raw=raw_sim)
+    final_pred = model.predict_fit(final, raw=raw_sim)
     # each group's "where": the final model vs the selected set without the group, refitted
-    f_np, f_ne = model.fit(tuple(sel_eff), all_trials), model.fit(tuple(sel_par), all_trials)
-    pred_no_par = model.predict(f_np.effects, f_np.x, f_np.mode)
-    pred_no_eff = model.predict(f_ne.effects, f_ne.x, f_ne.mode, raw=raw_sim)
+    without = {g: tuple(e for e in selected if e not in members) for g, members in
+               (("parameters", sel_par), ("effects", sel_eff))}
+    f_np, f_ne = (model.fit(without[g], all_trials) for g in ("parameters", "effects"))
+    pred_no_par = model.predict_fit(f_np)
+    pred_no_eff = model.predict_fit(f_ne, raw=raw_sim)
     par_where = _top(_grid_cells(base.t, final_pred, pred_no_par, cls_of, windows))
     eff_where = _top(_grid_cells(base.t, final_pred, pred_no_eff, cls_of, windows))
+    # where the base differs from the parameter file's (BASE_WHERE): the final model's
+    # quasi-static part (refitted parameters, reading, structural term; no effect) minus
+    # the file's simulation at its best global scale, t >= 5 s
+    y_base = final.scale * model.base_for(final.effects, final.x, final.mode, raw_sim).d
+    if sel_struct:
+        y_base = y_base + model.structure_term(final.struct, final.effects, final.x,
+                                               final.mode, raw_sim, nominal=True)
+    sc_t = base.t >= SCORE_FROM_S - 1e-9
+    k_file = float((base.d[sc_t] * y_base[sc_t]).sum() / max((base.d[sc_t] ** 2).sum(),
+                                                             1e-300))
+    base_cells = _grid_cells(base.t, y_base, k_file * base.d, cls_of, windows)
+    base_where = {**_top(base_cells), "changed": bool(sel_par or sel_struct),
+                  "cells": base_cells, "file_scale_pct_per_unit": k_file,
+                  "note": "the final model's quasi-static part (refitted parameters, reading "
+                          "and structural term, no effect) minus the parameter file's "
+                          "simulation at its best global scale, t >= 5 s"}
     # structural: the remainder of the final model, per sensor class and window
     fin_cells = _residual_cells(data, [(k, (data.y[k] - at_data(final_pred, data, k))
                                         [data.score[k]]) for k in all_trials], cls_of, windows)
     ho_cells = _residual_cells(data, [(k, -model.heldout_residual(f, k))
                                       for f, (_, k) in zip(final_fits, folds)], cls_of, windows)
     bare = model.fit((), all_trials)
-    bare_pred = model.predict((), bare.x)
+    bare_pred = model.predict_fit(bare)
     bare_cells = _residual_cells(data, [(k, (data.y[k] - at_data(bare_pred, data, k))
                                          [data.score[k]]) for k in all_trials], cls_of, windows)
 
@@ -866,23 +1037,61 @@ def diagnose(logs: SensorLogs, protocol, params, *, candidates=fx.NAMES,
             "residual_rms": math.sqrt(q / n), "unexplained_rms": unexplained(q, n),
             "heldout_residual_rms": math.sqrt(hq / hn) if hn else None,
             "heldout_unexplained_rms": unexplained(hq, hn) if hn else None, "samples": n}
-    top_key = max(cells, key=lambda k: cells[k]["unexplained_rms"]) if cells else None
+    best_refit = None
+    if sel_struct:
+        # where: what no refit explains (STRUCT_WHERE): the data minus the accepted effects'
+        # contribution in the final fit (final model minus its quasi-static part), then the
+        # best refit of every refittable parameter (every reading) to it, no STRUCTURE
+        eff_part = final_pred - y_base
+        clean = replace(data, y=tuple(data.y[k] - at_data(eff_part, data, k)
+                                      for k in range(len(data.trials))))
+        best_refit, refit_cells = _best_refit(Model(base, clean, sigma, scale, sens), clean,
+                                              pnames, all_trials, cls_of, windows)
+        best_refit["effects_removed"] = sel_eff
+        use_cells = {f"{c}/{w}": {"residual_rms": math.sqrt(q / n),
+                                  "unexplained_rms": unexplained(q, n)}
+                     for (c, w), (q, n) in refit_cells.items()}
+        best_refit["cells"] = {k: v["unexplained_rms"] for k, v in use_cells.items()}
+    else:
+        use_cells = cells
+    top_key = max(use_cells, key=lambda k: use_cells[k]["unexplained_rms"]) if use_cells \
+        else None
     if top_key is not None:
-        top_c = cells[top_key]
-        present = bool(top_c["residual_rms"] ** 2 >= STRUCT_MSE_FACTOR * s2
-                       and top_c["unexplained_rms"] >= STRUCT_MIN_PCT)
+        top_c = use_cells[top_key]
+        rule = bool(top_c["residual_rms"] ** 2 >= STRUCT_MSE_FACTOR * s2
+                    and top_c["unexplained_rms"] >= STRUCT_MIN_PCT)
+        present = sel_struct or rule
         tc, tw = top_key.split("/")
         text = rf.finding_text(tc, tw, top_c["unexplained_rms"])
+        if sel_struct:
+            text += (" (a quasi-static mismatch: the structural term was accepted; no refit "
+                     "of the parameters explains it)")
         finding = (text if present else
                    f"no structural remainder above the noise (largest: {text}; noise floor "
                    f"{sigma:.2g} % of R0)")
     else:
         present, tc, tw, finding = False, None, None, "no scored samples"
         top_c = {"unexplained_rms": None}
+    term, str_where = None, None
+    if use_struct:
+        q = (model.structure_term(final.struct, final.effects, final.x, final.mode, raw_sim)
+             if sel_struct else np.zeros_like(final_pred))
+        q_cells = _grid_cells(base.t, q, np.zeros_like(q), cls_of, windows)
+        str_where = _top(q_cells) if sel_struct else None
+        term = {**struct_rec, "accepted": sel_struct, "cells": q_cells, "where": str_where,
+                "coefficients": ({f"{m}_{j}": final.struct[c].tolist()
+                                  for c, (m, j) in enumerate(data.channels)}
+                                 if sel_struct else None),
+                "form": f"q_c(t) = sum_p b_cp u(t)**p (p = 1..{STRUCT_DEGREE}), u the active "
+                        "module's simulated level minus its level at rest [% of R0]; the "
+                        "coefficients in closed form (variable projection) inside every fit",
+                "best_refit": best_refit}
     bare_unexp = {f"{c}/{w}": unexplained(q, n) for (c, w), (q, n) in bare_cells.items()}
     structural = {
         "finding": finding, "present": present, "class": tc, "window": tw,
         "unexplained_rms_pct_of_R0": top_c["unexplained_rms"],
+        "present_by": ("structural term" if sel_struct else "threshold" if present else None),
+        "term": term,
         "cells": cells, "sensor_classes": {f"{m}_{j}": classes[(m, j)]
                                            for m, j in data.channels},
         "base_gap": {**_top(bare_unexp), "note": "the bare simulator (scale only) before any "
@@ -891,7 +1100,10 @@ def diagnose(logs: SensorLogs, protocol, params, *, candidates=fx.NAMES,
                   "noise_floor_pct": sigma},
         "model": "final fit on all trials (refitted parameters re-simulated) minus the data, "
                  "t >= 5 s; unexplained = sqrt(max(MSE - noise_floor**2, 0)); heldout_*: the "
-                 "same for the leave-one-trial-out fold fits"}
+                 "same for the leave-one-trial-out fold fits; when the structural term is "
+                 "accepted, class/window/unexplained come from term.best_refit instead (the "
+                 "data minus the best joint refit of every refittable parameter with the "
+                 "accepted effects, without the term)"}
     _, mse_no_par = _cv(model, tuple(sel_eff), folds)
     _, mse_no_eff = _cv(model, tuple(sel_par), folds)
     gaps = {
@@ -905,10 +1117,17 @@ def diagnose(logs: SensorLogs, protocol, params, *, candidates=fx.NAMES,
                     "heldout_rms_with": float(np.sqrt(final_mse.mean())),
                     "where": eff_where if sel_eff else None},
         "structural": {"finding": finding, "present": present,
+                       "term_accepted": sel_struct,
+                       "heldout_rms_without": (struct_rec["heldout_rms_before"]
+                                               if sel_struct else None),
                        "heldout_rms_final": float(np.sqrt(final_mse.mean())),
+                       "where": str_where if sel_struct else None,
+                       "shapley": float(shap.get(STRUCTURE, 0.0)),
                        "noise_floor": sigma},
+        "base_mismatch": base_where,
         "note": "heldout_rms_without: the selected set minus the group (refitted, leave one "
-                "trial out); where: the sensor class and window the group changes most"}
+                "trial out); where: the sensor class and window the group changes most; "
+                "base_mismatch: where the refitted base differs from the parameter file's"}
     refitted = {
         "candidates": list(pnames), "selected": sel_par,
         "summary": ", ".join(_name(n) for n in sel_par) or "none",

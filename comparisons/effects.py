@@ -165,6 +165,18 @@ def leak_signal(base: SimBase, lam):
     return (1 - w) * base.leak_table[j] + w * base.leak_table[j + 1]
 
 
+def leak_level(base: SimBase, lam):
+    """(T,) the active module's leaked level for lambda, interpolated on LEAK_GRID as
+    ``leak_signal`` does; the simulated level when there is no ramp."""
+    if base.leak_levels is None:
+        return base.level
+    g = LEAK_GRID
+    lam = float(np.clip(lam, 0.0, g[-1]))
+    j = int(np.clip(np.searchsorted(g, lam) - 1, 0, len(g) - 2))
+    w = (lam - g[j]) / (g[j + 1] - g[j])
+    return (1 - w) * base.leak_levels[j] + w * base.leak_levels[j + 1]
+
+
 def predict(base: SimBase, scale, effects: dict, cat: dict):
     """Model (T, C) in % of R0 for ``effects`` = {name: parameter vector} (see the module
     docstring for the order in which they act)."""

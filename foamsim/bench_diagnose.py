@@ -22,9 +22,13 @@ diagnosis runs with its defaults (refit on). Resumable: each finished set is a l
 --out/rows.jsonl, skipped when the run is started again. Scores (definitions fixed before
 the run): effect set named exactly; effect-free clean (no effect named); compression reading
 identified; base mismatch localised (sets whose compression reading was changed: the
-diagnosis's location of the base mismatch, the parameters' ``where`` or the structural
-finding when no parameter was refitted, equals the generator's ``base_mismatch.where``,
-class and window); seconds per set; crashes. Writes wrong_base.json and prints the table.
+diagnosis's location of the base mismatch, ``gaps.base_mismatch`` (the refitted base, with
+the structural term when accepted, minus the parameter file's simulation at its best global
+scale: the generator's definition applied to the diagnosed base), or the structural finding
+when neither a parameter nor the structural term was accepted, equals the generator's
+``base_mismatch.where``, class and window; until 2026-12-18 it was the cell the refitted
+parameters change most); seconds per set; crashes. Writes wrong_base.json and prints the
+table.
 
 ``--bed fem-base`` (issue 15, test bed (b)): the same plan, noise and scores, on logs whose
 base is the FEM reference run along the protocol (``SurrogateSpec.fem_base``,
@@ -131,9 +135,9 @@ def run_wrong_base_one(protocol, params, i, seed, effects, white, ar, fem_base=F
         b = {"factors": None, "compression": None, "compression_changed": True,
              "membrane_rest_length_factor": None}
         loc = (st["class"], st["window"], "structural")
-    elif gp["parameters"]["where"]:
-        where = gp["parameters"]["where"]
-        loc = (where["class"], where["window"], "parameters")
+    elif gp["base_mismatch"]["changed"]:
+        where = gp["base_mismatch"]
+        loc = (where["class"], where["window"], "base_mismatch")
     else:
         loc = (st["class"], st["window"], "structural")
     row.update({
@@ -145,7 +149,11 @@ def run_wrong_base_one(protocol, params, i, seed, effects, white, ar, fem_base=F
         "true_rest_length_factor": b["membrane_rest_length_factor"],
         "chosen_compression": rec["final_fit"]["compression"],
         "structural": {k: st[k] for k in ("finding", "present", "class", "window",
-                                          "unexplained_rms_pct_of_R0")},
+                                          "unexplained_rms_pct_of_R0", "present_by")},
+        "structure_accepted": gp["structural"]["term_accepted"],
+        "parameters_where": ([gp["parameters"]["where"]["class"],
+                              gp["parameters"]["where"]["window"]]
+                             if gp["parameters"]["where"] else None),
         "truth_where": [bm["where"]["class"], bm["where"]["window"]],
         "truth_mismatch_rms": bm["overall_rms_pct_of_R0"],
         "diagnosed_where": list(loc),

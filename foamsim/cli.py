@@ -282,6 +282,9 @@ def build_parser() -> ArgumentParser:
                    help="simulator parameters the diagnosis may refit: all (default), none, "
                         "or a comma-separated subset of k_internal_min,k_internal_max,"
                         "k_membrane,sleeve_stiffness,A,compression")
+    p.add_argument("--no-structure", action="store_true",
+                   help="leave out the quasi-static structural term (a per-channel cubic in "
+                        "the active module's level) from the candidates")
     p.add_argument("--no-png", action="store_true", help="skip the PNGs")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
     p.set_defaults(func=c.cmd_diagnose)

@@ -5,6 +5,7 @@ import json
 import math
 
 import numpy as np
+import pytest
 
 from comparisons import effects as fx
 from comparisons import refit as rf
@@ -114,3 +115,68 @@ def test_non_finite_values_are_replaced_never_written():
     assert rec == {"z": None, "a": [1.0, None, {"b": None}]}
     assert bad == ["/z", "/a/1", "/a/2/b"]
     json.loads(to_json(rec))
+
+
+def test_structure_term_by_variable_projection_equals_a_direct_fit():
+    """The closed-form coefficients of the structural term (inside the fit) against an
+    independent nonlinear least squares over the scale and every coefficient of the plain
+    basis (the same span: the term's orthogonality to the scale direction only fixes how
+    the fit is split between the two)."""
+    from scipy.optimize import least_squares
+    from comparisons import diagnose as dg
+    text, _ = make_surrogate(PROTOCOL, rf.with_params(PARAMS, {"k_membrane": 1.3}),
+                             SurrogateSpec(effects=(), seed=5, noise=0.5, trials=2))
+    norm = dg.normalise(parse_logs(text, 7))
+    base, _, _ = simulate_base(PROTOCOL, PARAMS, norm.channels)
+    data = dg.build_data(norm, base.t)
+    model = dg.Model(base, data, 0.5, 1.0)
+    fit = model.fit((dg.STRUCTURE,), (0, 1))
+    C, P = len(data.channels), dg.STRUCT_DEGREE
+
+    def plain(z):
+        return model.predict((dg.STRUCTURE,), z[:1],
+                             struct=np.column_stack([z[1:].reshape(C, P), np.zeros(C)]))
+
+    def res(z):
+        m = plain(z)
+        return np.concatenate([dg.at_data(m, data, k) - data.y[k] for k in (0, 1)])
+    direct = least_squares(res, np.r_[fit.scale, np.zeros(C * P)], x_scale="jac",
+                           xtol=1e-14, ftol=1e-14, gtol=1e-14)
+    assert fit.cost == pytest.approx(direct.cost, rel=1e-6)
+    np.testing.assert_allclose(model.predict_fit(fit), plain(direct.x), rtol=0, atol=1e-4)
+    assert fit.cost < model.fit((), (0, 1)).cost       # the mismatch is quasi-static
+    # the term has no component along the scale's direction over the training samples
+    q = model.structure_term(fit.struct, fit.effects, fit.x)
+    D = np.concatenate([dg.at_data(base.d, data, k) for k in (0, 1)])
+    Q = np.concatenate([dg.at_data(q, data, k) for k in (0, 1)])
+    assert abs(D @ Q) < 1e-9 * np.linalg.norm(D) * np.linalg.norm(Q)
+
+
+def test_quasi_static_mismatch_is_structural_not_an_effect():
+    """A mismatch that is a function of the active module's level but outside the term's
+    polynomial family (+6 % of R0 x tanh(8 u) for u > 0 on the facing sensor, u the level
+    above its start; 0 below), every trial: the structural term takes it, no effect is named,
+    and what no refit of the parameters explains is largest on the facing sensor (a refit
+    takes part of the hold's offset, so the window is not pinned)."""
+    base, _, _ = simulate_base(PROTOCOL, PARAMS, CHANNELS)
+    u = base.level - base.level[base.rest].mean()
+
+    def edit(text):
+        out = []
+        for ln in text.splitlines():
+            f = ln.split(",")
+            if f[0] != "trial" and f[2:4] == ["0", "0"]:
+                uk = float(np.interp(float(f[1]), base.t, u))
+                f[4] = f"{float(f[4]) * (1 + 0.06 * np.tanh(8 * max(uk, 0.0))):.10g}"
+            out.append(",".join(f))
+        return "\n".join(out) + "\n"
+    rec, _ = _diag(PARAMS, seed=29, trials=3, edit=edit)
+    st = rec["structural"]
+    assert rec["selected_effects"] == [], rec["forward_selection"][0]["candidates"]
+    assert st["present"] and st["present_by"] == "structural term", st["finding"]
+    assert st["class"] == "facing", st["finding"]
+    assert 0.5 < st["unexplained_rms_pct_of_R0"] < 6.0, st["finding"]
+    assert st["term"]["where"]["class"] == "facing", st["term"]["cells"]
+    assert st["term"]["accepted"] and st["term"]["heldout_rms_after"] < \
+        0.5 * st["term"]["heldout_rms_before"]
+    assert rec["gaps"]["structural"]["term_accepted"]
