@@ -529,7 +529,7 @@ def diagnosis_section(tmp, params, progress, render_png=True,
     h, g, b = rec["heldout"], rec["gaps"], truth["base_params"]
     rp = rec["refitted_parameters"]
     true_base = ", ".join(f"{n} x{f:.3g}" for n, f in b["factors"].items())
-    pw = g["parameters"]["where"]
+    pw, bm, gs = g["parameters"]["where"], g["base_mismatch"], g["structural"]
     lines = ["## Sim-to-real diagnosis (synthetic data, wrong base)", "",
              f"SYNTHETIC logs from `foamsim surrogate --draw-params` (protocol `validation7`, "
              f"true effects {' + '.join(truth['effects'])}, seed {case['seed']}, "
@@ -542,7 +542,9 @@ def diagnosis_section(tmp, params, progress, render_png=True,
              f"{where[0].split('_')[0]} sensor {where[0].split('_')[1]} in window "
              f"`{where[1]}` ({where[2]:.3g} % of R0 RMS)"
              + (f"; the refitted parameters change the {pw['class']} sensors most, in "
-                f"`{pw['window']}`" if pw else ""),
+                f"`{pw['window']}`" if pw else "")
+             + (f"; the refitted base differs from the parameter file's most at the "
+                f"{bm['class']} sensors in `{bm['window']}`" if bm["changed"] else ""),
              f"- **which parameters**: {rp['summary']} (truth: {true_base}, compression "
              f"{b['compression']})",
              f"- **which effect**: {rec['verdict']} (truth: {', '.join(truth['effects'])})",
@@ -550,6 +552,10 @@ def diagnosis_section(tmp, params, progress, render_png=True,
              f"% of R0 (noise floor {rec['noise_floor']['rms_pct_of_R0']:.3g} % of R0); "
              f"without the refitted parameters {g['parameters']['heldout_rms_without']:.3g}, "
              f"without the effects {g['effects']['heldout_rms_without']:.3g}",
+             "- **quasi-static structural term** (a per-channel function of the active "
+             "level): " + (f"accepted, held-out RMS {gs['heldout_rms_without']:.3g} -> "
+                           f"{gs['heldout_rms_final']:.3g} % of R0 with it"
+                           if gs["term_accepted"] else "not accepted"),
              f"- **structural remainder**: {rec['structural']['finding']}"]
     lines += [f"- step {i + 1}: {x}" for i, x in enumerate(h["shrinkage"])]
     lines += [""]
