@@ -419,8 +419,7 @@ class Model:
         if self.phi is not None:        # no nonlinear parameter: solved in closed form
             self.cat[STRUCTURE] = fx.Effect(STRUCTURE, (), (), (), ((),))
             self.phi_k = [_at_grid(self.phi, data, k) for k in range(len(data.trials))]
-            self.ch_k = [[data.ch[k] == c for c in range(len(data.channels))]
-                         for k in range(len(data.trials))]
+            self._nominal_blocks = {}          # train trials -> (N, C P) nominal basis
 
     def base_for(self, effects, x, mode=None, raw=None) -> fx.SimBase:
         """The SimBase with d from the refitted parameters in ``effects`` (theta in x) and
@@ -445,14 +444,15 @@ class Model:
             i += n
         return x[0], out
 
-    def predict(self, effects, x, mode=None, raw=None, struct=None):
+    def predict(self, effects, x, mode=None, raw=None, struct=None, base=None):
         """Model (T, C) [% of R0]; ``struct``: the STRUCTURE coefficients (Fit.struct),
-        required when STRUCTURE is in ``effects``."""
+        required when STRUCTURE is in ``effects``; ``base``: ``base_for``'s result when at
+        hand."""
         scale, p = self._unpack(effects, x)
-        base = self.base_for(effects, x, mode, raw)
+        base = self.base_for(effects, x, mode, raw) if base is None else base
         y = fx.predict(base, scale, {e: v for e, v in p.items() if e in fx.NAMES}, self.cat)
         if STRUCTURE in effects:
-            y = y + self.structure_term(struct, effects, x, mode, raw)
+            y = y + self.structure_term(struct, effects, x, d=base.d)
         return y
 
     def predict_fit(self, fit: Fit, raw=None):
@@ -467,31 +467,42 @@ class Model:
         lv = fx.leak_level(self.base, p["leak"][0]) if "leak" in effects else None
         return level_basis(self.base, lv, p["relaxation"] if "relaxation" in effects else None)
 
-    def structure_term(self, struct, effects, x, mode=None, raw=None, nominal=False):
+    def structure_term(self, struct, effects, x, mode=None, raw=None, nominal=False, d=None):
         """(T, C) q_c(t) = sum_p b_cp phi_p(t) - w d_c(t) for coefficients ``struct``
-        (C, P + 1) (Fit.struct), d of the set's base (``base_for``); ``nominal``: phi at the
-        simulated level, without the leak and the relaxation (the quasi-static part)."""
-        d = self.base_for(effects, x, mode, raw).d
+        (C, P + 1) (Fit.struct), d of the set's base (``base_for``, or ``d``); ``nominal``:
+        phi at the simulated level, without the leak and the relaxation (the quasi-static
+        part)."""
+        d = self.base_for(effects, x, mode, raw).d if d is None else d
         phi = self.phi if nominal else self.struct_basis(effects, x)
         return phi @ struct[:, :-1].T - struct[0, -1] * d
 
-    def _project(self, effects, x, mode, train, res):
+    def _blocks(self, pk: dict, train) -> np.ndarray:
+        """(N, C P) the level basis at the training samples pk[k] (N_k, P), one block of
+        columns per channel (zeros elsewhere)."""
+        P = STRUCT_DEGREE
+        out = []
+        for k in train:
+            Bk = np.zeros((len(self.data.y[k]), len(self.data.channels) * P))
+            rows = np.arange(len(Bk))[:, None]
+            Bk[rows, self.data.ch[k][:, None] * P + np.arange(P)[None, :]] = pk[k]
+            out.append(Bk)
+        return np.concatenate(out)
+
+    def _project(self, effects, x, train, res, d):
         """Variable projection of STRUCTURE: the least-squares coefficients of the level
-        basis (one block per channel), made orthogonal to the stacked d over the training
-        samples, in closed form. Returns the projected residuals and Fit.struct."""
+        basis (one block per channel), made orthogonal to the stacked d (the set's simulated
+        trace) over the training samples, in closed form. Returns the projected residuals
+        and Fit.struct."""
         C, P = len(self.data.channels), STRUCT_DEGREE
         phi = self.struct_basis(effects, x)
-        d = self.base_for(effects, x, mode).d
-        blocks, dd = [], []
-        for k in train:
-            pk = self.phi_k[k] if phi is self.phi else _at_grid(phi, self.data, k)
-            Bk = np.zeros((len(self.data.y[k]), C * P))
-            for c in range(C):
-                m = self.ch_k[k][c]
-                Bk[m, c * P:(c + 1) * P] = pk[m]
-            blocks.append(Bk)
-            dd.append(at_data(d, self.data, k))
-        B, D = np.concatenate(blocks), np.concatenate(dd)
+        if phi is self.phi:            # the nominal basis: the same for every evaluation
+            key = tuple(train)
+            if key not in self._nominal_blocks:
+                self._nominal_blocks[key] = self._blocks(self.phi_k, train)
+            B = self._nominal_blocks[key]
+        else:
+            B = self._blocks({k: _at_grid(phi, self.data, k) for k in train}, train)
+        D = np.concatenate([at_data(d, self.data, k) for k in train])
         r = np.concatenate(res)
         DD = float(D @ D)
         wv = (D @ B) / DD if DD > 0 else np.zeros(C * P)
@@ -503,12 +514,15 @@ class Model:
         return list(np.split(r, cuts)), coef
 
     def _residual(self, effects, train, mode=None):
+        plain = tuple(e for e in effects if e != STRUCTURE)   # STRUCTURE has no x entry
+
         def r(x, coef=False):
-            m = self.predict(tuple(e for e in effects if e != STRUCTURE), x, mode)
+            base = self.base_for(effects, x, mode)
+            m = self.predict(plain, x, mode, base=base)
             res = [at_data(m, self.data, k) - self.data.y[k] for k in train]
             cf = None
             if STRUCTURE in effects:
-                res, cf = self._project(effects, x, mode, train, res)
+                res, cf = self._project(effects, x, train, res, base.d)
             if coef:
                 return cf
             if "gain" in effects:
@@ -995,9 +1009,8 @@ def diagnose(logs: SensorLogs, protocol, params, *, candidates=fx.NAMES,
                              "second-order expansion, x the final scale, t >= 5 s"}
     final_pred = model.predict_fit(final, raw=raw_sim)
     # each group's "where": the final model vs the selected set without the group, refitted
-    without = {g: tuple(e for e in selected if e not in members) for g, members in
-               (("parameters", sel_par), ("effects", sel_eff))}
-    f_np, f_ne = (model.fit(without[g], all_trials) for g in ("parameters", "effects"))
+    f_np = model.fit(tuple(e for e in selected if e not in sel_par), all_trials)
+    f_ne = model.fit(tuple(e for e in selected if e not in sel_eff), all_trials)
     pred_no_par = model.predict_fit(f_np)
     pred_no_eff = model.predict_fit(f_ne, raw=raw_sim)
     par_where = _top(_grid_cells(base.t, final_pred, pred_no_par, cls_of, windows))

@@ -153,12 +153,17 @@ def play(x, width):
     return p
 
 
-def leak_signal(base: SimBase, lam):
-    """(T, C) leak_c(t) by linear interpolation of the precomputed table in lambda."""
+def _grid_bracket(lam):
+    """(j, w): lambda clipped to LEAK_GRID lies at (1 - w) g[j] + w g[j + 1]."""
     g = LEAK_GRID
     lam = float(np.clip(lam, 0.0, g[-1]))
     j = int(np.clip(np.searchsorted(g, lam) - 1, 0, len(g) - 2))
-    w = (lam - g[j]) / (g[j + 1] - g[j])
+    return j, (lam - g[j]) / (g[j + 1] - g[j])
+
+
+def leak_signal(base: SimBase, lam):
+    """(T, C) leak_c(t) by linear interpolation of the precomputed table in lambda."""
+    j, w = _grid_bracket(lam)
     if base.leak_out is not None:       # the same rows of leak_table_for, only these two
         two = leak_table_for(base.level, base.leak_levels[j:j + 2], base.leak_out)
         return (1 - w) * two[0] + w * two[1]
@@ -170,10 +175,7 @@ def leak_level(base: SimBase, lam):
     ``leak_signal`` does; the simulated level when there is no ramp."""
     if base.leak_levels is None:
         return base.level
-    g = LEAK_GRID
-    lam = float(np.clip(lam, 0.0, g[-1]))
-    j = int(np.clip(np.searchsorted(g, lam) - 1, 0, len(g) - 2))
-    w = (lam - g[j]) / (g[j + 1] - g[j])
+    j, w = _grid_bracket(lam)
     return (1 - w) * base.leak_levels[j] + w * base.leak_levels[j + 1]
 
 

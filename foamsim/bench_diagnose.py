@@ -228,7 +228,8 @@ def main_wrong_base(a) -> int:
                 done[r["set"]] = r
     jobs = {str(i): (i, seed, eff, white, ar, fem, cache_dir)
             for i, seed, eff, white, ar in wrong_base_plan(a.sets, a.first_seed)
-            if i not in done and not (a.only and a.only not in eff)}
+            if i not in done and not (a.only and a.only not in eff)
+            and (a.only_sets is None or i in a.only_sets)}
 
     def finished(name, ok, r):
         if not ok:                       # the task itself failed (e.g. its worker died)
@@ -265,6 +266,9 @@ def main(argv=None) -> int:
     ap.add_argument("--sets", type=int, default=40, help="wrong-base: data sets")
     ap.add_argument("--only", default=None, metavar="EFFECT",
                     help="wrong-base: only the plan's sets whose truth contains EFFECT")
+    ap.add_argument("--only-sets", default=None, metavar="I,J,...",
+                    type=lambda t: {int(x) for x in t.split(",")},
+                    help="wrong-base: only these set indices (e.g. to re-time them)")
     ap.add_argument("--seeds", type=int, default=5, help="data sets per truth and condition")
     ap.add_argument("--null-sets", type=int, default=50, help="effect-free sets in total")
     ap.add_argument("--extra-seeds", type=int, default=3)
