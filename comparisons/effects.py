@@ -142,15 +142,20 @@ def prony(x, dt, terms):
 
 
 def play(x, width):
-    """Play (backlash) operator along time of x (T, C), half-width width (C,), p_0 = x_0."""
-    p = np.empty_like(x)
-    p[0] = x[0]
-    prev = x[0].copy()
+    """Play (backlash) operator along time of x (T, C), half-width width (C,), p_0 = x_0:
+    p_k = clamp(p_(k-1), x_k - w, x_k + w). A composition of clamps is a clamp, so the
+    recursion is a prefix scan over (lo, hi) pairs (log2 T vector steps instead of T Python
+    steps); min and max round nothing, so the result equals the plain loop bit for bit."""
     lo, hi = x - width, x + width
-    for k in range(1, len(x)):
-        prev = np.minimum(hi[k], np.maximum(lo[k], prev))
-        p[k] = prev
-    return p
+    lo[0] = hi[0] = x[0]                   # step 0: the constant map onto x_0
+    s = 1
+    while s < len(x):
+        # f_k o ... o f_(k-2s+1) = (clamp to [lo_k, hi_k]) applied to f_(k-s) o ... 's ends
+        lo_new = np.minimum(hi[s:], np.maximum(lo[s:], lo[:-s]))
+        hi[s:] = np.minimum(hi[s:], np.maximum(lo[s:], hi[:-s]))
+        lo[s:] = lo_new
+        s *= 2
+    return lo
 
 
 def _grid_bracket(lam):

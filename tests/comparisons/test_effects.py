@@ -41,6 +41,19 @@ def test_play_operator_is_rate_independent_with_branches_2w_apart():
     np.testing.assert_allclose(fx.play(slow, np.array([0.1]))[::3, 0], p)
 
 
+def test_play_scan_equals_the_step_by_step_recursion_exactly():
+    # the prefix scan against the recursion p_k = clamp(p_(k-1), x_k - w, x_k + w), written
+    # out here; only min and max act, so the two agree bit for bit
+    rng = np.random.default_rng(15)
+    for T in (1, 2, 3, 7, 64, 1001):
+        x = np.cumsum(rng.normal(size=(T, 4)), axis=0)
+        w = rng.uniform(0.0, 2.0, 4)
+        p = [x[0]]
+        for k in range(1, T):
+            p.append(np.minimum(x[k] + w, np.maximum(x[k] - w, p[-1])))
+        assert np.array_equal(fx.play(x, w), np.array(p))
+
+
 def test_leaked_levels_zero_lambda_is_nominal_and_leak_matches_simulator_hook():
     from comparisons.surrogate import leak_hook
     from spring_model.actuation import make_schedule, step_levels, targets_at
