@@ -419,7 +419,7 @@ class Model:
         if self.phi is not None:        # no nonlinear parameter: solved in closed form
             self.cat[STRUCTURE] = fx.Effect(STRUCTURE, (), (), (), ((),))
             self.phi_k = [_at_grid(self.phi, data, k) for k in range(len(data.trials))]
-            self._nominal_blocks = {}          # train trials -> (N, C P) nominal basis
+            self._nominal = {}     # train trials -> (channel, nominal basis, its Gram)
 
     def base_for(self, effects, x, mode=None, raw=None) -> fx.SimBase:
         """The SimBase with d from the refitted parameters in ``effects`` (theta in x) and
@@ -476,40 +476,50 @@ class Model:
         phi = self.phi if nominal else self.struct_basis(effects, x)
         return phi @ struct[:, :-1].T - struct[0, -1] * d
 
-    def _blocks(self, pk: dict, train) -> np.ndarray:
-        """(N, C P) the level basis at the training samples pk[k] (N_k, P), one block of
-        columns per channel (zeros elsewhere)."""
-        P = STRUCT_DEGREE
-        out = []
-        for k in train:
-            Bk = np.zeros((len(self.data.y[k]), len(self.data.channels) * P))
-            rows = np.arange(len(Bk))[:, None]
-            Bk[rows, self.data.ch[k][:, None] * P + np.arange(P)[None, :]] = pk[k]
-            out.append(Bk)
-        return np.concatenate(out)
+    def _gram(self, F, ch) -> np.ndarray:
+        """(C P, C P) the block-diagonal Gram matrix of the level basis F (N, P) at samples
+        of channels ch (N,): block c = sum over channel c's samples of F F^T."""
+        C, P = len(self.data.channels), STRUCT_DEGREE
+        G = np.zeros((C * P, C * P))
+        for p in range(P):
+            for q in range(p, P):
+                v = np.bincount(ch, weights=F[:, p] * F[:, q], minlength=C)
+                G[np.arange(C) * P + p, np.arange(C) * P + q] = v
+                G[np.arange(C) * P + q, np.arange(C) * P + p] = v
+        return G
 
     def _project(self, effects, x, train, res, d):
         """Variable projection of STRUCTURE: the least-squares coefficients of the level
-        basis (one block per channel), made orthogonal to the stacked d (the set's simulated
-        trace) over the training samples, in closed form. Returns the projected residuals
-        and Fit.struct."""
+        basis (one block of columns per channel, B), made orthogonal to the stacked d (the
+        set's simulated trace, D) over the training samples, in closed form. With
+        Bo = B - D w^T, w = B^T D / D.D, the normal equations are
+        (B^T B - g g^T / D.D) b = -(B^T r - g D.r / D.D), g = B^T D: B^T B is block-diagonal
+        and every product is a per-channel sum, so B is never formed. Returns the projected
+        residuals r + Bo b and Fit.struct."""
         C, P = len(self.data.channels), STRUCT_DEGREE
+        key = tuple(train)
+        if key not in self._nominal:          # per training set: samples' channels, nominal
+            ch = np.concatenate([self.data.ch[k] for k in train])   # basis and its Gram
+            F0 = np.concatenate([self.phi_k[k] for k in train])
+            self._nominal[key] = (ch, F0, self._gram(F0, ch))
+        ch, F, G = self._nominal[key]
         phi = self.struct_basis(effects, x)
-        if phi is self.phi:            # the nominal basis: the same for every evaluation
-            key = tuple(train)
-            if key not in self._nominal_blocks:
-                self._nominal_blocks[key] = self._blocks(self.phi_k, train)
-            B = self._nominal_blocks[key]
-        else:
-            B = self._blocks({k: _at_grid(phi, self.data, k) for k in train}, train)
+        if phi is not self.phi:        # the leaked or relaxed basis of this evaluation
+            F = np.concatenate([_at_grid(phi, self.data, k) for k in train])
+            G = self._gram(F, ch)
         D = np.concatenate([at_data(d, self.data, k) for k in train])
         r = np.concatenate(res)
-        DD = float(D @ D)
-        wv = (D @ B) / DD if DD > 0 else np.zeros(C * P)
-        Bo = B - D[:, None] * wv[None, :]
-        b = -np.linalg.lstsq(Bo, r, rcond=None)[0]
-        r = r + Bo @ b
-        coef = np.column_stack([b.reshape(C, P), np.full(C, float(wv @ b))])
+
+        def per_channel(v):            # (N,) -> (C P,): sum_(i in c) F_ip v_i
+            return np.column_stack([np.bincount(ch, weights=F[:, p] * v, minlength=C)
+                                    for p in range(P)]).reshape(-1)
+        g, Br, DD = per_channel(D), per_channel(r), float(D @ D)
+        wv = g / DD if DD > 0 else np.zeros(C * P)
+        M = G - np.outer(g, wv)
+        b = -np.linalg.lstsq(M, Br - wv * float(D @ r), rcond=None)[0]
+        bm = b.reshape(C, P)
+        r = r + np.einsum("np,np->n", F, bm[ch]) - D * float(wv @ b)
+        coef = np.column_stack([bm, np.full(C, float(wv @ b))])
         cuts = np.cumsum([len(x_) for x_ in res])[:-1]
         return list(np.split(r, cuts)), coef
 
@@ -920,7 +930,9 @@ def diagnose(logs: SensorLogs, protocol, params, *, candidates=fx.NAMES,
         fa, ma = _cv(model, after_set, folds)
         gap = float(mb.mean() - s2)
         red = float(mb.mean() - ma.mean())
-        full = model.fit(after_set, all_trials)
+        # a rejected candidate's all-trials fit (record only) starts from the final fit, the
+        # way the selection's fold fits start from the fits they extend
+        full = model.fit(after_set, all_trials, None if e in selected else final)
         return {"accepted": e in selected,
                 "compared": {"before": list(before_set), "after": list(after_set)},
                 "heldout_rms_before": float(np.sqrt(mb.mean())),
