@@ -180,3 +180,33 @@ def test_quasi_static_mismatch_is_structural_not_an_effect():
     assert st["term"]["accepted"] and st["term"]["heldout_rms_after"] < \
         0.5 * st["term"]["heldout_rms_before"]
     assert rec["gaps"]["structural"]["term_accepted"]
+
+
+def test_on_validation7_a_gain_is_mostly_a_level_function_and_a_hysteresis_is_not():
+    """Why bed (b) cannot name a gain (docs/diagnosis.md): with one active module every
+    channel's quasi-static output is a function of its level u, so a per-channel gain
+    (g_c - 1) d_c(u) is one too, and the structural term (quadratic in u per channel, less
+    w d) takes most of it; a hysteresis's offset after deflation is not a function of u.
+    The fraction of each perturbation's squared norm inside the term's span, on the spring
+    base, all three trials' samples."""
+    from comparisons import diagnose as dg
+    text, _ = make_surrogate(PROTOCOL, PARAMS, SurrogateSpec(effects=(), seed=5, noise=0.5))
+    norm = dg.normalise(parse_logs(text, 7))
+    base, _, _ = simulate_base(PROTOCOL, PARAMS, norm.channels)
+    data = dg.build_data(norm, base.t)
+    model, train = dg.Model(base, data, 0.5, 1.0), (0, 1, 2)
+
+    def absorbed(pert):
+        res = [dg.at_data(pert, data, k) for k in train]
+        r0 = np.concatenate(res)
+        r1 = np.concatenate(model._project((dg.STRUCTURE,), np.ones(1), train, res,
+                                           base.d)[0])
+        return 1.0 - (r1 @ r1) / (r0 @ r0)
+    assert norm.channels == CHANNELS
+    gain = [absorbed(base.d * (np.arange(len(CHANNELS)) == c)[None, :])
+            for c in range(len(CHANNELS))]
+    # facing, neighbours, free, free, neighbours (rf.sensor_classes)
+    np.testing.assert_allclose(gain, [0.426, 0.797, 0.987, 0.993, 0.797], rtol=0.01)
+    span = np.ptp(base.d, axis=0)
+    for h, frac in ((0.03, 0.0384), (0.1, 0.0089)):   # the catalogue's starting widths
+        assert absorbed(fx.play(base.d, h * span) - base.d) == pytest.approx(frac, rel=0.02)
