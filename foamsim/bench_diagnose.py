@@ -161,10 +161,25 @@ def run_wrong_base_one(protocol, params, i, seed, effects, white, ar, fem_base=F
         "heldout_rms": [rec["heldout"]["base_rms"], rec["heldout"]["final_rms"]],
         "noise_floor": rec["noise_floor"]["rms_pct_of_R0"],
         "linearisation_rms": rp["linearisation_check"]["rms_pct_of_R0"],
-        "non_finite_replaced": len(rec["non_finite_replaced"])})
+        "non_finite_replaced": len(rec["non_finite_replaced"]),
+        "selection": _selection_steps(rec)})
     if fem_base:
         row.update({"fem_refit": bm["refit"], "true_compression": bm["refit"]["compression"]})
     return row
+
+
+RULES = ("improves_every_fold", "closes_gap", "above_noise", "transfers", "significant")
+
+
+def _selection_steps(rec) -> list:
+    """The forward selection in short, to see why a candidate was left out: per step the
+    given set, its gap, what was added, and per candidate its mean held-out MSE reduction
+    [(% of R0)^2], z and the rules it failed."""
+    return [{"given": st["given"], "gap": st["gap"], "added": st["added"],
+             "candidates": {e: {"reduction": c["mean_reduction"], "z": c["z"],
+                                "failed": [k for k in RULES if not c[k]]}
+                            for e, c in st["candidates"].items()}}
+            for st in rec["forward_selection"]]
 
 
 def summarise_wrong_base(rows) -> dict:
