@@ -13,8 +13,10 @@ from spring_model.params import load_params
 from spring_model.protocol import load_protocol
 
 # The diagnosis rules were fixed and benchmarked (docs/diagnosis.md) on the vector reading, the
-# default until 2026-12-16. Under the magnitude default the relaxation case also selects a leak
-# (measured 2026-12-16): re-validating the rules on the new base belongs to issue 15.
+# default until 2026-12-16, and these cases are pinned there. Under the magnitude default
+# (checked 2026-12-18) two fail: the relaxation case also selects a leak, and seed 2144's gain
+# no longer passes rules 1-4 (other data, so no former false positive to test). The benchmark
+# on the magnitude default (seeds 58000-58187) is in docs/diagnosis.md.
 PARAMS = load_params(None).replace(sensor={"compression": "vector"})
 PROTOCOL = load_protocol("validation7")
 
