@@ -150,7 +150,8 @@ def play(x, width):
     lo[0] = hi[0] = x[0]                   # step 0: the constant map onto x_0
     s = 1
     while s < len(x):
-        # f_k o ... o f_(k-2s+1) = (clamp to [lo_k, hi_k]) applied to f_(k-s) o ... 's ends
+        # (lo_k, hi_k) becomes the composition of the 2s maps ending at k: the s ending at
+        # k (a clamp to [lo_k, hi_k]) applied to the ends of the s ending at k - s
         lo_new = np.minimum(hi[s:], np.maximum(lo[s:], lo[:-s]))
         hi[s:] = np.minimum(hi[s:], np.maximum(lo[s:], hi[:-s]))
         lo[s:] = lo_new
