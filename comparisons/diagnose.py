@@ -51,6 +51,7 @@ from . import refit as rf
 from .logs import R0_SECONDS, SensorLogs, normalise
 
 # --- acceptance rules: fixed in code before any test or benchmark result was seen ---------
+RULES = ("improves_every_fold", "closes_gap", "above_noise", "transfers", "significant")
 MIN_GAP_FRACTION = 0.25      # closes >= 25 % of the current noise-corrected gap
 MIN_NOISE_FRACTION = 0.05    # reduction >= 5 % of the noise variance
 MIN_REDUCTION_ABS = 1e-4     # [(% of R0)^2] and >= (0.01 % of R0)^2
@@ -850,6 +851,7 @@ def diagnose(logs: SensorLogs, protocol, params, *, candidates=fx.NAMES,
         }
         z, pval = significance(model, null, given_fits, fits, folds)
         rules["significant"] = bool(pval <= alpha)
+        assert tuple(rules) == RULES
         check = {"given": list(given), "heldout_mse_before": given_mse.tolist(),
                  "z": _num(z), "p_value": pval, "alpha": alpha,
                  "heldout_mse_after": mse.tolist(), "gap_before": gap,

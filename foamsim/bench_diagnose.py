@@ -51,7 +51,7 @@ import numpy as np
 from spring_model.params import load_params
 from spring_model.protocol import load_protocol
 
-from comparisons.diagnose import diagnose
+from comparisons.diagnose import RULES, diagnose
 from comparisons.effects import NAMES
 from comparisons.logs import parse_logs
 from comparisons.surrogate import SurrogateSpec, make_surrogate
@@ -166,9 +166,6 @@ def run_wrong_base_one(protocol, params, i, seed, effects, white, ar, fem_base=F
     if fem_base:
         row.update({"fem_refit": bm["refit"], "true_compression": bm["refit"]["compression"]})
     return row
-
-
-RULES = ("improves_every_fold", "closes_gap", "above_noise", "transfers", "significant")
 
 
 def _selection_steps(rec) -> list:
