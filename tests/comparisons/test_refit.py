@@ -210,3 +210,38 @@ def test_on_validation7_a_gain_is_mostly_a_level_function_and_a_hysteresis_is_no
     span = np.ptp(base.d, axis=0)
     for h, frac in ((0.03, 0.0384), (0.1, 0.0089)):   # the catalogue's starting widths
         assert absorbed(fx.play(base.d, h * span) - base.d) == pytest.approx(frac, rel=0.02)
+
+
+@pytest.mark.parametrize("effects", [("structure",), ("structure", "leak", "relaxation")])
+def test_structure_projection_equals_an_explicit_block_least_squares(effects):
+    """Model._project's per-channel normal equations against the explicit form: the block
+    matrix B (the level basis in one block of columns per channel), made orthogonal to the
+    stacked d, solved by SVD least squares. Nominal basis, and the leaked and relaxed one."""
+    from comparisons import diagnose as dg
+    text, _ = make_surrogate(PROTOCOL, rf.with_params(PARAMS, {"k_membrane": 1.3}),
+                             SurrogateSpec(effects=(), seed=7, noise=0.5))
+    norm = dg.normalise(parse_logs(text, 7))
+    base, _, _ = simulate_base(PROTOCOL, PARAMS, norm.channels)
+    data = dg.build_data(norm, base.t)
+    model, train = dg.Model(base, data, 0.5, 1.0), (0, 2)
+    eff = tuple(sorted(effects, key=dg.ORDER.index))
+    x = np.r_[1.0, [v for e in eff if e != dg.STRUCTURE for v in model.cat[e].starts[0]]]
+    res = [dg.at_data(base.d, data, k) - data.y[k] for k in train]
+    got, coef = model._project(eff, x, train, res, base.d)
+    C, P = len(data.channels), dg.STRUCT_DEGREE
+    phi = model.struct_basis(eff, x)
+    B = np.zeros((sum(len(data.y[k]) for k in train), C * P))
+    i = 0
+    for k in train:
+        pk = dg._at_grid(phi, data, k)
+        for n, c in enumerate(data.ch[k]):
+            B[i + n, c * P:(c + 1) * P] = pk[n]
+        i += len(data.y[k])
+    D = np.concatenate([dg.at_data(base.d, data, k) for k in train])
+    Bo = B - np.outer(D, D @ B / (D @ D))
+    r = np.concatenate(res)
+    b = -np.linalg.lstsq(Bo, r, rcond=None)[0]
+    np.testing.assert_allclose(np.concatenate(got), r + Bo @ b, rtol=0,
+                               atol=1e-9 * np.abs(r).max())
+    np.testing.assert_allclose(coef[:, :-1].reshape(-1), b, rtol=1e-7,
+                               atol=1e-9 * np.abs(b).max())
