@@ -71,8 +71,11 @@ def _start_local(workers: int):
     them, and it would print ``FileNotFoundError`` (seen on a loaded machine, also from
     workers a nanny restarts or a start thread spawns after the interrupt). So every
     semaphore alive then is kept until interpreter exit (``_KEPT``; exit unlinks them), the
-    spawned workers are killed and reaped before and after the close. The exception itself
-    propagates unchanged."""
+    spawned workers are killed and reaped before and after the close. The close restores
+    the log handlers' levels that ``silence_logs`` lowered, and a scheduler stream still
+    open then logs ``CommClosedError`` with its traceback at INFO (seen in CI), so the
+    ``distributed`` logger itself stays at CRITICAL for the rest of the process. The
+    exception itself propagates unchanged."""
     import multiprocessing as mp
     from dask.distributed import LocalCluster
     from distributed.deploy.spec import SpecCluster
@@ -84,7 +87,8 @@ def _start_local(workers: int):
     except BaseException:
         import gc
         from multiprocessing.synchronize import SemLock
-        logging.getLogger("asyncio").setLevel(logging.CRITICAL)
+        for name in ("asyncio", "distributed"):
+            logging.getLogger(name).setLevel(logging.CRITICAL)
         _KEPT.extend(o for o in gc.get_objects() if isinstance(o, SemLock))
         _kill_spawned(mp, children)
         for half in set(SpecCluster._instances) - before:

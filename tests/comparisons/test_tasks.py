@@ -50,3 +50,31 @@ def test_sigint_during_cluster_start_leaves_no_traceback():
     assert p.returncode == 130, err
     assert "interrupted" in out
     assert "Traceback" not in err and "AssertionError" not in err, err
+
+
+FAILED_START = """
+import logging
+import dask.distributed as dd
+from comparisons.tasks import cluster
+real = dd.LocalCluster
+def started_then_interrupted(**kw):
+    real(**kw)      # left in SpecCluster._instances for the helper to close
+    raise KeyboardInterrupt
+dd.LocalCluster = started_then_interrupted
+try:
+    with cluster(1):
+        pass
+except KeyboardInterrupt:
+    logging.getLogger("distributed.batched").info("logged after the close")
+    print("interrupted", flush=True)
+"""
+
+
+def test_interrupted_start_keeps_distributed_quiet_after_the_close():
+    """Closing the half-built cluster restores the handler levels ``silence_logs`` lowered;
+    a stream that closes after that logs its CommClosedError traceback at INFO (seen in CI).
+    After an interrupted start, distributed's INFO records stay off stderr."""
+    p = subprocess.run([sys.executable, "-c", FAILED_START], capture_output=True, text=True,
+                       cwd=ROOT, timeout=120)
+    assert "interrupted" in p.stdout, p.stderr
+    assert "logged after the close" not in p.stderr, p.stderr
