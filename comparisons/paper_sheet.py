@@ -18,7 +18,8 @@ from spring_model.consensus import LAW_STOP_FRACTION, run_consensus
 from spring_model.layout import bent_levels, sheet
 from spring_model.network import network_for
 from spring_model.params import Params
-from spring_model.solvers import FastSolver, solve_equilibrium
+from spring_model.solvers import FastSolver
+from spring_model.equilibrium import solve_equilibrium
 
 from .bound.metrics import stats_by_class
 from .bound.quantities import fem_quantities, spring_quantities

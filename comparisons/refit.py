@@ -101,7 +101,8 @@ def parts_trace(protocol, params, channels):
     from spring_model.network import network_for
     from spring_model.protocol import check_protocol
     from spring_model.sensors import sensor_parts
-    from spring_model.solvers import FastSolver, solve_equilibrium
+    from spring_model.solvers import FastSolver
+    from spring_model.equilibrium import solve_equilibrium
     layout = check_protocol(protocol)
     lv = protocol.levels(layout, params).astype(float)
     net = network_for(layout, params, lv, sleeve=protocol.sleeve)

@@ -28,8 +28,8 @@ def _child(n: int, out: str) -> int:
     import warnings
     import numpy as np
     from spring_model import network_for
-    from spring_model.distributed import (DistributedSolver, solve_equilibrium_distributed,
-                                          world)
+    from spring_model.distributed import DistributedSolver, world
+    from spring_model.equilibrium import solve_equilibrium_distributed
     from spring_model.layout import square_sheet
     from spring_model.params import default_params
     from mpi4py import MPI

@@ -24,7 +24,7 @@ import sys
 import time
 
 from spring_model.errors import ConvergenceError, InputError
-from spring_model.solvers import LARGE_SHEET_MODULES
+from spring_model.equilibrium import LARGE_SHEET_MODULES
 
 EXIT_FAILURE, EXIT_INPUT, EXIT_CONVERGENCE = 1, 2, 3
 EXIT_SIGINT, EXIT_SIGTERM = 130, 143

@@ -78,6 +78,7 @@ def _collective(comm, fn):
 
 def cmd_solve(a) -> int:
     from spring_model import network_for, parse_setpoints, sensor_readings, solve_equilibrium
+    from spring_model.equilibrium import solve_equilibrium_distributed
     from spring_model.records import to_json
     from spring_model.report import equilibrium_record
     from .cli import mpi_ranks
@@ -101,7 +102,7 @@ def cmd_solve(a) -> int:
             comm = D.world()
             rank0, where = comm.rank == 0, f" on {comm.size} MPI ranks"
             ws = _collective(comm, lambda: D.DistributedSolver(net, comm))
-            res = _collective(comm, lambda: D.solve_equilibrium_distributed(
+            res = _collective(comm, lambda: solve_equilibrium_distributed(
                 net, levels, params, workspace=ws))
             dist = {"ranks": comm.size, "unknowns": ws.part.n_free,
                     "rows_per_rank": comm.gather(ws.part.n_rows),
@@ -202,7 +203,8 @@ def cmd_loadcell(a) -> int:
 def cmd_bench(a) -> int:
     from spring_model.bench import bench_209, bench_large, load_average
     from spring_model.records import to_json
-    from spring_model.solvers import HAVE_CHOLMOD, LARGE_SHEET_MODULES
+    from spring_model.solvers import HAVE_CHOLMOD
+    from spring_model.equilibrium import LARGE_SHEET_MODULES
     if a.backend == "amg":
         from spring_model.petsc_linalg import require_petsc
         require_petsc()                   # petsc4py with MUMPS, or a one-line error now

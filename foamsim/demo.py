@@ -12,7 +12,7 @@ from spring_model.network import network_for
 from spring_model.records import to_json
 from spring_model.report import equilibrium_record
 from spring_model.sensors import sensor_readings
-from spring_model.solvers import solve_equilibrium
+from spring_model.equilibrium import solve_equilibrium
 
 
 def write_demo(tmp, params, *, progress=None) -> None:

@@ -6,7 +6,8 @@ from .layout import Layout, bent_levels, hex7, parse_layout, parse_setpoints, sh
 from .network import Network, build_network, lattice_positions, network_for
 from .params import Params, default_params, free_radius, load_params
 from .sensors import SensorReadings, sensor_readings
-from .solvers import EquilibriumResult, FastSolver, solve_equilibrium
+from .solvers import FastSolver
+from .equilibrium import EquilibriumResult, solve_equilibrium
 
 __all__ = [
     "ConvergenceError", "InputError", "Layout", "bent_levels", "hex7", "parse_layout",

@@ -16,7 +16,8 @@ from .layout import check_levels
 from .network import Network
 from .params import Params
 from .sensors import sensor_readings
-from .solvers import FastSolver, solve_equilibrium
+from .solvers import FastSolver
+from .equilibrium import solve_equilibrium
 from .textfile import read_text
 
 MAX_STEPS = 1_000_000          # time steps of one simulation

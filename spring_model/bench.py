@@ -28,7 +28,8 @@ import numpy as np
 from .layout import bent_levels, sheet, square_sheet
 from .network import network_for
 from .params import default_params
-from .solvers import HAVE_CHOLMOD, FastSolver, large_sheet_path, solve_equilibrium
+from .solvers import HAVE_CHOLMOD, FastSolver
+from .equilibrium import large_sheet_path, solve_equilibrium, solve_equilibrium_distributed
 
 
 def load_average() -> str:
@@ -109,8 +110,7 @@ def _large_child(n, q, backend):
     t1 = time.perf_counter()
     try:
         if backend == "petsc" or (backend is None and large_sheet_path(net, params)):
-            from .distributed import (DistributedSolver, self_comm,
-                                      solve_equilibrium_distributed)
+            from .distributed import DistributedSolver, self_comm
             ws = DistributedSolver(net, self_comm())
             res = solve_equilibrium_distributed(net, levels, params, workspace=ws)
             name, factorisations = "petsc", ws.certificates    # MUMPS inertias

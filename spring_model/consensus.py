@@ -42,7 +42,8 @@ from .layout import bent_levels, check_levels
 from .network import Network
 from .records import to_json
 from .sensors import sensor_output
-from .solvers import FastSolver, solve_equilibrium
+from .solvers import FastSolver
+from .equilibrium import solve_equilibrium
 
 LAWS = ("communication", "proprioceptive")
 STOP_FRACTION = 0.01          # sweep / robustness runs stop when disagreement < 1 % of initial

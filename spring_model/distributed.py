@@ -8,42 +8,33 @@ two ranks on both; its energy is counted on the rank owning its first node), so 
 gradient and the Hessian rows it owns need only the positions of the ghost nodes at the
 springs' other ends.
 
-The Newton logic is the fast solver's (``solvers.FastSolver.minimise``) on PETSc objects:
-Steihaug's truncated CG on the true reduced Hessian (a distributed AIJ matrix) inside the
-trust region measured in spring strain (each rank's largest, then the global max),
-preconditioned by one GAMG V-cycle of the PSD model Hessian (rebuilt when the CG gets
-long); the same inexact-Newton tolerance and step acceptance. An answer is accepted at
-max |dE/dx| <= gtol only if the inertia of a parallel MUMPS LDL^T of the reduced Hessian
-(its factor discarded) has no negative and no null pivot: a certified minimum, as in the
-serial solver. The gauge is the serial solver's: the anchor pinned, the far node's y held
-(``FastSolver``), the answer then rotated into the public gauge and its gradient checked
-there; the strain-limiting boundary's active set is iterated as in ``solve_equilibrium``.
+The Newton method is ``newton.minimise``, written once for every backend; this module is
+its PETSc backend: vectors are numpy arrays of a rank's owned rows, reductions are MPI
+allreduces, the Hessian and the PSD model are distributed AIJ matrices filled from the
+local springs' blocks, the preconditioner is one GAMG V-cycle of the (shifted) PSD model
+(rebuilt when a CG gets long), and a matrix is positive definite when the inertia of a
+parallel MUMPS LDL^T (its factor discarded) has no negative and no null pivot. The steps
+are solved to ``newton.LINEAR_RTOL``, so every rank count and the SciPy backend follow one
+Newton path and return one answer.
 
-A stationary point that fails the certificate is left along negative curvature, as in the
-serial solver (LOBPCG preconditioned by the V-cycle; at most ``max_escapes`` per solve). What
-the serial solver has and this one does not is refused, never approximated: the gas term
-(``[gas] fraction > 0``). Every rank holds the network record and the spring constants
+What the SciPy backend has and this one does not is refused, never approximated: the gas
+term (``[gas] fraction > 0``). Every rank holds the network record and the spring constants
 (topology, O(modules)); the Hessian, the GAMG hierarchy, MUMPS's work space and the
 vectors are distributed. petsc4py and mpi4py are imported on first use.
 """
 from __future__ import annotations
 
-import math
 import time
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
 
-from . import physics
-from .errors import ConvergenceError, InputError
-from .layout import check_levels
+from . import newton, physics
+from .errors import InputError
+from .gauge import far_node, internal_fixed_dofs
 from .network import LINK, Network, lattice_positions
 from .params import Params
 from .petsc_linalg import mat_inertia, require_petsc
-from .solvers import (AMG_CG_MAXITER, ESCAPE_CURVATURE, ESCAPE_LOBPCG_ITERATIONS,
-                      MAX_ESCAPES, EquilibriumResult, _rotate_to_axis, active_set_solve,
-                      check_regime, lattice_guess, public_gauge_solve)
 
 AMG_PREFIX = "foamsim_amg_"    # PETSc options of the V-cycle, e.g. -foamsim_amg_pc_gamg_threshold
 CERT_PREFIX = "foamsim_cert_"  # ... and of the certificate's MUMPS, -foamsim_cert_mat_mumps_icntl_28
@@ -256,57 +247,87 @@ def hessian_data(pt: Partition, blocks: np.ndarray) -> np.ndarray:
 
 
 class _State:
-    """One point x of the distributed problem: E (global), g (PETSc Vec, owned rows), l, the
-    per-spring geometry and Hessian blocks (3 s,) over the local springs."""
-    __slots__ = ("X", "E", "g", "l", "dx", "dy", "c", "blocks")
+    """One point of the distributed problem: X (local dofs), E (global), g (owned rows),
+    l, dx, dy, c, blocks (3 s,) over the local springs; directions nx, ny on first use."""
+    __slots__ = ("X", "E", "g", "l", "dx", "dy", "c", "blocks", "ident", "_n")
+
+    @property
+    def nx(self):
+        return self._dirs()[0]
+
+    @property
+    def ny(self):
+        return self._dirs()[1]
+
+    def _dirs(self):
+        if not hasattr(self, "_n") or self._n is None:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                self._n = (np.where(self.l > 0, self.dx / self.l, 0.0),
+                           np.where(self.l > 0, self.dy / self.l, 0.0))
+        return self._n
 
 
 class DistributedSolver:
-    """Newton workspace for one network on ``comm`` (module docstring)."""
+    """Newton workspace for one network on ``comm`` (module docstring): the PETSc backend
+    of ``newton.minimise``."""
 
     def __init__(self, network: Network, comm=None, max_strain: float = MAX_STRAIN,
-                 max_escapes: int = MAX_ESCAPES):
+                 max_escapes: int = newton.MAX_ESCAPES):
+        import itertools
         self.PETSc = require_petsc()
         self.comm = world() if comm is None else comm
         self.network = network
         self.max_strain = max_strain
         self.max_escapes = max_escapes
         self.saddle_escapes = 0
-        # the serial fast solver's internal gauge (its docstring): anchor and far node's y
-        ref = lattice_positions(network, 1.0)
-        a = network.anchor
-        self.far = int(np.argmax(np.linalg.norm(ref - ref[a], axis=1)))
-        fixed = [2 * a, 2 * a + 1, 2 * self.far + 1]
-        self.part = partition(network, fixed, self.comm.rank, self.comm.size)
+        self.far = far_node(network)
+        self.part = partition(network, internal_fixed_dofs(network, self.far),
+                              self.comm.rank, self.comm.size)
         _release_free_memory()
         pt = self.part
         from mpi4py import MPI
+        self._MPI = MPI
         if not self.comm.allreduce(len(pt.diag_slot) == pt.n_rows, op=MPI.LAND):
             raise InputError("a free node without springs: the reduced Hessian is singular")
+        self._own = np.flatnonzero(pt.gindex[:2 * pt.n_owned] >= 0)
         self._vec = self.PETSc.Vec().createGhost(pt.ghosts, size=(pt.n_rows, pt.n_free),
                                                  comm=self.comm)
-        self._near_null = self._rigid_motions(ref)
+        self._xv = self.PETSc.Vec().createMPI((pt.n_rows, pt.n_free), comm=self.comm)
+        self._yv = self._xv.duplicate()
+        self._near_null = self._rigid_motions(lattice_positions(network, 1.0))
         self._mats = {}
+        self._mat_of = {}           # role -> state ident whose matrix it holds
+        self._ids = itertools.count()
+        self._pc = None
+        self._pc_key = None
+        self._stale = False
+        self._k = self._l0 = None
+        self.certificate = newton.Certificate(0.0, two_factors=False)
         self.cg_iterations = 0
         self.pc_setups = 0
         self.certificates = 0
         self.certificate_seconds = 0.0     # in positive_definite (the MUMPS inertia)
 
     # -- vectors -----------------------------------------------------------------------
-    def new_vec(self):
-        v = self._vec.duplicate()
-        v.set(0.0)
-        return v
-
     def _local(self, v) -> np.ndarray:
-        """v at every local dof (2 n,): owned and ghost values, 0 at held dofs."""
-        v.ghostUpdate(addv=self.PETSc.InsertMode.INSERT, mode=self.PETSc.ScatterMode.FORWARD)
-        with v.localForm() as lf:
-            arr = lf.getArray(readonly=True)
-            ext = np.empty(len(arr) + 1)
-            ext[:-1] = arr
+        """v (owned rows) at every local dof (2 n,): owned and ghost values, 0 at held
+        dofs."""
+        gv = self._vec
+        with gv.localForm() as lf:
+            arr = lf.getArray()
+            arr[:len(v)] = v
+        gv.ghostUpdate(addv=self.PETSc.InsertMode.INSERT, mode=self.PETSc.ScatterMode.FORWARD)
+        with gv.localForm() as lf:
+            loc = lf.getArray(readonly=True)
+            ext = np.empty(len(loc) + 1)
+            ext[:-1] = loc
             ext[-1] = 0.0
         return ext[self.part.vpos]           # vpos -1 (held) reads the trailing 0
+
+    def _mult(self, A, v) -> np.ndarray:
+        self._xv.setArray(v)
+        A.mult(self._xv, self._yv)
+        return self._yv.getArray().copy()
 
     def _rigid_motions(self, ref):
         """x, y translations and the rotation about the anchor on the owned rows,
@@ -332,7 +353,8 @@ class DistributedSolver:
         return vecs
 
     # -- physics on the local springs ---------------------------------------------------
-    def evaluate(self, X, k, l0) -> _State:
+    def evaluate(self, X) -> _State:
+        k, l0 = self._k, self._l0
         # in place where it costs nothing (the same arithmetic, in the same order): a few
         # spring-sized temporaries alive at a time, not ~15 (the peak memory at 1e6 modules)
         pt = self.part
@@ -366,11 +388,8 @@ class DistributedSolver:
         np.multiply(c, dy, out=f)
         gl += np.bincount(e[1], f, n)
         gl -= np.bincount(e[3], f, n)
-        g = self.PETSc.Vec().createMPI((pt.n_rows, pt.n_free), comm=self.comm)
-        own = np.flatnonzero(pt.gindex[:2 * pt.n_owned] >= 0)
-        arr = np.empty(pt.n_rows)
-        arr[pt.vpos[own]] = gl[own]
-        g.setArray(arr)
+        g = np.empty(pt.n_rows)
+        g[pt.vpos[self._own]] = gl[self._own]
         del gl
         blocks = np.empty(3 * s)           # (wx dx + c | wx dy | w dy dy + c), wx = w dx
         np.multiply(w, dx, out=f)
@@ -383,9 +402,11 @@ class DistributedSolver:
         del f, w
         st = _State()
         st.X, st.E, st.g, st.l, st.dx, st.dy, st.c, st.blocks = X, E, g, l, dx, dy, c, blocks
+        st.ident = next(self._ids)
         return st
 
-    def _psd_blocks(self, st: _State, k) -> np.ndarray:
+    def _psd_blocks(self, st: _State) -> np.ndarray:
+        k = self._k
         """The PSD model's blocks: compressed springs' transverse stiffness clamped at 0
         (built in place, as ``evaluate``)."""
         c = np.maximum(st.c, 0.0)
@@ -447,13 +468,12 @@ class DistributedSolver:
         if A is not None:
             A.destroy()
 
-    def amg(self, st: _State, k):
-        """One GAMG V-cycle of the slightly shifted PSD model at st (a preconditioner)."""
+    def amg(self, st: _State, shift: float):
+        """One GAMG V-cycle of the PSD model at st shifted by ``shift`` I (a
+        preconditioner)."""
         PETSc = self.PETSc
-        A = self.matrix(self._psd_blocks(st, k), role="P")
-        d = A.getDiagonal()
-        A.shift(1e-8 * (d.norm(PETSc.NormType.NORM_1) / max(self.part.n_free, 1) or 1.0))
-        d.destroy()
+        A = self.matrix(self._psd_blocks(st), role="P")
+        A.shift(shift)
         A.setNearNullSpace(PETSc.NullSpace().create(vectors=self._near_null, comm=self.comm))
         pc = PETSc.PC().create(comm=self.comm)
         pc.setOperators(A)
@@ -464,17 +484,140 @@ class DistributedSolver:
         self.pc_setups += 1
         return pc
 
-    def positive_definite(self, H) -> bool:
-        """No negative and no null pivot in a parallel MUMPS LDL^T of H (factor discarded):
-        H is positive definite (Sylvester's law of inertia; ``petsc_linalg.mat_inertia``)."""
+    def _hessian(self, st: _State):
+        """The Hessian at st (the workspace's "H" matrix, refilled only for a new state)."""
+        if self._mat_of.get("H") != st.ident or "H" not in self._mats:
+            self.matrix(st.blocks, role="H")
+            self._mat_of["H"] = st.ident
+        return self._mats["H"]
+
+    # -- the backend operations (``newton.Backend``) -------------------------------------
+    def minimise(self, x0, sc: physics.SpringConstants, gtol: float, max_iterations: int):
+        """``newton.minimise`` from x0 (N, 2, internal gauge) at the spring constants sc.
+        Returns (x (N, 2) on every rank, E, iterations, None, energy history)."""
+        if sc.gas is not None:
+            raise InputError("distributed solve with a gas term: not distributed; expected "
+                             "[gas] fraction = 0, or a serial solve")
+        pt = self.part
+        self._k, self._l0 = sc.k[pt.spring_ids], sc.l0[pt.spring_ids]
+        self._mat_of.clear()
+        X0 = np.ascontiguousarray(x0[pt.nodes], dtype=float).reshape(-1)
+        try:
+            m = newton.minimise(self, X0, gtol, max_iterations, self.certificate,
+                                self.max_escapes)
+        finally:
+            self._drop_pc()
+            for role in ("C", "P"):
+                self.release(role)
+        self.saddle_escapes += m.escapes
+        return self._gather(m.state.X), m.state.E, m.iterations, None, m.history
+
+    def moved(self, st: _State, p):
+        return st.X + self._local(p)
+
+    def dot(self, a, b) -> float:
+        return self.comm.allreduce(float(a @ b))
+
+    def max_abs(self, v) -> float:
+        return self.comm.allreduce(float(np.abs(v).max()) if len(v) else 0.0,
+                                   op=self._MPI.MAX)
+
+    def all_min(self, v: float) -> float:
+        return self.comm.allreduce(v, op=self._MPI.MIN)
+
+    def all_max(self, v: float) -> float:
+        return self.comm.allreduce(v, op=self._MPI.MAX)
+
+    def all_true(self, v: bool) -> bool:
+        return bool(self.comm.allreduce(bool(v), op=self._MPI.LAND))
+
+    def hess_matvec(self, st: _State, v):
+        return self._mult(self._hessian(st), v)
+
+    def diag_scale(self, st: _State) -> float:
+        d = self._hessian(st).getDiagonal()
+        try:
+            return d.norm(self.PETSc.NormType.NORM_1) / max(self.part.n_free, 1)
+        finally:
+            d.destroy()
+
+    def max_diag(self, st: _State) -> float:
+        d = self._hessian(st).getDiagonal()
+        try:
+            return d.norm(self.PETSc.NormType.NORM_INFINITY)
+        finally:
+            d.destroy()
+
+    def _drop_pc(self) -> None:
+        if self._pc is not None:
+            self._pc.destroy()
+        self._pc = self._pc_key = None
+
+    def preconditioner(self, st: _State, mu: float, fresh: bool):
+        """One V-cycle of the PSD model shifted by (mu + 1e-8) s, kept until a CG gets long
+        (PC_REBUILD_CG) or on request (``fresh``); None when a fresh one is asked for and
+        the kept one is of this very matrix."""
+        key = (st.ident, mu)
+        if fresh and self._pc_key == key:
+            return None
+        if self._pc is None or self._stale or fresh:
+            self._drop_pc()
+            self._stale = False
+            s = self.diag_scale(st) or 1.0
+            self._pc = self.amg(st, (mu + 1e-8) * s)
+            self._pc_key = key
+        pc, xv, yv = self._pc, self._xv, self._yv
+
+        def apply(r):
+            xv.setArray(r)
+            pc.apply(xv, yv)
+            return yv.getArray().copy()
+        return apply
+
+    def note_cg(self, iterations: int) -> None:
+        self.cg_iterations += iterations
+        if iterations >= PC_REBUILD_CG:
+            self._stale = True
+
+    def spring_change(self, p):
+        return self._change(self._local(p))
+
+    def capped_lengths(self, st: _State):
+        return st.l[:self.part.n_capped]
+
+    def spring_k(self):
+        return self._k
+
+    def positive_definite(self, blocks, keep: bool) -> bool:
+        """No negative and no null pivot in a parallel MUMPS LDL^T of the matrix of
+        ``blocks`` (factor discarded; the V-cycle's memory freed first)."""
+        self._drop_pc()
+        for role in ("C", "P"):
+            self.release(role)
+        self._mat_of.pop("H", None)
+        return self._inertia_ok(self.matrix(blocks, role="H"))
+
+    def hessian_positive_definite(self, st: _State, keep: bool) -> bool:
+        self._drop_pc()
+        for role in ("C", "P"):
+            self.release(role)
+        return self._inertia_ok(self._hessian(st))
+
+    def _inertia_ok(self, H) -> bool:
         self.certificates += 1
         t0 = time.perf_counter()
         neg, zero, _ = mat_inertia(H, CERT_PREFIX)
         self.certificate_seconds += time.perf_counter() - t0
         return neg == 0 and zero == 0
 
+    def negative_curvature(self, st: _State):
+        """``newton.lobpcg`` preconditioned by the V-cycle of the PSD model (which exceeds H
+        by the compressed springs' transverse terms), from a seeded start per rank."""
+        M = self.preconditioner(st, 0.0, fresh=True) or self.preconditioner(
+            st, 0.0, fresh=False)
+        return newton.lobpcg(self, st, M, seed=[0, self.comm.rank])
+
     # -- the trust region in spring strain ----------------------------------------------
-    # (every CG iteration: in place, on the capped springs as a leading slice)
     def _change(self, vl) -> np.ndarray:
         """Change (2, c) (x; y) of the local capped springs' vectors for local dof values vl."""
         e, c = self.part.ends, self.part.n_capped
@@ -483,302 +626,6 @@ class DistributedSolver:
             np.take(vl, e[i, :c], out=out[i])
             out[i] -= vl[e[i + 2, :c]]
         return out
-
-    def _inv_l2(self, l) -> np.ndarray:
-        """1 / l^2 of the local capped springs."""
-        lc = l[:self.part.n_capped]
-        return 1.0 / (lc * lc)
-
-    def _strain(self, l, a, inv_l2=None) -> float:
-        """max |a| / l over the capped springs (a: their changes (2, c)), on every rank."""
-        inv_l2 = self._inv_l2(l) if inv_l2 is None else inv_l2
-        if len(inv_l2):
-            q = a[0] * a[0]
-            q += a[1] * a[1]
-            q *= inv_l2
-            loc = math.sqrt(float(q.max()))
-        else:
-            loc = 0.0
-        return self.comm.allreduce(loc, op=self._max())
-
-    def _to_boundary(self, l, a, b, delta: float) -> float:
-        """Largest tau >= 0 with strain(p + tau d) <= delta (a, b: changes of p and d)."""
-        lc = l[:self.part.n_capped]
-        bb = b[0] * b[0] + b[1] * b[1]
-        ab = a[0] * b[0] + a[1] * b[1]
-        aa = a[0] * a[0] + a[1] * a[1]
-        ok = bb > 0
-        disc = np.maximum(ab[ok] ** 2 - bb[ok] * (aa[ok] - (delta * lc[ok]) ** 2), 0.0)
-        tau = (-ab[ok] + np.sqrt(disc)) / bb[ok]
-        t = self.comm.allreduce(float(tau.min()) if len(tau) else math.inf, op=self._min())
-        return max(t, 0.0) if math.isfinite(t) else 0.0
-
-    def _max(self):
-        from mpi4py import MPI
-        return MPI.MAX
-
-    def _min(self):
-        from mpi4py import MPI
-        return MPI.MIN
-
-    def _steihaug(self, H, g, l, delta: float, rtol: float, pc, maxiter: int):
-        """Steihaug-Toint truncated preconditioned CG (``FastSolver._steihaug``) on PETSc
-        vectors. Returns (p, status)."""
-        p, r, z, d, Hd = (self.new_vec() for _ in range(5))
-        g.copy(r)
-        r.scale(-1.0)
-        pc.apply(r, z)
-        z.copy(d)
-        rz = r.dot(z)
-        gn = g.norm()
-        a = np.zeros((2, self.part.n_capped))
-        a_new = np.empty_like(a)                 # a + alpha b, swapped with a when taken
-        inv_l2 = self._inv_l2(l)
-        try:
-            for _ in range(maxiter):
-                self.cg_iterations += 1
-                H.mult(d, Hd)
-                dHd = d.dot(Hd)
-                b = self._change(self._local(d))
-                if dHd <= 0:
-                    p.axpy(self._to_boundary(l, a, b, delta), d)
-                    return p.copy(), "boundary"
-                alpha = rz / dHd
-                np.multiply(b, alpha, out=a_new)
-                a_new += a
-                if self._strain(l, a_new, inv_l2) > delta:
-                    p.axpy(self._to_boundary(l, a, b, delta), d)
-                    return p.copy(), "boundary"
-                p.axpy(alpha, d)
-                a, a_new = a_new, a
-                r.axpy(-alpha, Hd)
-                if r.norm() <= rtol * gn:
-                    return p.copy(), "interior"
-                pc.apply(r, z)
-                rz_new = r.dot(z)
-                d.aypx(rz_new / rz, z)
-                rz = rz_new
-            return p.copy(), "no convergence"
-        finally:
-            for v in (p, r, z, d, Hd):
-                v.destroy()
-
-    # -- Newton -------------------------------------------------------------------------
-    def minimise(self, x0, sc: physics.SpringConstants, gtol: float, max_iterations: int):
-        """Trust-region Newton from x0 (N, 2, internal gauge) at the spring constants sc.
-        Returns (x (N, 2) on every rank, E, iterations, energy history)."""
-        if sc.gas is not None:
-            raise InputError("distributed solve with a gas term: not distributed; expected "
-                             "[gas] fraction = 0, or a serial solve")
-        pt = self.part
-        k, l0 = sc.k[pt.spring_ids], sc.l0[pt.spring_ids]
-        X0 = np.ascontiguousarray(x0[pt.nodes], dtype=float).reshape(-1)
-        st = self.evaluate(X0, k, l0)
-        history = [st.E]
-        delta = self.max_strain
-        pc = None
-        last_cg, stale = 0, False
-        escapes = 0
-        eps = np.finfo(float).eps
-        maxiter = AMG_CG_MAXITER
-        try:
-            for it in range(max_iterations + 1):
-                gnorm = st.g.norm(self.PETSc.NormType.NORM_INFINITY)
-                if gnorm <= gtol:
-                    if pc is not None:           # the V-cycle's memory, before MUMPS's
-                        pc.destroy()
-                    pc = None
-                    self.release("P")
-                    H = self.matrix(st.blocks)   # (trims the heap, before MUMPS)
-                    ok = self.positive_definite(H)
-                    if ok:
-                        return self._gather(st.X), st.E, it, tuple(history)
-                    esc = (self._escape(st, k, l0) if escapes < self.max_escapes
-                           and it < max_iterations else None)
-                    if esc is None:
-                        more = (f" (still a saddle after {escapes} escapes, the cap)"
-                                if escapes >= self.max_escapes > 0 else
-                                f" ({escapes} saddle escapes before)" if escapes else "")
-                        raise ConvergenceError(
-                            f"stationary point after {it} Newton steps (max |dE/dx| = "
-                            f"{gnorm:.2e} N) is not a minimum: the reduced Hessian is not "
-                            "positive definite (a saddle, or a floppy mechanism such as a "
-                            "module held by a single shared node)" + more)
-                    escapes += 1
-                    self.saddle_escapes += 1
-                    st.g.destroy()
-                    st = esc
-                    history.append(st.E)
-                    delta, stale, last_cg = self.max_strain, False, 0
-                    continue
-                if it == max_iterations:
-                    break
-                if pc is None or stale or last_cg >= PC_REBUILD_CG:
-                    if pc is not None:
-                        pc.destroy()
-                    pc = None                    # (never a destroyed pc if amg raises)
-                    pc = self.amg(st, k)
-                    stale = False
-                H = self.matrix(st.blocks)          # the workspace's; refilled per step
-                for _ in range(80):
-                    c0 = self.cg_iterations
-                    p, status = self._steihaug(H, st.g, st.l, delta,
-                                               _cg_rtol(st.g.norm(), gnorm, gtol), pc,
-                                               maxiter)
-                    last_cg = self.cg_iterations - c0
-                    stale = status == "no convergence"
-                    Hp = p.duplicate()
-                    H.mult(p, Hp)
-                    pred = -(st.g.dot(p) + 0.5 * p.dot(Hp))
-                    Hp.destroy()
-                    pl = self._local(p)
-                    Y = st.X + pl
-                    sy = self.evaluate(Y, k, l0)
-                    noise = 1e3 * eps * abs(st.E)
-                    if pred <= noise or abs(st.E - sy.E) <= noise:
-                        if (sy.E <= st.E + noise and sy.g.norm(
-                                self.PETSc.NormType.NORM_INFINITY) < gnorm):
-                            p.destroy()
-                            break
-                        rho = -1.0
-                    else:
-                        rho = (st.E - sy.E) / pred
-                    if rho > 1e-4:
-                        if rho > 0.75 and status == "boundary":
-                            delta = min(2 * delta, self.max_strain)
-                        elif rho < 0.25:
-                            delta *= 0.25
-                        p.destroy()
-                        break
-                    delta = 0.25 * self._strain(st.l, self._change(pl))
-                    p.destroy()
-                    sy.g.destroy()
-                    if delta < 1e-12:
-                        raise ConvergenceError(f"the trust region collapsed at Newton step "
-                                               f"{it} (max |dE/dx| = {gnorm:.2e} N)")
-                else:
-                    raise ConvergenceError(f"no acceptable step at Newton step {it} "
-                                           f"(max |dE/dx| = {gnorm:.2e} N)")
-                st.g.destroy()
-                st = sy
-                history.append(st.E)
-            raise ConvergenceError(f"no convergence in {max_iterations} Newton steps "
-                                   f"(max |dE/dx| = {gnorm:.2e} N > gtol = {gtol:g} N)")
-        finally:
-            if pc is not None:
-                pc.destroy()
-
-    # -- saddles -------------------------------------------------------------------------
-    def negative_curvature(self, st: _State, k):
-        """A unit direction v (PETSc Vec) with v.H v < ESCAPE_CURVATURE max(diag H), and its
-        Rayleigh quotient; None if none is found. LOBPCG with one vector (Rayleigh-Ritz on
-        x, the preconditioned residual and the last step), preconditioned by the V-cycle of
-        the PSD model (which exceeds H by the compressed springs' transverse terms), from a
-        seeded random start, as ``FastSolver._negative_curvature`` on large networks."""
-        import scipy.linalg as sla
-        H = self.matrix(st.blocks)
-        pc = self.amg(st, k)
-        vecs = []
-        try:
-            diag = H.getDiagonal()
-            thr = ESCAPE_CURVATURE * diag.norm(self.PETSc.NormType.NORM_INFINITY)
-            diag.destroy()
-            x = self.new_vec()
-            rng = np.random.default_rng([0, self.comm.rank])
-            x.setArray(rng.standard_normal(self.part.n_rows))
-            x.scale(1.0 / x.norm())
-            Hx, w, p = self.new_vec(), self.new_vec(), None
-            vecs += [x, Hx, w]
-            rho = math.inf
-            for _ in range(ESCAPE_LOBPCG_ITERATIONS):
-                H.mult(x, Hx)
-                rho = x.dot(Hx)
-                if rho < thr:
-                    break
-                Hx.axpy(-rho, x)                 # the residual
-                pc.apply(Hx, w)
-                basis = [x, w] + ([p] if p is not None else [])
-                Q = []                           # orthonormal (global dots), tiny dropped
-                for b in basis:
-                    q = b.copy()
-                    for u in Q:
-                        q.axpy(-q.dot(u), u)
-                    nq = q.norm()
-                    if nq > 1e-10:
-                        q.scale(1.0 / nq)
-                        Q.append(q)
-                    else:
-                        q.destroy()
-                HQ = []
-                for q in Q:
-                    t = q.duplicate()
-                    H.mult(q, t)
-                    HQ.append(t)
-                G = np.array([[a.dot(b) for b in HQ] for a in Q])
-                _, V = sla.eigh(0.5 * (G + G.T))
-                c = V[:, 0]
-                xn = self.new_vec()
-                for cj, q in zip(c, Q):
-                    xn.axpy(float(cj), q)
-                if p is not None:
-                    p.destroy()
-                p = xn.copy()
-                p.axpy(-xn.dot(x), x)            # the step: xn minus its part along x
-                x.destroy()
-                x = xn
-                x.scale(1.0 / x.norm())
-                vecs[0] = x
-                for v in Q + HQ:
-                    v.destroy()
-            if p is not None:
-                p.destroy()
-            if not rho < thr:
-                return None
-            return x.copy(), rho
-        finally:
-            for v in vecs:
-                v.destroy()
-            pc.destroy()
-
-    def _escape(self, st: _State, k, l0):
-        """A step out of the saddle ``st`` along negative curvature, of either sign, inside
-        the strain trust region, halved until the energy falls beyond its round-off and by at
-        least 1e-4 of the model's prediction (``FastSolver._escape``); the new state or None."""
-        nc = self.negative_curvature(st, k)
-        if nc is None:
-            return None
-        v, q = nc
-        try:
-            if st.g.dot(v) > 0:
-                v.scale(-1.0)
-            vl = self._local(v)
-            b = self._change(vl)
-            tau = self._to_boundary(st.l, np.zeros_like(b), b, self.max_strain)
-            gv = st.g.dot(v)
-            vmax = v.norm(self.PETSc.NormType.NORM_INFINITY)
-            lmin = self.comm.allreduce(float(st.l.min()) if len(st.l) else math.inf,
-                                       op=self._min())
-            noise = 1e3 * np.finfo(float).eps * abs(st.E)
-            for _ in range(60):
-                best = None
-                for sgn in (1.0, -1.0):
-                    pred = -(sgn * tau * gv + 0.5 * q * tau * tau)
-                    sy = self.evaluate(st.X + sgn * tau * vl, k, l0)
-                    if sy.E < st.E - noise and st.E - sy.E >= 1e-4 * pred and (
-                            best is None or sy.E < best.E):
-                        if best is not None:
-                            best.g.destroy()
-                        best = sy
-                    else:
-                        sy.g.destroy()
-                if best is not None:
-                    return best
-                tau *= 0.5
-                if tau * vmax < 1e-12 * lmin:
-                    break
-            return None
-        finally:
-            v.destroy()
 
     def _gather(self, X) -> np.ndarray:
         """The owned nodes' positions from every rank: x (N, 2) on every rank."""
@@ -802,51 +649,3 @@ def check_supported(params: Params) -> None:
         raise InputError(f"distributed solve with [gas] fraction = {params.gas.fraction:g}: "
                          "the gas term is not distributed; expected fraction = 0, or a "
                          "serial solve")
-
-
-def solve_equilibrium_distributed(network: Network, levels, params: Params, x0=None, *,
-                                  workspace: DistributedSolver | None = None,
-                                  comm=None) -> EquilibriumResult:
-    """``solvers.solve_equilibrium`` (its contract: gtol on the public gauge's gradient, a
-    certified minimum, the boundary's active set) on every rank of ``comm``: a collective
-    call; every rank returns the same result (solver "petsc")."""
-    levels = check_levels(levels, network.n_modules)
-    check_supported(params)
-    ws = DistributedSolver(network, comm) if workspace is None else workspace
-    if ws.network is not network:
-        raise InputError("workspace was built for another network")
-    x0 = lattice_guess(network, levels, params) if x0 is None else np.asarray(x0, dtype=float)
-    if x0.shape != (network.n_nodes, 2) or not np.isfinite(x0).all():
-        raise InputError(f"x0 has shape {x0.shape} or non-finite values; expected finite "
-                         f"({network.n_nodes}, 2)")
-    gtol, itmax = params.solver.gtol, params.solver.max_iterations
-    free_pub = physics.free_dofs(network)
-    t0 = time.perf_counter()
-    esc0 = ws.saddle_escapes
-
-    def solve_at(sc, x):
-        def minimise(xi, tol):
-            xi, E, it, hist = ws.minimise(xi, sc, tol, itmax)
-            return xi, E, it, None, hist
-        return public_gauge_solve(
-            minimise, network, x, ws.far, gtol,
-            lambda x, rot, _: physics.gradient(x, network, sc).reshape(-1)[free_pub])
-
-    x, E, iters, g, hist, active, per, sc = active_set_solve(
-        network, levels, params, _rotate_to_axis(x0, network.anchor, network.anchor_edge_node),
-        False, solve_at)
-    seconds = time.perf_counter() - t0
-    gnorm = float(np.abs(g).max()) if len(g) else 0.0
-    if gnorm > gtol:
-        raise ConvergenceError(f"petsc stopped with max |dE/dx| = {gnorm:.2e} N > gtol = "
-                               f"{gtol:g} N")
-    ok, msgs = check_regime(x, network, params)
-    if not ok:
-        warnings.warn("equilibrium outside the model's regime: " + "; ".join(msgs),
-                      RuntimeWarning, stacklevel=2)
-    x.setflags(write=False)
-    return EquilibriumResult(x=x, energy=physics.energy(x, network, sc), converged=True,
-                             in_regime=ok, regime_messages=msgs, iterations=iters,
-                             seconds=seconds, gradient_norm=gnorm, solver="petsc",
-                             boundary_active=active, perimeter=per, energy_history=hist,
-                             saddle_escapes=ws.saddle_escapes - esc0)

@@ -161,7 +161,8 @@ def consensus_statements(params: Params, *, bent: str = "ours", max_iterations: 
     from .consensus import iterations_to_fraction, run_consensus
     from .layout import bent_levels, sheet
     from .network import network_for
-    from .solvers import FastSolver, solve_equilibrium
+    from .solvers import FastSolver
+    from .equilibrium import solve_equilibrium
     lay = sheet(19, 11)
     s0 = bent_levels(lay) if bent == "ours" else lay.rows / lay.n_rows
     net = network_for(lay, params, s0)

@@ -5,7 +5,7 @@ import numpy as np
 
 from .network import Network
 from .sensors import SensorReadings
-from .solvers import EquilibriumResult
+from .equilibrium import EquilibriumResult
 
 
 def module_radii(x: np.ndarray, network: Network) -> np.ndarray:

@@ -24,7 +24,8 @@ from spring_model.layout import parse_layout
 from spring_model.network import network_for
 from spring_model.params import Params
 from spring_model.errors import ConvergenceError
-from spring_model.solvers import FastSolver, lattice_guess, solve_equilibrium
+from spring_model.solvers import FastSolver
+from spring_model.equilibrium import lattice_guess, solve_equilibrium
 
 from .configs import Config
 from .quantities import fitted_quantities, spring_quantities

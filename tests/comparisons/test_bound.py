@@ -12,7 +12,7 @@ from comparisons.bound.quantities import fitted_quantities, spring_quantities
 from spring_model.layout import hex7
 from spring_model.network import network_for
 from spring_model.params import default_params
-from spring_model.solvers import solve_equilibrium
+from spring_model.equilibrium import solve_equilibrium
 
 PARAMS = default_params()
 
@@ -195,7 +195,8 @@ def test_cold_solve_equals_the_quasi_static_ramp_of_the_levels():
     """The evaluator's state (cold, fresh workspace) is the one the FEM's own load path
     reaches: a 10-step ramp of the levels from the rest state, each step warm, ends in the
     same state on the bistable random7_4 (SpringEvaluator docstring: 2e-8 mm)."""
-    from spring_model.solvers import FastSolver, solve_equilibrium
+    from spring_model.solvers import FastSolver
+    from spring_model.equilibrium import solve_equilibrium
     from comparisons.bound.calibrate import EVAL_GTOL
     c = [c for c in envelope() if c.id == "random7_4"]
     p = with_theta(PARAMS.replace(module={"k_membrane": 1.1623}), (7.2, 16.75))

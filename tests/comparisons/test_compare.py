@@ -17,7 +17,7 @@ from spring_model.network import network_for
 from spring_model.params import default_params, default_params_text
 from spring_model.physics import spring_constants, spring_forces
 from spring_model.records import to_json
-from spring_model.solvers import solve_equilibrium
+from spring_model.equilibrium import solve_equilibrium
 
 PARAMS = default_params()
 
@@ -433,7 +433,7 @@ def test_evaluator_tries_seeded_perturbed_starts_after_a_symmetric_saddle(monkey
     perturbed lattices; the configuration is named in ``perturbed``; all failing -> raise."""
     from comparisons.bound import calibrate as cal
     from spring_model.errors import ConvergenceError
-    from spring_model.solvers import lattice_guess
+    from spring_model.equilibrium import lattice_guess
     c = Config("unequal_centre_high", "unequal", "hex7", (0.9, 0.3, 0.3, 0.3, 0.3, 0.3, 0.3),
                False)
     real = cal.solve_equilibrium

@@ -84,7 +84,7 @@ def test_interpolation_is_exact_at_the_states_and_checked_between():
 
 def _fake_path(params):
     """The spring model's own outputs at the FEM states (a stand-in for the FEM)."""
-    from spring_model.solvers import solve_equilibrium
+    from spring_model.equilibrium import solve_equilibrium
     from spring_model.sensors import sensor_readings
     lay = check_protocol(PROTOCOL)
     s0 = PROTOCOL.levels(lay, params)

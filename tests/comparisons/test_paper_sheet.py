@@ -12,7 +12,7 @@ from comparisons.bound.quantities import spring_quantities
 from spring_model.layout import bent_levels, sheet
 from spring_model.network import network_for
 from spring_model.params import default_params
-from spring_model.solvers import solve_equilibrium
+from spring_model.equilibrium import solve_equilibrium
 
 PARAMS = default_params()
 

@@ -7,7 +7,7 @@ from spring_model.errors import InputError
 from spring_model.network import network_for
 from spring_model.params import default_params
 from spring_model.sensors import sensor_readings
-from spring_model.solvers import solve_equilibrium
+from spring_model.equilibrium import solve_equilibrium
 
 PARAMS = default_params()
 

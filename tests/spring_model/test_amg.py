@@ -12,7 +12,8 @@ from spring_model import physics as P
 from spring_model.errors import ConvergenceError
 from spring_model.network import build_network, lattice_positions, network_for
 from spring_model.params import default_params
-from spring_model.solvers import FastSolver, LinearAlgebra, lattice_guess, solve_equilibrium
+from spring_model.solvers import FastSolver, LinearAlgebra
+from spring_model.equilibrium import lattice_guess, solve_equilibrium
 
 pytestmark = pytest.mark.skipif(not petsc_linalg.available(),
                                 reason="petsc4py with MUMPS is not installed")

@@ -220,7 +220,8 @@ CERT_SCRIPT = """
 import json, sys, warnings
 import numpy as np
 from spring_model import layout as L, physics as P
-from spring_model.distributed import DistributedSolver, solve_equilibrium_distributed, world
+from spring_model.distributed import DistributedSolver, world
+from spring_model.equilibrium import solve_equilibrium_distributed
 from spring_model.errors import ConvergenceError
 from spring_model.network import build_network, lattice_positions
 from spring_model.params import default_params

@@ -13,7 +13,7 @@ from spring_model.layout import hex7, single
 from spring_model.loadcell import loadcell_spring
 from spring_model.network import build_network, lattice_positions, network_for
 from spring_model.params import default_params, default_params_text, free_radius, load_params
-from spring_model.solvers import lattice_guess, solve_equilibrium
+from spring_model.equilibrium import lattice_guess, solve_equilibrium
 
 GAS = default_params().replace(gas={"fraction": 0.6})
 LV = np.array([0.5, 1.0, 0.3, 0.5, 0.5, 0.5, 0.2])

@@ -73,7 +73,7 @@ def test_sensor_output_equals_sensor_readings(mode):
     from spring_model.layout import hex7
     from spring_model.network import network_for
     from spring_model.sensors import sensor_output
-    from spring_model.solvers import solve_equilibrium
+    from spring_model.equilibrium import solve_equilibrium
     p = default_params().replace(sensor={"compression": mode})
     lv = np.array([0.5, 1.0, 0.3, 0.5, 0.5, 0.5, 0.2])
     net = network_for(hex7(), p, lv, sleeve=True)

@@ -6,13 +6,14 @@ import scipy.sparse as sp
 import pytest
 
 from spring_model import layout as L
-from spring_model import physics as P
+from spring_model import newton, physics as P
 from spring_model.errors import ConvergenceError, InputError
 from spring_model.network import build_network, lattice_positions, network_for
 from spring_model.params import default_params, free_radius, k_internal_of_level, radius_of_level
 from spring_model.report import module_radii
 from spring_model.sensors import sensor_readings
-from spring_model.solvers import FastSolver, LinearAlgebra, HAVE_CHOLMOD, solve_equilibrium
+from spring_model.solvers import FastSolver, LinearAlgebra, HAVE_CHOLMOD
+from spring_model.equilibrium import solve_equilibrium
 
 PARAMS = default_params()
 
@@ -114,14 +115,15 @@ def _line_start():
 
 
 def _record_saddles(monkeypatch):
-    """Wrap FastSolver._escape to record the energy and lowest Hessian eigenvalue of every
-    saddle it leaves (on the class: no reference cycle through a workspace)."""
-    seen, escape = [], FastSolver._escape
+    """Wrap newton.escape to record the energy and lowest Hessian eigenvalue of every
+    saddle the SciPy backend leaves."""
+    from spring_model import newton
+    seen, escape = [], newton.escape
 
-    def spy(self, x, st, sc, delta):
+    def spy(bk, st, nc):
         seen.append((st.E, np.linalg.eigvalsh(st.H.toarray()).min()))
-        return escape(self, x, st, sc, delta)
-    monkeypatch.setattr(FastSolver, "_escape", spy)
+        return escape(bk, st, nc)
+    monkeypatch.setattr(newton, "escape", spy)
     return seen
 
 
@@ -368,13 +370,13 @@ def test_kept_certificate_does_not_cover_a_saddle():
     net = build_network(L.single())
     ws = FastSolver(net)
     solve_equilibrium(net, [0.5], PARAMS, workspace=ws)
-    assert ws._cert_blocks is not None
+    assert ws.certificate.cert_blocks is not None
     x0 = _line_start()
     sc = P.spring_constants(net, [0.5], PARAMS)
-    st = P.evaluate_state(ws.to_internal(x0), net, sc, ws.pattern)
+    st = ws.state_at(ws.to_internal(x0), sc)
     assert np.linalg.eigvalsh(st.H.toarray()).min() < 0
-    assert not ws._covers(st.blocks)
-    assert not ws._certify(st, sc) and ws.factor is None
+    assert not newton.covers(ws, st.blocks, ws.certificate.cert_blocks)
+    assert not ws.certificate.certify(ws, st) and ws.factor is None
     # the solve from there does not stop at the saddle: it escapes to a certified minimum
     with pytest.warns(RuntimeWarning, match="regime"):
         res = solve_equilibrium(net, [0.5], PARAMS, x0=x0, workspace=ws)
@@ -390,14 +392,18 @@ def test_certificate_margins_cover_only_psd_changes():
     r = solve_equilibrium(net, levels, PARAMS, workspace=ws)
     sc = P.spring_constants(net, levels, PARAMS)
     st = P.evaluate_state(ws.to_internal(r.x), net, sc, ws.pattern)
-    assert ws._covers(st.blocks)                 # the certified state itself
+    M = ws.certificate.cert_blocks
+
+    def covers(blocks):
+        return newton.covers(ws, blocks, M)
+    assert covers(st.blocks)                    # the certified state itself
     S = net.n_springs
     worse = st.blocks.copy()
     worse[0] -= 1.0                             # one spring's Kxx drops by 1 N/mm
-    assert not ws._covers(worse)
+    assert not covers(worse)
     skew = st.blocks.copy()
     skew[S + 3] += 10.0                          # a large Kxy change is indefinite
-    assert not ws._covers(skew)
+    assert not covers(skew)
 
 
 def test_factorisation_follows_the_matrix_pattern():
@@ -467,7 +473,7 @@ def test_workspace_adaptive_state_is_explicit_and_resettable():
 
 
 def test_large_sheet_refactors_after_a_long_cg_and_keeps_the_answer(monkeypatch):
-    # Above REFRESH_MIN_DOFS a Newton step whose CG took >= REFACTOR_CG iterations gets a
+    # On a large sheet a Newton step whose CG took >= REFACTOR_CG iterations gets a
     # fresh factor: more factorisations, fewer CG iterations, the same certified minimum.
     from spring_model import solvers
     lay = L.square_sheet(3000)
@@ -478,7 +484,7 @@ def test_large_sheet_refactors_after_a_long_cg_and_keeps_the_answer(monkeypatch)
     for rule in (solvers.REFACTOR_CG, 10 ** 9):
         monkeypatch.setattr(solvers, "REFACTOR_CG", rule)
         ws = FastSolver(net)
-        assert ws.pattern.size > solvers.REFRESH_MIN_DOFS
+        assert ws.pattern.size > solvers.MARGIN_UNIFORM_MAX_DOFS
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             r = solve_equilibrium(net, levels, params, workspace=ws)
