@@ -14,9 +14,11 @@ backend, its preconditioner or the rank count, to the linear solves' tolerance:
 - each step is the Newton step on H when it is admitted, else the Levenberg-Marquardt step
   on C, (C + mu s I) p = -g with s the mean |diagonal| of H; both solved by preconditioned
   CG to LINEAR_RTOL (the preconditioner sets how many iterations, not the step);
-- mu is mu_rho (x4 after a poor step, / 4 after a good one, 0 below MU_MIN), raised x4 until
-  no spring vector changes by more than ``max_strain`` of its length (the trust region in
-  spring strain: a cold start cannot fold the network);
+- mu is mu_rho (x4 after a poor step, / 4 after a good one, 0 below MU_MIN), raised x4
+  while H + mu s I is not positive definite (its CG meets negative curvature) or the step
+  is rejected; a step that changes a spring vector by more than ``max_strain`` of its
+  length is shortened to that bound (the trust region in spring strain: a cold start
+  cannot fold the network);
 - the Newton step is admitted at the first step of a solve and after a good step at mu = 0,
   if its CG meets no negative curvature and it keeps within the strain cap;
 - a step is taken when the energy falls by at least RHO_ACCEPT of the model's prediction
@@ -437,14 +439,17 @@ def _step(bk, st, gnorm: float, mu: float, polish: bool, it: int):
     eps = np.finfo(float).eps
     for _ in range(MAX_TRIALS):
         p = _solve(bk, st, mu, scale, b)
-        if p is None or not within(bk, st, p, bk.max_strain, lmin):
+        if p is None:
             if polish:
                 return None
             mu = max(4 * mu, MU_FIRST)
             if mu > MU_MAX:
-                raise ConvergenceError(f"no step within the strain cap at Newton step {it} "
-                                       f"(max |dE/dx| = {gnorm:.2e} N)")
+                raise ConvergenceError(f"no positive definite step matrix at Newton step "
+                                       f"{it} (max |dE/dx| = {gnorm:.2e} N)")
             continue
+        if not within(bk, st, p, bk.max_strain, lmin):
+            # the trust region in spring strain: the step shortened to its boundary
+            p = to_boundary(bk, st, np.zeros_like(p), p, bk.max_strain) * p
         Hp = bk.hess_matvec(st, p)
         pred = -(bk.dot(st.g, p) + 0.5 * bk.dot(p, Hp))
         sy = bk.evaluate(bk.moved(st, p))
