@@ -83,7 +83,8 @@ class Backend(Protocol):
     def hess_matvec(self, st, v): ...                  # H(st) v
     def diag_scale(self, st) -> float: ...             # mean |diag H(st)|
     def max_diag(self, st) -> float: ...               # max |diag H(st)|
-    def preconditioner(self, st, mu: float, fresh: bool): ...  # r -> M^-1 r, SPD
+    def model_matvec(self, st, v): ...                 # C(st) v
+    def preconditioner(self, st, kind: str, mu: float, fresh: bool): ...  # SPD M^-1
     def note_cg(self, iterations: int) -> None: ...
     def spring_change(self, p): ...                    # (2, c) capped springs' vectors
     def capped_lengths(self, st): ...                  # (c,)
@@ -156,25 +157,30 @@ def pcg(matvec, precond, b, dot, rtol: float, maxiter: int):
     return x, "no convergence", maxiter
 
 
-def _solve(bk, st, mu: float, scale: float, b):
-    """(H + mu s I) p = b to LINEAR_RTOL, or None where CG meets negative curvature (the
-    matrix is not positive definite) or does not converge; the backend's preconditioner
-    is refreshed once when the first attempt fails."""
+def _solve(bk, st, kind: str, mu: float, scale: float, b):
+    """(kind "H") H p = b, or (kind "C") (C + mu s I) p = b, to LINEAR_RTOL; None where
+    CG meets negative curvature (H is not positive definite) or does not converge. The
+    backend's preconditioner is refreshed once when the first attempt fails."""
     shift = mu * scale
 
     def matvec(v):
-        out = bk.hess_matvec(st, v)
+        if kind == "H":
+            return bk.hess_matvec(st, v)
+        out = bk.model_matvec(st, v)
         if shift:
             out += shift * v
         return out
     for fresh in (False, True):
-        M = bk.preconditioner(st, mu, fresh)
+        M = bk.preconditioner(st, kind, mu, fresh)
         if M is None:
             continue
         p, status, its = pcg(matvec, M, b, bk.dot, LINEAR_RTOL, CG_MAXITER)
         bk.note_cg(its)
         if status == "converged":
             return p
+    if kind == "C":
+        raise ConvergenceError(f"the PSD model's system (mu = {mu:.3g}) did not solve to "
+                               f"rtol {LINEAR_RTOL:g} in {CG_MAXITER} CG iterations")
     return None
 
 
@@ -379,14 +385,15 @@ def minimise(bk, X0, gtol: float, max_iterations: int, certificate: Certificate,
     st = bk.evaluate(X0)
     history = [st.E]
     mu_rho = 0.0
-    last = None            # mu of the last accepted step (0: a Newton step), None at start
+    newton_ok = True
+    last = None            # kind of the last accepted step: "H", "C"; None at the start
     escapes = 0
     prev_blocks = None
     for it in range(max_iterations + 1):
         gnorm = bk.max_abs(st.g)
         # at gtol after an LM step, one Newton step polishes the answer (if admitted and
         # taken; otherwise the LM answer stands)
-        polish = gnorm <= gtol and last is not None and last > 0 and it < max_iterations
+        polish = gnorm <= gtol and last == "C" and newton_ok and it < max_iterations
         if gnorm <= gtol and not polish:
             if certificate.certify(bk, st, prev_blocks, per_spring=per_spring):
                 return Minimum(st, it, tuple(history), escapes)
@@ -406,22 +413,26 @@ def minimise(bk, X0, gtol: float, max_iterations: int, certificate: Certificate,
             prev_blocks = st.blocks
             st = esc
             history.append(st.E)
-            mu_rho, last = MU_FIRST, MU_FIRST
+            mu_rho, newton_ok, last = MU_FIRST, False, "C"
             continue
         if it == max_iterations:
             break
-        step = _step(bk, st, gnorm, 0.0 if polish else mu_rho, polish, it)
+        step = _step(bk, st, gnorm, newton_ok, mu_rho, polish, it)
         if step is None:            # the polishing Newton step was not taken
-            last = 0.0
+            newton_ok = False
             continue
-        sy, mu, rho = step
-        if rho > RHO_GOOD:
-            mu_rho = mu / 4 if mu / 4 >= MU_MIN else 0.0
-        elif rho < RHO_POOR:
-            mu_rho = max(4 * mu, MU_FIRST)
+        sy, kind, mu, rho = step
+        if kind == "C":
+            if rho > RHO_GOOD:
+                mu_rho = mu / 4 if mu / 4 >= MU_MIN else 0.0
+            elif rho < RHO_POOR:
+                mu_rho = max(4 * mu, MU_FIRST)
+            else:
+                mu_rho = mu
+            newton_ok = mu == 0.0 and rho > RHO_GOOD
         else:
-            mu_rho = mu
-        last = mu
+            newton_ok = rho > RHO_POOR
+        last = kind
         prev_blocks = st.blocks
         st = sy
         history.append(st.E)
@@ -429,23 +440,21 @@ def minimise(bk, X0, gtol: float, max_iterations: int, certificate: Certificate,
                            f"(max |dE/dx| = {gnorm:.2e} N > gtol = {gtol:g} N)")
 
 
-def _step(bk, st, gnorm: float, mu: float, polish: bool, it: int):
-    """One accepted step from st: (new state, mu, rho); None when ``polish`` and the Newton
-    step (mu = 0) is not admitted or not taken."""
+def _step(bk, st, gnorm: float, newton_ok: bool, mu: float, polish: bool, it: int):
+    """One accepted step from st: (new state, kind "H" | "C", mu, rho); None when
+    ``polish`` and the Newton step is not admitted or not taken."""
     scale = bk.diag_scale(st) or 1.0
     lc = bk.capped_lengths(st)
     lmin = bk.all_min(float(lc.min()) if len(lc) else math.inf)
     b = -st.g
     eps = np.finfo(float).eps
+    kind = "H" if newton_ok else "C"
     for _ in range(MAX_TRIALS):
-        p = _solve(bk, st, mu, scale, b)
-        if p is None:
+        p = _solve(bk, st, kind, 0.0 if kind == "H" else mu, scale, b)
+        if p is None:                     # H is not positive definite: the PSD model
             if polish:
                 return None
-            mu = max(4 * mu, MU_FIRST)
-            if mu > MU_MAX:
-                raise ConvergenceError(f"no positive definite step matrix at Newton step "
-                                       f"{it} (max |dE/dx| = {gnorm:.2e} N)")
+            kind = "C"
             continue
         if not within(bk, st, p, bk.max_strain, lmin):
             # the trust region in spring strain: the step shortened to its boundary
@@ -461,9 +470,14 @@ def _step(bk, st, gnorm: float, mu: float, polish: bool, it: int):
         else:
             rho = (st.E - sy.E) / pred
         if rho > RHO_ACCEPT:
-            return sy, mu, rho
+            return sy, kind, mu, rho
         if polish:
             return None
-        mu = max(4 * mu, MU_FIRST)
+        if kind == "H":
+            kind = "C"
+        else:
+            mu = max(4 * mu, MU_FIRST)
+            if mu > MU_MAX:
+                break
     raise ConvergenceError(f"no acceptable step at Newton step {it} "
                            f"(max |dE/dx| = {gnorm:.2e} N)")

@@ -312,6 +312,9 @@ class FastSolver:
             st._C = physics.hessian(st.X, self.network, self._sc, self.pattern, psd=True)
         return st._C
 
+    def model_matvec(self, st: _State, v):
+        return physics.sym_matvec(self._model(st), v)
+
     def diag_scale(self, st: _State) -> float:
         if st._scale is None:
             d = np.abs(st.H.data[self._diag])
@@ -322,27 +325,30 @@ class FastSolver:
         self.diag_scale(st)
         return st._dmax
 
-    def preconditioner(self, st: _State, mu: float, fresh: bool):
+    def preconditioner(self, st: _State, kind: str, mu: float, fresh: bool):
         """The kept factor's solve; a new factor when there is none, when the last CG was
-        long, or on request (``fresh``): of H(st) + mu s I itself if it is positive
-        definite, else of the PSD model shifted by (mu + 1e-8) s. None: a fresh factor was
-        asked for and the kept one already factorises this matrix."""
-        key = (st.ident, mu)
-        if fresh and self._factor_of == key:
+        long, or on request (``fresh``): for a Newton step of H(st) itself if it is
+        positive definite, else (and for a PSD-model step) of C(st) + (mu + 1e-12) s I.
+        None: a fresh factor was asked for and the kept one already factorises this
+        matrix."""
+        key = (st.ident, kind, mu)
+        if fresh and self._factor_of in (key, (st.ident, "C", mu)):
             return None
         if self.factor is None or self._stale or fresh:
             self.factor = self._factor_of = None  # one factor alive at a time (memory)
             self._stale = False
             s = self.diag_scale(st) or 1.0
-            if self.backend != "amg":
-                self.factor = self._factor(st.H if mu == 0 else self._shifted(st.H, mu * s))
+            if kind == "H" and self.backend != "amg":
+                self.factor = self._factor(st.H)
                 if self.factor is not None:
                     self._factor_of = key
-                    if mu == 0 and not self._gas_on:   # a pivot-checked factor of H
+                    if not self._gas_on:          # a pivot-checked factor of H: verified
                         self.certificate.cert_blocks = st.blocks
             if self.factor is None:
-                self.factor = self._factor(self._shifted(self._model(st), (mu + 1e-8) * s),
+                m = mu if kind == "C" else 0.0
+                self.factor = self._factor(self._shifted(self._model(st), (m + 1e-12) * s),
                                            certify=False)
+                self._factor_of = (st.ident, "C", m)
             if self.factor is None:
                 return None
         return self.factor.solve
