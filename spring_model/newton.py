@@ -26,6 +26,9 @@ backend, its preconditioner or the rank count, to the linear solves' tolerance:
 - the solve ends at max|g| <= gtol, reached by a Newton step or at the start: a Newton
   step converges quadratically, so the answer lies far inside the tolerance and the
   answers of different backends agree node by node;
+- after NC_AFTER PSD-model steps in a row where H was not positive definite (a
+  snap-through, which the PSD model follows slowly), a step along H's most negative
+  curvature (``escape``) when it lowers the energy;
 - the answer must be certified a minimum (``Certificate``); a stationary point that is not
   is left along a direction of negative curvature (``escape``, at most ``max_escapes``).
 """
@@ -49,6 +52,7 @@ MU_FIRST = 1e-6          # mu after a rejected Newton step or a collapse
 MU_MIN = 1e-8            # mu_rho below this is 0
 MU_MAX = 1e12
 MAX_TRIALS = 80          # step trials per Newton iteration
+NC_AFTER = 3             # PSD-model steps in a row on an indefinite H before a curvature step
 # Saddle escape: a Rayleigh quotient below ESCAPE_CURVATURE x max diag(H) is negative
 # curvature (a singular mode, a mechanism, stays at round-off, ~1e-12 of it).
 MAX_ESCAPES = 10
@@ -159,8 +163,9 @@ def pcg(matvec, precond, b, dot, rtol: float, maxiter: int):
 
 def _solve(bk, st, kind: str, mu: float, scale: float, b):
     """(kind "H") H p = b, or (kind "C") (C + mu s I) p = b, to LINEAR_RTOL; None where
-    CG meets negative curvature (H is not positive definite) or does not converge. The
-    backend's preconditioner is refreshed once when the first attempt fails."""
+    CG meets negative curvature (H is not positive definite) or does not converge (C
+    singular or nearly so: a mechanism of the PSD model). The backend's preconditioner is
+    refreshed once when the first attempt fails."""
     shift = mu * scale
 
     def matvec(v):
@@ -178,9 +183,6 @@ def _solve(bk, st, kind: str, mu: float, scale: float, b):
         bk.note_cg(its)
         if status == "converged":
             return p
-    if kind == "C":
-        raise ConvergenceError(f"the PSD model's system (mu = {mu:.3g}) did not solve to "
-                               f"rtol {LINEAR_RTOL:g} in {CG_MAXITER} CG iterations")
     return None
 
 
@@ -388,6 +390,7 @@ def minimise(bk, X0, gtol: float, max_iterations: int, certificate: Certificate,
     newton_ok = True
     last = None            # kind of the last accepted step: "H", "C"; None at the start
     escapes = 0
+    indefinite = 0         # PSD-model steps in a row taken where the Newton step was not
     prev_blocks = None
     for it in range(max_iterations + 1):
         gnorm = bk.max_abs(st.g)
@@ -417,11 +420,24 @@ def minimise(bk, X0, gtol: float, max_iterations: int, certificate: Certificate,
             continue
         if it == max_iterations:
             break
+        if indefinite >= NC_AFTER and not polish:
+            # several PSD-model steps in a row where H is indefinite (a snap-through): a
+            # step along H's negative curvature, as from a saddle
+            indefinite = 0
+            nc = bk.negative_curvature(st)
+            esc = None if nc is None else escape(bk, st, nc)
+            if esc is not None:
+                prev_blocks = st.blocks
+                st = esc
+                history.append(st.E)
+                mu_rho, newton_ok, last = 0.0, True, "C"
+                continue
         step = _step(bk, st, gnorm, newton_ok, mu_rho, polish, it)
         if step is None:            # the polishing Newton step was not taken
             newton_ok = False
             continue
         sy, kind, mu, rho = step
+        indefinite = indefinite + 1 if kind == "C" and newton_ok else 0
         if kind == "C":
             if rho > RHO_GOOD:
                 mu_rho = mu / 4 if mu / 4 >= MU_MIN else 0.0
@@ -451,10 +467,15 @@ def _step(bk, st, gnorm: float, newton_ok: bool, mu: float, polish: bool, it: in
     kind = "H" if newton_ok else "C"
     for _ in range(MAX_TRIALS):
         p = _solve(bk, st, kind, 0.0 if kind == "H" else mu, scale, b)
-        if p is None:                     # H is not positive definite: the PSD model
+        if p is None:
             if polish:
                 return None
-            kind = "C"
+            if kind == "H":               # H is not positive definite: the PSD model
+                kind = "C"
+            else:                         # C (nearly) singular: damped
+                mu = max(4 * mu, MU_FIRST)
+                if mu > MU_MAX:
+                    break
             continue
         if not within(bk, st, p, bk.max_strain, lmin):
             # the trust region in spring strain: the step shortened to its boundary
