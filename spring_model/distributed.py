@@ -31,7 +31,7 @@ import numpy as np
 
 from . import newton, physics
 from .errors import InputError
-from .gauge import far_node, internal_fixed_dofs
+from .gauge import far_node, internal_fixed_dofs, to_internal
 from .network import LINK, Network, lattice_positions
 from .params import Params
 from .petsc_linalg import mat_inertia, require_petsc
@@ -512,6 +512,16 @@ class DistributedSolver:
         self.saddle_escapes += m.escapes
         return self._gather(m.state.X), m.state.E, m.iterations, None, m.history
 
+    def state_at(self, x, sc: physics.SpringConstants) -> _State:
+        """The state at x (N, 2, internal gauge) for spring constants sc (collective)."""
+        pt = self.part
+        self._k, self._l0 = sc.k[pt.spring_ids], sc.l0[pt.spring_ids]
+        return self.evaluate(np.ascontiguousarray(x[pt.nodes], dtype=float).reshape(-1))
+
+    def to_internal(self, x):
+        """x rotated about the anchor so that the chord anchor -> far node lies along +x."""
+        return to_internal(x, self.network, self.far)
+
     def moved(self, st: _State, p):
         return st.X + self._local(p)
 
@@ -534,6 +544,12 @@ class DistributedSolver:
     def hess_matvec(self, st: _State, v):
         return self._mult(self._hessian(st), v)
 
+    def model_matvec(self, st: _State, v):
+        if self._mat_of.get("C") != st.ident or "C" not in self._mats:
+            self.matrix(self._psd_blocks(st), role="C")
+            self._mat_of["C"] = st.ident
+        return self._mult(self._mats["C"], v)
+
     def diag_scale(self, st: _State) -> float:
         d = self._hessian(st).getDiagonal()
         try:
@@ -553,18 +569,20 @@ class DistributedSolver:
             self._pc.destroy()
         self._pc = self._pc_key = None
 
-    def preconditioner(self, st: _State, mu: float, fresh: bool):
-        """One V-cycle of the PSD model shifted by (mu + 1e-8) s, kept until a CG gets long
-        (PC_REBUILD_CG) or on request (``fresh``); None when a fresh one is asked for and
-        the kept one is of this very matrix."""
-        key = (st.ident, mu)
+    def preconditioner(self, st: _State, kind: str, mu: float, fresh: bool):
+        """One V-cycle of the PSD model shifted by (mu + 1e-8) s (mu of a PSD-model step,
+        0 for a Newton step), kept until a CG gets long (PC_REBUILD_CG) or on request
+        (``fresh``); None when a fresh one is asked for and the kept one is of this very
+        matrix."""
+        m = mu if kind == "C" else 0.0
+        key = (st.ident, m)
         if fresh and self._pc_key == key:
             return None
         if self._pc is None or self._stale or fresh:
             self._drop_pc()
             self._stale = False
             s = self.diag_scale(st) or 1.0
-            self._pc = self.amg(st, (mu + 1e-8) * s)
+            self._pc = self.amg(st, (m + 1e-8) * s)
             self._pc_key = key
         pc, xv, yv = self._pc, self._xv, self._yv
 
@@ -613,8 +631,8 @@ class DistributedSolver:
     def negative_curvature(self, st: _State):
         """``newton.lobpcg`` preconditioned by the V-cycle of the PSD model (which exceeds H
         by the compressed springs' transverse terms), from a seeded start per rank."""
-        M = self.preconditioner(st, 0.0, fresh=True) or self.preconditioner(
-            st, 0.0, fresh=False)
+        M = self.preconditioner(st, "H", 0.0, fresh=True) or self.preconditioner(
+            st, "H", 0.0, fresh=False)
         return newton.lobpcg(self, st, M, seed=[0, self.comm.rank])
 
     # -- the trust region in spring strain ----------------------------------------------

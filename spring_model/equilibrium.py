@@ -192,7 +192,8 @@ def solve_equilibrium(network: Network, levels, params: Params, x0=None, *,
     if LinearAlgebra().factor_spd(H) is None:
         raise ConvergenceError("trf stopped at a stationary point that is not a minimum: "
                                "the reduced Hessian is not positive definite (saddle)")
-    return _result(network, params, x, E, iters, gnorm, "trf", active, per, hist, 0, seconds)
+    return _result(network, params, x, E, iters, gnorm, "trf", active, per, hist, 0, seconds,
+                   stacklevel=3)
 
 
 def solve_equilibrium_distributed(network: Network, levels, params: Params, x0=None, *,
@@ -246,11 +247,12 @@ def _newton_solve(network, levels, params, x0, ws, active: bool, name: str):
                    ws.saddle_escapes - esc0, seconds)
 
 
-def _result(network, params, x, E, iters, gnorm, name, active, per, hist, escapes, seconds):
+def _result(network, params, x, E, iters, gnorm, name, active, per, hist, escapes, seconds,
+            stacklevel=4):
     ok, msgs = check_regime(x, network, params)
     if not ok:
         warnings.warn("equilibrium outside the model's regime: " + "; ".join(msgs),
-                      RuntimeWarning, stacklevel=3)
+                      RuntimeWarning, stacklevel=stacklevel)
     x.setflags(write=False)
     return EquilibriumResult(x=x, energy=E, converged=True, in_regime=ok, regime_messages=msgs,
                              iterations=iters, seconds=seconds, gradient_norm=gnorm,

@@ -340,7 +340,12 @@ def lobpcg(bk, st, precond, seed):
 
 
 def escape(bk, st, nc):
-    """A step out of the saddle ``st`` along the negative-curvature direction ``nc`` = (v, q),
+    """A step out of the saddle ``st`` (``descend_along``)."""
+    return descend_along(bk, st, nc)
+
+
+def descend_along(bk, st, nc):
+    """A step from ``st`` along the negative-curvature direction ``nc`` = (v, q),
     of either sign, as long as the strain cap allows, halved until the energy falls beyond
     its round-off and by at least 1e-4 of the quadratic model's prediction (the model falls
     along v: g.v ~ 0, v.H v < 0). Returns the new state, or None."""
@@ -425,7 +430,7 @@ def minimise(bk, X0, gtol: float, max_iterations: int, certificate: Certificate,
             # step along H's negative curvature, as from a saddle
             indefinite = 0
             nc = bk.negative_curvature(st)
-            esc = None if nc is None else escape(bk, st, nc)
+            esc = None if nc is None else descend_along(bk, st, nc)
             if esc is not None:
                 prev_blocks = st.blocks
                 st = esc

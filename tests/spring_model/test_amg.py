@@ -7,7 +7,7 @@ import pytest
 import scipy.sparse as sp
 
 from spring_model import layout as L
-from spring_model import petsc_linalg
+from spring_model import newton, petsc_linalg
 from spring_model import physics as P
 from spring_model.errors import ConvergenceError
 from spring_model.network import build_network, lattice_positions, network_for
@@ -78,7 +78,9 @@ def test_amg_and_cholmod_agree_on_definiteness():
     assert la.factor_spd(H_bad) is None
     F = la.factor_spd(H_good)
     rhs = np.arange(H_good.shape[0], dtype=float)
-    assert np.allclose(H_good @ F.solve_exact(rhs), rhs, rtol=0, atol=1e-7 * np.abs(rhs).max())
+    x, status, _ = newton.pcg(lambda v: H_good @ v, F.solve, rhs, np.dot, 1e-10, 500)
+    assert status == "converged"
+    assert np.allclose(H_good @ x, rhs, rtol=0, atol=1e-7 * np.abs(rhs).max())
 
 
 def test_amg_backend_answers_agree_with_cholmod():
@@ -112,12 +114,15 @@ def test_amg_backend_from_a_saddle_start_and_at_a_mechanism(monkeypatch):
         solve_equilibrium(hinge, [0.3, 0.6], PARAMS, workspace=FastSolver(hinge, backend="amg"))
 
 
-def test_amg_exact_solve_refuses_an_indefinite_matrix():
-    """Without the certificate (LM steps), an indefinite matrix is an error, never a step."""
+def test_cg_with_the_v_cycle_reports_an_indefinite_matrix():
+    """CG on the squeezed hex7's indefinite Hessian, preconditioned by a V-cycle, reports
+    negative curvature: never a Newton step."""
     net = build_network(L.hex7())
     sc = P.spring_constants(net, np.full(7, 1.0), PARAMS)
     H = P.hessian(lattice_positions(net, 30.0), net, sc, P.hessian_pattern(net))
     F = LinearAlgebra("amg", FastSolver(net, backend="amg")._near_null).factor_spd(
         H, certify=False)
-    with pytest.raises(ConvergenceError, match="not positive definite"):
-        F.solve_exact(np.ones(H.shape[0]))
+    rng = np.random.default_rng(3)
+    _, status, _ = newton.pcg(lambda v: H @ v, F.solve, rng.standard_normal(H.shape[0]),
+                              np.dot, 1e-10, 500)
+    assert status == "negative curvature"

@@ -193,7 +193,8 @@ def test_large_sheets_take_the_distributed_path_on_one_rank(monkeypatch):
     the serial fast solver's minimum; with a workspace or the gas term, the serial solver;
     ``foamsim bench``'s large rows take the same path."""
     from spring_model import bench
-    from spring_model import solvers as S
+    from spring_model import equilibrium as S
+    from spring_model.solvers import FastSolver
     lay = L.sheet(7, 5)
     levels = np.random.default_rng(5).uniform(0.2, 0.8, lay.n_modules)
     params = PARAMS.replace(solver={"gtol": 1e-9})
@@ -205,7 +206,7 @@ def test_large_sheets_take_the_distributed_path_on_one_rank(monkeypatch):
     assert res.solver == "petsc" and res.gradient_norm <= 1e-9
     assert np.abs(res.x - ref.x).max() < 1e-8
     assert S.solve_equilibrium(net, levels, params,
-                               workspace=S.FastSolver(net)).solver == "fast"
+                               workspace=FastSolver(net)).solver == "fast"
     gas = params.replace(gas={"fraction": 0.5})
     assert S.solve_equilibrium(network_for(lay, gas, levels), levels, gas).solver == "fast"
     monkeypatch.setattr(S, "LARGE_SHEET_MODULES", 2)
@@ -219,7 +220,7 @@ def test_large_sheets_take_the_distributed_path_on_one_rank(monkeypatch):
 CERT_SCRIPT = """
 import json, sys, warnings
 import numpy as np
-from spring_model import layout as L, physics as P
+from spring_model import layout as L, newton, physics as P
 from spring_model.distributed import DistributedSolver, world
 from spring_model.equilibrium import solve_equilibrium_distributed
 from spring_model.errors import ConvergenceError
@@ -232,20 +233,22 @@ levels = np.full(7, 1.0)
 ws = DistributedSolver(net, comm)
 pt = ws.part
 sc = P.spring_constants(net, levels, params)
-k, l0 = sc.k[pt.spring_ids], sc.l0[pt.spring_ids]
 out = {}
 x = lattice_positions(net, 30.0)
-st = ws.evaluate(np.ascontiguousarray(x[pt.nodes]).reshape(-1), k, l0)
-out["squeezed"] = ws.positive_definite(ws.matrix(st.blocks))
-v, q = ws.negative_curvature(st, k)
+st = ws.state_at(x, sc)
+out["squeezed"] = ws.hessian_positive_definite(st, keep=False)
+v, q = ws.negative_curvature(st)
 out["rayleigh"] = q
-out["unit"] = v.norm()
-esc = ws._escape(st, k, l0)
+out["unit"] = ws.dot(v, v) ** 0.5
+esc = newton.escape(ws, st, (v, q))
 out["escape"] = [st.E, esc.E]
 res = solve_equilibrium_distributed(net, levels, params, workspace=ws)
-st = ws.evaluate(np.ascontiguousarray(res.x[pt.nodes]).reshape(-1), k, l0)
-out["answer"] = ws.positive_definite(ws.matrix(st.blocks))
-ws.positive_definite = lambda H: False          # a stationary point taken for a saddle
+st = ws.state_at(ws.to_internal(res.x), sc)
+out["answer"] = ws.hessian_positive_definite(st, keep=False)
+# a stationary point taken for a saddle
+ws.hessian_positive_definite = lambda st, keep: False
+ws.positive_definite = lambda blocks, keep: False
+ws.certificate.reset()
 try:
     solve_equilibrium_distributed(net, levels, params, workspace=ws)
     out["refused"] = None
