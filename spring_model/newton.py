@@ -42,7 +42,7 @@ import numpy as np
 
 from .errors import ConvergenceError
 
-LINEAR_RTOL = 1e-10      # relative residual of every step's CG
+LINEAR_RTOL = 1e-6      # relative residual of every step's CG
 LINEAR_ATOL = 1e-15      # ... or this absolute one [N] (steps at the round-off floor)
 CG_MAXITER = 400         # per attempt; a backend refreshes its preconditioner once after
 RHO_ACCEPT = 1e-4
