@@ -378,7 +378,7 @@ class DistributedSolver:
             w *= inv                       # (k - c) / l^2
             del inv
         else:                              # zero-length springs (links at rest)
-            c = physics._tension_over_length(k, l0, l)
+            c = physics.tension_over_length(k, l0, l)
             with np.errstate(divide="ignore", invalid="ignore"):
                 w = np.where(l > 0, (k - c) / (l * l), 0.0)
         n, s = len(X), len(l)

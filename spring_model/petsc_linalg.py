@@ -8,7 +8,7 @@ use, so that ``spring_model`` imports with numpy and scipy alone.
   the factor discarded once it has been used (ICNTL(31) = 1): by Sylvester's law of inertia
   they are the signs of H's eigenvalues, so H is positive definite iff every pivot is > 0.
   A pivot below NULL_PIVOT x ||H|| counts as zero (null pivot detection, ICNTL(24) = 1 and
-  CNTL(3)), as ``solvers._pivots_positive`` treats a pivot below 1e-10 of the largest.
+  CNTL(3)), as ``solvers.pivots_positive`` treats a pivot below 1e-10 of the largest.
   Memory: the multifrontal work space only, not the factor (at 1e5 modules MUMPS estimates
   241 MB against 1,051 MB with the factor kept).
 - ``AmgPreconditioner(H, near_null)``: smoothed-aggregation algebraic multigrid (PETSc GAMG)

@@ -146,7 +146,7 @@ def energy(x: np.ndarray, network: Network, sc: SpringConstants) -> float:
     return E if sc.gas is None else E + gas_energy(x, sc.gas)
 
 
-def _tension_over_length(k, l0, l):
+def tension_over_length(k, l0, l):
     """c = k (1 - l0/l) = f / l [N/mm]; exact k for zero-length springs."""
     with np.errstate(divide="ignore", invalid="ignore"):
         c = k * (1.0 - np.where(l0 > 0, l0 / l, 0.0))
@@ -156,7 +156,7 @@ def _tension_over_length(k, l0, l):
 def gradient(x: np.ndarray, network: Network, sc: SpringConstants) -> np.ndarray:
     """dE/dx, (N, 2) [N]: spring e pulls a towards b with f = k (l - l0)."""
     d, l = spring_geometry(x, network)
-    fd = _tension_over_length(sc.k, sc.l0, l)[:, None] * d
+    fd = tension_over_length(sc.k, sc.l0, l)[:, None] * d
     n = network.n_nodes
     a, b = network.springs[:, 0], network.springs[:, 1]
     g = np.empty((n, 2))
@@ -171,7 +171,7 @@ def spring_hessian_blocks(x, network: Network, sc: SpringConstants, psd: bool = 
     K_e = k n n^T + c (I - n n^T), c = k (1 - l0/l). A compressed spring (c < 0) makes K_e
     indefinite; ``psd=True`` clamps c at 0 (a Gauss-Newton-like model, always PSD)."""
     d, l = spring_geometry(x, network)
-    c = _tension_over_length(sc.k, sc.l0, l)
+    c = tension_over_length(sc.k, sc.l0, l)
     if psd:
         c = np.maximum(c, 0.0)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -388,7 +388,7 @@ def evaluate_state(x, network: Network, sc: SpringConstants, pattern: HessianPat
         w = kl * inv * inv                 # (k - c) / l^2
         nx, ny = dx * inv, dy * inv
     else:                                  # zero-length springs (links at rest)
-        c = _tension_over_length(k, l0, l)
+        c = tension_over_length(k, l0, l)
         with np.errstate(divide="ignore", invalid="ignore"):
             w = np.where(l > 0, (k - c) / l2, 0.0)
             nx = np.where(l > 0, dx / l, 0.0)

@@ -96,3 +96,58 @@ print("ok", len(list(pkgutil.iter_modules(spring_model.__path__))))
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 0, r.stderr
     assert r.stdout.startswith("ok")
+
+
+def _package_graph(pkg: str) -> dict:
+    """Module -> the modules of ``pkg`` it imports (at any depth of its code, lazy imports
+    inside functions included)."""
+    graph = {}
+    for p in sorted((ROOT / pkg).glob("*.py")):
+        name = p.stem
+        deps = set()
+        for node in ast.walk(ast.parse(p.read_text())):
+            if isinstance(node, ast.ImportFrom):
+                if node.level == 1 and node.module:
+                    deps.add(node.module.split(".")[0])
+                elif node.level == 1:
+                    deps.update(a.name for a in node.names)
+                elif node.level == 0 and node.module and node.module.startswith(pkg + "."):
+                    deps.add(node.module.split(".")[1])
+            elif isinstance(node, ast.Import):
+                deps.update(a.name.split(".")[1] for a in node.names
+                            if a.name.startswith(pkg + "."))
+        graph[name] = deps - {name, "__init__"}
+    return graph
+
+
+def _cycle(graph: dict):
+    """One import cycle as a list of modules, or None."""
+    state = {}
+
+    def visit(n, path):
+        state[n] = 1
+        for m in sorted(graph.get(n, ())):
+            if state.get(m) == 1:
+                return path[path.index(m):] + [m]
+            if m not in state:
+                c = visit(m, path + [m])
+                if c:
+                    return c
+        state[n] = 2
+        return None
+    for n in sorted(graph):
+        if n not in state:
+            c = visit(n, [n])
+            if c:
+                return c
+    return None
+
+
+def test_cycle_finder_sees_a_cycle():
+    assert _cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
+    assert _cycle({"a": {"b"}, "b": set(), "c": {"a", "b"}}) is None
+
+
+def test_spring_model_modules_import_without_a_cycle():
+    c = _cycle(_package_graph("spring_model"))
+    assert c is None, " -> ".join(c)

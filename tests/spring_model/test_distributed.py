@@ -139,13 +139,18 @@ def test_node_owner_blocks_and_bad_rank_count():
         node_owner(net, 13)
 
 
-@pytest.mark.parametrize("case", ["bent_sleeve_19x11", "random_30x20", "link_6x4"])
+@pytest.mark.parametrize("case", ["bent_sleeve_19x11", "random_30x20", "link_6x4",
+                                  "bent_100x100"])
 def test_two_ranks_agree_with_the_serial_solver(tmp_path, case):
     """``mpirun -n 2 foamsim solve`` and a plain ``foamsim solve`` at gtol = 1e-9 N: every
-    module centre to 1e-8 mm; each rank holds < 60 % of the rows; one result written."""
+    module centre to 1e-8 mm (the bent 100 x 100 sheet has a minimum with module 0's centre
+    outside its hexagon next to the one both find); each rank holds < 60 % of the rows; one
+    result written."""
     params = _gtol_params(tmp_path, link=case == "link_6x4")
     if case == "link_6x4":      # magnet links: zero-length springs at the start
         args = ["--layout", "sheet:6x4", "--setpoints", "bent"]
+    elif case == "bent_100x100":
+        args = ["--layout", "sheet:100x100", "--setpoints", "bent"]
     elif case == "bent_sleeve_19x11":
         args = ["--layout", "sheet:19x11", "--setpoints", "bent", "--sleeve"]
     else:
@@ -162,6 +167,7 @@ def test_two_ranks_agree_with_the_serial_solver(tmp_path, case):
     b = json.loads((tmp_path / "two.json").read_text())
     assert a["solver"] == "fast" and b["solver"] == "petsc"
     assert a["gradient_norm"] <= 1e-9 and b["gradient_norm"] <= 1e-9
+    assert a["iterations"] == b["iterations"] and a["in_regime"] == b["in_regime"]
     ca = np.array([m["center"] for m in a["modules"]])
     cb = np.array([m["center"] for m in b["modules"]])
     d = np.abs(ca - cb).max()

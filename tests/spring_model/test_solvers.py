@@ -522,3 +522,22 @@ def test_large_sheet_keeps_one_factor_alive_at_a_time(monkeypatch):
         solve_equilibrium(net, levels, PARAMS, workspace=ws)
     assert len(alive_at_start) >= 3 and ws.factorisations >= 3
     assert max(alive_at_start) == 0, alive_at_start
+
+
+def test_a_workspace_with_a_history_returns_the_fresh_answer():
+    # The Newton path is a function of the problem alone: a workspace that has solved other
+    # states (its kept factor, certificate and margins from them) returns the answer of a
+    # fresh workspace, node by node, in as many Newton steps.
+    lay = L.sheet(12, 8)
+    target = np.random.default_rng(8).uniform(0.2, 0.8, lay.n_modules)
+    p = PARAMS.replace(solver={"gtol": 1e-9})
+    net = network_for(lay, p, target)
+    fresh = solve_equilibrium(net, target, p, workspace=FastSolver(net))
+    used = FastSolver(net)
+    r = solve_equilibrium(net, L.bent_levels(lay), p, workspace=used)
+    for s in (0.3, 0.7):
+        r = solve_equilibrium(net, np.full(lay.n_modules, s), p, x0=r.x, workspace=used)
+    assert used.factorisations > 0 and used.adaptive_state()["factor_certifies"]
+    again = solve_equilibrium(net, target, p, workspace=used)
+    assert again.iterations == fresh.iterations
+    assert np.abs(again.x - fresh.x).max() < 1e-9

@@ -1,0 +1,94 @@
+"""The Newton core's pieces against closed forms: CG, the strain trust region's boundary,
+the certificate's margin blocks and cover test."""
+import numpy as np
+
+from spring_model import newton
+
+
+class _Serial:
+    """The reductions of one process (``newton.Backend``'s global operations)."""
+    max_strain = 0.5
+
+    @staticmethod
+    def dot(a, b):
+        return float(a @ b)
+
+    @staticmethod
+    def max_abs(v):
+        return float(np.abs(v).max())
+
+    all_min = all_max = staticmethod(lambda v: v)
+    all_true = staticmethod(bool)
+
+
+def test_pcg_solves_an_spd_system_and_reports_negative_curvature():
+    rng = np.random.default_rng(0)
+    Q = np.linalg.qr(rng.standard_normal((30, 30)))[0]
+    A = Q @ np.diag(np.linspace(0.1, 10.0, 30)) @ Q.T
+    b = rng.standard_normal(30)
+    jacobi = 1.0 / np.diag(A)
+    x, status, its = newton.pcg(lambda v: A @ v, lambda r: jacobi * r, b, np.dot, 1e-12, 200)
+    assert status == "converged" and its <= 60
+    assert np.allclose(x, np.linalg.solve(A, b), rtol=0, atol=1e-10)
+    B = np.diag(np.r_[np.ones(5), -1.0])        # indefinite, and b along the negative axis
+    _, status, _ = newton.pcg(lambda v: B @ v, lambda r: r, np.eye(6)[5], np.dot, 1e-12, 50)
+    assert status == "negative curvature"
+
+
+class _OneSpring(_Serial):
+    """One capped spring between a fixed node at 0 and a free node at (l, 0)."""
+
+    def __init__(self, l):
+        self.l = l
+
+    def spring_change(self, p):
+        return np.array([[p[0]], [p[1]]])
+
+    def capped_lengths(self, st):
+        return np.array([self.l])
+
+
+def test_strain_boundary_is_the_root_of_the_quadratic():
+    # |a + tau b| = delta l with a = 0: tau = delta l / |b|; with a = (1, 0), b = (0, 1):
+    # 1 + tau^2 = (delta l)^2.
+    bk = _OneSpring(10.0)
+    tau = newton.to_boundary(bk, None, np.zeros(2), np.array([3.0, 4.0]), 0.5)
+    assert tau == np.float64(1.0)
+    tau = newton.to_boundary(bk, None, np.array([1.0, 0.0]), np.array([0.0, 1.0]), 0.5)
+    assert np.isclose(tau, np.sqrt(25.0 - 1.0))
+    assert newton.strain(bk, None, np.array([3.0, 4.0])) == 0.5
+
+
+def test_margin_blocks_are_psd_and_cover_only_psd_changes():
+    rng = np.random.default_rng(1)
+    S = 50
+    k = rng.uniform(0.5, 5.0, S)
+    th = rng.uniform(0, np.pi, S)
+    nx, ny = np.cos(th), np.sin(th)
+    D = rng.standard_normal(3 * S)
+    for kw in ({"margin": 1.0, "gamma": 2.0}, {"margin": 0.0, "gamma": 2.0, "D": D}):
+        T = newton.margins(k, nx, ny, **kw)
+        a, b, c = T[:S], T[S:2 * S], T[2 * S:]
+        assert (a >= 0).all() and (c >= 0).all() and (a * c - b * b >= -1e-12).all()
+    # uniform: k (0.01 I + 0.09 n n^T), so the axial entry along n is 0.1 k
+    T = newton.margins(k, nx, ny, margin=1.0, gamma=2.0)
+    axial = T[:S] * nx * nx + 2 * T[S:2 * S] * nx * ny + T[2 * S:] * ny * ny
+    assert np.allclose(axial, newton.MARGIN_AXIAL * k)
+    # targeted: every block of T - gamma |D| is PSD (|D| the 2 x 2 absolute value)
+    T = newton.margins(k, nx, ny, margin=0.0, gamma=2.0, D=D)
+    for e in range(S):
+        De = np.array([[D[e], D[S + e]], [D[S + e], D[2 * S + e]]])
+        w, V = np.linalg.eigh(De)
+        Te = np.array([[T[e], T[S + e]], [T[S + e], T[2 * S + e]]])
+        assert np.linalg.eigvalsh(Te - 2.0 * (V * np.abs(w)) @ V.T).min() >= -1e-12
+    bk = _Serial()
+    blocks = rng.uniform(1, 2, 3 * S)
+    blocks[S:2 * S] = 0.0
+    assert newton.covers(bk, blocks, blocks)
+    more = blocks.copy()
+    more[:S] += 0.1
+    assert newton.covers(bk, more, blocks)
+    less = blocks.copy()
+    less[3] -= 1e-3
+    assert not newton.covers(bk, less, blocks)
+    assert not newton.covers(bk, blocks, None)
