@@ -14,7 +14,7 @@ allreduces, the Hessian and the PSD model are distributed AIJ matrices filled fr
 local springs' blocks, the preconditioner is one GAMG V-cycle of the (shifted) PSD model
 (rebuilt when a CG gets long), and a matrix is positive definite when the inertia of a
 parallel MUMPS LDL^T (its factor discarded) has no negative and no null pivot. The steps
-are solved to ``newton.LINEAR_RTOL``, so every rank count and the SciPy backend follow one
+are solved to ``newton.cg_rtol``, so every rank count and the SciPy backend follow one
 Newton path and return one answer.
 
 What the SciPy backend has and this one does not is refused, never approximated: the gas
@@ -51,7 +51,7 @@ def world():
 
 def self_comm():
     """MPI.COMM_SELF: a solve on this process alone, whatever the launcher started (a serial
-    caller's large sheet, ``solvers.large_sheet_path``)."""
+    caller's large sheet, ``equilibrium.large_sheet_path``)."""
     from mpi4py import MPI
     return MPI.COMM_SELF
 
@@ -249,7 +249,7 @@ def hessian_data(pt: Partition, blocks: np.ndarray) -> np.ndarray:
 class _State:
     """One point of the distributed problem: X (local dofs), E (global), g (owned rows),
     l, dx, dy, c, blocks (3 s,) over the local springs; directions nx, ny on first use."""
-    __slots__ = ("X", "E", "g", "l", "dx", "dy", "c", "blocks", "ident", "_n")
+    __slots__ = ("X", "E", "g", "l", "dx", "dy", "c", "blocks", "ident", "_n", "_psd")
 
     @property
     def nx(self):
@@ -507,8 +507,7 @@ class DistributedSolver:
                                 self.max_escapes)
         finally:
             self._drop_pc()
-            for role in ("C", "P"):
-                self.release(role)
+            self.release("P")
         self.saddle_escapes += m.escapes
         return self._gather(m.state.X), m.state.E, m.iterations, None, m.history
 
@@ -545,10 +544,22 @@ class DistributedSolver:
         return self._mult(self._hessian(st), v)
 
     def model_matvec(self, st: _State, v):
-        if self._mat_of.get("C") != st.ident or "C" not in self._mats:
-            self.matrix(self._psd_blocks(st), role="C")
-            self._mat_of["C"] = st.ident
-        return self._mult(self._mats["C"], v)
+        """C(st) v over the owned rows, spring by spring (no matrix: C's blocks differ from
+        H's only on compressed springs, and a second matrix would cost its memory)."""
+        if getattr(st, "_psd", None) is None:
+            st._psd = self._psd_blocks(st)
+        b, e, n = st._psd, self.part.ends, len(st.l)
+        vl = self._local(v)
+        ax = vl[e[0]] - vl[e[2]]
+        ay = vl[e[1]] - vl[e[3]]
+        fx = b[:n] * ax + b[n:2 * n] * ay
+        fy = b[n:2 * n] * ax + b[2 * n:] * ay
+        m = len(vl)
+        ol = np.bincount(e[0], fx, m) - np.bincount(e[2], fx, m)
+        ol += np.bincount(e[1], fy, m) - np.bincount(e[3], fy, m)
+        out = np.empty(self.part.n_rows)
+        out[self.part.vpos[self._own]] = ol[self._own]
+        return out
 
     def diag_scale(self, st: _State) -> float:
         d = self._hessian(st).getDiagonal()
@@ -610,15 +621,13 @@ class DistributedSolver:
         """No negative and no null pivot in a parallel MUMPS LDL^T of the matrix of
         ``blocks`` (factor discarded; the V-cycle's memory freed first)."""
         self._drop_pc()
-        for role in ("C", "P"):
-            self.release(role)
+        self.release("P")
         self._mat_of.pop("H", None)
         return self._inertia_ok(self.matrix(blocks, role="H"))
 
     def hessian_positive_definite(self, st: _State, keep: bool) -> bool:
         self._drop_pc()
-        for role in ("C", "P"):
-            self.release(role)
+        self.release("P")
         return self._inertia_ok(self._hessian(st))
 
     def _inertia_ok(self, H) -> bool:
@@ -654,11 +663,6 @@ class DistributedSolver:
         for ids, pos in parts:
             x[ids] = pos
         return x
-
-
-def _cg_rtol(g2: float, gnorm: float, gtol: float) -> float:
-    """``FastSolver._cg_rtol`` with |g|_2 given (a global norm)."""
-    return max(min(1e-2, gnorm), min(0.1 * gtol / g2, 1e-2))
 
 
 def check_supported(params: Params) -> None:

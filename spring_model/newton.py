@@ -13,7 +13,9 @@ The path is a function of the problem (start, network, spring constants) alone, 
 backend, its preconditioner or the rank count, to the linear solves' tolerance:
 - each step is the Newton step on H when it is admitted, else the Levenberg-Marquardt step
   on C, (C + mu s I) p = -g with s the mean |diagonal| of H; both solved by preconditioned
-  CG to LINEAR_RTOL (the preconditioner sets how many iterations, not the step);
+  CG to a relative residual set by max|g| (``cg_rtol``: 1e-2 far from the answer, tight
+  near it), so the preconditioner sets how many iterations a step takes, and the step
+  agrees between backends to that residual;
 - mu is mu_rho (x4 after a poor step, / 4 after a good one, 0 below MU_MIN), raised x4
   while H + mu s I is not positive definite (its CG meets negative curvature) or the step
   is rejected; a step that changes a spring vector by more than ``max_strain`` of its
@@ -42,8 +44,11 @@ import numpy as np
 
 from .errors import ConvergenceError
 
-LINEAR_RTOL = 1e-6      # relative residual of every step's CG
-LINEAR_ATOL = 1e-15      # ... or this absolute one [N] (steps at the round-off floor)
+# CG's relative residual at a step from max|g| = G [N]: min(RTOL_MAX, max(G, RTOL_MIN)), the
+# inexact Newton rule that keeps quadratic convergence (the last steps are solved tightly)
+RTOL_MAX = 1e-2
+RTOL_MIN = 1e-10
+LINEAR_ATOL = 1e-15      # CG's absolute residual floor [N] (steps at the round-off floor)
 CG_MAXITER = 400         # per attempt; a backend refreshes its preconditioner once after
 RHO_ACCEPT = 1e-4
 RHO_GOOD = 0.75
@@ -161,11 +166,16 @@ def pcg(matvec, precond, b, dot, rtol: float, maxiter: int):
     return x, "no convergence", maxiter
 
 
-def _solve(bk, st, kind: str, mu: float, scale: float, b):
-    """(kind "H") H p = b, or (kind "C") (C + mu s I) p = b, to LINEAR_RTOL; None where
+def cg_rtol(gnorm: float) -> float:
+    """The relative residual of a step's CG at max|g| = gnorm (RTOL_MAX, RTOL_MIN)."""
+    return min(RTOL_MAX, max(gnorm, RTOL_MIN))
+
+
+def _solve(bk, st, kind: str, mu: float, scale: float, b, rtol: float):
+    """(kind "H") H p = b, or (kind "C") (C + mu s I) p = b, to rtol; None where
     CG meets negative curvature (H is not positive definite) or does not converge (C
     singular or nearly so: a mechanism of the PSD model). The backend's preconditioner is
-    refreshed once when the first attempt fails."""
+    refreshed once when the first attempt does not converge."""
     shift = mu * scale
 
     def matvec(v):
@@ -179,10 +189,12 @@ def _solve(bk, st, kind: str, mu: float, scale: float, b):
         M = bk.preconditioner(st, kind, mu, fresh)
         if M is None:
             continue
-        p, status, its = pcg(matvec, M, b, bk.dot, LINEAR_RTOL, CG_MAXITER)
+        p, status, its = pcg(matvec, M, b, bk.dot, rtol, CG_MAXITER)
         bk.note_cg(its)
         if status == "converged":
             return p
+        if status == "negative curvature":     # a proof that the matrix is indefinite
+            return None
     return None
 
 
@@ -471,7 +483,7 @@ def _step(bk, st, gnorm: float, newton_ok: bool, mu: float, polish: bool, it: in
     eps = np.finfo(float).eps
     kind = "H" if newton_ok else "C"
     for _ in range(MAX_TRIALS):
-        p = _solve(bk, st, kind, 0.0 if kind == "H" else mu, scale, b)
+        p = _solve(bk, st, kind, 0.0 if kind == "H" else mu, scale, b, cg_rtol(gnorm))
         if p is None:
             if polish:
                 return None

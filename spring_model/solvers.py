@@ -174,7 +174,7 @@ class FastSolver:
     kept factor (the next CG's preconditioner), the certificate's verified matrix and
     margin scales (``newton.Certificate``), and counters (``factorisations``,
     ``certified_by_kept_factor``, ``cg_iterations``, ``saddle_escapes``). None of it changes
-    the Newton path (the steps are solved to ``newton.LINEAR_RTOL``) nor which minimum is
+    the Newton path (the steps are solved to ``newton.cg_rtol``) nor which minimum is
     accepted, only the work; ``reset()`` returns the workspace to its fresh state.
     """
 
