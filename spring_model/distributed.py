@@ -303,6 +303,7 @@ class DistributedSolver:
         self._stale = False
         self._k = self._l0 = None
         self.certificate = newton.Certificate(0.0, two_factors=False)
+        self.pivot_checked = False          # a MUMPS inertia (``newton.Certificate``)
         self.cg_iterations = 0
         self.pc_setups = 0
         self.certificates = 0

@@ -253,7 +253,11 @@ class Certificate:
 
     ``two_factors`` (small networks): H(x*) is tested (and kept by the backend as the exact
     preconditioner) and M only verified; otherwise one test, of M, serves both.
-    ``per_spring`` False (a term that is not a sum of spring blocks, the gas): H itself."""
+    ``per_spring`` False (a term that is not a sum of spring blocks, the gas): H itself.
+    A backend whose test is not pivot-checked (``bk.pivot_checked`` False: a MUMPS inertia,
+    whose null-pivot detection can miss the zero mode of a mechanism) never tests H itself:
+    at the least M = H - floor (``margins`` without D), so a singular H is never certified.
+    """
 
     def __init__(self, margin: float, two_factors: bool):
         self.margin0, self.two_factors = margin, two_factors
@@ -288,7 +292,9 @@ class Certificate:
         self.cert_blocks = None
         if not per_spring:
             return bk.hessian_positive_definite(st, keep=True)
-        if self.two_factors:
+        exact = getattr(bk, "pivot_checked", True)
+        two = self.two_factors and exact
+        if two:
             if not bk.hessian_positive_definite(st, keep=True):
                 return False
             self.cert_blocks = st.blocks
@@ -299,17 +305,23 @@ class Certificate:
                 continue
             Mb = st.blocks - margins(k, st.nx, st.ny, margin=self.margin, gamma=self.gamma,
                                      D=D, uniform=kind == "uniform")
-            if bk.positive_definite(Mb, keep=not self.two_factors):
+            if bk.positive_definite(Mb, keep=not two):
                 self.cert_blocks = Mb
                 return True
             if kind == "uniform":
                 self.margin = self.margin / 4 if self.margin > 0.01 else 0.0
             else:
                 self.gamma /= 2
-        if self.two_factors:
+        if two:
             return True
         if not fallback:
             return False
+        if not exact:
+            Mb = st.blocks - margins(k, st.nx, st.ny, margin=0.0, gamma=MARGIN_GAMMA)
+            if not bk.positive_definite(Mb, keep=True):
+                return False
+            self.cert_blocks = Mb
+            return True
         if not bk.hessian_positive_definite(st, keep=True):
             return False
         self.cert_blocks = st.blocks

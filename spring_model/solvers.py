@@ -188,6 +188,8 @@ class FastSolver:
         fixed[internal_fixed_dofs(network, self.far)] = True
         self._free = np.flatnonzero(~fixed)
         self.backend = backend
+        # a Cholesky factor's pivots are checked; the amg backend's MUMPS inertia is not
+        self.pivot_checked = backend != "amg"
         self._near_null = (rigid_motions(lattice_positions(network, 1.0), network.anchor)
                            [self._free] if backend == "amg" else None)
         self._set_pattern(gas=False)
