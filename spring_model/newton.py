@@ -28,9 +28,9 @@ backend, its preconditioner or the rank count, to the linear solves' tolerance:
 - the solve ends at max|g| <= gtol, reached by a Newton step or at the start: a Newton
   step converges quadratically, so the answer lies far inside the tolerance and the
   answers of different backends agree node by node;
-- after NC_AFTER PSD-model steps in a row where H was not positive definite (a
-  snap-through, which the PSD model follows slowly), a step along H's most negative
-  curvature (``escape``) when it lowers the energy;
+- after NC_AFTER PSD-model steps in a row where H was not positive definite and max|g| fell
+  by less than NC_PROGRESS over them (a snap-through, which the PSD model follows slowly),
+  a step along H's most negative curvature (``descend_along``) when it lowers the energy;
 - the answer must be certified a minimum (``Certificate``); a stationary point that is not
   is left along a direction of negative curvature (``escape``, at most ``max_escapes``).
 """
@@ -57,7 +57,8 @@ MU_FIRST = 1e-6          # mu after a rejected Newton step or a collapse
 MU_MIN = 1e-8            # mu_rho below this is 0
 MU_MAX = 1e12
 MAX_TRIALS = 80          # step trials per Newton iteration
-NC_AFTER = 3             # PSD-model steps in a row on an indefinite H before a curvature step
+NC_AFTER = 3             # PSD-model steps in a row on an indefinite H before a curvature step,
+NC_PROGRESS = 0.5        # ... if max|g| fell by less than this factor over them
 # Saddle escape: a Rayleigh quotient below ESCAPE_CURVATURE x max diag(H) is negative
 # curvature (a singular mode, a mechanism, stays at round-off, ~1e-12 of it).
 MAX_ESCAPES = 10
@@ -420,6 +421,7 @@ def minimise(bk, X0, gtol: float, max_iterations: int, certificate: Certificate,
     last = None            # kind of the last accepted step: "H", "C"; None at the start
     escapes = 0
     indefinite = 0         # PSD-model steps in a row taken where the Newton step was not
+    stalled = []           # max|g| before each of them
     prev_blocks = None
     for it in range(max_iterations + 1):
         gnorm = bk.max_abs(st.g)
@@ -449,7 +451,8 @@ def minimise(bk, X0, gtol: float, max_iterations: int, certificate: Certificate,
             continue
         if it == max_iterations:
             break
-        if indefinite >= NC_AFTER and not polish:
+        if (indefinite >= NC_AFTER and not polish
+                and gnorm >= NC_PROGRESS * stalled[-NC_AFTER]):
             # several PSD-model steps in a row where H is indefinite (a snap-through): a
             # step along H's negative curvature, as from a saddle
             indefinite = 0
@@ -467,6 +470,7 @@ def minimise(bk, X0, gtol: float, max_iterations: int, certificate: Certificate,
             continue
         sy, kind, mu, rho = step
         indefinite = indefinite + 1 if kind == "C" and newton_ok else 0
+        stalled = stalled[-NC_AFTER:] + [gnorm] if indefinite else []
         if kind == "C":
             if rho > RHO_GOOD:
                 mu_rho = mu / 4 if mu / 4 >= MU_MIN else 0.0
