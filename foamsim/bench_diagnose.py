@@ -143,6 +143,9 @@ def run_wrong_base_one(protocol, params, i, seed, effects, white, ar, fem_base=F
     row.update({
         "crash": None, "predicted": _label(rec["selected_effects"]),
         "exact": _label(rec["selected_effects"]) == _label(effects),
+        "exact_or_class": class_right(tuple(effects), tuple(rec["selected_effects"]),
+                                      rec.get("identifiability", {}).get("classes", [])),
+        "not_separable": rec.get("not_separable", []),
         "refitted": rp["selected"], "refit_summary": rp["summary"],
         "true_factors": b["factors"], "true_compression": b["compression"],
         "compression_changed": b["compression_changed"],
@@ -166,6 +169,29 @@ def run_wrong_base_one(protocol, params, i, seed, effects, white, ar, fem_base=F
     if fem_base:
         row.update({"fem_refit": bm["refit"], "true_compression": bm["refit"]["compression"]})
     return row
+
+
+CLASS_THRESHOLD = 0.99    # a reported class's members are >= 99 % absorbed (or below detection)
+
+
+def class_right(truth: tuple, named: tuple, classes: list) -> bool:
+    """The class-aware score of one set (fixed before any scored run; docs/diagnosis.md,
+    "Scoring with classes"). ``classes``: the diagnosis's ``identifiability.classes``
+    records. Right when
+    (a) every true effect not named lies in a reported class;
+    (b) every named effect that is not true lies in a reported class;
+    (c) every class used in (a) or (b) is no larger than needed: each of its absorbers,
+        left out, leaves the member separable (its ``fraction_without`` below
+        CLASS_THRESHOLD and its ``detectable_without`` true).
+    A class not reported gives no credit; with no class used the score is the exact one."""
+    def minimal(c):
+        return all(c["fraction_without"][a] < CLASS_THRESHOLD and c["detectable_without"][a]
+                   for a in c["absorbers"])
+
+    def covered(e):
+        return any(e in c["members"] and minimal(c) for c in classes)
+    t, n = set(truth), set(named)
+    return all(covered(e) for e in t - n) and all(covered(e) for e in n - t)
 
 
 def _selection_steps(rec) -> list:
@@ -194,6 +220,8 @@ def summarise_wrong_base(rows) -> dict:
     return {
         "sets": len(rows), "crashes": len(rows) - len(ok),
         "effect_set_exact": pct(sum(r["exact"] for r in ok), len(ok)),
+        "effect_set_exact_or_class": pct(sum(r.get("exact_or_class", r["exact"])
+                                             for r in ok), len(ok)),
         "effect_set_exact_with_effects": pct(sum(r["exact"] for r in ok
                                                  if r["truth"] != "none"),
                                              sum(r["truth"] != "none" for r in ok)),
