@@ -525,6 +525,8 @@ def cmd_diagnose(a) -> int:
           f"{rec['verdict']}; refitted: {rec['verdict_parameters']}; held-out RMS "
           f"{h['base_rms']:.3g} -> {h['final_rms']:.3g} % of R0; structural: "
           f"{rec['structural']['finding']}; {rec['seconds']:.1f} s -> {a.out}/diagnosis.json")
+    if rec["not_separable"]:
+        print(f"diagnose: not separable: {rec['identifiability']['summary']}")
     return 0
 
 

@@ -10,6 +10,7 @@ from .. import effects as fx
 from .. import refit as rf
 from ..logs import SensorLogs, normalise
 from .data import build_data, windows_for
+from .identifiability import identifiability
 from .localisation import (base_mismatch, grid_cells, localisation, paper_scale,
                            structural_remainder, top_cell)
 from .model import STRUCTURE, Model, Setup, cv, loo_folds, simulate_base, verify_expansion
@@ -69,6 +70,8 @@ def diagnose(logs: SensorLogs, protocol, params, *, candidates=fx.NAMES,
     shap = shapley_shares(model, folds, selected, sel.base_mse, rules)
     final = model.fit(tuple(selected), st.all_trials)
     final_fits, final_mse = cv(model, tuple(selected), folds)
+    ident = identifiability(st, final, [*st.pnames, *([STRUCTURE] if use_struct else []),
+                                        *candidates], rules)
 
     eff_rec = effect_records(st, candidates, selected, final, sel.checks, shap)
     struct_rec = None
@@ -143,6 +146,9 @@ def diagnose(logs: SensorLogs, protocol, params, *, candidates=fx.NAMES,
         "selected_effects": sel_eff,
         "verdict": ", ".join(sel_eff) if sel_eff else "none",
         "verdict_parameters": refitted["summary"],
+        "not_separable": [c["members"] for c in ident["classes"]],
+        "not_separable_absorbed": [c["absorbed_fraction"] for c in ident["classes"]],
+        "identifiability": ident,
         "refitted_parameters": refitted,
         "structural": structural,
         "gaps": gaps,

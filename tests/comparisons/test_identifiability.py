@@ -1,0 +1,112 @@
+"""Identifiability classes: the projection of a signature on the accepted model's span,
+the classes a diagnosis reports, and the benchmark's class-aware score."""
+import numpy as np
+import pytest
+
+from comparisons.diagnose import diagnose, simulate_base
+from comparisons.diagnose.identifiability import CLASS_ABSORBED, _absorbed
+from comparisons.logs import parse_logs
+from comparisons.surrogate import SurrogateSpec, make_surrogate
+from foamsim.bench_diagnose import class_right
+from spring_model.params import load_params
+from spring_model.protocol import load_protocol
+
+PARAMS = load_params(None)
+PROTOCOL = load_protocol("validation7")
+CHANNELS = tuple((0, j) for j in (0, 1, 2, 3, 5))
+OUTSIDE = ("drift", "leak", "transient", "relaxation")
+
+
+def test_absorbed_fraction_in_closed_form():
+    """v = J a is absorbed whole; a v orthogonal to span(J) not at all; J a + w with w
+    orthogonal and |w| = |J a| half, the unabsorbed mean square |w|^2 / N."""
+    rng = np.random.default_rng(0)
+    J = rng.normal(size=(200, 3)) * np.array([1.0, 50.0, 1e-3])   # scaling must not matter
+    a = rng.normal(size=3)
+    q, _ = np.linalg.qr(J)
+    w = rng.normal(size=200)
+    w -= q @ (q.T @ w)
+    v = J @ a
+    w *= np.linalg.norm(v) / np.linalg.norm(w)
+    assert _absorbed(J, v)[0] == pytest.approx(1.0, abs=1e-12)
+    assert _absorbed(J, w)[0] == pytest.approx(0.0, abs=1e-12)
+    frac, ms = _absorbed(J, v + w)
+    assert frac == pytest.approx(0.5, abs=1e-12)
+    assert ms == pytest.approx(float(w @ w) / 200, rel=1e-10)
+    assert _absorbed(None, v) == (0.0, pytest.approx(float(v @ v) / 200))
+
+
+def _level_mismatch(text):
+    """+6 % of R0 x tanh(8 u) on the facing sensor for u > 0 (u the active level above its
+    start), every trial: a quasi-static mismatch the structural term takes."""
+    base, _, _ = simulate_base(PROTOCOL, PARAMS, CHANNELS)
+    u = base.level - base.level[base.rest].mean()
+    out = []
+    for ln in text.splitlines():
+        f = ln.split(",")
+        if f[0] != "trial" and f[2:4] == ["0", "0"]:
+            uk = float(np.interp(float(f[1]), base.t, u))
+            f[4] = f"{float(f[4]) * (1 + 0.06 * np.tanh(8 * max(uk, 0.0))):.10g}"
+        out.append(",".join(f))
+    return "\n".join(out) + "\n"
+
+
+@pytest.fixture(scope="module")
+def gain_under_the_term():
+    text, _ = make_surrogate(PROTOCOL, PARAMS, SurrogateSpec(effects=("gain",), seed=29,
+                                                             noise=0.5, trials=3))
+    return diagnose(parse_logs(_level_mismatch(text), 7), PROTOCOL, PARAMS).record
+
+
+def test_a_gain_with_the_structural_term_is_reported_in_a_class_with_it(gain_under_the_term):
+    rec = gain_under_the_term
+    assert rec["gaps"]["structural"]["term_accepted"]
+    assert ["structure", "gain"] in rec["not_separable"], rec["not_separable"]
+    cls = next(c for c in rec["identifiability"]["classes"] if c["candidate"] == "gain")
+    assert cls["absorbers"] == ["structure"]
+    assert cls["separable_without"] == {"structure": True}      # no larger than needed
+    assert cls["fraction_without"]["structure"] < CLASS_ABSORBED
+    i = rec["not_separable"].index(["structure", "gain"])
+    assert rec["not_separable_absorbed"][i] == cls["absorbed_fraction"]
+    assert "gain cannot be told from the structural term" in rec["identifiability"]["summary"]
+    # the class-aware score credits the unnamed gain through the reported class
+    assert "gain" not in rec["selected_effects"]
+    assert class_right(("gain",), tuple(rec["selected_effects"]),
+                       rec["identifiability"]["classes"])
+
+
+def test_effects_outside_the_span_are_not_in_a_class(gain_under_the_term):
+    sig = gain_under_the_term["identifiability"]["signatures"]
+    members = {m for c in gain_under_the_term["not_separable"] for m in c}
+    for e in OUTSIDE:
+        assert sig[e]["separable"] and sig[e]["absorbed_fraction"] < CLASS_ABSORBED, sig[e]
+        assert e not in members
+
+
+def test_a_gain_on_the_right_base_is_named_and_in_no_class():
+    """Without a structural mismatch the term is not accepted, and nothing in the accepted
+    model absorbs a per-channel gain: it is named, and no class holds it."""
+    text, _ = make_surrogate(PROTOCOL, PARAMS, SurrogateSpec(effects=("gain",), seed=29,
+                                                             noise=0.5, trials=3))
+    rec = diagnose(parse_logs(text, 7), PROTOCOL, PARAMS, refit=()).record
+    assert rec["selected_effects"] == ["gain"], rec["verdict"]
+    assert not any("gain" in c for c in rec["not_separable"]), rec["not_separable"]
+    assert rec["identifiability"]["signatures"]["gain"]["separable"]
+
+
+def _cls(members, candidate, absorbers, separable=True):
+    return {"members": members, "candidate": candidate, "absorbers": absorbers,
+            "absorbed_fraction": 0.995, "fraction_without": {a: 0.4 for a in absorbers},
+            "separable_without": {a: separable for a in absorbers}}
+
+
+def test_class_aware_score_rule():
+    sg = _cls(["structure", "gain"], "gain", ["structure"])
+    assert class_right(("gain",), (), [sg])                     # unnamed, in a class
+    assert not class_right(("gain",), (), [])                   # no class reported
+    assert not class_right(("gain",), (), [_cls(["structure", "gain"], "gain", ["structure"],
+                                                separable=False)])   # larger than needed
+    assert class_right((), ("gain",), [sg])                     # named, in a class
+    assert not class_right((), ("drift",), [sg])                # a false effect outside
+    assert class_right(("drift",), ("drift",), [])              # exact
+    assert not class_right(("drift", "gain"), ("drift",), [])
