@@ -171,7 +171,7 @@ def run_wrong_base_one(protocol, params, i, seed, effects, white, ar, fem_base=F
     return row
 
 
-CLASS_THRESHOLD = 0.99    # a reported class's members are >= 99 % absorbed (or below detection)
+CLASS_THRESHOLD = 0.99    # a class member is >= 99 % absorbed (or below detection)
 
 
 def class_right(truth: tuple, named: tuple, classes: list) -> bool:
@@ -181,12 +181,11 @@ def class_right(truth: tuple, named: tuple, classes: list) -> bool:
     (a) every true effect not named lies in a reported class;
     (b) every named effect that is not true lies in a reported class;
     (c) every class used in (a) or (b) is no larger than needed: each of its absorbers,
-        left out, leaves the member separable (its ``fraction_without`` below
-        CLASS_THRESHOLD and its ``detectable_without`` true).
+        left out, leaves the member separable (``separable_without`` true: some signature
+        then below CLASS_THRESHOLD absorbed and detectable).
     A class not reported gives no credit; with no class used the score is the exact one."""
     def minimal(c):
-        return all(c["fraction_without"][a] < CLASS_THRESHOLD and c["detectable_without"][a]
-                   for a in c["absorbers"])
+        return all(c["separable_without"][a] for a in c["absorbers"])
 
     def covered(e):
         return any(e in c["members"] and minimal(c) for c in classes)
