@@ -4,7 +4,9 @@ The model of a measured channel c (module, sensor) in % of R0 is
 
     y_c(t) = N[ scale * gain_c * R( H( d_c(t) + leak_c(t) ) ) + drift(t) + transient(t) ]
 
-with d_c the simulator's output minus its mean over t <= 5 s (simulator units), ``scale``
+with d_c the simulator's output minus its mean over t <= 5 s (simulator units; with the
+diagnosis's structural term, d_c + q_c / scale, the corrected output, ``predict``'s
+``pre``), ``scale``
 the global % of R0 per simulator unit, and N[.] the hardware normalisation (subtract the
 mean over t <= 5 s, as R0 is taken there; second-order terms of dividing by R0 are ignored).
 Each effect below is off (the identity) when absent. Parameters, units and the plausible
@@ -185,15 +187,28 @@ def leak_level(base: SimBase, lam):
     return (1 - w) * base.leak_levels[j] + w * base.leak_levels[j + 1]
 
 
-def predict(base: SimBase, scale, effects: dict, cat: dict):
+def predict(base: SimBase, scale, effects: dict, cat: dict, pre=None):
     """Model (T, C) in % of R0 for ``effects`` = {name: parameter vector} (see the module
-    docstring for the order in which they act)."""
+    docstring for the order in which they act). ``pre`` (T, C) [sim units]: a correction
+    added to the simulated output before the sensor path (the hardware's output is
+    d + leak + pre; the play's width stays h x range of d)."""
     x = base.d
     if "leak" in effects:
         x = x + leak_signal(base, effects["leak"][0])
+    if pre is not None:
+        x = x + pre
     if "hysteresis" in effects:
-        span = np.ptp(base.d, axis=0)
-        x = play(x, effects["hysteresis"][0] * span)
+        x = play(x, hysteresis_width(base, effects["hysteresis"][0]))
+    return after_play(base, scale, effects, x)
+
+
+def hysteresis_width(base: SimBase, h):
+    """(C,) the play's half-width h x (range of d_c over the run)."""
+    return h * np.ptp(base.d, axis=0)
+
+
+def after_play(base: SimBase, scale, effects: dict, x):
+    """The sensor path after the play: relaxation, gain, scale, drift, transient, N[.]."""
     if "relaxation" in effects:
         g, tau = effects["relaxation"]
         x = prony(x, base.dt, [(g, tau)])
@@ -207,6 +222,19 @@ def predict(base: SimBase, scale, effects: dict, cat: dict):
         add = add + transient_signal(base.t, base.events, *effects["transient"])
     y = y + add[:, None]
     return y - y[base.rest].mean(axis=0)
+
+
+def play_slips(x, width):
+    """(p, k): the play p = play(x, width) (T, C) and k (T, C) int, the sample whose input p
+    follows: p_t = x_(k_t) + c_t with c_t in {-w, 0, +w} (0 only before the first clamp,
+    k = 0). With k held, p is affine in x: the play's derivative."""
+    p = play(x.copy(), width)
+    T = len(x)
+    idx = np.arange(T)[:, None]
+    tied = (p == x - width) | (p == x + width)
+    tied[0] = True
+    k = np.maximum.accumulate(np.where(tied, idx, 0), axis=0)
+    return p, k
 
 
 # --- leak: levels of a sealed, leaking active module ---------------------------------

@@ -86,6 +86,21 @@ STRUCT_DEGREE = 2     # q_c(t) = sum_p b_cp u(t)**p, u = active level - its leve
                       # the scale stays what the rest of the model gives
 
 ORDER = rf.REFIT_PARAMS + (STRUCTURE,) + fx.NAMES      # names in a fitted set, in this order
+SENSOR_PATH = ("hysteresis", "gain")   # with one of these in the set, the term corrects the
+                                       # output the sensor reads: y = N[s g R(H(d + leak +
+                                       # q / s))]; otherwise q is added after (the same model
+                                       # when the path is linear)
+PATH_ITERATIONS = 6   # the play's switching pattern held, the term is affine in its
+                      # coefficients: solve, update the pattern, at most this many times
+
+
+def on_sensor_path(effects) -> bool:
+    """Whether the structural term in ``effects`` goes through the play or the gain."""
+    return STRUCTURE in effects and any(e in effects for e in SENSOR_PATH)
+
+
+def _safe_scale(s: float) -> float:
+    return s if abs(s) > 1e-12 else math.copysign(1e-12, s if s != 0 else 1.0)
 
 
 def level_basis(base: fx.SimBase, level=None, relaxation=None) -> np.ndarray | None:
@@ -162,7 +177,11 @@ class Model:
         hand."""
         scale, p = self._unpack(effects, x)
         base = self.base_for(effects, x, mode, raw) if base is None else base
-        y = fx.predict(base, scale, {e: v for e, v in p.items() if e in fx.NAMES}, self.cat)
+        pe = {e: v for e, v in p.items() if e in fx.NAMES}
+        if on_sensor_path(effects):
+            q = self.structure_term(struct, effects, x, d=base.d)
+            return fx.predict(base, scale, pe, self.cat, pre=q / _safe_scale(scale))
+        y = fx.predict(base, scale, pe, self.cat)
         if STRUCTURE in effects:
             y = y + self.structure_term(struct, effects, x, d=base.d)
         return y
@@ -172,12 +191,14 @@ class Model:
 
     def struct_basis(self, effects, x):
         """(T, P) the STRUCTURE basis for the set ``effects`` at x: the level basis at the
-        leaked level (leak in the set) and through the relaxation (relaxation in the set)."""
-        if "leak" not in effects and "relaxation" not in effects:
+        leaked level (leak in the set) and through the relaxation (relaxation in the set;
+        not when the term goes through the sensor path, where the relaxation follows)."""
+        relax = "relaxation" in effects and not on_sensor_path(effects)
+        if "leak" not in effects and not relax:
             return self.phi
         _, p = self._unpack(effects, x)
         lv = fx.leak_level(self.base, p["leak"][0]) if "leak" in effects else None
-        return level_basis(self.base, lv, p["relaxation"] if "relaxation" in effects else None)
+        return level_basis(self.base, lv, p["relaxation"] if relax else None)
 
     def structure_term(self, struct, effects, x, mode=None, raw=None, nominal=False, d=None):
         """(T, C) q_c(t) = sum_p b_cp phi_p(t) - w d_c(t) for coefficients ``struct``
@@ -235,6 +256,99 @@ class Model:
         cuts = np.cumsum([len(x_) for x_ in res])[:-1]
         return list(np.split(r, cuts)), coef
 
+    def _project_path(self, effects, x, train, base, mode):
+        """The structural term through the sensor path (``on_sensor_path``): the output
+        read is s g R(H(x0 + q / s)) + drift + transient, N[.], x0 = d + leak, q = phi b - w d,
+        w making q orthogonal to the stacked d over the training samples, phi at the leaked
+        level. With the play's pattern k held (``fx.play_slips``), the model is affine in b:
+        m(b) = m_k + sum_j b_j L_k(phi_j - wv_j d), L_k(v) = N[g R(v[k])]; solved by least
+        squares (a Gauss-Newton step, halved up to 3 times until the model's own cost
+        falls), the pattern updated, at most PATH_ITERATIONS times; with a gain alone the
+        path is linear and one solve is exact. Returns the residuals of the model at the
+        last b (``predict``'s own arithmetic) and Fit.struct."""
+        C, P = len(self.data.channels), STRUCT_DEGREE
+        scale, p = self._unpack(effects, x)
+        s = _safe_scale(scale)
+        pe = {e: v for e, v in p.items() if e in fx.NAMES}
+        lv = fx.leak_level(self.base, p["leak"][0]) if "leak" in effects else None
+        phi = level_basis(self.base, lv)
+        d = base.d
+        x0 = d + fx.leak_signal(base, p["leak"][0]) if "leak" in effects else d
+        ch = np.concatenate([self.data.ch[k] for k in train])
+        F = np.concatenate([_at_grid(phi, self.data, k) for k in train])
+        D = np.concatenate([at_data(d, self.data, k) for k in train])
+        y = np.concatenate([self.data.y[k] for k in train])
+        g = np.column_stack([np.bincount(ch, weights=F[:, j] * D, minlength=C)
+                             for j in range(P)]).reshape(-1)
+        DD = float(D @ D)
+        wv = g / DD if DD > 0 else np.zeros(C * P)
+        width = (fx.hysteresis_width(base, p["hysteresis"][0]) if "hysteresis" in effects
+                 else None)
+        gain = np.asarray(p["gain"]) if "gain" in effects else np.ones(C)
+        relax = [tuple(p["relaxation"])] if "relaxation" in effects else []
+        rest = base.rest
+
+        def lin(v):                     # L_k(v) for v (T, K, C) -> at the samples (N, K)
+            if kk is not None:
+                v = np.take_along_axis(v, kk[:, None, :], axis=0)
+            T_, K_, _ = v.shape
+            v = v.reshape(T_, K_ * C)
+            if relax:
+                v = fx.prony(v, base.dt, relax)
+            v = (v.reshape(T_, K_, C) * gain[None, None, :])
+            v = v - v[rest].mean(axis=0)
+            flat = v.transpose(0, 2, 1).reshape(T_ * C, K_)     # row t C + c
+            out = []
+            for k in train:
+                fi, w = self.data.fi[k], self.data.w[k]
+                nxt = np.minimum(fi + C, T_ * C - 1)
+                out.append((1 - w)[:, None] * flat[fi] + w[:, None] * flat[nxt])
+            return np.concatenate(out)
+        # the basis on each channel alone (T, C P, C), and d
+        cols = np.zeros((len(phi), C * P, C))
+        for c in range(C):
+            cols[:, c * P:(c + 1) * P, c] = phi
+        def coef_of(b):
+            return np.column_stack([b.reshape(C, P), np.full(C, float(wv @ b))])
+
+        def actual(b):                  # residuals of the model itself, at coefficients b
+            m = self.predict(effects, x, mode, struct=coef_of(b), base=base)
+            return [at_data(m, self.data, k) - self.data.y[k] for k in train]
+
+        def cost(res):
+            return float(sum(r_ @ r_ for r_ in res))
+        b = np.zeros(C * P)
+        kk = None
+        res_b = actual(b) if width is not None else None
+        for _ in range(PATH_ITERATIONS):
+            q = phi @ b.reshape(C, P).T - float(wv @ b) * d
+            if width is not None:
+                hx, kk = fx.play_slips(x0 + q / s, width)
+                base_in = hx - np.take_along_axis(q, kk, axis=0) / s    # H_k(x0)
+            else:
+                base_in = x0
+            m0 = fx.after_play(base, scale, pe, base_in)
+            r0 = np.concatenate([at_data(m0, self.data, k) for k in train]) - y
+            M = lin(cols) - np.outer(lin(d[:, None, :])[:, 0], wv)
+            b_new = -np.linalg.lstsq(M, r0, rcond=None)[0]
+            if width is None:           # a linear path: exact in one solve
+                b = b_new
+                break
+            # Gauss-Newton on the pattern held, with backtracking on the model itself
+            c0, step, moved = cost(res_b), 1.0, False
+            for _ in range(4):
+                b_try = b + step * (b_new - b)
+                res_try = actual(b_try)
+                if cost(res_try) < c0:
+                    b, res_b, moved = b_try, res_try, True
+                    break
+                step *= 0.5
+            if not moved:
+                break
+        if res_b is None:
+            res_b = actual(b)
+        return res_b, coef_of(b)
+
     def _residual(self, effects, train, mode=None):
         plain = tuple(e for e in effects if e != STRUCTURE)   # STRUCTURE has no x entry
 
@@ -243,7 +357,9 @@ class Model:
             m = self.predict(plain, x, mode, base=base)
             res = [at_data(m, self.data, k) - self.data.y[k] for k in train]
             cf = None
-            if STRUCTURE in effects:
+            if on_sensor_path(effects):
+                res, cf = self._project_path(effects, x, train, base, mode)
+            elif STRUCTURE in effects:
                 res, cf = self._project(effects, x, train, res, base.d)
             if coef:
                 return cf
