@@ -4,7 +4,9 @@ The built-in protocol ``validation7`` is the paper's validation sequence (Sec. I
 seven modules in the hexagonal cluster inside the compliant sleeve, all initialised with
 3.5 s of inflation (level 0.5 at the default rates); module 1 (the active boundary module)
 inflates to level 1 from t = 34 s, holds, and deflates to level 0 from t = 48 s; the run
-lasts to t = 70 s; module 0 (the centre) listens.
+lasts to t = 70 s; module 0 (the centre) listens. Two more on the same cluster, for
+diagnosis experiments: ``rotate7`` (each ring module driven in turn 0.5 -> 1 -> 0 -> 0.5)
+and ``revisit7`` (module 1 reaching level 0.5 from above and from below).
 
 A protocol file is TOML (every time in s, every level in [0, 1]):
 
@@ -119,7 +121,42 @@ def validation7() -> Protocol:
         events=(Event("inflate", 34.0, 48.0), Event("deflate", 48.0, 62.0)))
 
 
-BUILTIN = {"validation7": validation7}
+ROTATE_FIRST_S = 34.0   # [s] the first ring module's command (as validation7's)
+ROTATE_SLOT_S = 24.0    # [s] per ring module: up to 1 at 0, down to 0 at 8, back to 0.5 at 16
+
+
+def rotate7() -> Protocol:
+    """validation7's cluster with each ring module 1..6 driven in turn 0.5 -> 1 -> 0 -> 0.5
+    (a 24 s slot each: up at its start, down 8 s later, back to 0.5 after 16 s; the ramps
+    take 3.5 / 7 / 3.5 s at the default rates), so that every listener sensor faces an active
+    module once; the centre listens."""
+    cmds, events = [], []
+    for k in range(1, 7):
+        t0 = ROTATE_FIRST_S + (k - 1) * ROTATE_SLOT_S
+        cmds += [(t0, k, 1.0), (t0 + 8.0, k, 0.0), (t0 + 16.0, k, 0.5)]
+        events += [Event(f"inflate_{k}", t0, t0 + 8.0), Event(f"deflate_{k}", t0 + 8.0,
+                                                              t0 + 16.0)]
+    return Protocol(
+        name="rotate7", layout="hex7", sleeve=True,
+        duration_s=ROTATE_FIRST_S + 6 * ROTATE_SLOT_S, initial_inflation_s=3.5, listener=0,
+        commands=tuple(cmds), events=tuple(events))
+
+
+def revisit7() -> Protocol:
+    """validation7's cluster with module 1 revisiting level 0.5 by different paths: up to
+    1 at 34 s, down to 0.5 at 44 s (from above), to 0 at 54 s, up to 0.5 at 64 s (from
+    below), up to 1 at 74 s, down to 0.5 at 84 s (from above); a rate-independent memory
+    (hysteresis) shows as different outputs at the same level."""
+    cmds = ((34.0, 1, 1.0), (44.0, 1, 0.5), (54.0, 1, 0.0), (64.0, 1, 0.5), (74.0, 1, 1.0),
+            (84.0, 1, 0.5))
+    names = ("inflate", "half_down", "deflate", "half_up", "inflate_again", "half_down_again")
+    events = tuple(Event(n, t, t + 10.0) for n, (t, _, _) in zip(names, cmds))
+    return Protocol(
+        name="revisit7", layout="hex7", sleeve=True, duration_s=96.0,
+        initial_inflation_s=3.5, listener=0, commands=cmds, events=events)
+
+
+BUILTIN = {"validation7": validation7, "rotate7": rotate7, "revisit7": revisit7}
 
 
 def _where(source, key):
