@@ -92,6 +92,7 @@ SENSOR_PATH = ("hysteresis", "gain")   # with one of these in the set, the term 
                                        # when the path is linear)
 PATH_ITERATIONS = 6   # the play's switching pattern held, the term is affine in its
                       # coefficients: solve, update the pattern, at most this many times
+PATH_RTOL = 1e-6      # ... or until a step lowers the cost by less than this fraction
 
 
 def on_sensor_path(effects) -> bool:
@@ -271,11 +272,12 @@ class Model:
         s = _safe_scale(scale)
         pe = {e: v for e, v in p.items() if e in fx.NAMES}
         lv = fx.leak_level(self.base, p["leak"][0]) if "leak" in effects else None
-        phi = level_basis(self.base, lv)
+        phi = self.phi if lv is None else level_basis(self.base, lv)
         d = base.d
         x0 = d + fx.leak_signal(base, p["leak"][0]) if "leak" in effects else d
         ch = np.concatenate([self.data.ch[k] for k in train])
-        F = np.concatenate([_at_grid(phi, self.data, k) for k in train])
+        F = (np.concatenate([self.phi_k[k] for k in train]) if lv is None else
+             np.concatenate([_at_grid(phi, self.data, k) for k in train]))
         D = np.concatenate([at_data(d, self.data, k) for k in train])
         y = np.concatenate([self.data.y[k] for k in train])
         g = np.column_stack([np.bincount(ch, weights=F[:, j] * D, minlength=C)
@@ -288,26 +290,30 @@ class Model:
         relax = [tuple(p["relaxation"])] if "relaxation" in effects else []
         rest = base.rest
 
-        def lin(v):                     # L_k(v) for v (T, K, C) -> at the samples (N, K)
+        samp = []                       # per training trial: grid row, channel, weight
+        for k in train:
+            fi, wk = self.data.fi[k], self.data.w[k]
+            samp.append((fi // C, fi % C, wk))
+        jj = np.concatenate([a for a, _, _ in samp])
+        cc = np.concatenate([b_ for _, b_, _ in samp])
+        ww = np.concatenate([w_ for _, _, w_ in samp])[:, None]
+        jn = np.minimum(jj + 1, len(phi) - 1)
+        cols = cc[:, None] * P + np.arange(P)[None, :]      # (N, P) columns of A
+        rows = np.arange(len(jj))[:, None]
+
+        def lin(v):                     # L_k(v) for v (T, K, C) -> (T, K, C) on the grid
             if kk is not None:
                 v = np.take_along_axis(v, kk[:, None, :], axis=0)
             T_, K_, _ = v.shape
-            v = v.reshape(T_, K_ * C)
             if relax:
-                v = fx.prony(v, base.dt, relax)
-            v = (v.reshape(T_, K_, C) * gain[None, None, :])
-            v = v - v[rest].mean(axis=0)
-            flat = v.transpose(0, 2, 1).reshape(T_ * C, K_)     # row t C + c
-            out = []
-            for k in train:
-                fi, w = self.data.fi[k], self.data.w[k]
-                nxt = np.minimum(fi + C, T_ * C - 1)
-                out.append((1 - w)[:, None] * flat[fi] + w[:, None] * flat[nxt])
-            return np.concatenate(out)
-        # the basis on each channel alone (T, C P, C), and d
-        cols = np.zeros((len(phi), C * P, C))
-        for c in range(C):
-            cols[:, c * P:(c + 1) * P, c] = phi
+                v = fx.prony(v.reshape(T_, K_ * C), base.dt, relax).reshape(T_, K_, C)
+            v = v * gain[None, None, :]
+            return v - v[rest].mean(axis=0)
+
+        def at_samples(v):              # (T, K, C) -> (N, K): each sample's own channel
+            return (1 - ww) * v[jj, :, cc] + ww * v[jn, :, cc]
+        phi3 = np.repeat(phi[:, :, None], C, axis=2)           # (T, P, C)
+
         def coef_of(b):
             return np.column_stack([b.reshape(C, P), np.full(C, float(wv @ b))])
 
@@ -318,19 +324,24 @@ class Model:
         def cost(res):
             return float(sum(r_ @ r_ for r_ in res))
         b = np.zeros(C * P)
-        kk = None
+        kk, full_step = None, False
         res_b = actual(b) if width is not None else None
         for _ in range(PATH_ITERATIONS):
             q = phi @ b.reshape(C, P).T - float(wv @ b) * d
             if width is not None:
+                k_prev = kk
                 hx, kk = fx.play_slips(x0 + q / s, width)
+                if full_step and np.array_equal(kk, k_prev):
+                    break               # b is the exact solve for its own pattern
                 base_in = hx - np.take_along_axis(q, kk, axis=0) / s    # H_k(x0)
             else:
                 base_in = x0
             m0 = fx.after_play(base, scale, pe, base_in)
             r0 = np.concatenate([at_data(m0, self.data, k) for k in train]) - y
-            M = lin(cols) - np.outer(lin(d[:, None, :])[:, 0], wv)
-            b_new = -np.linalg.lstsq(M, r0, rcond=None)[0]
+            A = np.zeros((len(jj), C * P))
+            A[rows, cols] = at_samples(lin(phi3))
+            M = A - np.outer(at_samples(lin(d[:, None, :]))[:, 0], wv)
+            b_new = -np.linalg.lstsq(M.T @ M, M.T @ r0, rcond=None)[0]
             if width is None:           # a linear path: exact in one solve
                 b = b_new
                 break
@@ -340,10 +351,10 @@ class Model:
                 b_try = b + step * (b_new - b)
                 res_try = actual(b_try)
                 if cost(res_try) < c0:
-                    b, res_b, moved = b_try, res_try, True
+                    b, res_b, moved, full_step = b_try, res_try, True, step == 1.0
                     break
                 step *= 0.5
-            if not moved:
+            if not moved or c0 - cost(res_b) < PATH_RTOL * c0:
                 break
         if res_b is None:
             res_b = actual(b)
@@ -352,15 +363,18 @@ class Model:
     def _residual(self, effects, train, mode=None):
         plain = tuple(e for e in effects if e != STRUCTURE)   # STRUCTURE has no x entry
 
+        path = on_sensor_path(effects)
+
         def r(x, coef=False):
             base = self.base_for(effects, x, mode)
-            m = self.predict(plain, x, mode, base=base)
-            res = [at_data(m, self.data, k) - self.data.y[k] for k in train]
             cf = None
-            if on_sensor_path(effects):
+            if path:
                 res, cf = self._project_path(effects, x, train, base, mode)
-            elif STRUCTURE in effects:
-                res, cf = self._project(effects, x, train, res, base.d)
+            else:
+                m = self.predict(plain, x, mode, base=base)
+                res = [at_data(m, self.data, k) - self.data.y[k] for k in train]
+                if STRUCTURE in effects:
+                    res, cf = self._project(effects, x, train, res, base.d)
             if coef:
                 return cf
             if "gain" in effects:
