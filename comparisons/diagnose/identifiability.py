@@ -22,16 +22,18 @@ of that size the one absorbing the most. Each absorber left out is recorded
 needed."""
 from __future__ import annotations
 
+import functools
 import itertools
 import time
+from dataclasses import replace
 
 import numpy as np
 
 from .. import effects as fx
 from .. import refit as rf
-from .data import at_data
-from .model import ORDER, STRUCT_DEGREE, STRUCTURE
-from .rules import SELECTION_RULES, SelectionRules
+from .data import Data, at_data
+from .model import ORDER, STRUCT_DEGREE, STRUCTURE, Fit, Model, simulate_base
+from .rules import SCORE_FROM_S, SELECTION_RULES, SelectionRules
 
 CLASS_ABSORBED = 0.99          # >= 99 % of a signature's squared norm absorbed
 # probes: each effect at the top of its plausible amplitude (the catalogue's bounds), with
@@ -250,6 +252,8 @@ def identifiability(st, final, candidates, rules: SelectionRules = SELECTION_RUL
                         "absorbers": list(S), "absorbed_fraction": fS,
                         "fraction_without": {a: w[0] for a, w in without.items()},
                         "separable_without": {a: not w[1] for a, w in without.items()}})
+    for c in classes:
+        c["separating"] = separating_protocol(st, final, c, detect, rules.struct_min_pct)
     return {"classes": classes, "signatures": per, "detection_ms": detect,
             "seconds": time.perf_counter() - t0,
             "summary": summary_text(classes),
@@ -260,6 +264,78 @@ def identifiability(st, final, candidates, rules: SelectionRules = SELECTION_RUL
                       "detection": "unabsorbed mean square < max(min_noise_fraction x "
                                    "noise_floor^2, min_reduction_abs)",
                       "scale": "free (a direction of every span, never a class member)"}}
+
+
+EXPERIMENTS = ("validation7", "rotate7", "revisit7")   # built-in protocols tried for a class
+
+
+@functools.lru_cache(maxsize=8)
+def _experiment_base(protocol, params, channels):
+    """The parameter file's simulation of a built-in experiment (cached per process)."""
+    return simulate_base(protocol, params, channels)[0]
+
+
+def _grid_data(base, channels) -> Data:
+    """One noise-free pseudo-trial on the simulation grid: every grid sample of every
+    channel (y = 0; only the model's directions are used)."""
+    T, C = len(base.t), len(channels)
+    j = np.repeat(np.arange(T), C)
+    c = np.tile(np.arange(C), T)
+    return Data(trials=(0,), channels=tuple(channels), y=(np.zeros(T * C),),
+                fi=(j * C + c,), w=(np.zeros(T * C),),
+                score=(base.t[j] >= SCORE_FROM_S - 1e-9,), t=(base.t[j],), ch=(c,),
+                n_outside=0)
+
+
+def separating_protocol(st, final, cls, detect, struct_pct) -> dict:
+    """For a class, the built-in protocol (``EXPERIMENTS``) on which its candidate is
+    separable from its absorbers and least absorbed, with the expected absorbed fraction:
+    the same signature construction on the protocol simulated with the parameter file, the
+    accepted effects at their fitted values, the scale free. A class with a refitted
+    parameter among its absorbers, or a parameter as its candidate, is not evaluated (the
+    sensitivity of another protocol is not computed)."""
+    cand, absorbers = cls["candidate"], cls["absorbers"]
+    if cand in rf.REFIT_PARAMS or any(a in rf.REFIT_PARAMS for a in absorbers):
+        return {"protocol": None, "expected_absorbed_fraction": None, "per_protocol": {},
+                "note": "not evaluated: a refitted parameter in the class"}
+    from spring_model.protocol import load_protocol
+    keep = tuple(e for e in final.effects if e not in rf.REFIT_PARAMS)
+    _, p = st.model._unpack(final.effects, final.x)
+    x = np.concatenate([[final.x[0]]] + [p[n] for n in keep if n != STRUCTURE])
+    C = len(st.data.channels)
+    per = {}
+    for name in EXPERIMENTS:
+        if name == st.protocol.name:
+            continue
+        proto = load_protocol(name)
+        base = _experiment_base(proto, st.params, tuple(st.data.channels))
+        data = _grid_data(base, st.data.channels)
+        model = Model(base, data, st.sigma, final.scale, None)
+        fit = Fit(keep, final.scale, {e: p[e] for e in keep if e != STRUCTURE}, 0.0, x,
+                  None, np.zeros((C, STRUCT_DEGREE + 1)) if STRUCTURE in keep else None)
+        sub = replace(st, protocol=proto, base=base, data=data, model=model, sens=None,
+                      all_trials=(0,))
+        sp = _Space(sub, fit)
+        cols = _player_columns(sp)
+        if cand in keep:
+            sigs = _accepted_signatures(sp).get(cand, [])
+        else:
+            sigs = _candidate_signatures(sp, (cand,), struct_pct).get(cand, [])
+        if not sigs or any(a not in cols for a in absorbers):
+            continue
+        J = np.column_stack(cols["scale"] + [c for a in absorbers for c in cols[a]])
+        res = [_absorbed(J, v) for v in sigs]
+        frac = min(a for a, _ in res)
+        sep = not all(a >= CLASS_ABSORBED or ms < detect for a, ms in res)
+        per[name] = {"absorbed_fraction": frac, "separable": sep}
+    ok = {n: v for n, v in per.items() if v["separable"]}
+    best = min(ok, key=lambda n: ok[n]["absorbed_fraction"]) if ok else None
+    return {"protocol": best,
+            "expected_absorbed_fraction": ok[best]["absorbed_fraction"] if best else None,
+            "per_protocol": per,
+            "note": "the parameter file's simulation of each protocol, the accepted effects "
+                    "at their fitted values, the scale free; the structural term on a "
+                    "protocol is the level basis of its first command's module"}
 
 
 def _word(n) -> str:
@@ -275,9 +351,13 @@ def summary_text(classes) -> str:
         who = _word(c["candidate"])
         if c["absorbers"]:
             by = " and ".join(_word(a) for a in c["absorbers"])
-            parts.append(f"{who} cannot be told from {by} on this protocol "
-                         f"({100 * c['absorbed_fraction']:.3g} % absorbed, the global scale "
-                         f"free)")
+            text = (f"{who} cannot be told from {by} on this protocol "
+                    f"({100 * c['absorbed_fraction']:.3g} % absorbed, the global scale free)")
+            sp_ = c.get("separating") or {}
+            if sp_.get("protocol"):
+                text += (f"; {sp_['protocol']} would separate it "
+                         f"({100 * sp_['expected_absorbed_fraction']:.3g} % absorbed there)")
+            parts.append(text)
         else:
             parts.append(f"{who} leaves nothing above detection beyond the global scale on "
                          "this protocol")

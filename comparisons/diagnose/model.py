@@ -90,7 +90,7 @@ SENSOR_PATH = ("hysteresis", "gain")   # with one of these in the set, the term 
                                        # output the sensor reads: y = N[s g R(H(d + leak +
                                        # q / s))]; otherwise q is added after (the same model
                                        # when the path is linear)
-PATH_ITERATIONS = 6   # the play's switching pattern held, the term is affine in its
+PATH_ITERATIONS = 2   # the play's switching pattern held, the term is affine in its
                       # coefficients: solve, update the pattern, at most this many times
 PATH_RTOL = 1e-6      # ... or until a step lowers the cost by less than this fraction
 

@@ -69,6 +69,12 @@ def test_a_gain_with_the_structural_term_is_reported_in_a_class_with_it(gain_und
     i = rec["not_separable"].index(["structure", "gain"])
     assert rec["not_separable_absorbed"][i] == cls["absorbed_fraction"]
     assert "gain cannot be told from the structural term" in rec["identifiability"]["summary"]
+    # driving the other ring modules moves the channels in ways module 1's level does not
+    sep = cls["separating"]
+    assert sep["protocol"] == "rotate7", sep
+    assert sep["per_protocol"]["rotate7"]["separable"]
+    assert sep["expected_absorbed_fraction"] < CLASS_ABSORBED
+    assert "rotate7 would separate it" in rec["identifiability"]["summary"]
     # the class-aware score credits the unnamed gain through the reported class
     assert "gain" not in rec["selected_effects"]
     assert class_right(("gain",), tuple(rec["selected_effects"]),
