@@ -173,12 +173,13 @@ def normalise(logs: SensorLogs) -> SensorLogs:
     return SensorLogs(logs.trials, logs.channels, out, unit="% of R0", source=logs.source)
 
 
-def logs_csv_text(trials: dict, times: np.ndarray, channels, resistance: dict) -> str:
-    """CSV text in the log format. resistance[trial] : (T, C) ohms for ``channels``."""
+def logs_csv_text(trials: dict, times, channels, resistance: dict) -> str:
+    """CSV text in the log format. resistance[trial] : (T, C) ohms for ``channels``; times :
+    (T,) [s], or {trial: (T_k,)} for a clock of each trial's own."""
     lines = [",".join(HEADER)]
     for tr in trials:
         R = resistance[tr]
-        for i, t in enumerate(times):
+        for i, t in enumerate(times[tr] if isinstance(times, dict) else times):
             for c, (m, s) in enumerate(channels):
                 lines.append(f"{tr},{t:.4f},{m},{s},{R[i, c]:.10g}")
     return "\n".join(lines) + "\n"

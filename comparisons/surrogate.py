@@ -93,6 +93,11 @@ class SurrogateSpec:
     rest_length_range: float = 0.05      # membrane_rest_length x U(1 - r, 1 + r)
     compressions: tuple = ("vector", "magnitude", "squeeze")   # readings drawn among
     fem_base: bool = False               # the FEM reference as the base (bed (b))
+    sample_dt: float = 0.0               # [s] a logger clock of its own (0: the simulator's
+    clock_jitter: float = 0.0            # steps): samples every sample_dt from a random
+                                         # start in [0, sample_dt), each +- N(0, jitter) [s];
+                                         # the resistances (noise included, drawn on the
+                                         # simulator's steps) interpolated at those times
 
 
 def parse_effects(text: str) -> tuple:
@@ -248,6 +253,12 @@ def check_spec(spec: SurrogateSpec, *, limits: bool = True) -> None:
         raise InputError(f"trials = {spec.trials}: expected at most {MAX_TRIALS}")
     if spec.seed < 0:
         raise InputError(f"seed = {spec.seed}: expected an integer >= 0")
+    if not (np.isfinite(spec.sample_dt) and spec.sample_dt >= 0):
+        raise InputError(f"sample_dt = {spec.sample_dt!r}: expected a finite number >= 0 s")
+    if not (np.isfinite(spec.clock_jitter) and 0 <= spec.clock_jitter
+            and (spec.clock_jitter == 0 or spec.clock_jitter < spec.sample_dt / 6)):
+        raise InputError(f"clock_jitter = {spec.clock_jitter!r}: expected 0 <= jitter < "
+                         "sample_dt / 6 s (samples in order)")
     if not (np.isfinite(spec.scale_factor) and spec.scale_factor > 0):
         raise InputError(f"scale_factor = {spec.scale_factor!r}: expected a finite number > 0")
     if not (np.isfinite(spec.leak_exponent) and spec.leak_exponent > 0):
@@ -359,7 +370,19 @@ def make_surrogate(protocol, params, spec: SurrogateSpec, *, limits: bool = True
             raise InputError("surrogate: an effect or noise drives a resistance <= 0; expected "
                              "smaller effect parameters or noise")
         res[k] = R
-    text = logs_csv_text(trials, t, channels, res)
+    times = t
+    if spec.sample_dt > 0:               # the logger's clock: resampled, its own stream
+        crng = np.random.default_rng([spec.seed, 32])
+        times = {}
+        for k in trials:
+            tk = crng.uniform(0.0, spec.sample_dt) + spec.sample_dt * np.arange(
+                int(t[-1] / spec.sample_dt) + 1)
+            tk = tk + spec.clock_jitter * crng.standard_normal(len(tk))
+            tk = np.unique(tk[(tk >= t[0]) & (tk <= t[-1])])    # in order, no repeat
+            times[k] = tk
+            res[k] = np.column_stack([np.interp(tk, t, res[k][:, c])
+                                      for c in range(len(channels))])
+    text = logs_csv_text(trials, times, channels, res)
     rec = {"synthetic": True, "protocol": protocol.name, "effects": list(truth),
            "truth": truth, "seed": spec.seed, "trials": spec.trials,
            "noise_white_pct": spec.noise, "noise_ar1_pct": spec.ar_noise,

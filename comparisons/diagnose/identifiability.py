@@ -50,6 +50,16 @@ PARAM_PROBE_FACTOR = 2.0       # a refittable parameter at its upper factor boun
 FD_REL = 1e-4                  # forward-difference step, relative (absolute at |x| < 1)
 
 
+def _fit_without(model, final, e):
+    """The final fit without player e, the other parameters held."""
+    eff = tuple(n for n in final.effects if n != e)
+    _, p = model._unpack(final.effects, final.x)
+    x = np.concatenate([[final.x[0]]] + [p[n] for n in eff if n != STRUCTURE])
+    return Fit(eff, final.scale, {n: p[n] for n in eff if n != STRUCTURE}, final.cost, x,
+               None if e == "compression" else final.mode,
+               None if e == STRUCTURE else final.struct)
+
+
 class _Space:
     """The final fit's samples and predictions: vec(m) stacks m (T, C) at every trial's
     scored samples."""
@@ -213,23 +223,23 @@ def identifiability(st, final, candidates, rules: SelectionRules = SELECTION_RUL
     detect = max(rules.min_noise_fraction * st.sigma ** 2, rules.min_reduction_abs)
     players = [p for p in cols if p != "scale"]
 
-    def span(group):
-        cs = cols["scale"] + [c for p in group for c in cols[p]]
-        return np.column_stack(cs)
-
-    def judge(sigs, group):
-        J = span(group)
-        res = [_absorbed(J, v) for v in sigs]
-        frac = min(a for a, _ in res)
-        insep = all(a >= CLASS_ABSORBED or ms < detect for a, ms in res)
-        return frac, insep, max(ms for _, ms in res)
-
     owners = {**{e: (s, False) for e, s in _candidate_signatures(sp, candidates,
                                                                   rules.struct_min_pct).items()},
               **{e: (s, True) for e, s in _accepted_signatures(sp).items()}}
     per, classes = {}, []
     for e, (sigs, accepted) in owners.items():
-        pool = [p for p in players if p != e]
+        # an accepted player is judged against the model without it (its own presence
+        # changes the other players' directions: with a play, the scale's is H(d), not d)
+        cols_e = _player_columns(_Space(st, _fit_without(st.model, final, e))) if accepted \
+            else cols
+
+        def judge(sigs, group, cols_e=cols_e):
+            J = np.column_stack(cols_e["scale"] + [c for p in group for c in cols_e[p]])
+            res = [_absorbed(J, v) for v in sigs]
+            frac = min(a for a, _ in res)
+            insep = all(a >= CLASS_ABSORBED or ms < detect for a, ms in res)
+            return frac, insep, max(ms for _, ms in res)
+        pool = [p for p in players if p != e and p in cols_e]
         frac, insep, ms = judge(sigs, pool)
         per[e] = {"accepted": accepted, "absorbed_fraction": frac,
                   "unabsorbed_ms": ms, "separable": not insep}
@@ -319,6 +329,7 @@ def separating_protocol(st, final, cls, detect, struct_pct) -> dict:
         cols = _player_columns(sp)
         if cand in keep:
             sigs = _accepted_signatures(sp).get(cand, [])
+            cols = _player_columns(_Space(sub, _fit_without(model, fit, cand)))
         else:
             sigs = _candidate_signatures(sp, (cand,), struct_pct).get(cand, [])
         if not sigs or any(a not in cols for a in absorbers):

@@ -116,3 +116,39 @@ def test_class_aware_score_rule():
     assert not class_right((), ("drift",), [sg])                # a false effect outside
     assert class_right(("drift",), ("drift",), [])              # exact
     assert not class_right(("drift", "gain"), ("drift",), [])
+
+
+def test_an_accepted_player_is_judged_against_the_model_without_it():
+    """An accepted hysteresis (h = 0.1) beside the structural term, on validation7's
+    noise-free grid: its contribution s (H(d) - d) is projected on the directions of the
+    model without it, span(d, the level basis per channel), computed here by hand. (With
+    the play left in, the scale's direction would be H(d) and absorb it.)"""
+    from comparisons import diagnose as dg
+    from comparisons import effects as fx
+    from comparisons.diagnose import identifiability as idf
+    base = idf._experiment_base(PROTOCOL, PARAMS, CHANNELS)
+    data = idf._grid_data(base, CHANNELS)
+    model = dg.Model(base, data, 0.5, 3.6, None)
+    C, P = len(CHANNELS), dg.STRUCT_DEGREE
+    fit = dg.Fit(("structure", "hysteresis"), 3.6, {"hysteresis": np.array([0.1])}, 0.0,
+                 np.array([3.6, 0.1]), None, np.zeros((C, P + 1)))
+    st = dg.Setup(PROTOCOL, PARAMS, base, data, 0.5, None, 3.6, [], None, (), {}, [],
+                  model, [], (0,))
+    rec = idf.identifiability(st, fit, ())
+    sc = base.t >= 5.0
+    v = fx.play(base.d.copy(), 0.1 * np.ptp(base.d, axis=0)) - base.d
+    v = (v - v[base.rest].mean(axis=0))[sc].reshape(-1)
+    phi = dg.level_basis(base)[sc]
+    cols = [base.d[sc].reshape(-1)]
+    for c in range(C):
+        for p in range(P):
+            m = np.zeros((sc.sum(), C))
+            m[:, c] = phi[:, p]
+            cols.append(m.reshape(-1))
+    J = np.column_stack(cols)
+    r = v - J @ np.linalg.lstsq(J, v, rcond=None)[0]
+    expect = 1 - (r @ r) / (v @ v)
+    assert 0.3 < expect < 0.95                              # partly absorbed
+    got = rec["signatures"]["hysteresis"]
+    assert got["accepted"] and got["absorbed_fraction"] == pytest.approx(expect, abs=1e-6)
+    assert got["separable"]
