@@ -35,7 +35,9 @@ Modules: ``data`` (the logs on the simulation grid, the windows), ``noise`` (noi
 bootstrap, significance), ``model`` (the simulated base and the fitted model), ``rules``
 (the acceptance rules as one record, ``SELECTION_RULES``), ``selection`` (the forward
 selection, Shapley shares), ``localisation`` (scale, residual windows, structural
-remainder), ``records`` (diagnosis.json's parts), ``pipeline`` (``diagnose``).
+remainder), ``identifiability`` (the classes the accepted model cannot tell apart, the
+protocol that would separate each), ``records`` (diagnosis.json's parts), ``pipeline``
+(``diagnose``).
 """
 from ..logs import normalise
 from .data import (RAMP_WINDOW_S, VALIDATION7_WINDOWS, Data, _at_grid, at_data, build_data,
