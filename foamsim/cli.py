@@ -310,6 +310,11 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--scale-factor", type=finite_float(0, lo_open=True, what="a scale factor"),
                    default=1.0,
                    help="x the paper's processing scale (100 / simulated output at rest), > 0")
+    p.add_argument("--sample-dt", type=finite_float(0, what="a sample step"), default=0.0,
+                   help="a logger clock of its own: samples every SAMPLE_DT s from a random "
+                        "start (0: the simulator's steps)")
+    p.add_argument("--clock-jitter", type=finite_float(0, what="a clock jitter"), default=0.0,
+                   help="sd of each sample time [s], < SAMPLE_DT / 6")
     p.add_argument("--drift-form", default="exponential", choices=["exponential", "linear"])
     p.add_argument("--leak-exponent", type=finite_float(0, lo_open=True, what="an exponent"),
                    default=1.0, help="leak ds/dt = -lambda s**exponent, exponent > 0")

@@ -572,7 +572,8 @@ def cmd_surrogate(a) -> int:
                          draw_params=a.draw_params, param_range=_range_pair(a.param_range),
                          rest_length_range=a.rest_length_range,
                          compressions=tuple(c.strip() for c in a.compressions.split(",")),
-                         fem_base=a.fem_base)
+                         fem_base=a.fem_base, sample_dt=a.sample_dt,
+                         clock_jitter=a.clock_jitter)
     check_spec(spec, limits=not a.allow_large)
     fem_options = None
     if a.fem_base:

@@ -134,6 +134,9 @@ def _cases():
     add("surrogate", "param-range-malformed", sur + ["--param-range", "0.7"], "LO,HI")
     add("surrogate", "param-range-reversed", sur + ["--param-range", "1.4,0.7"], "0 < LO <= HI")
     add("surrogate", "param-range-nan", sur + ["--param-range", "nan,1"], "0 < LO <= HI")
+    add("surrogate", "clock-jitter-too-large", sur + ["--sample-dt", "0.1", "--clock-jitter",
+                                                      "0.05"], "sample_dt / 6")
+    add("surrogate", "sample-dt-negative", sur + ["--sample-dt", "-0.1"], "a sample step")
     add("surrogate", "rest-length-range-1", sur + ["--rest-length-range", "1"], "0 <= r < 1")
     add("surrogate", "rest-length-range-negative", sur + ["--rest-length-range", "-0.1"],
         "relative range")
