@@ -283,8 +283,11 @@ def build_parser() -> ArgumentParser:
                         "or a comma-separated subset of k_internal_min,k_internal_max,"
                         "k_membrane,sleeve_stiffness,A,compression")
     p.add_argument("--no-structure", action="store_true",
-                   help="leave out the quasi-static structural term (a per-channel cubic in "
+                   help="leave out the quasi-static structural term (a per-channel quadratic in "
                         "the active module's level) from the candidates")
+    p.add_argument("--structure-tie", default="none", choices=["none", "mirror"],
+                   help="mirror: sensors the cluster's mirror symmetry maps onto each other "
+                        "share the structural term's coefficients")
     p.add_argument("--no-png", action="store_true", help="skip the PNGs")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
     p.set_defaults(func=c.cmd_diagnose)

@@ -510,7 +510,8 @@ def cmd_diagnose(a) -> int:
               "diagnosis.json samples_outside_protocol)")
     with staged_dir(a.out) as tmp:
         dg = diagnose(logs, protocol, params, candidates=cands, refit=refit,
-                      structure=not a.no_structure, progress=Progress())
+                      structure=not a.no_structure,
+                      structure_tie=a.structure_tie, progress=Progress())
         if not a.no_png:
             from .figures_diagnosis import plot_channels, plot_localisation
             plot_channels(tmp / "diagnosis_channels.png", dg)

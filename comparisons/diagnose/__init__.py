@@ -44,7 +44,7 @@ from .data import (RAMP_WINDOW_S, VALIDATION7_WINDOWS, Data, _at_grid, at_data, 
                    windows_for)
 from .localisation import localisation, paper_scale
 from .model import (ORDER, STRUCT_DEGREE, STRUCTURE, Fit, Model, Setup, level_basis,
-                    simulate_base)
+                    mirror_groups, simulate_base)
 from .noise import NullNoise, noise_floor, null_noise, significance
 from .pipeline import diagnose, prepare
 from .records import Diagnosis, _finite
@@ -63,6 +63,6 @@ __all__ = [
     "RULES", "SCORE_FROM_S", "SELECTION_RULES", "STRUCTURE", "STRUCT_DEGREE",
     "STRUCT_MIN_PCT", "STRUCT_MSE_FACTOR", "Selection", "SelectionRules", "Setup",
     "VALIDATION7_WINDOWS", "_at_grid", "_finite", "at_data", "build_data", "diagnose",
-    "forward_selection", "level_basis", "localisation", "noise_floor", "normalise",
+    "forward_selection", "level_basis", "localisation", "mirror_groups", "noise_floor", "normalise",
     "null_noise", "paper_scale", "prepare", "shapley", "significance", "simulate_base",
     "windows_for"]

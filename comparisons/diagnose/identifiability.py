@@ -32,7 +32,8 @@ import numpy as np
 from .. import effects as fx
 from .. import refit as rf
 from .data import Data, at_data
-from .model import ORDER, STRUCT_DEGREE, STRUCTURE, Fit, Model, simulate_base
+from .model import (ORDER, STRUCT_DEGREE, STRUCTURE, Fit, Model, mirror_groups,
+                    simulate_base)
 from .rules import SCORE_FROM_S, SELECTION_RULES, SelectionRules
 
 CLASS_ABSORBED = 0.99          # >= 99 % of a signature's squared norm absorbed
@@ -97,14 +98,15 @@ class _Space:
 
 
 def _structure_columns(sp: _Space, effects, x) -> list:
-    """The structural term's basis (T, P) on each channel alone, as model directions."""
+    """The structural term's basis (T, P) on each coefficient group's channels, as model
+    directions."""
     phi = sp.model.struct_basis(effects, x)
-    C = len(sp.st.data.channels)
+    grp = sp.model.group
     cols = []
-    for c in range(C):
+    for g in range(sp.model.n_groups):
         for p in range(STRUCT_DEGREE):
-            m = np.zeros((len(phi), C))
-            m[:, c] = phi[:, p]
+            m = np.zeros((len(phi), len(grp)))
+            m[:, grp == g] = phi[:, p:p + 1]
             cols.append(sp.vec(m))
     return cols
 
@@ -320,7 +322,9 @@ def separating_protocol(st, final, cls, detect, struct_pct) -> dict:
         proto = load_protocol(name)
         base = _experiment_base(proto, st.params, tuple(st.data.channels))
         data = _grid_data(base, st.data.channels)
-        model = Model(base, data, st.sigma, final.scale, None)
+        tie = (mirror_groups(proto, st.data.channels)
+               if st.model.n_groups < len(st.data.channels) else None)
+        model = Model(base, data, st.sigma, final.scale, None, tie)
         fit = Fit(keep, final.scale, {e: p[e] for e in keep if e != STRUCTURE}, 0.0, x,
                   None, np.zeros((C, STRUCT_DEGREE + 1)) if STRUCTURE in keep else None)
         sub = replace(st, protocol=proto, base=base, data=data, model=model, sens=None,

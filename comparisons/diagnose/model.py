@@ -100,6 +100,28 @@ def on_sensor_path(effects) -> bool:
     return STRUCTURE in effects and any(e in effects for e in SENSOR_PATH)
 
 
+def mirror_groups(protocol, channels) -> tuple:
+    """The structural term's coefficient groups tied by the cluster's mirror symmetry: with
+    the listener's sensor f facing the active module (the first command's), sensors j and
+    (2 f - j) mod 6 of the listener are mirror images across the line joining the two
+    centres (hex7: 1 and 5, 2 and 4 when 0 faces); every other channel its own group.
+    Exact only for a layout and sleeve symmetric about that line."""
+    from spring_model.protocol import check_protocol
+    layout = check_protocol(protocol)
+    L = protocol.listener
+    active = int(protocol.commands[0][1]) if protocol.commands else -1
+    hits = [j for j in range(6) if layout.neighbour[L, j] == active] if active >= 0 else []
+    keys = []
+    for m, j in channels:
+        if m == L and hits:
+            f = hits[0]
+            keys.append((m, min(j, (2 * f - j) % 6)))
+        else:
+            keys.append((m, j))
+    order = {k: i for i, k in enumerate(dict.fromkeys(keys))}
+    return tuple(order[k] for k in keys)
+
+
 def _safe_scale(s: float) -> float:
     return s if abs(s) > 1e-12 else math.copysign(1e-12, s if s != 0 else 1.0)
 
@@ -136,9 +158,14 @@ class Model:
     """Fits effect sets on trial subsets, cached by (effect set, training trials)."""
 
     def __init__(self, base: fx.SimBase, data: Data, sigma: float, scale0: float,
-                 sens: rf.Sensitivity | None = None):
+                 sens: rf.Sensitivity | None = None, tie=None):
         self.base, self.data = base, data
         self.sens = sens
+        # the structural term's coefficient group of each channel (``tie``; default: one
+        # group per channel); channels in a group share their coefficients
+        self.group = (np.arange(len(data.channels)) if tie is None
+                      else np.asarray(tie, dtype=int))
+        self.n_groups = int(self.group.max()) + 1 if len(self.group) else 0
         self.cat = {**fx.catalogue(data.channels), **_param_entries(sens)}
         self.prior_sigma = max(sigma, MIN_PRIOR_NOISE)
         self.scale0 = scale0
@@ -213,7 +240,7 @@ class Model:
     def _gram(self, F, ch) -> np.ndarray:
         """(C P, C P) the block-diagonal Gram matrix of the level basis F (N, P) at samples
         of channels ch (N,): block c = sum over channel c's samples of F F^T."""
-        C, P = len(self.data.channels), STRUCT_DEGREE
+        C, P = self.n_groups, STRUCT_DEGREE      # blocks: coefficient groups
         G = np.zeros((C * P, C * P))
         for p in range(P):
             for q in range(p, P):
@@ -230,10 +257,10 @@ class Model:
         (B^T B - g g^T / D.D) b = -(B^T r - g D.r / D.D), g = B^T D: B^T B is block-diagonal
         and every product is a per-channel sum, so B is never formed. Returns the projected
         residuals r + Bo b and Fit.struct."""
-        C, P = len(self.data.channels), STRUCT_DEGREE
+        C, P = self.n_groups, STRUCT_DEGREE      # blocks: coefficient groups
         key = tuple(train)
-        if key not in self._nominal:          # per training set: samples' channels, nominal
-            ch = np.concatenate([self.data.ch[k] for k in train])   # basis and its Gram
+        if key not in self._nominal:          # per training set: samples' groups, nominal
+            ch = self.group[np.concatenate([self.data.ch[k] for k in train])]   # basis, Gram
             F0 = np.concatenate([self.phi_k[k] for k in train])
             self._nominal[key] = (ch, F0, self._gram(F0, ch))
         ch, F, G = self._nominal[key]
@@ -253,7 +280,7 @@ class Model:
         b = -np.linalg.lstsq(M, Br - wv * float(D @ r), rcond=None)[0]
         bm = b.reshape(C, P)
         r = r + np.einsum("np,np->n", F, bm[ch]) - D * float(wv @ b)
-        coef = np.column_stack([bm, np.full(C, float(wv @ b))])
+        coef = np.column_stack([bm[self.group], np.full(len(self.group), float(wv @ b))])
         cuts = np.cumsum([len(x_) for x_ in res])[:-1]
         return list(np.split(r, cuts)), coef
 
@@ -268,6 +295,7 @@ class Model:
         path is linear and one solve is exact. Returns the residuals of the model at the
         last b (``predict``'s own arithmetic) and Fit.struct."""
         C, P = len(self.data.channels), STRUCT_DEGREE
+        K, grp = self.n_groups, self.group            # coefficient groups
         scale, p = self._unpack(effects, x)
         s = _safe_scale(scale)
         pe = {e: v for e, v in p.items() if e in fx.NAMES}
@@ -280,10 +308,10 @@ class Model:
              np.concatenate([_at_grid(phi, self.data, k) for k in train]))
         D = np.concatenate([at_data(d, self.data, k) for k in train])
         y = np.concatenate([self.data.y[k] for k in train])
-        g = np.column_stack([np.bincount(ch, weights=F[:, j] * D, minlength=C)
+        g = np.column_stack([np.bincount(grp[ch], weights=F[:, j] * D, minlength=K)
                              for j in range(P)]).reshape(-1)
         DD = float(D @ D)
-        wv = g / DD if DD > 0 else np.zeros(C * P)
+        wv = g / DD if DD > 0 else np.zeros(K * P)
         width = (fx.hysteresis_width(base, p["hysteresis"][0]) if "hysteresis" in effects
                  else None)
         gain = np.asarray(p["gain"]) if "gain" in effects else np.ones(C)
@@ -298,7 +326,7 @@ class Model:
         cc = np.concatenate([b_ for _, b_, _ in samp])
         ww = np.concatenate([w_ for _, _, w_ in samp])[:, None]
         jn = np.minimum(jj + 1, len(phi) - 1)
-        cols = cc[:, None] * P + np.arange(P)[None, :]      # (N, P) columns of A
+        cols = grp[cc][:, None] * P + np.arange(P)[None, :]      # (N, P) columns of A
         rows = np.arange(len(jj))[:, None]
 
         def lin(v):                     # L_k(v) for v (T, K, C) -> (T, K, C) on the grid
@@ -315,7 +343,7 @@ class Model:
         phi3 = np.repeat(phi[:, :, None], C, axis=2)           # (T, P, C)
 
         def coef_of(b):
-            return np.column_stack([b.reshape(C, P), np.full(C, float(wv @ b))])
+            return np.column_stack([b.reshape(K, P)[grp], np.full(C, float(wv @ b))])
 
         def actual(b):                  # residuals of the model itself, at coefficients b
             m = self.predict(effects, x, mode, struct=coef_of(b), base=base)
@@ -323,11 +351,11 @@ class Model:
 
         def cost(res):
             return float(sum(r_ @ r_ for r_ in res))
-        b = np.zeros(C * P)
+        b = np.zeros(K * P)
         kk, full_step = None, False
         res_b = actual(b) if width is not None else None
         for _ in range(PATH_ITERATIONS):
-            q = phi @ b.reshape(C, P).T - float(wv @ b) * d
+            q = phi @ b.reshape(K, P)[grp].T - float(wv @ b) * d
             if width is not None:
                 k_prev = kk
                 hx, kk = fx.play_slips(x0 + q / s, width)
@@ -338,7 +366,7 @@ class Model:
                 base_in = x0
             m0 = fx.after_play(base, scale, pe, base_in)
             r0 = np.concatenate([at_data(m0, self.data, k) for k in train]) - y
-            A = np.zeros((len(jj), C * P))
+            A = np.zeros((len(jj), K * P))
             A[rows, cols] = at_samples(lin(phi3))
             M = A - np.outer(at_samples(lin(d[:, None, :]))[:, 0], wv)
             b_new = -np.linalg.lstsq(M.T @ M, M.T @ r0, rcond=None)[0]

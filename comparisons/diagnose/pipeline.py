@@ -6,6 +6,8 @@ import time
 
 import numpy as np
 
+from spring_model.errors import InputError
+
 from .. import effects as fx
 from .. import refit as rf
 from ..logs import SensorLogs, normalise
@@ -13,7 +15,8 @@ from .data import build_data, windows_for
 from .identifiability import identifiability
 from .localisation import (base_mismatch, grid_cells, localisation, paper_scale,
                            structural_remainder, top_cell)
-from .model import STRUCTURE, Model, Setup, cv, loo_folds, simulate_base, verify_expansion
+from .model import (STRUCTURE, Model, Setup, cv, loo_folds, mirror_groups, simulate_base,
+                    verify_expansion)
 from .noise import noise_floor, null_noise
 from .records import (Diagnosis, _finite, effect_records, heldout_path, name_of,
                       parameter_records, compare)
@@ -21,7 +24,11 @@ from .rules import SELECTION_RULES
 from .selection import PARAM_GROUP, forward_selection, shapley_shares
 
 
-def prepare(logs: SensorLogs, protocol, params, refit, progress=None) -> Setup:
+STRUCTURE_TIES = ("none", "mirror")    # the structural term's coefficient sharing
+
+
+def prepare(logs: SensorLogs, protocol, params, refit, progress=None,
+            structure_tie="none") -> Setup:
     """Simulate the protocol, normalise the logs, the noise floor and its bootstrap, the
     paper's scale, the sensitivity of the refittable parameters, the model."""
     norm = normalise(logs)
@@ -39,12 +46,16 @@ def prepare(logs: SensorLogs, protocol, params, refit, progress=None) -> Setup:
     return Setup(protocol=protocol, params=params, base=base, data=data, sigma=sigma,
                  null=null, scale=scale, windows=windows_for(protocol), sens=sens,
                  pnames=pnames, classes=classes, cls_of=[classes[c] for c in data.channels],
-                 model=Model(base, data, sigma, scale, sens), folds=loo_folds(data.trials),
+                 model=Model(base, data, sigma, scale, sens,
+                             mirror_groups(protocol, data.channels)
+                             if structure_tie == "mirror" else None),
+                 folds=loo_folds(data.trials),
                  all_trials=tuple(range(len(data.trials))))
 
 
 def diagnose(logs: SensorLogs, protocol, params, *, candidates=fx.NAMES,
-             refit=rf.REFIT_PARAMS, structure=True, progress=None) -> Diagnosis:
+             refit=rf.REFIT_PARAMS, structure=True, structure_tie="none",
+             progress=None) -> Diagnosis:
     """Diagnose the gap between ``logs`` and the simulated ``protocol``.
 
     candidates : catalogued effects to consider (effects.NAMES or a subset).
@@ -52,11 +63,16 @@ def diagnose(logs: SensorLogs, protocol, params, *, candidates=fx.NAMES,
         () for none); they compete with the effects in the same forward selection.
     structure : whether the quasi-static structural term (STRUCTURE) is a candidate too
         (needs a protocol with an active module).
+    structure_tie : "none" (each channel its own coefficients) or "mirror" (sensors that the
+        cluster's mirror symmetry maps onto each other share them, ``mirror_groups``).
     progress : optional callback ``progress(stage, done, total, note)``, once per candidate
         evaluated over the leave-one-trial-out folds (and per sensitivity simulation)."""
     t_start = time.perf_counter()
     rules = SELECTION_RULES
-    st = prepare(logs, protocol, params, refit, progress)
+    if structure_tie not in STRUCTURE_TIES:
+        raise InputError(f"structure_tie {structure_tie!r}: expected one of "
+                         f"{', '.join(STRUCTURE_TIES)}")
+    st = prepare(logs, protocol, params, refit, progress, structure_tie)
     loc = localisation(st.base, st.data, st.scale, st.windows, protocol)
     model, folds, sigma = st.model, st.folds, st.sigma
     use_struct = bool(structure) and model.phi is not None
@@ -104,6 +120,11 @@ def diagnose(logs: SensorLogs, protocol, params, *, candidates=fx.NAMES,
     structural, str_where = structural_remainder(st, final, final_pred, final_fits, y_base,
                                                  raw_sim, sel_eff, sel_struct, struct_rec,
                                                  rules)
+    if structural["term"] is not None:
+        structural["term"]["tie"] = {
+            "kind": structure_tie,
+            "groups": {f"{m}_{j}": int(model.group[c])
+                       for c, (m, j) in enumerate(st.data.channels)}}
     _, mse_no_par = cv(model, tuple(sel_eff), folds)
     _, mse_no_eff = cv(model, tuple(sel_par), folds)
     gaps = {
