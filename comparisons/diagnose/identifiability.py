@@ -301,8 +301,9 @@ def _grid_data(base, channels) -> Data:
 
 def separating_protocol(st, final, cls, detect, struct_pct) -> dict:
     """For a class, the built-in protocol (``EXPERIMENTS``) on which its candidate is
-    separable from its absorbers and least absorbed, with the expected absorbed fraction:
-    the same signature construction on the protocol simulated with the parameter file, the
+    separable from its absorbers and least absorbed, with the expected absorbed fraction
+    (only protocols on the same cluster: layout, sleeve and listener): the same signature
+    construction on the protocol simulated with the parameter file, the
     accepted effects at their fitted values, the scale free. A class with a refitted
     parameter among its absorbers, or a parameter as its candidate, is not evaluated (the
     sensitivity of another protocol is not computed)."""
@@ -320,6 +321,10 @@ def separating_protocol(st, final, cls, detect, struct_pct) -> dict:
         if name == st.protocol.name:
             continue
         proto = load_protocol(name)
+        if (proto.layout, proto.centres, proto.sleeve, proto.listener) != (
+                st.protocol.layout, st.protocol.centres, st.protocol.sleeve,
+                st.protocol.listener):
+            continue                    # another cluster: not an experiment on this one
         base = _experiment_base(proto, st.params, tuple(st.data.channels))
         data = _grid_data(base, st.data.channels)
         tie = (mirror_groups(proto, st.data.channels)

@@ -152,3 +152,23 @@ def test_an_accepted_player_is_judged_against_the_model_without_it():
     got = rec["signatures"]["hysteresis"]
     assert got["accepted"] and got["absorbed_fraction"] == pytest.approx(expect, abs=1e-6)
     assert got["separable"]
+
+
+def test_no_experiment_is_named_for_another_cluster():
+    """The built-in experiments run on validation7's cluster: a diagnosis of another layout
+    names none (and simulates none: its channels need not exist there)."""
+    from dataclasses import replace
+
+    from comparisons import diagnose as dg
+    from comparisons.diagnose import identifiability as idf
+    base = idf._experiment_base(PROTOCOL, PARAMS, CHANNELS)
+    data = idf._grid_data(base, CHANNELS)
+    model = dg.Model(base, data, 0.5, 3.6, None)
+    fit = dg.Fit(("gain",), 3.6, {"gain": np.ones(5)}, 0.0, np.r_[3.6, np.ones(5)], None,
+                 None)
+    other = replace(PROTOCOL, name="sheet", layout="sheet:4x3", sleeve=False)
+    st = dg.Setup(other, PARAMS, base, data, 0.5, None, 3.6, [], None, (), {}, [], model,
+                  [], (0,))
+    cls = {"candidate": "transient", "absorbers": ["gain"]}
+    rec = idf.separating_protocol(st, fit, cls, 0.01, 0.5)
+    assert rec["protocol"] is None and rec["per_protocol"] == {}
