@@ -283,8 +283,11 @@ def build_parser() -> ArgumentParser:
                         "or a comma-separated subset of k_internal_min,k_internal_max,"
                         "k_membrane,sleeve_stiffness,A,compression")
     p.add_argument("--no-structure", action="store_true",
-                   help="leave out the quasi-static structural term (a per-channel cubic in "
+                   help="leave out the quasi-static structural term (a per-channel quadratic in "
                         "the active module's level) from the candidates")
+    p.add_argument("--structure-tie", default="none", choices=["none", "mirror"],
+                   help="mirror: sensors the cluster's mirror symmetry maps onto each other "
+                        "share the structural term's coefficients")
     p.add_argument("--no-png", action="store_true", help="skip the PNGs")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
     p.set_defaults(func=c.cmd_diagnose)
@@ -310,6 +313,11 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--scale-factor", type=finite_float(0, lo_open=True, what="a scale factor"),
                    default=1.0,
                    help="x the paper's processing scale (100 / simulated output at rest), > 0")
+    p.add_argument("--sample-dt", type=finite_float(0, what="a sample step"), default=0.0,
+                   help="a logger clock of its own: samples every SAMPLE_DT s from a random "
+                        "start (0: the simulator's steps)")
+    p.add_argument("--clock-jitter", type=finite_float(0, what="a clock jitter"), default=0.0,
+                   help="sd of each sample time [s], < SAMPLE_DT / 6")
     p.add_argument("--drift-form", default="exponential", choices=["exponential", "linear"])
     p.add_argument("--leak-exponent", type=finite_float(0, lo_open=True, what="an exponent"),
                    default=1.0, help="leak ds/dt = -lambda s**exponent, exponent > 0")

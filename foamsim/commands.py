@@ -512,7 +512,8 @@ def cmd_diagnose(a) -> int:
               "diagnosis.json samples_outside_protocol)")
     with staged_dir(a.out) as tmp:
         dg = diagnose(logs, protocol, params, candidates=cands, refit=refit,
-                      structure=not a.no_structure, progress=Progress())
+                      structure=not a.no_structure,
+                      structure_tie=a.structure_tie, progress=Progress())
         if not a.no_png:
             from .figures_diagnosis import plot_channels, plot_localisation
             plot_channels(tmp / "diagnosis_channels.png", dg)
@@ -527,6 +528,8 @@ def cmd_diagnose(a) -> int:
           f"{rec['verdict']}; refitted: {rec['verdict_parameters']}; held-out RMS "
           f"{h['base_rms']:.3g} -> {h['final_rms']:.3g} % of R0; structural: "
           f"{rec['structural']['finding']}; {rec['seconds']:.1f} s -> {a.out}/diagnosis.json")
+    if rec["not_separable"]:
+        print(f"diagnose: not separable: {rec['identifiability']['summary']}")
     return 0
 
 
@@ -572,7 +575,8 @@ def cmd_surrogate(a) -> int:
                          draw_params=a.draw_params, param_range=_range_pair(a.param_range),
                          rest_length_range=a.rest_length_range,
                          compressions=tuple(c.strip() for c in a.compressions.split(",")),
-                         fem_base=a.fem_base)
+                         fem_base=a.fem_base, sample_dt=a.sample_dt,
+                         clock_jitter=a.clock_jitter)
     check_spec(spec, limits=not a.allow_large)
     fem_options = None
     if a.fem_base:
