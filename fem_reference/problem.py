@@ -281,6 +281,9 @@ class Model:
         self.q_tag[self.qdof[owned_cells]] = self.cell_tag[owned_cells]
         self.p = np.zeros(self.M)
         self._kb = None     # (bordered matrix, its CSR pattern): reused while the pattern holds
+        self._kb_new = False
+        self.newton_log = []   # per Newton iteration: timings [s], |du|, |dp|, contact set
+        self.step_log = []     # per load step attempt: t, dt, iterations, accepted
         self.A0 = self.areas()
         # penalty contact: on by default with a sleeve (modules otherwise pass through it)
         self.contact = None
@@ -352,8 +355,10 @@ class Model:
         uvec = compat.petsc_vec(self.u)
         du = uvec.duplicate()
         rhs = sol = None
+        clock = time.perf_counter
         try:
             for it in range(1, opt.max_iterations + 1):
+                tk = {"t0": clock()}
                 # residual
                 with self.Rvec.localForm() as loc:
                     loc.set(0.0)
@@ -373,8 +378,10 @@ class Model:
                 self.A.zeroEntries()
                 fpetsc.assemble_matrix(self.A, self.J_form, bcs=self.bcs)
                 self.A.assemble()
+                tk["assembly"] = clock()
                 if self.contact is not None:
                     self.contact.add_to(self.Rvec, self.A)
+                tk["contact"] = clock()
                 self.Rvec.scale(-1.0)
                 rn = self.Rvec.norm()
                 if not np.isfinite(rn):
@@ -387,9 +394,13 @@ class Model:
                 last = self.comm.rank == self.comm.size - 1
                 rhs.setArray(np.concatenate([self.Rvec.getArray(readonly=True),
                                              -Rp if last else np.zeros(0)]))
+                tk["bordered"] = clock()
                 self.ksp.setOperators(Kb)
                 try:
+                    self.ksp.setUp()
+                    tk["factorisation"] = clock()
                     self.ksp.solve(rhs, sol)
+                    tk["solve"] = clock()
                 except PETSc.Error as e:
                     raise ConvergenceError(f"linear solve failed (PETSc error {e.ierr}: "
                                            "singular or non-finite tangent)") from None
@@ -412,6 +423,7 @@ class Model:
                 uvec.axpy(1.0, du)
                 self.u.x.scatter_forward()
                 self.set_pressures(self.p + dp)
+                self._log_iteration(tk, dnorm, dp)
                 if dnorm <= opt.du_tol and np.max(np.abs(dp), initial=0) <= opt.dp_tol:
                     return it
             raise ConvergenceError(f"no convergence in {opt.max_iterations} Newton iterations")
@@ -419,6 +431,18 @@ class Model:
             for o in (du, rhs, sol):
                 if o is not None:
                     o.destroy()
+
+    def _log_iteration(self, tk, dnorm, dp):
+        """Append this iteration's timings [s] and increments to ``self.newton_log``."""
+        keys = ("assembly", "contact", "bordered", "factorisation", "solve")
+        prev, row = tk["t0"], {}
+        for k in keys:
+            row[k] = tk[k] - prev
+            prev = tk[k]
+        row["du"], row["dp"] = float(dnorm), float(np.max(np.abs(dp), initial=0))
+        row["active"] = self.contact.active if self.contact is not None else 0
+        row["new_pattern"] = self._kb_new
+        self.newton_log.append(row)
 
     def _bordered(self, c, A, barr):
         """The bordered Newton matrix (``_newton``) as one distributed AIJ matrix: K's rows
@@ -472,7 +496,9 @@ class Model:
             Kb.zeroEntries()
             Kb.setValuesCSR(nai, naj, nav)
             Kb.assemble()
+            self._kb_new = False
             return Kb
+        self._kb_new = True
         if old is not None:
             old[0].destroy()
         Kb = PETSc.Mat().createAIJ(size=((m_loc, n + M), (m_loc, n + M)),
@@ -508,10 +534,13 @@ class Model:
                 uvec.axpy(w, u_save - prev[1])
                 self.u.x.scatter_forward()
                 self.set_pressures(p_save + w * (p_save - prev[2]))
+            n_log = len(self.newton_log)
             try:
                 self.t_load.value = t + dt
                 its = self._newton(G(t + dt), say)
             except ConvergenceError as e:
+                self.step_log.append({"t": t, "dt": dt, "iterations": len(self.newton_log)
+                                      - n_log, "accepted": False, "reason": str(e)})
                 u_save.copy(uvec)
                 self.u.x.scatter_forward()
                 self.set_pressures(p_save)
@@ -528,6 +557,7 @@ class Model:
             if prev is not None:
                 prev[1].destroy()
             prev = (t, u_save, p_save)
+            self.step_log.append({"t": t, "dt": dt, "iterations": its, "accepted": True})
             t += dt
             steps += 1
             its_total += its
