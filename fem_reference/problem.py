@@ -89,8 +89,18 @@ class Options:
     dt_min: float = 1.0 / 256
     max_iterations: int = 25
     du_tol: float = 1e-8       # [mm] converged when max|du| <= du_tol ...
-    dp_tol: float = 1e-11      # [MPa] ... and max|dp| <= dp_tol
+    dp_tol: float = 1e-11      # [MPa] ... and max|dp| <= dp_tol (the final load step)
+    # intermediate load steps only start the next one (the equilibrium at t = 1 does not
+    # depend on the path): converged there at max|du| <= du_path, max|dp| <= dp_path
+    du_path: float = 1e-4      # [mm]
+    dp_path: float = 1e-7      # [MPa]
     linear_solver: str = "mumps"
+    chord: bool = True         # reuse the last factorisation while it contracts (``_newton``)
+
+
+CHORD_RATE = 0.25   # keep the factorisation while |du_k| <= CHORD_RATE |du_k-1|
+CHORD_START = 1e-3  # [mm] ... and only once |du| <= CHORD_START (the asymptotic phase)
+CHORD_CAP = 3       # at most CHORD_CAP * max_iterations iterations, chord steps included
 
 
 class Model:
@@ -282,6 +292,8 @@ class Model:
         self.p = np.zeros(self.M)
         self._kb = None     # (bordered matrix, its CSR pattern): reused while the pattern holds
         self._kb_new = False
+        self._xpat = None      # K's pattern united with the contact tangent's (``_with_extra``)
+        self._xpat_k = None
         self.newton_log = []   # per Newton iteration: timings [s], |du|, |dp|, contact set
         self.step_log = []     # per load step attempt: t, dt, iterations, accepted
         self.A0 = self.areas()
@@ -289,7 +301,6 @@ class Model:
         self.contact = None
         if contact if contact is not None else spec.has_sleeve():
             from .contact import Contact
-            self.A.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, False)
             self.contact = Contact(self)
         self.setup_seconds = time.perf_counter() - t0
 
@@ -340,7 +351,7 @@ class Model:
         self.p_c.x.scatter_forward()
 
     # -- Newton ----------------------------------------------------------------------------
-    def _newton(self, G, progress=None):
+    def _newton(self, G, progress=None, tol=None):
         """Newton on (u, p) at gas amounts G (M,); returns iterations, raises on failure.
         ``progress`` (with FOAMSIM_FEM_DEBUG set): called per iteration on rank 0.
 
@@ -350,14 +361,24 @@ class Model:
             [ diag(c) B^T diag(A)] [dp] = [ -R_p ],   B = [a_1 ... a_M], c = p + p_atm
 
         (a_i = dA_i/du, nonzero on cavity i's dofs only): one sparse LU, one solve, instead of
-        eliminating dp with M + 1 solves and M^2 dot products of full vectors."""
+        eliminating dp with M + 1 solves and M^2 dot products of full vectors.
+
+        Chord steps (``Options.chord``): once |du| <= CHORD_START the next iterations reuse
+        the last factorisation (residual, contact and one solve only) while each increment
+        is at most CHORD_RATE times the previous; a chord step that does not contract (rate > 1) is discarded and
+        the tangent factorised at that iterate. Converged when max|du| <= du_tol and
+        max|dp| <= dp_tol after a fresh factorisation, or after a chord step of rate <= 1/2
+        (its remaining error <= |du|). ``self.factorisations``: this call's count."""
         opt = self.options
+        du_tol, dp_tol = (opt.du_tol, opt.dp_tol) if tol is None else tol
         uvec = compat.petsc_vec(self.u)
         du = uvec.duplicate()
         rhs = sol = None
         clock = time.perf_counter
+        fresh, n_fact, d_prev = True, 0, None
+        self.factorisations = 0
         try:
-            for it in range(1, opt.max_iterations + 1):
+            for it in range(1, CHORD_CAP * opt.max_iterations + 1):
                 tk = {"t0": clock()}
                 # residual
                 with self.Rvec.localForm() as loc:
@@ -374,13 +395,16 @@ class Model:
                 c = self.p + P_ATM
                 Rp = c * A - G
                 barr = self.bvec.getArray(readonly=True)
-                # tangent
-                self.A.zeroEntries()
-                fpetsc.assemble_matrix(self.A, self.J_form, bcs=self.bcs)
-                self.A.assemble()
+                if fresh:
+                    if n_fact >= opt.max_iterations:
+                        break
+                    self.A.zeroEntries()
+                    fpetsc.assemble_matrix(self.A, self.J_form, bcs=self.bcs)
+                    self.A.assemble()
                 tk["assembly"] = clock()
+                extra = None
                 if self.contact is not None:
-                    self.contact.add_to(self.Rvec, self.A)
+                    extra = self.contact.add_to(self.Rvec, tangent=fresh)
                 tk["contact"] = clock()
                 self.Rvec.scale(-1.0)
                 rn = self.Rvec.norm()
@@ -389,15 +413,17 @@ class Model:
                 for o in (rhs, sol):
                     if o is not None:
                         o.destroy()
-                Kb = self._bordered(c, A, barr)
+                Kb = self._bordered(c, A, barr, extra) if fresh else self._kb[0]
                 rhs, sol = Kb.createVecRight(), Kb.createVecLeft()
                 last = self.comm.rank == self.comm.size - 1
                 rhs.setArray(np.concatenate([self.Rvec.getArray(readonly=True),
                                              -Rp if last else np.zeros(0)]))
                 tk["bordered"] = clock()
-                self.ksp.setOperators(Kb)
                 try:
-                    self.ksp.setUp()
+                    if fresh:
+                        self.ksp.setOperators(Kb)
+                        self.ksp.setUp()
+                        n_fact += 1
                     tk["factorisation"] = clock()
                     self.ksp.solve(rhs, sol)
                     tk["solve"] = clock()
@@ -410,51 +436,110 @@ class Model:
                 dp = self.comm.bcast(sarr[n_loc:].copy() if last else None,
                                      root=self.comm.size - 1)
                 dnorm = du.norm(PETSc.NormType.NORM_INFINITY)
-                if not (np.isfinite(dnorm) and np.all(np.isfinite(dp))):
+                ok = np.isfinite(dnorm) and np.all(np.isfinite(dp))
+                rate = dnorm / d_prev if (ok and d_prev) else None
+                if not fresh and not (ok and rate <= 1.0 and dnorm <= 0.5 * self.spec.r_out):
+                    # the chord step does not contract: discard it, factorise here
+                    self._log_iteration(tk, dnorm, dp, chord=True, applied=False)
+                    fresh = True
+                    continue
+                if not ok:
                     raise ConvergenceError("non-finite Newton increment")
                 if dnorm > 0.5 * self.spec.r_out:
                     raise ConvergenceError(f"Newton increment {dnorm:.3g} mm too large")
                 if _DEBUG and progress is not None and self.comm.rank == 0:
                     progress("fem newton", it, opt.max_iterations,
                              f"|du| {dnorm:.3e} |dp| {np.max(np.abs(dp)):.3e}"
+                             + ("" if fresh else " (chord)")
                              + (f" active {self.contact.active} pen "
                                 f"{self.contact.max_penetration:.2e}"
                                 if self.contact is not None else ""))
                 uvec.axpy(1.0, du)
                 self.u.x.scatter_forward()
                 self.set_pressures(self.p + dp)
-                self._log_iteration(tk, dnorm, dp)
-                if dnorm <= opt.du_tol and np.max(np.abs(dp), initial=0) <= opt.dp_tol:
+                self._log_iteration(tk, dnorm, dp, chord=not fresh, applied=True)
+                self.factorisations = n_fact
+                small = dnorm <= du_tol and np.max(np.abs(dp), initial=0) <= dp_tol
+                # a chord step contracts linearly at rate r: the error left after it is
+                # <= r / (1 - r) |du| <= |du| for r <= 1/2
+                if small and (fresh or rate <= 0.5):
                     return it
+                chord_ok = (opt.chord and dnorm <= CHORD_START
+                            and (fresh or rate <= CHORD_RATE))
+                fresh = not chord_ok
+                d_prev = dnorm
             raise ConvergenceError(f"no convergence in {opt.max_iterations} Newton iterations")
         finally:
             for o in (du, rhs, sol):
                 if o is not None:
                     o.destroy()
 
-    def _log_iteration(self, tk, dnorm, dp):
+    def _log_iteration(self, tk, dnorm, dp, chord=False, applied=True):
         """Append this iteration's timings [s] and increments to ``self.newton_log``."""
         keys = ("assembly", "contact", "bordered", "factorisation", "solve")
-        prev, row = tk["t0"], {}
+        prev, row = tk["t0"], {"chord": chord, "applied": applied}
         for k in keys:
             row[k] = tk[k] - prev
             prev = tk[k]
         row["du"], row["dp"] = float(dnorm), float(np.max(np.abs(dp), initial=0))
         row["active"] = self.contact.active if self.contact is not None else 0
-        row["new_pattern"] = self._kb_new
+        row["new_pattern"] = self._kb_new and not chord
         self.newton_log.append(row)
 
-    def _bordered(self, c, A, barr):
+    def _with_extra(self, ai, aj, av, extra):
+        """K's owned rows (CSR ai, aj, av) plus the entries ``extra`` = (global rows, global
+        cols, vals), duplicates summed, on a pattern that only grows: K's pattern united with
+        every extra position seen so far (so that the matrix, and its factorisation's
+        symbolic analysis, can be reused while no new position appears)."""
+        n_loc = len(ai) - 1
+        r0 = self.A.getOwnershipRange()[0]
+        ncol = np.int64(self.A.getSize()[1])
+        rows, cols, vals = extra
+        keys = (np.asarray(rows, dtype=np.int64) - r0) * ncol + np.asarray(cols, dtype=np.int64)
+        cache = self._xpat
+        if cache is None or len(cache[0]) != len(aj) or not np.array_equal(cache[0], aj):
+            kk = np.repeat(np.arange(n_loc, dtype=np.int64), np.diff(ai)) * ncol + aj
+            cache = self._xpat = [aj.copy(), kk, np.zeros(0, dtype=np.int64), None, None, None]
+            cache[3:] = self._merge_pattern(kk, cache[2], n_loc, ncol)
+        kk, E = cache[1], cache[2]
+        pos = np.searchsorted(cache[5], keys)
+        new = (pos >= len(cache[5])) | (cache[5][np.minimum(pos, len(cache[5]) - 1)] != keys)
+        if new.any():
+            E = np.union1d(E, keys[new])    # not in the merged pattern, so not in K's
+            cache[2] = E
+            cache[3:] = self._merge_pattern(kk, E, n_loc, ncol)
+            pos = np.searchsorted(cache[5], keys)
+        si, sj = cache[3], cache[4]
+        sv = np.zeros(len(sj))
+        sv[self._xpat_k] = av
+        np.add.at(sv, pos, vals)
+        return si, sj, sv
+
+    def _merge_pattern(self, kk, E, n_loc, ncol):
+        """CSR (indptr, indices, keys) of K's keys kk united with the sorted extra keys E;
+        sets ``self._xpat_k``, the positions of K's entries in it."""
+        merged = np.insert(kk, np.searchsorted(kk, E), E)
+        self._xpat_k = np.arange(len(kk)) + np.searchsorted(E, kk)
+        r = merged // ncol
+        si = np.zeros(n_loc + 1, dtype=np.int64)
+        np.add.at(si, r + 1, 1)
+        si = np.cumsum(si)
+        return si, (merged - r * ncol).astype(PETSc.IntType), merged
+
+    def _bordered(self, c, A, barr, extra=None):
         """The bordered Newton matrix (``_newton``) as one distributed AIJ matrix: K's rows
-        (``self.A``, global rows 0..n-1 as dolfinx numbers them) each with its cavity's border
-        entry -a_i in column n + i, then the M pressure rows n + i = (c_i a_i, A_i) on the
-        last rank. ``barr``: the owned entries of the area derivatives (bc dofs zeroed)."""
+        (``self.A``, global rows 0..n-1 as dolfinx numbers them, plus the contact tangent's
+        entries ``extra`` in this rank's rows) each with its cavity's border entry -a_i in
+        column n + i, then the M pressure rows n + i = (c_i a_i, A_i) on the last rank.
+        ``barr``: the owned entries of the area derivatives (bc dofs zeroed)."""
         comm, K, M = self.comm, self.A, self.M
         it = PETSc.IntType
         n_loc, n = K.getLocalSize()[0], K.getSize()[0]
         r0 = K.getOwnershipRange()[0]
         last = comm.rank == comm.size - 1
         ai, aj, av = K.getValuesCSR()
+        if extra is not None:
+            ai, aj, av = self._with_extra(ai, aj, av, extra)
         bcol = np.full(n_loc, -1, dtype=np.int64)
         for i, d in enumerate(self.cav_dofs):
             bcol[d] = n + i
@@ -537,7 +622,9 @@ class Model:
             n_log = len(self.newton_log)
             try:
                 self.t_load.value = t + dt
-                its = self._newton(G(t + dt), say)
+                final = t + dt >= 1.0 - 1e-12
+                its = self._newton(G(t + dt), say,
+                                   None if final else (opt.du_path, opt.dp_path))
             except ConvergenceError as e:
                 self.step_log.append({"t": t, "dt": dt, "iterations": len(self.newton_log)
                                       - n_log, "accepted": False, "reason": str(e)})
@@ -557,14 +644,16 @@ class Model:
             if prev is not None:
                 prev[1].destroy()
             prev = (t, u_save, p_save)
-            self.step_log.append({"t": t, "dt": dt, "iterations": its, "accepted": True})
+            self.step_log.append({"t": t, "dt": dt, "iterations": its, "accepted": True,
+                                  "factorisations": self.factorisations})
             t += dt
             steps += 1
             its_total += its
             if say:
                 say("fem load step", steps, None, f"t = {t:.4g}, {its} Newton iterations")
-            if its <= 6:
-                dt = min(dt * 1.5, opt.dt_max)
+            nf = self.factorisations      # the cost of a step: its factorisations
+            if nf <= 6:
+                dt = min(dt * (2.0 if nf <= 4 else 1.5), opt.dt_max)
         if prev is not None:
             prev[1].destroy()
         return steps, its_total
