@@ -11,11 +11,15 @@ the closest master segment (a, b) at parameter xi and n that segment's unit norm
 
 (L_s the slave node's tributary length) is added to the potential: a penalty whose stiffness
 ramps from 0 at first touch to kappa over delta = 5 um, so that the tangent is continuous
-and Newton does not chatter on the active set. Residual and tangent use the first variation with n and xi held
-fixed within an iteration (the usual node-to-segment simplification; exact as g -> 0).
+and Newton does not chatter on the active set. The forces are those of the first variation
+with n and xi held fixed (the usual node-to-segment simplification; exact as g -> 0); their
+tangent is the full derivative of these forces (``pair_tangent``: n, xi and the vertex
+normals differentiated, by central differences) for penetrations up to CONSISTENT_DEPTH, so
+that Newton converges quadratically, and the fixed-normal one deeper (``fixed_normal_tangent``).
 kappa = 1 N/mm^3: at the ~5 kPa gauge pressures here the penetration is ~5-10 um, far below
 the overlap tolerance. The contact search runs on rank 0 from gathered node positions; rank 0
-adds the entries (PETSc moves off-process entries at assembly).
+adds the residual (PETSc moves off-process entries at assembly) and sends each rank the
+tangent entries of its rows, which ``Model._bordered`` merges into the Newton matrix.
 """
 from __future__ import annotations
 

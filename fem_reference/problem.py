@@ -11,7 +11,10 @@ Unknowns: the P2 displacement u and one gauge pressure p_i per cavity. Equations
 
 with A_i the deformed cavity area (exact for the discrete boundary) and G_i = n(s_i) p_atm
 A0_i from the frozen table in ``fem_reference.gas``. Newton solves the bordered system (u and
-the M pressures) as one sparse matrix: one LU factorisation and one solve per iteration.
+the M pressures) as one sparse matrix: one LU factorisation and one solve per iteration, or
+only a solve on the last factorisation in the asymptotic phase (chord steps). Load steps
+grow while they cost few factorisations; the intermediate ones are converged to a path
+tolerance, the last one to ``Options.du_tol`` / ``dp_tol``.
 Inflation is gas-controlled, so the pressure limit point of pressure control does not arise.
 Rigid motions are removed by three statically determinate supports on module 0's cavity
 (u_y = 0 at 0 and 180 deg, u_x = 0 at 90 deg), which carry no load at equilibrium because

@@ -26,7 +26,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 COMPARE_JSON = ROOT / "docs" / "data" / "compare_full" / "compare.json"
