@@ -107,7 +107,8 @@ def main_rows(profile: bool, compare: bool) -> int:
         r = rows[name] = run_case(name)
         print(f"{name}: {r['seconds']:.1f} s ({r['dofs']} dofs, {r['steps']} load steps, "
               f"{r['cuts']} step cuts, {r['iterations']} Newton iterations of which "
-              f"{r['chord_steps']} chord steps, {r['factorisations']} factorisations; "
+              f"{r['chord_steps']} chord steps; {r['factorisations']} factorisations, "
+              f"cut steps included; "
               f"{r['load']})")
         if profile:
             _print_profile(r)
