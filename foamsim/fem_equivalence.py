@@ -16,7 +16,8 @@ with the estimates of ``docs/data/compare_full/compare.json`` (``fem_discretisat
 the absolute membrane-strain error, and the contact-force error of the discretisation
 configuration). Exit 1, naming the worst entries, when any entry is outside its tolerance,
 a configuration is missing from either cache, or the load-cell records differ beyond 1e-6
-relative.
+relative; exit 2 when every compared entry agrees but a sweep has not finished (only the
+configurations in both caches compared).
 """
 from __future__ import annotations
 
@@ -70,14 +71,18 @@ def run_code_sweep(code_root, cache, workers=2) -> int:
                             str(workers)], cwd=str(code_root), env=env)
 
 
-def _load(cache: Path) -> dict:
-    idx = json.loads((cache / "index.json").read_text())
+def _load(cache: Path) -> tuple[dict, bool]:
+    """{"<config id>@h<h>": record} of a cache written by ``sweep``, and whether the sweep
+    finished (its index.json written). Records are found by the ids they carry, so that a
+    sweep still running can be checked on the configurations it has done."""
     out = {}
-    for tag in ("h1", "h0.5"):
-        for cid, key in idx[tag].items():
-            f = cache / f"{key}.json"
-            out[f"{cid}@{tag}"] = json.loads(f.read_text()) if f.exists() else None
-    return out
+    for f in sorted(cache.glob("*.json")):
+        if f.name == "index.json":
+            continue
+        r = json.loads(f.read_text())
+        h = r.get("mesh", {}).get("h", 1.0) if "modules" in r else 1.0
+        out[f"{r.get('config_id')}@h{float(h):g}"] = r
+    return out, (cache / "index.json").exists()
 
 
 def tolerances(compare_json=COMPARE_JSON) -> dict:
@@ -165,7 +170,16 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if a.cmd == "sweep":
         return run_code_sweep(a.code_root, a.cache, a.workers)
-    res = compare(_load(Path(a.old)), _load(Path(a.new)), tolerances())
+    (old, done_old), (new, done_new) = _load(Path(a.old)), _load(Path(a.new))
+    partial = not (done_old and done_new)
+    if partial:
+        common = set(old) & set(new)
+        print(f"PARTIAL: a sweep has not finished; comparing the {len(common)} configurations "
+              f"in both ({len(old)} old, {len(new)} new)")
+        old = {k: v for k, v in old.items() if k in common}
+        new = {k: v for k, v in new.items() if k in common}
+    res = compare(old, new, tolerances())
+    res["partial"] = partial
     for cid, r in res["rows"].items():
         print(f"{cid:34s} worst {r['worst_share_of_tolerance']:.3g} x tol ({r['entry']}); "
               f"Newton {r['newton_old']} -> {r['newton_new']}")
@@ -177,8 +191,9 @@ def main(argv=None) -> int:
             print("  " + s)
         return 1
     print(f"equal: {len(res['rows'])} configurations within max({REL:g} relative, "
-          f"{DISC_SHARE:g} x the discretisation error estimate)")
-    return 0
+          f"{DISC_SHARE:g} x the discretisation error estimate)"
+          + (" (PARTIAL: not every configuration compared)" if partial else ""))
+    return 2 if partial else 0
 
 
 if __name__ == "__main__":
