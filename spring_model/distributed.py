@@ -302,7 +302,9 @@ class DistributedSolver:
         self._pc_key = None
         self._stale = False
         self._k = self._l0 = None
-        self.certificate = newton.Certificate(0.0, two_factors=False)
+        # M = H - floor only: one MUMPS inertia per certificate, as few spring-sized arrays
+        # as possible beside MUMPS's work space
+        self.certificate = newton.Certificate(0.0, two_factors=False, gamma=0.0)
         self.pivot_checked = False          # a MUMPS inertia (``newton.Certificate``)
         self.cg_iterations = 0
         self.pc_setups = 0

@@ -255,18 +255,20 @@ class Certificate:
     ``two_factors`` (small networks): H(x*) is tested (and kept by the backend as the exact
     preconditioner) and M only verified; otherwise one test, of M, serves both.
     ``per_spring`` False (a term that is not a sum of spring blocks, the gas): H itself.
+    ``gamma`` 0: no targeted margins (their reference change D and its temporaries, 3 S
+    floats each, are not made: the PETSc backend's memory at 1e6 modules).
     A backend whose test is not pivot-checked (``bk.pivot_checked`` False: a MUMPS inertia,
     whose null-pivot detection can miss the zero mode of a mechanism) never tests H itself:
     at the least M = H - floor (``margins`` without D), so a singular H is never certified.
     """
 
-    def __init__(self, margin: float, two_factors: bool):
-        self.margin0, self.two_factors = margin, two_factors
+    def __init__(self, margin: float, two_factors: bool, gamma: float = MARGIN_GAMMA):
+        self.margin0, self.two_factors, self.gamma0 = margin, two_factors, gamma
         self.reset()
 
     def reset(self) -> None:
         self.margin = self.margin0
-        self.gamma = MARGIN_GAMMA
+        self.gamma = self.gamma0
         self.cert_blocks = None      # blocks of the verified M
         self.answer_blocks = None    # blocks at the last certified answer
         self.by_kept = 0             # answers certified without a new test
@@ -280,8 +282,9 @@ class Certificate:
             ok = True
         else:
             ref = self.answer_blocks if self.answer_blocks is not None else prev_blocks
-            ok = self.test(bk, st, None if ref is None else st.blocks - ref,
-                           per_spring=per_spring)
+            D = None if ref is None or self.gamma <= 0 else st.blocks - ref
+            ok = self.test(bk, st, D, per_spring=per_spring)
+            del D
         if ok:
             self.answer_blocks = st.blocks
         return ok
