@@ -17,17 +17,20 @@ backend, its preconditioner or the rank count, to the linear solves' tolerance:
   near it), so the preconditioner sets how many iterations a step takes, and the step
   agrees between backends to that residual;
 - mu is mu_rho (x4 after a poor step, / 4 after a good one, 0 below MU_MIN), raised x4
-  while H + mu s I is not positive definite (its CG meets negative curvature) or the step
-  is rejected; a step that changes a spring vector by more than ``max_strain`` of its
-  length is shortened to that bound (the trust region in spring strain: a cold start
-  cannot fold the network);
-- the Newton step is admitted at the first step of a solve and after a good step at mu = 0,
-  if its CG meets no negative curvature and it keeps within the strain cap;
+  while C + mu s I does not solve (C singular: a mechanism of the PSD model) or the step is
+  rejected; a step that changes a spring vector by more than ``max_strain`` of its length
+  is shortened to that bound (the trust region in spring strain: a cold start cannot fold
+  the network);
+- the Newton step is tried at the first step of a solve, after a good step at mu = 0 and
+  after a taken Newton step that was not poor; it is admitted if its CG meets no negative
+  curvature (a proof that H is not positive definite) and taken under the same test as an
+  LM step;
 - a step is taken when the energy falls by at least RHO_ACCEPT of the model's prediction
   (or, where energy differences are round-off, when E does not rise and max|g| falls);
-- the solve ends at max|g| <= gtol, reached by a Newton step or at the start: a Newton
-  step converges quadratically, so the answer lies far inside the tolerance and the
-  answers of different backends agree node by node;
+- the solve ends at max|g| <= gtol, reached by a Newton step, at the start, or after an LM
+  step where one more (polishing) Newton step is not admitted or not taken: a Newton step
+  converges quadratically, so the answer lies far inside the tolerance and the answers of
+  different backends agree node by node;
 - after NC_AFTER PSD-model steps in a row where H was not positive definite and max|g| fell
   by less than NC_PROGRESS over them (a snap-through, which the PSD model follows slowly),
   a step along H's most negative curvature (``descend_along``) when it lowers the energy;
