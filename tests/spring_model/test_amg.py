@@ -129,18 +129,11 @@ def test_cg_with_the_v_cycle_reports_an_indefinite_matrix():
 
 
 def test_a_mechanism_is_refused_where_the_mumps_inertia_misses_its_zero_mode(monkeypatch):
-    """With every CG to 1e-6 the hinge's path ends where MUMPS's null-pivot detection counts
-    its zero mode (rotation about the shared node) as positive: the certificate tests
-    M = H - floor instead of H on MUMPS, so the mechanism is still refused."""
+    """With every CG to 1e-6 the hinge's path ends where Debian 12's MUMPS (its null-pivot
+    detection) counts the zero mode (rotation about the shared node) as positive; Debian 13's
+    finds it. The certificate tests M = H - floor instead of H on MUMPS, so the mechanism is
+    refused on both."""
     hinge = build_network(L.sheet(2, 1))
     monkeypatch.setattr(newton, "cg_rtol", lambda gnorm: 1e-6)
-    seen = []
-    orig = newton.Certificate.test
-
-    def spy(self, bk, st, *a, **k):
-        seen.append(petsc_linalg.positive_definite(st.H))
-        return orig(self, bk, st, *a, **k)
-    monkeypatch.setattr(newton.Certificate, "test", spy)
     with pytest.raises(ConvergenceError, match="mechanism"):
         solve_equilibrium(hinge, [0.3, 0.6], PARAMS, workspace=FastSolver(hinge, backend="amg"))
-    assert seen and seen[-1] is True          # the inertia alone would have certified it
