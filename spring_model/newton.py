@@ -276,9 +276,6 @@ class Certificate:
         self.answer_blocks = None    # blocks at the last certified answer
         self.by_kept = 0             # answers certified without a new test
 
-    def forget_matrix(self) -> None:
-        self.cert_blocks = None
-
     def certify(self, bk, st, prev_blocks=None, per_spring: bool = True) -> bool:
         if per_spring and covers(bk, st.blocks, self.cert_blocks):
             self.by_kept += 1
