@@ -17,9 +17,9 @@ parallel MUMPS LDL^T (its factor discarded) has no negative and no null pivot. T
 are solved to ``newton.cg_rtol``, so every rank count and the SciPy backend follow one
 Newton path and return one answer.
 
-What the SciPy backend has and this one does not is refused, never approximated: the gas
-term (``[gas] fraction > 0``). Every rank holds the network record and the spring constants
-(topology, O(modules)); the Hessian, the GAMG hierarchy, MUMPS's work space and the
+What the SciPy backend has and this one does not is refused, never approximated: the
+per-module terms (``[gas] fraction > 0``, ``[module] model = "pneumatic"``). Every rank
+holds the network record and the spring constants (topology, O(modules)); the Hessian, the GAMG hierarchy, MUMPS's work space and the
 vectors are distributed. petsc4py and mpi4py are imported on first use.
 """
 from __future__ import annotations
@@ -498,9 +498,10 @@ class DistributedSolver:
     def minimise(self, x0, sc: physics.SpringConstants, gtol: float, max_iterations: int):
         """``newton.minimise`` from x0 (N, 2, internal gauge) at the spring constants sc.
         Returns (x (N, 2) on every rank, E, iterations, None, energy history)."""
-        if sc.gas is not None:
-            raise InputError("distributed solve with a gas term: not distributed; expected "
-                             "[gas] fraction = 0, or a serial solve")
+        if sc.has_module_term:
+            raise InputError("distributed solve with a per-module term (gas, pneumatic): not "
+                             "distributed; expected [gas] fraction = 0 and model 'spring', or "
+                             "a serial solve")
         pt = self.part
         self._k, self._l0 = sc.k[pt.spring_ids], sc.l0[pt.spring_ids]
         self._mat_of.clear()
@@ -674,3 +675,6 @@ def check_supported(params: Params) -> None:
         raise InputError(f"distributed solve with [gas] fraction = {params.gas.fraction:g}: "
                          "the gas term is not distributed; expected fraction = 0, or a "
                          "serial solve")
+    if params.module.pneumatic:
+        raise InputError("distributed solve with [module] model = 'pneumatic': its per-module "
+                         "term is not distributed; expected model 'spring', or a serial solve")

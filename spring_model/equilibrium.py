@@ -72,16 +72,31 @@ def lattice_guess(network: Network, levels, params: Params) -> np.ndarray:
                                                                    params.module))))
 
 
+# Pneumatic model: a node may enter the core's penalty contact by this fraction of the
+# core radius and still count as held by a rigid core (0.4 mm at 20 mm: 40 N at 100 N/mm).
+CORE_PENETRATION_MAX = 0.02
+
+
 def check_regime(x: np.ndarray, network: Network, params: Params):
-    """The paper's regime: internal springs never shorter than r_min (no rigid core is
-    modelled) and every centre inside its own hexagon."""
+    """The model's regime: every centre inside its own hexagon, and (spring model, the
+    paper's) internal springs never shorter than r_min (no rigid core is modelled) or
+    (pneumatic model) no node deeper in the core than CORE_PENETRATION_MAX of its radius."""
     msgs = []
     X = np.ascontiguousarray(x, dtype=float).reshape(-1)
     per, cen = network.perimeter, network.centre
     dx = X[2 * per] - X[2 * cen][:, None]          # (M, 6) perimeter - centre
     dy = X[2 * per + 1] - X[2 * cen + 1][:, None]
     li = np.sqrt(dx * dx + dy * dy)
-    short = li < params.module.r_min * (1 - 1e-9)
+    mp = params.module
+    if mp.pneumatic:
+        deep = li < mp.core_radius * (1 - CORE_PENETRATION_MAX)
+        if deep.any():
+            m, j = np.argwhere(deep)[0]
+            msgs.append(f"{int(deep.sum())} membrane nodes deeper than "
+                        f"{CORE_PENETRATION_MAX:g} core radii in the core (e.g. module {m} "
+                        f"sensor {j}: {li[m, j]:.3f} mm from the centre, core radius "
+                        f"{mp.core_radius} mm)")
+    short = (li < mp.r_min * (1 - 1e-9)) & (not mp.pneumatic)
     if short.any():
         m, j = np.argwhere(short)[0]
         msgs.append(f"{int(short.sum())} internal springs shorter than r_min = "
@@ -123,7 +138,8 @@ def large_sheet_path(network: Network, params: Params) -> bool:
     """True where a cold "fast" solve takes the distributed solver on one rank
     (``solve_equilibrium``): LARGE_SHEET_MODULES modules or more, no gas term, petsc4py with
     MUMPS installed (imported only then: it initialises MPI)."""
-    if network.n_modules < LARGE_SHEET_MODULES or params.gas.fraction > 0:
+    if network.n_modules < LARGE_SHEET_MODULES or params.gas.fraction > 0 \
+            or params.module.pneumatic:
         return False
     try:
         from mpi4py import MPI  # noqa: F401  (before petsc4py: it then shares MPI's state)
@@ -159,6 +175,10 @@ def solve_equilibrium(network: Network, levels, params: Params, x0=None, *,
         raise InputError(f"solver 'trf' with [gas] fraction = {params.gas.fraction:g}: the "
                          "paper's least-squares solver has no gas term; expected solver 'fast' "
                          "or fraction 0")
+    if solver == "trf" and params.module.pneumatic:
+        raise InputError("solver 'trf' with [module] model = 'pneumatic': the paper's "
+                         "least-squares solver is for its spring model; expected solver "
+                         "'fast' or model 'spring'")
     levels, x0 = _checked(network, levels, params, x0)
     if solver == "fast" and workspace is None and boundary_active is None \
             and large_sheet_path(network, params):

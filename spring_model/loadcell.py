@@ -36,7 +36,7 @@ def module_force_curve(level: float, params: Params, max_compression: float = 4.
         held[2 * per[j] + 1] = True
     held[2 * net.centre[0]] = True
     free = np.flatnonzero(~held)
-    pat = physics.hessian_pattern(net, free, gas=sc.gas is not None)
+    pat = physics.hessian_pattern(net, free, modules=sc.has_module_term)
     deltas = np.linspace(0.0, max_compression, n_steps + 1)
     forces = []
     x = x0.copy()

@@ -12,15 +12,21 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
+import numpy as np
+
 from .errors import InputError
 
 WEIGHTINGS = ("linear", "unweighted", "local")
 COMPRESSIONS = ("vector", "magnitude", "squeeze")
 ATTACHMENTS = ("shared", "link")
+MODELS = ("spring", "pneumatic")
 
 
 @dataclass(frozen=True)
 class ModuleParams:
+    """``model`` "spring": internal springs carry the inflation (the paper's model);
+    "pneumatic": sealed air in a membrane around a rigid core (``physics.PneumaticTerm``),
+    the internal-spring keys unused."""
     r_min: float                 # [mm]
     r_max: float                 # [mm]
     k_membrane: float            # [N/mm]
@@ -29,6 +35,15 @@ class ModuleParams:
     membrane_rest_length: float  # [mm]
     inflation_rate: float        # [mm/s]
     deflation_rate: float        # [mm/s]
+    model: str = "spring"
+    core_radius: float = 20.0    # [mm] pneumatic: the rigid core the membrane cannot pass
+    k_core: float = 100.0        # [N/mm] pneumatic: core contact penalty and centring
+    depth: float = 84.0          # [mm] pneumatic: module height (the air's out-of-plane size)
+    ambient_pressure: float = 0.101325   # [MPa] pneumatic: absolute pressure outside
+
+    @property
+    def pneumatic(self) -> bool:
+        return self.model == "pneumatic"
 
 
 @dataclass(frozen=True)
@@ -101,7 +116,9 @@ class Params:
             if not hasattr(self, table):
                 raise InputError(f"unknown parameter table [{table}]")
             tables[table] = _make(table, {**dataclasses.asdict(getattr(self, table)), **fields})
-        return dataclasses.replace(self, **tables)
+        p = dataclasses.replace(self, **tables)
+        _check_combination(p, "parameters")
+        return p
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -116,6 +133,11 @@ _TABLES = {
 # Keys a user file may leave out (value: default, None = derived).
 _OPTIONAL = {
     ("module", "membrane_rest_length"): None,
+    ("module", "model"): "spring",
+    ("module", "core_radius"): 20.0,
+    ("module", "k_core"): 100.0,
+    ("module", "depth"): 84.0,
+    ("module", "ambient_pressure"): 0.101325,
     ("boundary", "max_perimeter"): 0.0,
     ("boundary", "stiffness"): 100.0,
     ("attachment", "mode"): "shared",
@@ -153,12 +175,17 @@ def _make(table: str, d: dict):
     if table == "module":
         m = {k: _number(w(k), d[k], positive=True) for k in
              ("r_min", "r_max", "k_membrane", "k_internal_min", "k_internal_max",
-              "inflation_rate", "deflation_rate")}
+              "inflation_rate", "deflation_rate", "core_radius", "k_core", "depth",
+              "ambient_pressure")}
+        m["model"] = _choice(w("model"), d["model"], MODELS)
         mrl = d.get("membrane_rest_length")
         m["membrane_rest_length"] = (m["r_min"] if mrl is None
                                      else _number(w("membrane_rest_length"), mrl, positive=True))
         if m["r_max"] <= m["r_min"]:
             raise InputError(f"[module] r_max = {m['r_max']}: expected > r_min = {m['r_min']}")
+        if m["model"] == "pneumatic" and m["core_radius"] >= m["r_min"]:
+            raise InputError(f"[module] core_radius = {m['core_radius']}: expected < r_min = "
+                             f"{m['r_min']} mm (the core sits inside the deflated membrane)")
         if m["k_internal_min"] > m["k_internal_max"]:
             raise InputError(f"[module] k_internal_min = {m['k_internal_min']}: expected <= "
                              f"k_internal_max = {m['k_internal_max']} (k_i rises with level)")
@@ -193,6 +220,13 @@ def _make(table: str, d: dict):
     raise InputError(f"unknown parameter table [{table}]")
 
 
+def _check_combination(p: "Params", source: str) -> None:
+    if p.module.pneumatic and p.gas.fraction > 0:
+        raise InputError(f"{source}: [gas] fraction = {p.gas.fraction:g} with [module] model = "
+                         "'pneumatic': the pneumatic module has its own air; expected "
+                         "fraction = 0")
+
+
 def params_from_dict(raw: dict, source: str = "parameters") -> Params:
     """Validate a parsed TOML document; every required key must be present, none unknown."""
     unknown = set(raw) - set(_TABLES)
@@ -222,7 +256,9 @@ def params_from_dict(raw: dict, source: str = "parameters") -> Params:
                 else:
                     raise InputError(f"{source}: missing key [{table}] {name}")
         tables[table] = _make(table, full)
-    return Params(**tables)
+    p = Params(**tables)
+    _check_combination(p, source)
+    return p
 
 
 def default_params_text() -> str:
@@ -280,7 +316,23 @@ def k_internal_of_level(level, m: ModuleParams):
 
 
 def free_radius(level, m: ModuleParams):
-    """A free module's equilibrium radius r* = (k_i r + k_m l0) / (k_i + k_m) [mm]."""
+    """A free module's equilibrium radius [mm]: spring model r* = (k_i r + k_m l0) /
+    (k_i + k_m); pneumatic model r(s) itself (its air amount is solved for it,
+    ``air_amount``)."""
+    if m.pneumatic:
+        return radius_of_level(level, m)
     ki = k_internal_of_level(level, m)
     return (ki * radius_of_level(level, m) + m.k_membrane * m.membrane_rest_length) / (
         ki + m.k_membrane)
+
+
+def air_amount(level, m: ModuleParams):
+    """Pneumatic model: the air n R T [N mm] that makes a free module's radius r(s).
+
+    A free module is a regular hexagon of circumradius R (side R, area A = 3 sqrt(3)/2 R^2)
+    with six membrane tensions T = k_m (R - l0). Isothermal air: p V = n R T, V = A depth.
+    Virtual work of R: 6 T = (p - p_atm) depth dA/dR = (p - p_atm) depth 3 sqrt(3) R, so
+    n R T = p A depth = (3 sqrt(3)/2) p_atm depth R^2 + 3 R T."""
+    R = radius_of_level(np.asarray(level, dtype=float), m)
+    T = m.k_membrane * (R - m.membrane_rest_length)
+    return 1.5 * math.sqrt(3.0) * m.ambient_pressure * m.depth * R * R + 3.0 * R * T

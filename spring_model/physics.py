@@ -1,6 +1,8 @@
 """Spring energy, its gradient and Hessian, and the TRF residuals: pure functions of
-(positions, network, spring constants). E = sum_e 1/2 k_e (l_e - l0_e)^2 [N mm], plus the
-sealed air of each module when the parameters switch it on (``GasTerm``)."""
+(positions, network, spring constants). E = sum_e 1/2 k_e (l_e - l0_e)^2 [N mm], plus a
+per-module term over each module's 7 nodes (perimeter 0..5, centre) where the parameters
+have one: the pneumatic module's air and core (``PneumaticTerm``, ``[module] model =
+"pneumatic"``) or the spring model's optional sealed air (``GasTerm``, ``[gas] fraction``)."""
 from __future__ import annotations
 
 import copy
@@ -16,8 +18,9 @@ try:  # the mat-vec kernels without scipy's per-call dispatch (~10 us at 209 mod
 except ImportError:  # pragma: no cover - other scipy layouts
     _csr_matvec = _csc_matvec = None
 
+from .errors import InputError
 from .network import LINK, MEMBRANE, SLEEVE, Network
-from .params import Params, free_radius, k_internal_of_level, radius_of_level
+from .params import Params, air_amount, free_radius, k_internal_of_level, radius_of_level
 
 
 @dataclass(frozen=True)
@@ -40,12 +43,49 @@ class GasTerm:
 
 
 @dataclass(frozen=True)
+class PneumaticTerm:
+    """The interior of every module of the pneumatic model: air sealed in its membrane and
+    the rigid core inside it. Per module, over its 7 nodes (perimeter P_0..P_5 CCW, centre C):
+
+        E_air  = n (a - 1 - ln a),  a = A / A_atm,  A_atm = n / (p_atm depth)
+        E_core = sum_j 1/2 k_core max(r_core - |P_j - C|, 0)^2
+        E_tie  = 1/2 k_core |C - mean_j P_j|^2                                  [N mm]
+
+    E_air is -n ln V + p_atm V (isothermal, V = A depth) up to a constant: n = n R T [N mm],
+    A the shoelace area [mm^2], A_atm the area at which the air would be at ambient
+    pressure; dE/dA = -(p - p_atm) depth. The core is a rigid disc of radius r_core at C
+    that the membrane nodes cannot enter (a penalty contact: no force until touched); the
+    core is bonded to the membrane's rims, so C follows the perimeter's centroid (E_tie,
+    which vanishes on a free module and carries no inflation).
+
+    nodes : (M, 7) perimeter nodes then the centre; n : (M,) [N mm]; ambient : p_atm depth
+    [N/mm]; depth [mm]; core_radius [mm]; k_core [N/mm]."""
+    nodes: np.ndarray
+    n: np.ndarray
+    ambient: float
+    depth: float
+    core_radius: float
+    k_core: float
+
+    @property
+    def gas(self) -> GasTerm:
+        """E_air as a ``GasTerm`` (the same energy: c = n, A_ref = A_atm)."""
+        return GasTerm(nodes=self.nodes[:, :6], c=self.n, A_ref=self.n / self.ambient)
+
+
+@dataclass(frozen=True)
 class SpringConstants:
-    """k : (S,) stiffness [N/mm]; l0 : (S,) rest length [mm]; gas : the modules' sealed air
-    (None: off)."""
+    """k : (S,) stiffness [N/mm]; l0 : (S,) rest length [mm]; gas : the spring model's
+    optional sealed air; pneumatic : the pneumatic model's interiors (None: off; never both)."""
     k: np.ndarray
     l0: np.ndarray
     gas: GasTerm | None = None
+    pneumatic: PneumaticTerm | None = None
+
+    @property
+    def has_module_term(self) -> bool:
+        """A per-module term (7-node Hessian blocks, ``module_parts``) is on."""
+        return self.gas is not None or self.pneumatic is not None
 
 
 def spring_constants(network: Network, levels, params: Params,
@@ -56,8 +96,11 @@ def spring_constants(network: Network, levels, params: Params,
     kind = network.kind
     k = np.zeros(network.n_springs)
     l0 = network.rest_fixed.copy()
-    k[network.internal] = k_internal_of_level(s, mp)[:, None]
-    l0[network.internal] = radius_of_level(s, mp)[:, None]
+    if mp.pneumatic:          # no internal springs: the air and the core (PneumaticTerm)
+        l0[network.internal] = mp.core_radius
+    else:
+        k[network.internal] = k_internal_of_level(s, mp)[:, None]
+        l0[network.internal] = radius_of_level(s, mp)[:, None]
     k[kind == MEMBRANE] = mp.k_membrane
     l0[kind == MEMBRANE] = mp.membrane_rest_length
     k[kind == LINK] = params.attachment.k_link
@@ -68,13 +111,28 @@ def spring_constants(network: Network, levels, params: Params,
         k[network.boundary] = params.boundary.stiffness
     assert not np.isnan(l0[k > 0]).any()
     l0[np.isnan(l0)] = 0.0
-    gas = None
+    gas = pn = None
     if params.gas.fraction > 0:
         a_ref = 1.5 * np.sqrt(3.0) * free_radius(s, mp) ** 2       # regular hexagon
         gp = params.gas
         gas = GasTerm(nodes=network.perimeter, c=gp.fraction * gp.pressure * gp.depth * a_ref,
                       A_ref=a_ref)
-    return SpringConstants(k=k, l0=l0, gas=gas)
+    if mp.pneumatic:
+        n = air_amount(s, mp) * np.ones(network.n_modules)
+        if not (n > 0).all():
+            raise InputError(f"[module] membrane_rest_length = {mp.membrane_rest_length}: "
+                             "the air amount of a free module is not positive; expected a "
+                             "rest length below the deflated radius r_min")
+        pn = PneumaticTerm(nodes=module_nodes(network), n=n,
+                           ambient=mp.ambient_pressure * mp.depth, depth=mp.depth,
+                           core_radius=mp.core_radius, k_core=mp.k_core)
+    return SpringConstants(k=k, l0=l0, gas=gas, pneumatic=pn)
+
+
+def module_nodes(network: Network) -> np.ndarray:
+    """(M, 7) each module's perimeter nodes 0..5, then its centre: the node order of the
+    per-module Hessian blocks."""
+    return np.concatenate([network.perimeter, network.centre[:, None]], axis=1)
 
 
 def gas_areas(x: np.ndarray, gas: GasTerm) -> np.ndarray:
@@ -134,6 +192,103 @@ def gas_hessian_blocks(x: np.ndarray, gas: GasTerm, psd: bool = False,
     return H
 
 
+@dataclass(frozen=True)
+class ModuleParts:
+    """The per-module term at one x: E [N mm]; grad (M, 7, 2) its dE/dx at each module's
+    nodes (``module_nodes`` order) [N]; blocks (M, 14, 14) its Hessian over (node j, axis)
+    flattened as 2 j + axis [N/mm], None when not asked for."""
+    E: float
+    grad: np.ndarray
+    blocks: np.ndarray | None
+
+
+# E_tie's Hessian: k_core w w^T (x) I_2 with w = (-1/6 x 6, 1) over (P_0..P_5, C).
+_TIE_W = np.r_[np.full(6, -1.0 / 6.0), 1.0]
+_TIE_HESS = np.kron(np.outer(_TIE_W, _TIE_W), np.eye(2))
+
+
+def module_parts(x: np.ndarray, sc: SpringConstants, hessian: bool = True,
+                 psd: bool = False) -> ModuleParts | None:
+    """The per-module term of ``sc`` at x (N, 2) (None when it has none). ``psd``: the
+    PSD model's blocks (the air's pressure term d2A dropped, a compressed core contact's
+    transverse term clamped at 0, as for the springs)."""
+    if sc.gas is not None:
+        return _module_parts_gas(x, sc.gas, hessian, psd)
+    if sc.pneumatic is not None:
+        return pneumatic_parts(x, sc.pneumatic, hessian, psd)
+    return None
+
+
+def _module_parts_gas(x, gas: GasTerm, hessian: bool, psd: bool) -> ModuleParts:
+    parts = _gas_parts(x, gas)
+    E, dEdA, dA, A = parts
+    grad = np.zeros((len(A), 7, 2))
+    grad[:, :6] = dEdA[:, None, None] * dA
+    blocks = None
+    if hessian:
+        blocks = np.zeros((len(A), 14, 14))
+        blocks[:, :12, :12] = gas_hessian_blocks(x, gas, psd, parts)
+    return ModuleParts(E, grad, blocks)
+
+
+def pneumatic_parts(x: np.ndarray, t: PneumaticTerm, hessian: bool = True,
+                    psd: bool = False) -> ModuleParts:
+    """``PneumaticTerm``'s E, gradient and Hessian blocks (``ModuleParts``)."""
+    air = _module_parts_gas(x, t.gas, hessian, psd)
+    E, grad = air.E, air.grad
+    blocks = air.blocks
+    P = x[t.nodes[:, :6]]                                   # (M, 6, 2)
+    C = x[t.nodes[:, 6]]                                    # (M, 2)
+    d = P - C[:, None, :]
+    l = np.sqrt((d * d).sum(axis=-1))                       # (M, 6)
+    k, r = t.k_core, t.core_radius
+    pen = np.maximum(r - l, 0.0)                            # core penetration [mm]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.where(l[..., None] > 0, d / l[..., None], 0.0)
+    fc = (-k * pen)[..., None] * u                          # dE_core/dP_j
+    tie = C - P.mean(axis=1)                                # (M, 2)
+    E = E + 0.5 * k * float((pen * pen).sum()) + 0.5 * k * float((tie * tie).sum())
+    grad = grad.copy()
+    grad[:, :6] += fc - (k / 6.0) * tie[:, None, :]
+    grad[:, 6] += -fc.sum(axis=1) + k * tie
+    if hessian:
+        act = pen > 0
+        cj = np.where(act, k * (1.0 - r / np.where(l > 0, l, r)), 0.0)   # f / l, < 0
+        if psd:
+            cj = np.maximum(cj, 0.0)
+        uu = u[..., :, None] * u[..., None, :]              # (M, 6, 2, 2)
+        K = (np.where(act, k, 0.0)[..., None, None] - cj[..., None, None]) * uu \
+            + cj[..., None, None] * np.eye(2)
+        B = blocks.reshape(-1, 7, 2, 7, 2)
+        j = np.arange(6)
+        B[:, j, :, j, :] += K.transpose(1, 0, 2, 3)
+        B[:, 6, :, 6, :] += K.sum(axis=1)
+        B[:, j, :, 6, :] -= K.transpose(1, 0, 2, 3)
+        B[:, 6, :, j, :] -= K.transpose(1, 0, 2, 3)
+        blocks = blocks + k * _TIE_HESS
+    return ModuleParts(E, grad, blocks)
+
+
+def pneumatic_state(x: np.ndarray, t: PneumaticTerm):
+    """Per module: gauge pressure p - p_atm [MPa] (M,), area A [mm^2] (M,) and the core's
+    contact force on each perimeter node (M, 6) [N] (>= 0, pushing outwards)."""
+    A = gas_areas(x, t.gas)
+    p = t.n / (A * t.depth) - t.ambient / t.depth
+    d = x[t.nodes[:, :6]] - x[t.nodes[:, 6]][:, None, :]
+    l = np.sqrt((d * d).sum(axis=-1))
+    return p, A, t.k_core * np.maximum(t.core_radius - l, 0.0)
+
+
+def _add_module_gradient(g: np.ndarray, parts: ModuleParts, sc: SpringConstants) -> None:
+    """g (N, 2) += the per-module term's gradient (a GasTerm's has no centre entries)."""
+    if sc.pneumatic is not None:
+        nodes, grad = sc.pneumatic.nodes, parts.grad
+    else:
+        nodes, grad = sc.gas.nodes, parts.grad[:, :6]
+    for c in range(2):
+        g[:, c] += np.bincount(nodes.ravel(), grad[..., c].ravel(), minlength=len(g))
+
+
 def spring_geometry(x: np.ndarray, network: Network):
     """d : (S, 2) vector a -> b [mm]; l : (S,) length [mm]."""
     d = x[network.springs[:, 1]] - x[network.springs[:, 0]]
@@ -143,7 +298,8 @@ def spring_geometry(x: np.ndarray, network: Network):
 def energy(x: np.ndarray, network: Network, sc: SpringConstants) -> float:
     _, l = spring_geometry(x, network)
     E = float(0.5 * np.dot(sc.k, (l - sc.l0) ** 2))
-    return E if sc.gas is None else E + gas_energy(x, sc.gas)
+    mp = module_parts(x, sc, hessian=False)
+    return E if mp is None else E + mp.E
 
 
 def tension_over_length(k, l0, l):
@@ -162,7 +318,10 @@ def gradient(x: np.ndarray, network: Network, sc: SpringConstants) -> np.ndarray
     g = np.empty((n, 2))
     for c in range(2):
         g[:, c] = np.bincount(b, fd[:, c], minlength=n) - np.bincount(a, fd[:, c], minlength=n)
-    return g if sc.gas is None else g + gas_gradient(x, sc.gas, n)
+    mp = module_parts(x, sc, hessian=False)
+    if mp is not None:
+        _add_module_gradient(g, mp, sc)
+    return g
 
 
 def spring_hessian_blocks(x, network: Network, sc: SpringConstants, psd: bool = False):
@@ -195,9 +354,9 @@ class HessianPattern:
     template : an F x F CSC matrix with this structure (its ``data`` a read-only zero-stride
         view); assembled Hessians are shallow copies of it with their own ``data`` (no
         per-call format checks)
-    gas_scatter : (nnz, 144 M) sparse map from the gas term's per-module 12 x 12 blocks
-        (``gas_hessian_blocks``, flattened) to the matrix data; None if the pattern was built
-        without the gas term (then every perimeter pair of a module is not in it)
+    module_scatter : (nnz, 196 M) sparse map from the per-module term's 14 x 14 blocks
+        (``module_parts``, flattened) to the matrix data; None if the pattern was built
+        without it (then the pairs of a module's nodes not joined by a spring are not in it)
     """
     free: np.ndarray
     indptr: np.ndarray
@@ -206,7 +365,7 @@ class HessianPattern:
     incidence: sp.csr_matrix
     ends: np.ndarray
     template: sp.csc_matrix
-    gas_scatter: sp.csc_matrix | None = None
+    module_scatter: sp.csc_matrix | None = None
 
     @property
     def size(self) -> int:
@@ -222,9 +381,9 @@ def free_dofs(network: Network) -> np.ndarray:
 
 
 def hessian_pattern(network: Network, free: np.ndarray | None = None,
-                    gas: bool = False) -> HessianPattern:
-    """The reduced Hessian's structure; ``gas``: with every perimeter pair of each module
-    (the gas term's 12 x 12 blocks) and ``gas_scatter``.
+                    modules: bool = False) -> HessianPattern:
+    """The reduced Hessian's structure; ``modules``: with every pair of each module's 7
+    nodes (the per-module term's 14 x 14 blocks) and ``module_scatter``.
 
     Built at the level of 2 x 2 node blocks, never of all dof entries at once, in int32
     where the sizes allow: its peak memory stays near what it returns (at 1e5 modules
@@ -235,8 +394,8 @@ def hessian_pattern(network: Network, free: np.ndarray | None = None,
     a, b = network.springs[:, 0], network.springs[:, 1]
     # Node blocks (aa, ab, ba, bb) per spring, then (gas) all 36 (P_j, P_k) of each module.
     key = np.stack([a * n + a, a * n + b, b * n + a, b * n + b], axis=1).reshape(-1)
-    if gas:
-        per = network.perimeter.astype(np.int64)
+    if modules:
+        per = module_nodes(network).astype(np.int64)
         key = np.concatenate([key, (per[:, :, None] * n + per[:, None, :]).reshape(-1)])
     ukey, binv = np.unique(key, return_inverse=True)          # sorted by (row, col)
     del key
@@ -300,38 +459,39 @@ def hessian_pattern(network: Network, free: np.ndarray | None = None,
     # instead of nnz zeros (0.9 kB per module)
     template = sp.csc_matrix((np.broadcast_to(np.zeros(1), (nnz_h,)), indices, indptr),
                              shape=(f, f))
-    gas_scatter = None
-    if gas:
-        # module m, block (j, k), entry (u, v) -> column 144 m + 12 (2 j + u) + 2 k + v
+    module_scatter = None
+    if modules:
+        # module m, block (j, k), entry (u, v) -> column 196 m + 14 (2 j + u) + 2 k + v
         M = len(network.perimeter)
         gb = binv[4 * S:]
         gslot = np.stack([np.stack([slot[u, v][gb] for v in (0, 1)], axis=-1)
-                          for u in (0, 1)], axis=-2).reshape(M, 6, 6, 2, 2)  # (m, j, k, u, v)
-        col = np.arange(144 * M).reshape(M, 6, 2, 6, 2).transpose(0, 1, 3, 2, 4)
+                          for u in (0, 1)], axis=-2).reshape(M, 7, 7, 2, 2)  # (m, j, k, u, v)
+        col = np.arange(196 * M).reshape(M, 7, 2, 7, 2).transpose(0, 1, 3, 2, 4)
         ok = gslot >= 0
-        gas_scatter = sp.csc_matrix((np.ones(int(ok.sum())), (gslot[ok], col[ok])),
-                                    shape=(nnz_h, 144 * M))
+        module_scatter = sp.csc_matrix((np.ones(int(ok.sum())), (gslot[ok], col[ok])),
+                                       shape=(nnz_h, 196 * M))
     return HessianPattern(free=free, indptr=indptr, indices=indices, scatter=scatter,
                           incidence=incidence, ends=ends, template=template,
-                          gas_scatter=gas_scatter)
+                          module_scatter=module_scatter)
 
 
 def hessian(x, network: Network, sc: SpringConstants, pattern: HessianPattern,
             psd: bool = False) -> sp.csc_matrix:
     """Reduced Hessian d2E/dx2 over the free dofs, (F, F) CSC, symmetric (``psd``: the
-    PSD model, see ``spring_hessian_blocks`` and ``gas_hessian_blocks``)."""
+    PSD model, see ``spring_hessian_blocks`` and ``module_parts``)."""
     K = spring_hessian_blocks(x, network, sc, psd=psd)          # (S, 2, 2)
     H = _assemble(pattern, K[:, 0, 0], K[:, 0, 1], K[:, 1, 1])
-    if sc.gas is not None:
-        H.data = H.data + _matvec(_gas_map(pattern), gas_hessian_blocks(x, sc.gas, psd).ravel())
+    if sc.has_module_term:
+        mp = module_parts(x, sc, psd=psd)
+        H.data = H.data + _matvec(_module_map(pattern), mp.blocks.ravel())
     return H
 
 
-def _gas_map(pattern: HessianPattern) -> sp.csc_matrix:
-    if pattern.gas_scatter is None:
-        raise ValueError("the spring constants have a gas term but the Hessian pattern was "
-                         "built without it: hessian_pattern(network, gas=True)")
-    return pattern.gas_scatter
+def _module_map(pattern: HessianPattern) -> sp.csc_matrix:
+    if pattern.module_scatter is None:
+        raise ValueError("the spring constants have a per-module term but the Hessian pattern "
+                         "was built without it: hessian_pattern(network, modules=True)")
+    return pattern.module_scatter
 
 
 def _assemble(pattern: HessianPattern, kxx, kxy, kyy) -> sp.csc_matrix:
@@ -352,21 +512,22 @@ class State:
     first use); l (S,) lengths; blocks (3 S,) per-spring Hessian blocks (Kxx | Kxy | Kyy),
     so that H = scatter @ blocks; nx, ny (S,) unit spring directions (0 for zero-length
     springs)."""
-    __slots__ = ("E", "g", "gfull", "l", "blocks", "nx", "ny", "gas_blocks", "_pattern", "_H")
+    __slots__ = ("E", "g", "gfull", "l", "blocks", "nx", "ny", "module_blocks", "_pattern",
+                 "_H")
 
-    def __init__(self, E, g, gfull, l, blocks, nx, ny, pattern, gas_blocks=None):
+    def __init__(self, E, g, gfull, l, blocks, nx, ny, pattern, module_blocks=None):
         self.E, self.g, self.gfull, self.l = E, g, gfull, l
         self.blocks, self.nx, self.ny = blocks, nx, ny
-        self.gas_blocks = gas_blocks        # (M, 12, 12) of the gas term, None without
+        self.module_blocks = module_blocks   # (M, 14, 14) of the per-module term, or None
         self._pattern, self._H = pattern, None
 
     @property
     def H(self) -> sp.csc_matrix:
         if self._H is None:
             self._H = assemble_blocks(self._pattern, self.blocks)
-            if self.gas_blocks is not None:
-                self._H.data = self._H.data + _matvec(_gas_map(self._pattern),
-                                                      self.gas_blocks.ravel())
+            if self.module_blocks is not None:
+                self._H.data = self._H.data + _matvec(_module_map(self._pattern),
+                                                      self.module_blocks.ravel())
         return self._H
 
 
@@ -397,12 +558,13 @@ def evaluate_state(x, network: Network, sc: SpringConstants, pattern: HessianPat
     wx = w * dx
     blocks = np.concatenate([wx * dx + c, wx * dy, w * dy * dy + c])
     gb = None
-    if sc.gas is not None:
+    if sc.has_module_term:
         xx = X.reshape(-1, 2)
-        parts = _gas_parts(xx, sc.gas)          # one pass for E, gradient and blocks
-        E += parts[0]
-        gfull = gfull + gas_gradient(xx, sc.gas, len(xx), parts).reshape(-1)
-        gb = gas_hessian_blocks(xx, sc.gas, parts=parts)
+        mp = module_parts(xx, sc)           # one pass for E, gradient and blocks
+        E += mp.E
+        g2 = gfull.reshape(-1, 2)
+        _add_module_gradient(g2, mp, sc)
+        gb = mp.blocks
     return State(E, gfull[pattern.free], gfull, l, blocks, nx, ny, pattern, gb)
 
 

@@ -192,9 +192,9 @@ class FastSolver:
         self.pivot_checked = backend != "amg"
         self._near_null = (rigid_motions(lattice_positions(network, 1.0), network.anchor)
                            [self._free] if backend == "amg" else None)
-        self._set_pattern(gas=False)
+        self._set_pattern(modules=False)
         self.two_factors = self.pattern.size <= MARGIN_UNIFORM_MAX_DOFS
-        self._gas_on = False
+        self._modules_on = False
         self._sc = None
         self._ids = itertools.count()
         self.reset()
@@ -203,22 +203,23 @@ class FastSolver:
         self._cap_ends = (self.pattern.ends if self._capped.all()
                           else self.pattern.ends[:, self._capped])
 
-    def _set_pattern(self, gas: bool) -> None:
-        self.pattern = physics.hessian_pattern(self.network, self._free, gas=gas)
+    def _set_pattern(self, modules: bool) -> None:
+        self.pattern = physics.hessian_pattern(self.network, self._free, modules=modules)
         pat = self.pattern     # data slot of every diagonal entry (each column has one)
         cols = np.repeat(np.arange(pat.size), np.diff(pat.indptr))
         self._diag = np.flatnonzero(pat.indices == cols)
         assert len(self._diag) == pat.size
 
-    def _use_gas(self, gas: bool) -> None:
-        """A solve with a gas term needs every perimeter pair in the pattern: the first one
-        rebuilds the pattern (and so forgets the adaptive state and the symbolic analysis);
-        the pattern stays (a superset serves spring-only solves too). With gas every answer
-        is certified by a pivot-checked factorisation of its own Hessian."""
-        if gas and self.pattern.gas_scatter is None:
-            self._set_pattern(gas=True)
+    def _use_modules(self, on: bool) -> None:
+        """A solve with a per-module term (the pneumatic model, the gas) needs every pair
+        of a module's nodes in the pattern: the first one rebuilds the pattern (and so
+        forgets the adaptive state and the symbolic analysis); the pattern stays (a superset
+        serves spring-only solves too). With the term every answer is certified by a
+        pivot-checked factorisation of its own Hessian."""
+        if on and self.pattern.module_scatter is None:
+            self._set_pattern(modules=True)
             self.reset()
-        self._gas_on = gas
+        self._modules_on = on
 
     def reset(self) -> None:
         """Forget every adaptive state (class docstring)."""
@@ -261,17 +262,17 @@ class FastSolver:
     def minimise(self, x0, sc: physics.SpringConstants, gtol: float, max_iterations: int):
         """``newton.minimise`` from x0 (N, 2, internal gauge) at the spring constants sc.
         Returns (x (N, 2), E, iterations, full gradient (2 N,), energy history)."""
-        self._use_gas(sc.gas is not None)
+        self._use_modules(sc.has_module_term)
         self._sc = sc
         m = newton.minimise(self, np.asarray(x0, dtype=float), gtol, max_iterations,
-                            self.certificate, self.max_escapes, per_spring=not self._gas_on)
+                            self.certificate, self.max_escapes, per_spring=not self._modules_on)
         self.saddle_escapes += m.escapes
         st = m.state
         return st.X, st.E, m.iterations, st.gfull, m.history
 
     def state_at(self, x, sc: physics.SpringConstants) -> _State:
         """The backend's state at x (N, 2, internal gauge) for spring constants sc."""
-        self._use_gas(sc.gas is not None)
+        self._use_modules(sc.has_module_term)
         self._sc = sc
         return self.evaluate(x)
 
@@ -344,7 +345,7 @@ class FastSolver:
                 self.factor = self._factor(st.H)
                 if self.factor is not None:
                     self._factor_of = key
-                    if not self._gas_on:          # a pivot-checked factor of H: verified
+                    if not self._modules_on:          # a pivot-checked factor of H: verified
                         self.certificate.cert_blocks = st.blocks
             if self.factor is None:
                 m = mu if kind == "C" else 0.0

@@ -198,9 +198,10 @@ class SpringEvaluator:
         for i, c in enumerate(self.configs):
             net, x, lv = self.nets[i], self.x[i], np.array(c.levels)
             act = self.active[i]
-            gas = p0.gas.fraction > 0
-            if self._patterns[i] is None or (self._patterns[i].gas_scatter is not None) != gas:
-                self._patterns[i] = physics.hessian_pattern(net, gas=gas)
+            mods = p0.gas.fraction > 0 or p0.module.pneumatic
+            if self._patterns[i] is None or (
+                    self._patterns[i].module_scatter is not None) != mods:
+                self._patterns[i] = physics.hessian_pattern(net, modules=mods)
             pat = self._patterns[i]
             free = pat.free
             sc0 = physics.spring_constants(net, lv, p0, boundary_active=act)

@@ -64,7 +64,7 @@ def test_gradient_and_hessian_match_finite_differences():
     x = lattice_guess(net, LV, GAS) + np.random.default_rng(0).normal(scale=0.5,
                                                                       size=(net.n_nodes, 2))
     g = P.gradient(x, net, sc).reshape(-1)
-    pat = P.hessian_pattern(net, gas=True)
+    pat = P.hessian_pattern(net, modules=True)
     H = P.hessian(x, net, sc, pat).toarray()
     free = pat.free
     h = 1e-6
@@ -90,7 +90,7 @@ def test_gradient_and_hessian_match_finite_differences():
     st = P.evaluate_state(x, net, sc, pat)
     assert st.E == pytest.approx(P.energy(x, net, sc), rel=1e-14)
     assert np.allclose(st.H.toarray(), H, rtol=1e-13, atol=1e-12)
-    with pytest.raises(ValueError, match="gas=True"):
+    with pytest.raises(ValueError, match="modules=True"):
         P.hessian(x, net, sc, P.hessian_pattern(net))
     # the PSD model keeps the rank-one term only
     Hp = P.hessian(x, net, sc, pat, psd=True).toarray()

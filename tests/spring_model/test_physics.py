@@ -105,13 +105,13 @@ def test_energy_and_sensors_invariant_to_rigid_motion():
 @pytest.mark.parametrize("gas", [False, True])
 def test_hessian_pattern_equals_a_plain_coo_assembly(gas):
     """The block-level pattern (structure and scatter maps) against the textbook assembly:
-    every spring's 16 entries (and the gas term's 144 per module) summed by scipy's COO,
+    every spring's 16 entries (and the per-module term's 196 over its 7 nodes) summed by scipy's COO,
     rows and columns of the fixed dofs dropped; a random free set with unequal gaps."""
     lay = L.sheet(4, 3)
     net = build_network(lay, attachment="shared", sleeve=True, sleeve_radius=33.0)
     rng = np.random.default_rng(7)
     free = np.sort(rng.choice(2 * net.n_nodes, 2 * net.n_nodes - 5, replace=False))
-    pat = P.hessian_pattern(net, free, gas=gas)
+    pat = P.hessian_pattern(net, free, modules=gas)
     S = net.n_springs
     blocks = rng.standard_normal(3 * S)
     a, b = net.springs[:, 0], net.springs[:, 1]
@@ -124,18 +124,19 @@ def test_hessian_pattern_equals_a_plain_coo_assembly(gas):
     nf = 2 * net.n_nodes
     if gas:
         M = len(net.perimeter)
-        gb = rng.standard_normal((M, 12, 12))
+        gb = rng.standard_normal((M, 14, 14))
         gb = gb + gb.transpose(0, 2, 1)          # symmetric, as every Hessian block
-        d = (2 * net.perimeter[:, :, None] + np.arange(2)).reshape(M, 12)   # (m, 2 j + u)
-        rows.append(np.repeat(d, 12, axis=1).ravel())
-        cols.append(np.tile(d, (1, 12)).ravel())
+        nodes7 = np.concatenate([net.perimeter, net.centre[:, None]], axis=1)
+        d = (2 * nodes7[:, :, None] + np.arange(2)).reshape(M, 14)   # (m, 2 j + u)
+        rows.append(np.repeat(d, 14, axis=1).ravel())
+        cols.append(np.tile(d, (1, 14)).ravel())
         vals.append(gb.ravel())
     import scipy.sparse as sp
     ref = sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
                         shape=(nf, nf)).tocsc()[free][:, free]
     H = P.assemble_blocks(pat, blocks)
     if gas:
-        H.data = H.data + pat.gas_scatter @ gb.ravel()
+        H.data = H.data + pat.module_scatter @ gb.ravel()
     assert H.shape == ref.shape
     assert np.abs((H - ref).toarray()).max() < 1e-12
     # the structure: exactly the entries some spring (or module) couples, sorted per row
