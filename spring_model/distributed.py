@@ -19,8 +19,8 @@ Newton path and return one answer.
 
 What the SciPy backend has and this one does not is refused, never approximated: the
 per-module terms (``[gas] fraction > 0``, ``[module] model = "pneumatic"``). Every rank
-holds the network record and the spring constants (topology, O(modules)); the Hessian, the GAMG hierarchy, MUMPS's work space and the
-vectors are distributed. petsc4py and mpi4py are imported on first use.
+holds the network record and the spring constants (topology, O(modules)); the Hessian,
+the GAMG hierarchy, MUMPS's work space and the vectors are distributed. petsc4py and mpi4py are imported on first use.
 """
 from __future__ import annotations
 
