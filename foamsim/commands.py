@@ -112,7 +112,8 @@ def cmd_solve(a) -> int:
     if not rank0:
         return 0
     _warn_regime(res)
-    rec = equilibrium_record(net, levels, res, sensor_readings(res.x, net, levels, params))
+    rec = equilibrium_record(net, levels, res, sensor_readings(res.x, net, levels, params),
+                             model=params.module.model)
     if dist is not None:
         rec["distributed"] = dist
     out.write(to_json(rec))
@@ -124,8 +125,8 @@ def cmd_solve(a) -> int:
 
 def cmd_simulate(a) -> int:
     from spring_model import network_for, parse_setpoints
-    from spring_model.actuation import (check_steps, log_csv_text, read_schedule, settle_time,
-                                        simulate)
+    from spring_model.actuation import (check_steps, log_csv_text, pressure_csv_text,
+                                        read_schedule, settle_time, simulate)
     check_output_dir(a.out)
     params = _params(a.params)
     layout = _layout(a.layout, a.allow_large)
@@ -143,10 +144,15 @@ def cmd_simulate(a) -> int:
         if n_out:
             _warn(f"{n_out} of {len(log.time)} steps outside the model's regime")
         (tmp / "sensor_log.csv").write_text(log_csv_text(log))
+        files = "sensor_log.csv, sensor_log.npz"
+        if params.module.pneumatic:
+            (tmp / "pressure_log.csv").write_text(pressure_csv_text(log))
+            files += ", pressure_log.csv"
         np.savez_compressed(tmp / "sensor_log.npz", time=log.time, levels=log.levels,
-                            output=log.output, membrane_strain=log.membrane_strain)
+                            output=log.output, membrane_strain=log.membrane_strain,
+                            pressure=log.pressure)
     print(f"simulate: {len(log.time)} steps, solves {log.solve_seconds:.2f} s -> "
-          f"{a.out}/sensor_log.csv, sensor_log.npz")
+          f"{a.out}/: {files}")
     return 0
 
 

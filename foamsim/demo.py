@@ -27,7 +27,8 @@ def write_demo(tmp, params, *, progress=None) -> None:
         net = network_for(lay, params, s)
         res = solve_equilibrium(net, s, params)
         rd = sensor_readings(res.x, net, s, params)
-        (tmp / "sheet209_bent.json").write_text(to_json(equilibrium_record(net, s, res, rd)))
+        (tmp / "sheet209_bent.json").write_text(to_json(equilibrium_record(
+            net, s, res, rd, model=params.module.model)))
         plotting.plot_network(tmp / "sheet209_bent.png", res.x, net, rd.module_strain,
                               title="209 modules, bent (row i at level (i+1)/11)",
                               label="module strain (mean sensor output)")

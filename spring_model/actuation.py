@@ -143,7 +143,9 @@ class SimulationLog:
     """time : (T,) [s]; levels : (T, M); output : (T, M, 6) sensor outputs (simulator
     units) and membrane_strain : (T, M, 6), both None when simulated with sensors=False;
     x : (T, N, 2) positions [mm] or None;
-    in_regime : (T,) bool, each step's ``EquilibriumResult.in_regime``."""
+    in_regime : (T,) bool, each step's ``EquilibriumResult.in_regime``;
+    pressure : (T, M) gauge pressure [kPa] (``SensorReadings.pressure``: NaN on the spring
+    model), None when simulated with sensors=False."""
     time: np.ndarray
     levels: np.ndarray
     output: np.ndarray | None
@@ -151,6 +153,7 @@ class SimulationLog:
     x: np.ndarray | None
     solve_seconds: float
     in_regime: np.ndarray | None = None
+    pressure: np.ndarray | None = None
 
 
 def simulate(network: Network, params: Params, initial_levels, schedule: Schedule,
@@ -177,7 +180,7 @@ def simulate(network: Network, params: Params, initial_levels, schedule: Schedul
     n_steps = check_steps(duration, dt, network.n_modules, limits=limits)
     ws = FastSolver(network) if solver == "fast" else None
     res = solve_equilibrium(network, lv, params, solver=solver, workspace=ws)
-    ts, L, O, S, X, R = [], [], [], [], [], []
+    ts, L, O, S, X, R, Pr = [], [], [], [], [], [], []
     solve_s = res.seconds
     for k, t, lv in level_steps(lv, schedule, n_steps, params, level_hook):
         if k > 0:
@@ -188,6 +191,7 @@ def simulate(network: Network, params: Params, initial_levels, schedule: Schedul
             rd = sensor_readings(res.x, network, lv, params)
             O.append(rd.output)
             S.append(rd.membrane_strain)
+            Pr.append(rd.pressure)
         ts.append(t)
         L.append(lv)
         R.append(res.in_regime)
@@ -199,7 +203,8 @@ def simulate(network: Network, params: Params, initial_levels, schedule: Schedul
                          output=np.array(O) if sensors else None,
                          membrane_strain=np.array(S) if sensors else None,
                          x=np.array(X) if keep_positions else None,
-                         solve_seconds=solve_s, in_regime=np.array(R, dtype=bool))
+                         solve_seconds=solve_s, in_regime=np.array(R, dtype=bool),
+                         pressure=np.array(Pr) if sensors else None)
 
 
 def log_csv_text(log: SimulationLog, trial: int = 0) -> str:
@@ -211,4 +216,15 @@ def log_csv_text(log: SimulationLog, trial: int = 0) -> str:
     v = log.output.reshape(-1)
     lines = ["trial,time_s,module,sensor,value"]
     lines += [f"{trial},{a:.4f},{b},{c},{d:.10g}" for a, b, c, d in zip(t, m, s, v)]
+    return "\n".join(lines) + "\n"
+
+
+def pressure_csv_text(log: SimulationLog, trial: int = 0) -> str:
+    """Each module's pressure sensor as CSV ``trial,time_s,module,pressure_kpa`` (gauge)."""
+    T, M = log.pressure.shape
+    t = np.repeat(log.time, M)
+    m = np.tile(np.arange(M), T)
+    v = log.pressure.reshape(-1)
+    lines = ["trial,time_s,module,pressure_kpa"]
+    lines += [f"{trial},{a:.4f},{b},{c:.10g}" for a, b, c in zip(t, m, v)]
     return "\n".join(lines) + "\n"

@@ -38,6 +38,7 @@ class ModuleParams:
     model: str = "spring"
     core_radius: float = 20.0    # [mm] pneumatic: the rigid core the membrane cannot pass
     k_core: float = 100.0        # [N/mm] pneumatic: core contact penalty and centring
+    k_bend: float = 0.25         # [N mm/rad] pneumatic: membrane wall bending at a node
     depth: float = 84.0          # [mm] pneumatic: module height (the air's out-of-plane size)
     ambient_pressure: float = 0.101325   # [MPa] pneumatic: absolute pressure outside
 
@@ -136,6 +137,7 @@ _OPTIONAL = {
     ("module", "model"): "spring",
     ("module", "core_radius"): 20.0,
     ("module", "k_core"): 100.0,
+    ("module", "k_bend"): 0.25,
     ("module", "depth"): 84.0,
     ("module", "ambient_pressure"): 0.101325,
     ("boundary", "max_perimeter"): 0.0,
@@ -178,6 +180,7 @@ def _make(table: str, d: dict):
               "inflation_rate", "deflation_rate", "core_radius", "k_core", "depth",
               "ambient_pressure")}
         m["model"] = _choice(w("model"), d["model"], MODELS)
+        m["k_bend"] = _number(w("k_bend"), d["k_bend"], nonneg=True)
         mrl = d.get("membrane_rest_length")
         m["membrane_rest_length"] = (m["r_min"] if mrl is None
                                      else _number(w("membrane_rest_length"), mrl, positive=True))

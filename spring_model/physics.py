@@ -49,23 +49,28 @@ class PneumaticTerm:
 
         E_air  = n (a - 1 - ln a),  a = A / A_atm,  A_atm = n / (p_atm depth)
         E_core = sum_j 1/2 k_core max(r_core - |P_j - C|, 0)^2
-        E_tie  = 1/2 k_core |C - mean_j P_j|^2                                  [N mm]
+        E_tie  = 1/2 k_core |C - mean_j P_j|^2
+        E_bend = sum_j 1/2 k_bend (theta_j - 2 pi / 3)^2                         [N mm]
 
     E_air is -n ln V + p_atm V (isothermal, V = A depth) up to a constant: n = n R T [N mm],
     A the shoelace area [mm^2], A_atm the area at which the air would be at ambient
     pressure; dE/dA = -(p - p_atm) depth. The core is a rigid disc of radius r_core at C
     that the membrane nodes cannot enter (a penalty contact: no force until touched); the
     core is bonded to the membrane's rims, so C follows the perimeter's centroid (E_tie,
-    which vanishes on a free module and carries no inflation).
+    which vanishes on a free module and carries no inflation). E_bend is the membrane
+    wall's bending stiffness at each node's interior angle theta_j (zero on the regular
+    hexagon): without it a module whose membrane is slack (p = p_atm) would have no
+    stiffness against shearing its hexagon.
 
     nodes : (M, 7) perimeter nodes then the centre; n : (M,) [N mm]; ambient : p_atm depth
-    [N/mm]; depth [mm]; core_radius [mm]; k_core [N/mm]."""
+    [N/mm]; depth [mm]; core_radius [mm]; k_core [N/mm]; k_bend [N mm/rad]."""
     nodes: np.ndarray
     n: np.ndarray
     ambient: float
     depth: float
     core_radius: float
     k_core: float
+    k_bend: float = 0.0
 
     @property
     def gas(self) -> GasTerm:
@@ -125,7 +130,7 @@ def spring_constants(network: Network, levels, params: Params,
                              "rest length below the deflated radius r_min")
         pn = PneumaticTerm(nodes=module_nodes(network), n=n,
                            ambient=mp.ambient_pressure * mp.depth, depth=mp.depth,
-                           core_radius=mp.core_radius, k_core=mp.k_core)
+                           core_radius=mp.core_radius, k_core=mp.k_core, k_bend=mp.k_bend)
     return SpringConstants(k=k, l0=l0, gas=gas, pneumatic=pn)
 
 
@@ -266,7 +271,71 @@ def pneumatic_parts(x: np.ndarray, t: PneumaticTerm, hessian: bool = True,
         B[:, j, :, 6, :] -= K.transpose(1, 0, 2, 3)
         B[:, 6, :, j, :] -= K.transpose(1, 0, 2, 3)
         blocks = blocks + k * _TIE_HESS
+    if t.k_bend > 0:
+        Eb, gb, Hb = _bend_parts(P, t.k_bend, hessian, psd)
+        E += Eb
+        grad[:, :6] += gb
+        if hessian:
+            blocks[:, :12, :12] += Hb
     return ModuleParts(E, grad, blocks)
+
+
+def _phi_derivatives(a):
+    """Gradient (..., 2) and Hessian (..., 2, 2) of phi(a) = atan2(a_y, a_x):
+    grad = (-a_y, a_x) / r^2; d2/dx2 = 2 x y / r^4, d2/dxdy = (y^2 - x^2) / r^4,
+    d2/dy2 = -2 x y / r^4."""
+    x, y = a[..., 0], a[..., 1]
+    r2 = x * x + y * y
+    g = np.stack([-y, x], axis=-1) / r2[..., None]
+    r4 = r2 * r2
+    h = np.empty(a.shape + (2,))
+    h[..., 0, 0] = 2 * x * y / r4
+    h[..., 0, 1] = h[..., 1, 0] = (y * y - x * x) / r4
+    h[..., 1, 1] = -2 * x * y / r4
+    return g, h
+
+
+def _bend_parts(P, k_bend: float, hessian: bool, psd: bool):
+    """E_bend (``PneumaticTerm``), its gradient (M, 6, 2) and Hessian blocks (M, 12, 12).
+    theta_j = phi(a) - phi(b), a = P_j-1 - P_j, b = P_j+1 - P_j (CCW: 2 pi / 3 on the
+    regular hexagon). ``psd``: k_bend grad theta grad theta^T only (Gauss-Newton)."""
+    a = P[:, _PREV] - P
+    b = P[:, _NEXT] - P
+    th = np.mod(np.arctan2(a[..., 1], a[..., 0]) - np.arctan2(b[..., 1], b[..., 0]),
+                2 * np.pi)
+    dev = th - 2 * np.pi / 3
+    E = 0.5 * k_bend * float((dev * dev).sum())
+    ga, ha = _phi_derivatives(a)
+    gb, hb = _phi_derivatives(b)
+    # d theta_j / d P at nodes (j-1, j, j+1): (ga, gb - ga, -gb)
+    M = len(P)
+    D = np.zeros((M, 6, 6, 2))                      # d theta_j / d P_i
+    j = np.arange(6)
+    D[:, j, _PREV] += ga
+    D[:, j, j] += gb - ga
+    D[:, j, _NEXT] += -gb
+    grad = k_bend * np.einsum("mj,mjik->mik", dev, D)
+    if not hessian:
+        return E, grad, None
+    Dv = D.reshape(M, 6, 12)
+    H = k_bend * np.einsum("mja,mjb->mab", Dv, Dv)
+    if not psd:
+        # k_bend dev_j d2 theta_j: +h(a) on (j-1, j-1), (j, j), -h(a) on (j-1, j), (j, j-1);
+        # -h(b) on (j+1, j+1), (j, j), +h(b) on (j+1, j), (j, j+1)
+        B = np.zeros((M, 6, 2, 6, 2))
+        wa = (k_bend * dev)[..., None, None] * ha
+        wb = (k_bend * dev)[..., None, None] * hb
+        for q in range(6):
+            pq, nq = _PREV[q], _NEXT[q]
+            B[:, pq, :, pq, :] += wa[:, q]
+            B[:, q, :, q, :] += wa[:, q] - wb[:, q]
+            B[:, pq, :, q, :] -= wa[:, q]
+            B[:, q, :, pq, :] -= wa[:, q]
+            B[:, nq, :, nq, :] -= wb[:, q]
+            B[:, nq, :, q, :] += wb[:, q]
+            B[:, q, :, nq, :] += wb[:, q]
+        H = H + B.reshape(M, 12, 12)
+    return E, grad, H
 
 
 def pneumatic_state(x: np.ndarray, t: PneumaticTerm):

@@ -15,10 +15,11 @@ def module_radii(x: np.ndarray, network: Network) -> np.ndarray:
 
 
 def equilibrium_record(network: Network, levels, res: EquilibriumResult,
-                       rd: SensorReadings) -> dict:
+                       rd: SensorReadings, model: str = "spring") -> dict:
     """``foamsim solve`` JSON: energy [N mm], seconds (the solve alone), gradient_norm [N],
-    saddle_escapes (negative-curvature steps the fast solver took out of saddles),
-    and per module id, row, level, center [mm], radius [mm], sensors (output, membrane_strain)."""
+    saddle_escapes (negative-curvature steps the fast solver took out of saddles), model
+    ("spring" | "pneumatic"), and per module id, row, level, center [mm], radius [mm],
+    pressure (gauge [kPa]; null on the spring model), sensors (output, membrane_strain)."""
     x = res.x
     radii = module_radii(x, network)
     rows = network.layout.rows
@@ -29,12 +30,13 @@ def equilibrium_record(network: Network, levels, res: EquilibriumResult,
             rec["row"] = int(rows[m])
         rec.update(level=float(levels[m]), center=x[network.centre[m]].tolist(),
                    radius=float(radii[m]), strain=float(rd.module_strain[m]),
+                   pressure=(None if np.isnan(rd.pressure[m]) else float(rd.pressure[m])),
                    sensors=[{"index": j, "output": float(rd.output[m, j]),
                              "membrane_strain": float(rd.membrane_strain[m, j])}
                             for j in range(6)])
         mods.append(rec)
     return {
-        "layout": network.layout.name, "attachment": network.attachment,
+        "layout": network.layout.name, "model": model, "attachment": network.attachment,
         "sleeve": network.has_sleeve, "solver": res.solver, "energy": res.energy,
         "converged": res.converged, "in_regime": res.in_regime,
         "regime_messages": list(res.regime_messages), "iterations": res.iterations,

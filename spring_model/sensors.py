@@ -26,6 +26,14 @@ Three readings of the compression term (``[sensor] compression``):
   positive: q = -F_o . n. n bisects the outward normals of the module's two membrane edges
   at the node. A neighbour pulling the node outwards (q < 0) adds nothing; with nothing
   attached q = 0. The FEM comparison measures the same normal force.
+
+On the pneumatic model (``[module] model = "pneumatic"``) there are no internal springs:
+k_i (l - r) lhat is replaced by what it stands for, the module interior's load on the node,
+dE/dP_j of its air and core (pressure times the node's share of the perimeter's area change,
+plus any core contact). "vector" then adds the two interiors' loads (their imbalance, as on
+the spring model), "magnitude" their sizes (chiefly the two pressures, not a contact force);
+"squeeze" is the contact force itself (the neighbour's membrane and air acting on the node)
+and is the reading that carries Eq. (1)'s compression on this model.
 """
 from __future__ import annotations
 
@@ -35,7 +43,8 @@ import numpy as np
 
 from .network import SLEEVE, Network
 from .params import Params
-from .physics import spring_constants, spring_forces, spring_geometry
+from .physics import (pneumatic_parts, pneumatic_state, spring_constants, spring_forces,
+                      spring_geometry)
 
 # sigma(e) for the edges at distance 0, 1, 2 (in membrane edges) from the sensor.
 # linear: weight 1 at the sensor falling to 0 at the opposite node (3 edges away),
@@ -59,6 +68,9 @@ class SensorReadings:
         whatever the compression mode
     membrane_strain : (M, 6) mean engineering strain of the two membrane springs at the node
     module_strain : (M,) mean output of each module's 6 sensors (the paper's epsilon_i)
+    pressure : (M,) each module's gauge pressure p - p_atm [kPa] (the hardware's pressure
+        sensor; absolute = this + [module] ambient_pressure); NaN on the spring model, which
+        has no air
     """
     output: np.ndarray
     stretch: np.ndarray
@@ -67,6 +79,7 @@ class SensorReadings:
     squeeze: np.ndarray
     membrane_strain: np.ndarray
     module_strain: np.ndarray
+    pressure: np.ndarray
 
 
 def _ahead(a, k: int):
@@ -112,15 +125,20 @@ def outward_normals(P: np.ndarray) -> np.ndarray:
     return _unit(n)
 
 
-def normal_squeeze(x: np.ndarray, network: Network, f: np.ndarray) -> np.ndarray:
+def normal_squeeze(x: np.ndarray, network: Network, f: np.ndarray,
+                   interior: np.ndarray | None = None) -> np.ndarray:
     """q (M, 6) [N]: minus the outward-normal component of the force that the springs not
-    belonging to the module (neighbour's internal and membrane springs, links, sleeve) exert
-    on its sensor node, at positions x (N, 2) and spring tensions f (S,) [N]. A module owns its
-    internal and membrane springs and the boundary springs on its membrane edges."""
+    belonging to the module (neighbour's internal and membrane springs, links, sleeve) and
+    the neighbours' interiors exert on its sensor node, at positions x (N, 2) and spring
+    tensions f (S,) [N]. A module owns its internal and membrane springs, the boundary
+    springs on its membrane edges and its interior: ``interior`` (M, 6, 2), the force of each
+    module's air and core on its perimeter nodes [N] (pneumatic model; None: none)."""
     a, b = network.springs[:, 0], network.springs[:, 1]
     e = _unit(x[b] - x[a])
     pull = f[:, None] * e                          # force on a; -pull on b
     total = _node_sum(np.concatenate([a, b]), np.concatenate([pull, -pull]), len(x))
+    if interior is not None:
+        total = total + _node_sum(network.perimeter.ravel(), interior.reshape(-1, 2), len(x))
     own = -pull[network.internal]                  # internal spring centre -> node (end b)
     own = own + pull[network.membrane]             # edge j: node j -> j+1 (end a)
     own = own - _ahead(pull[network.membrane], -1)   # edge j-1: node j-1 -> j (end b)
@@ -129,6 +147,8 @@ def normal_squeeze(x: np.ndarray, network: Network, f: np.ndarray) -> np.ndarray
         bd = np.zeros(network.membrane.shape + (2,))
         bd[m, j] = pull[network.boundary]
         own = own + bd - _ahead(bd, -1)
+    if interior is not None:
+        own = own + interior
     F_other = total[network.perimeter] - own
     n = outward_normals(x[network.perimeter])
     return -np.einsum("mjk,mjk->mj", F_other, n)
@@ -139,11 +159,12 @@ class _Terms:
     """Everything Eq. (1) needs at one state, before a weighting or a reading is chosen."""
     edge_tension: np.ndarray      # (M, 6) k_m (l - l_rest) of membrane edge j [N]
     P: np.ndarray                 # (M, 6, 2) sensor positions [mm]
-    f_int: np.ndarray             # (M, 6, 2) own internal-spring force vectors [N]
+    f_int: np.ndarray             # (M, 6, 2) own interior's load at the node [N]
     f_beta: np.ndarray            # (M, 6, 2) the attached body's (neighbour's or sleeve's)
     attached: np.ndarray          # (M, 6) bool
     squeeze: np.ndarray           # (M, 6) normal squeeze q [N]
     membrane_strain: np.ndarray   # (M, 6)
+    pressure: np.ndarray          # (M,) gauge pressure [kPa], NaN without air
 
 
 def _terms(x, network: Network, levels, params: Params, squeeze: bool = True) -> _Terms:
@@ -157,9 +178,18 @@ def _terms(x, network: Network, levels, params: Params, squeeze: bool = True) ->
     C = x[network.centre]                                     # (M, 2)
     ext = l[network.membrane] - sc.l0[network.membrane]       # (M, 6) edge j: node j -> j+1
 
-    # Internal-spring force vectors k_i (l - r) lhat at each sensor, per module.
-    lhat = _unit(P - C[:, None, :])
-    f_int = f[network.internal][..., None] * lhat             # (M, 6, 2)
+    interior = None
+    pressure = np.full(network.n_modules, np.nan)
+    if sc.pneumatic is not None:
+        pressure = 1e3 * pneumatic_state(x, sc.pneumatic)[0]     # MPa -> kPa
+        # the air's and the core's load: dE_interior/dP_j (the internal spring's k (l - r)
+        # lhat, which stands for the air in the spring model)
+        f_int = pneumatic_parts(x, sc.pneumatic, hessian=False).grad[:, :6]
+        interior = -f_int
+    else:
+        # Internal-spring force vectors k_i (l - r) lhat at each sensor, per module.
+        lhat = _unit(P - C[:, None, :])
+        f_int = f[network.internal][..., None] * lhat             # (M, 6, 2)
     nb = network.neighbour
     has_nb = nb >= 0
     jj = np.broadcast_to((np.arange(6) + 3) % 6, nb.shape)
@@ -175,9 +205,10 @@ def _terms(x, network: Network, levels, params: Params, squeeze: bool = True) ->
     attached = has_nb | network.on_sleeve
     strain_e = l[network.membrane] / sc.l0[network.membrane] - 1.0
     return _Terms(edge_tension=km * ext, P=P, f_int=f_int, f_beta=f_beta, attached=attached,
-                  squeeze=(normal_squeeze(x, network, f) * attached if squeeze
+                  squeeze=(normal_squeeze(x, network, f, interior) * attached if squeeze
                            else np.full(attached.shape, np.nan)),
-                  membrane_strain=0.5 * (strain_e + _ahead(strain_e, -1)))
+                  membrane_strain=0.5 * (strain_e + _ahead(strain_e, -1)),
+                  pressure=pressure)
 
 
 def _compression(t: _Terms, mode: str, A: float) -> np.ndarray:
@@ -200,7 +231,7 @@ def sensor_readings(x: np.ndarray, network: Network, levels, params: Params) -> 
     return SensorReadings(output=output, stretch=stretch, compression=comp_vec,
                           compression_magnitude=comp_mag, squeeze=t.squeeze,
                           membrane_strain=t.membrane_strain,
-                          module_strain=output.mean(axis=1))
+                          module_strain=output.mean(axis=1), pressure=t.pressure)
 
 
 def sensor_output(x: np.ndarray, network: Network, levels, params: Params) -> np.ndarray:
