@@ -375,6 +375,9 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--params", default=None, metavar="FILE",
                    help="spring-model parameter TOML, the start of the calibration "
                         "(default: built-in defaults; the FEM takes none)")
+    p.add_argument("--model", default=None, choices=["spring", "pneumatic"],
+                   help="the reduced model to calibrate and bound (default: the parameter "
+                        "file's [module] model)")
     p.add_argument("--no-renders", action="store_true", help="skip the pyvista renders")
     p.set_defaults(func=c.cmd_compare)
 

@@ -627,6 +627,8 @@ def cmd_compare(a) -> int:
         raise InputError(f"--cache {str(cache)!r}: exists and is not a directory; expected a "
                          "directory")
     params = _params(a.params)
+    if a.model is not None:
+        params = params.replace(module={"model": a.model})
     text = _params_text(a.params)
     if a.scheduler is not None:
         from comparisons.tasks import check_scheduler

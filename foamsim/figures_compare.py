@@ -75,8 +75,8 @@ def error_vs_level(path, held_q, ref_q, contexts):
 
 def bound_bars(path, bound: dict, quantities):
     plt = _plt()
-    models = [("withheld", "calibrated"), ("uncalibrated", "defaults"),
-              ("uncalibrated_loadcell", "load cell")]
+    models = [("withheld", "calibrated"), ("uncalibrated", "defaults")] + (
+        [("uncalibrated_loadcell", "load cell")] if bound.get("uncalibrated_loadcell") else [])
     fig, axes = plt.subplots(1, len(quantities), figsize=(3 * len(quantities), 4), dpi=110)
     for a, q in zip(np.atleast_1d(axes), quantities):
         for k, (key, label) in enumerate(models):

@@ -1,7 +1,6 @@
 """The Markdown report of ``foamsim compare`` (a pure function of compare.json's content)."""
 from __future__ import annotations
 
-from comparisons.bound.calibrate import FITTED
 from comparisons.bound.quantities import CLASSES, QUANTITIES, UNITS
 
 
@@ -77,6 +76,7 @@ def markdown(res: dict) -> str:
             L.append(f"- fold {fam}: `{cid}` {_f(m['energy'], '.1f')} / " + ", ".join(
                 ("=" if o["same_energy"] else _f(o["energy"], ".1f"))
                 + f" ({_f(o['max_spring_change_mm'], '.2g')} mm)" for o in m["others"]))
+    fitted = cp["fitted"]
     if "profile_factor" in cp:
         L += ["", "How well the calibration data determine the fitted parameters: the factor "
               "by which each can move, the others re-fitted, with the cost within 1 % "
@@ -85,13 +85,13 @@ def markdown(res: dict) -> str:
                  "the calibration data in at least one fold (" + cp["undetermined_rule"] + "); "
                  "read its fitted values as one point of a flat valley, not as a measurement."
                  if cp["undetermined"] else "every fitted parameter is determined in every fold."),
-              "", "| withheld family | " + " | ".join(FITTED) + " | evaluations |",
-              "|---|" + "---|" * (len(FITTED) + 1)]
+              "", "| withheld family | " + " | ".join(fitted) + " | evaluations |",
+              "|---|" + "---|" * (len(fitted) + 1)]
         for f in res["folds"]:
             pf = f["calibrated_parameters"].get("profile_factor") or {}
             L.append(f"| {f['withheld_family']} | " + " | ".join(
                 "unbounded" if pf.get(k, 0) is None else f"x{_f(pf.get(k), '.3g')}"
-                for k in FITTED)
+                for k in fitted)
                 + f" | {f['calibrated_parameters']['nfev']} |")
     L += ["", "Nearest calibration configuration of each withheld one (same layout; max level "
           "difference over the modules):", ""]
@@ -103,7 +103,9 @@ def markdown(res: dict) -> str:
           "Max over folds (the published bound), the folds pooled, and the uncalibrated models "
           "on every configuration:", ""]
     L += _stats_table(b, [("bound (max over folds)", "withheld"), ("pooled", "withheld_pooled"),
-                          ("defaults", "uncalibrated"), ("load cell", "uncalibrated_loadcell")])
+                          ("defaults", "uncalibrated")]
+                      + ([("load cell", "uncalibrated_loadcell")]
+                         if b.get("uncalibrated_loadcell") else []))
     L += ["", "Per sensor class (pooled withheld; max / rms, n):", "",
           "| quantity | " + " | ".join(CLASSES) + " |", "|---|" + "---|" * len(CLASSES)]
     for q in QUANTITIES:

@@ -17,13 +17,15 @@ parallel MUMPS LDL^T (its factor discarded) has no negative and no null pivot. T
 are solved to ``newton.cg_rtol``, so every rank count and the SciPy backend follow one
 Newton path and return one answer.
 
-What the SciPy backend has and this one does not is refused, never approximated: the
-per-module terms (``[gas] fraction > 0``, ``[module] model = "pneumatic"``). Every rank
+The per-module terms (the pneumatic module's air and core, the spring model's gas) are
+evaluated on every rank owning one of a module's nodes, their 14 x 14 blocks added to the
+owned rows (the pattern then holds every pair of a module's nodes). Every rank
 holds the network record and the spring constants (topology, O(modules)); the Hessian,
 the GAMG hierarchy, MUMPS's work space and the vectors are distributed. petsc4py and mpi4py are imported on first use.
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 
@@ -88,6 +90,12 @@ class Partition:
         sorted by block: its block, local spring and sign (-K_e off the diagonal)
     gmap : (nnz,) source of each CSR entry: component c n_blocks + block (c: xx, xy, yy)
     diag_slot : (n_rows,) data slot of each owned row's diagonal entry
+    mod_ids : (m,) the modules with a node owned here (built ``modules=True``; else empty):
+        their per-module term is evaluated here; mod_nodes (m, 7) their nodes (local, the
+        ``physics.module_nodes`` order); mod_counted (m,) its energy counted here (the
+        centre's owner)
+    mod_slot, mod_src : the per-module blocks' entries in the owned rows, sorted by slot:
+        CSR data slot and index into the local blocks (m, 14, 14) flattened
     """
     nodes: np.ndarray
     n_owned: int
@@ -109,10 +117,18 @@ class Partition:
     blk_neg: np.ndarray
     gmap: np.ndarray
     diag_slot: np.ndarray
+    mod_ids: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, np.int64))
+    mod_nodes: np.ndarray = dataclasses.field(
+        default_factory=lambda: np.zeros((0, 7), np.int64))
+    mod_counted: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, bool))
+    mod_slot: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, np.int64))
+    mod_src: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, np.int64))
 
 
-def partition(network: Network, fixed_dofs, rank: int, size: int) -> Partition:
-    """Rank ``rank``'s share (``Partition``) with the dofs ``fixed_dofs`` held."""
+def partition(network: Network, fixed_dofs, rank: int, size: int,
+              modules: bool = False) -> Partition:
+    """Rank ``rank``'s share (``Partition``) with the dofs ``fixed_dofs`` held; ``modules``:
+    with every pair of each touching module's 7 nodes in the pattern (a per-module term)."""
     owner = node_owner(network, size)
     N = network.n_nodes
     order = np.lexsort((np.arange(N), owner))          # nodes by (owner, id)
@@ -137,6 +153,10 @@ def partition(network: Network, fixed_dofs, rank: int, size: int) -> Partition:
     del touch, link, capped
     owned_nodes = np.flatnonzero(own)
     ends_nat = np.concatenate([a[sid], b[sid]])
+    mn = physics.module_nodes(network) if modules else np.zeros((0, 7), dtype=np.int64)
+    mids = np.flatnonzero(own[mn].any(axis=1)) if modules else np.zeros(0, dtype=np.int64)
+    if modules:
+        ends_nat = np.concatenate([ends_nat, mn[mids].ravel()])
     ghost_nodes = np.setdiff1d(ends_nat, owned_nodes)
     nodes = np.concatenate([owned_nodes, ghost_nodes])
     local = np.full(N, -1, dtype=np.int64)
@@ -164,8 +184,22 @@ def partition(network: Network, fixed_dofs, rank: int, size: int) -> Partition:
     C = np.where((grp == 0) | (grp == 2), la[spr], lb[spr])
     rank_of = np.empty(N, dtype=np.int64)
     rank_of[order] = np.arange(N)
-    ublk, blk_inv = np.unique(R * N + rank_of[nodes[C]], return_inverse=True)
+    skey = R * N + rank_of[nodes[C]]
     del R, C
+    lmod = local[mn[mids]]                                   # (m, 7) local nodes
+    if modules:   # module m, rows (j, u) owned here, columns (k, v): its 7 x 7 node pairs
+        mr = np.broadcast_to(lmod[:, :, None], (len(mids), 7, 7))
+        mc = np.broadcast_to(lmod[:, None, :], (len(mids), 7, 7))
+        msel = np.flatnonzero((mr < n_own).ravel())          # (m, j, k) flat, row owned
+        mkey = mr.ravel()[msel] * N + rank_of[nodes[mc.ravel()[msel]]]
+        del mr, mc
+        ublk = np.unique(np.concatenate([skey, mkey]))
+        blk_inv = np.searchsorted(ublk, skey)
+        mblk = np.searchsorted(ublk, mkey)
+        del mkey
+    else:
+        ublk, blk_inv = np.unique(skey, return_inverse=True)
+    del skey
     by_blk = np.argsort(blk_inv, kind="stable")  # entries by block: a row range's entries
     blk_inv, grp, spr = blk_inv[by_blk], grp[by_blk], spr[by_blk]   # are contiguous
     del by_blk
@@ -202,13 +236,32 @@ def partition(network: Network, fixed_dofs, rank: int, size: int) -> Partition:
             indices[p] = gc[bi[sel], j]
             gmap[p] = (i + j) * nb + bi[sel]          # component xx | xy | yy of block b
     diag = np.flatnonzero(indices == np.repeat(np.arange(rstart, rstart + n_rows), rowlen))
+    mod_slot = mod_src = np.zeros(0, dtype=np.int64)
+    if modules:
+        m_i, jk = np.divmod(msel, 49)
+        j, k = np.divmod(jk, 7)
+        slots, srcs = [], []
+        for u in range(2):
+            row = gr[mblk, u]
+            for v in range(2):
+                ok = (row >= 0) & fc[mblk, v]
+                b_ = mblk[ok]
+                slots.append(indptr[row[ok] - rstart] + off[b_] + (fc[b_, 0] if v else 0))
+                srcs.append(196 * m_i[ok] + 14 * (2 * j[ok] + u) + 2 * k[ok] + v)
+        mod_slot = np.concatenate(slots)
+        mod_src = np.concatenate(srcs)
+        o = np.argsort(mod_slot, kind="stable")
+        mod_slot = mod_slot[o].astype(it)
+        mod_src = mod_src[o].astype(np.int32 if 196 * len(mids) < 2 ** 31 else np.int64)
+        del slots, srcs, o, m_i, jk, j, k, msel, mblk
     return Partition(
         nodes=nodes, n_owned=n_own, spring_ids=sid, ends=ends,
         counted=own[a[sid]], n_capped=n_capped, gindex=gindex, vpos=vpos,
         rstart=rstart, n_rows=n_rows, n_free=n_free, ghosts=ghosts.astype(it),
         indptr=indptr.astype(it), indices=indices, n_blocks=nb,
         blk_inv=blk_inv.astype(small), blk_spring=spr.astype(small), blk_neg=(grp == 1) | (grp == 2),
-        gmap=gmap, diag_slot=diag)
+        gmap=gmap, diag_slot=diag, mod_ids=mids, mod_nodes=lmod,
+        mod_counted=own[network.centre[mids]], mod_slot=mod_slot, mod_src=mod_src)
 
 
 def _release_free_memory() -> None:
@@ -249,7 +302,8 @@ def hessian_data(pt: Partition, blocks: np.ndarray) -> np.ndarray:
 class _State:
     """One point of the distributed problem: X (local dofs), E (global), g (owned rows),
     l, dx, dy, c, blocks (3 s,) over the local springs; directions nx, ny on first use."""
-    __slots__ = ("X", "E", "g", "l", "dx", "dy", "c", "blocks", "ident", "_n", "_psd")
+    __slots__ = ("X", "E", "g", "l", "dx", "dy", "c", "blocks", "ident", "_n", "_psd",
+                 "mblocks", "_mpsd")
 
     @property
     def nx(self):
@@ -281,23 +335,13 @@ class DistributedSolver:
         self.max_escapes = max_escapes
         self.saddle_escapes = 0
         self.far = far_node(network)
-        self.part = partition(network, internal_fixed_dofs(network, self.far),
-                              self.comm.rank, self.comm.size)
-        _release_free_memory()
-        pt = self.part
         from mpi4py import MPI
         self._MPI = MPI
-        if not self.comm.allreduce(len(pt.diag_slot) == pt.n_rows, op=MPI.LAND):
-            raise InputError("a free node without springs: the reduced Hessian is singular")
-        self._own = np.flatnonzero(pt.gindex[:2 * pt.n_owned] >= 0)
-        self._vec = self.PETSc.Vec().createGhost(pt.ghosts, size=(pt.n_rows, pt.n_free),
-                                                 comm=self.comm)
-        self._xv = self.PETSc.Vec().createMPI((pt.n_rows, pt.n_free), comm=self.comm)
-        self._yv = self._xv.duplicate()
-        self._near_null = self._rigid_motions(lattice_positions(network, 1.0))
         self._mats = {}
         self._mat_of = {}           # role -> state ident whose matrix it holds
         self._ids = itertools.count()
+        self._term = self._term_counted = None   # the per-module term on the local modules
+        self._build(modules=False)
         self._pc = None
         self._pc_key = None
         self._stale = False
@@ -310,6 +354,42 @@ class DistributedSolver:
         self.pc_setups = 0
         self.certificates = 0
         self.certificate_seconds = 0.0     # in positive_definite (the MUMPS inertia)
+
+    def _build(self, modules: bool) -> None:
+        """The partition (``modules``: with the per-module term's node pairs) and what
+        depends on it: the ghosted vector, the work vectors, the near null space; matrices
+        are made again on first use."""
+        for role in list(self._mats):
+            self.release(role)
+        self._mat_of.clear()
+        self.part = partition(self.network, internal_fixed_dofs(self.network, self.far),
+                              self.comm.rank, self.comm.size, modules=modules)
+        _release_free_memory()
+        pt = self.part
+        self._modules = modules
+        if not self.comm.allreduce(len(pt.diag_slot) == pt.n_rows, op=self._MPI.LAND):
+            raise InputError("a free node without springs: the reduced Hessian is singular")
+        self._own = np.flatnonzero(pt.gindex[:2 * pt.n_owned] >= 0)
+        self._vec = self.PETSc.Vec().createGhost(pt.ghosts, size=(pt.n_rows, pt.n_free),
+                                                 comm=self.comm)
+        self._xv = self.PETSc.Vec().createMPI((pt.n_rows, pt.n_free), comm=self.comm)
+        self._yv = self._xv.duplicate()
+        self._near_null = self._rigid_motions(lattice_positions(self.network, 1.0))
+        # local dofs (m, 14) of the local modules' nodes, (node j, axis) as 2 j + axis
+        self._mdofs = (2 * pt.mod_nodes[:, :, None] + np.arange(2)).reshape(-1, 14)
+
+    def _set_constants(self, sc: physics.SpringConstants) -> None:
+        """The local springs' constants and the per-module term on the local modules (the
+        partition rebuilt with the module node pairs on the first solve that has one)."""
+        if sc.has_module_term and not self._modules:
+            self._build(modules=True)
+        pt = self.part
+        self._k, self._l0 = sc.k[pt.spring_ids], sc.l0[pt.spring_ids]
+        self._term = self._term_counted = None
+        if sc.has_module_term:
+            self._term = local_module_term(sc, pt.mod_ids, pt.mod_nodes)
+            c = pt.mod_counted
+            self._term_counted = local_module_term(sc, pt.mod_ids[c], pt.mod_nodes[c])
 
     # -- vectors -----------------------------------------------------------------------
     def _local(self, v) -> np.ndarray:
@@ -391,6 +471,15 @@ class DistributedSolver:
         np.multiply(c, dy, out=f)
         gl += np.bincount(e[1], f, n)
         gl -= np.bincount(e[3], f, n)
+        mblocks = None
+        if self._term is not None:       # the per-module term of the local modules
+            xl = X.reshape(-1, 2)
+            mp = physics.module_parts(xl, self._term)
+            E += self.comm.allreduce(physics.module_parts(xl, self._term_counted,
+                                                          hessian=False).E)
+            gl += np.bincount(self._mdofs.ravel(), mp.grad.reshape(len(mp.grad), 14).ravel(),
+                              n)
+            mblocks = mp.blocks
         g = np.empty(pt.n_rows)
         g[pt.vpos[self._own]] = gl[self._own]
         del gl
@@ -405,8 +494,17 @@ class DistributedSolver:
         del f, w
         st = _State()
         st.X, st.E, st.g, st.l, st.dx, st.dy, st.c, st.blocks = X, E, g, l, dx, dy, c, blocks
+        st.mblocks, st._mpsd = mblocks, None
         st.ident = next(self._ids)
         return st
+
+    def _module_psd(self, st: _State):
+        """The per-module term's PSD-model blocks at st (None without a term)."""
+        if self._term is None:
+            return None
+        if st._mpsd is None:
+            st._mpsd = physics.module_parts(st.X.reshape(-1, 2), self._term, psd=True).blocks
+        return st._mpsd
 
     def _psd_blocks(self, st: _State) -> np.ndarray:
         k = self._k
@@ -430,8 +528,9 @@ class DistributedSolver:
         blocks[2 * s:] += c
         return blocks
 
-    def matrix(self, blocks, role: str = "H"):
-        """The reduced Hessian (distributed AIJ) from local spring blocks (3 s,), in the
+    def matrix(self, blocks, role: str = "H", mblocks=None):
+        """The reduced Hessian (distributed AIJ) from local spring blocks (3 s,) and the
+        local modules' blocks ``mblocks`` (m, 14, 14) of a per-module term, in the
         workspace's matrix for ``role`` ("H": the Hessian; "P": the V-cycle's PSD model; the
         workspace owns both, see ``release``). Each is preallocated once from the CSR
         pattern, which never changes, and refilled by batches of FILL_ROWS rows, each from
@@ -457,6 +556,10 @@ class DistributedSolver:
             e0, e1 = (int(e) for e in np.searchsorted(      # (its dtype: no cast of blk_inv)
                 pt.blk_inv, np.array([b0, b1], dtype=pt.blk_inv.dtype)))
             v = block_sums(pt, blocks, b0, b1, e0, e1)[comp, blk - b0]
+            if mblocks is not None:
+                i0, i1 = np.searchsorted(pt.mod_slot, [p0, p1])
+                v += np.bincount(pt.mod_slot[i0:i1] - p0,
+                                 mblocks.reshape(-1)[pt.mod_src[i0:i1]], p1 - p0)
             A.setValuesIJV((pt.indptr[r0:r1 + 1] - p0).astype(it, copy=False),
                            pt.indices[p0:p1].astype(it, copy=False), v,
                            rowmap=np.arange(pt.rstart + r0, pt.rstart + r1, dtype=it))
@@ -475,7 +578,7 @@ class DistributedSolver:
         """One GAMG V-cycle of the PSD model at st shifted by ``shift`` I (a
         preconditioner)."""
         PETSc = self.PETSc
-        A = self.matrix(self._psd_blocks(st), role="P")
+        A = self.matrix(self._psd_blocks(st), role="P", mblocks=self._module_psd(st))
         A.shift(shift)
         A.setNearNullSpace(PETSc.NullSpace().create(vectors=self._near_null, comm=self.comm))
         pc = PETSc.PC().create(comm=self.comm)
@@ -490,7 +593,7 @@ class DistributedSolver:
     def _hessian(self, st: _State):
         """The Hessian at st (the workspace's "H" matrix, refilled only for a new state)."""
         if self._mat_of.get("H") != st.ident or "H" not in self._mats:
-            self.matrix(st.blocks, role="H")
+            self.matrix(st.blocks, role="H", mblocks=st.mblocks)
             self._mat_of["H"] = st.ident
         return self._mats["H"]
 
@@ -498,17 +601,13 @@ class DistributedSolver:
     def minimise(self, x0, sc: physics.SpringConstants, gtol: float, max_iterations: int):
         """``newton.minimise`` from x0 (N, 2, internal gauge) at the spring constants sc.
         Returns (x (N, 2) on every rank, E, iterations, None, energy history)."""
-        if sc.has_module_term:
-            raise InputError("distributed solve with a per-module term (gas, pneumatic): not "
-                             "distributed; expected [gas] fraction = 0 and model 'spring', or "
-                             "a serial solve")
+        self._set_constants(sc)
         pt = self.part
-        self._k, self._l0 = sc.k[pt.spring_ids], sc.l0[pt.spring_ids]
         self._mat_of.clear()
         X0 = np.ascontiguousarray(x0[pt.nodes], dtype=float).reshape(-1)
         try:
             m = newton.minimise(self, X0, gtol, max_iterations, self.certificate,
-                                self.max_escapes)
+                                self.max_escapes, per_spring=not sc.has_module_term)
         finally:
             self._drop_pc()
             self.release("P")
@@ -517,8 +616,8 @@ class DistributedSolver:
 
     def state_at(self, x, sc: physics.SpringConstants) -> _State:
         """The state at x (N, 2, internal gauge) for spring constants sc (collective)."""
+        self._set_constants(sc)
         pt = self.part
-        self._k, self._l0 = sc.k[pt.spring_ids], sc.l0[pt.spring_ids]
         return self.evaluate(np.ascontiguousarray(x[pt.nodes], dtype=float).reshape(-1))
 
     def to_internal(self, x):
@@ -561,6 +660,10 @@ class DistributedSolver:
         m = len(vl)
         ol = np.bincount(e[0], fx, m) - np.bincount(e[2], fx, m)
         ol += np.bincount(e[1], fy, m) - np.bincount(e[3], fy, m)
+        mb = self._module_psd(st)
+        if mb is not None:
+            vm = vl[self._mdofs]                                  # (m, 14)
+            ol += np.bincount(self._mdofs.ravel(), np.einsum("mab,mb->ma", mb, vm).ravel(), m)
         out = np.empty(self.part.n_rows)
         out[self.part.vpos[self._own]] = ol[self._own]
         return out
@@ -670,11 +773,16 @@ class DistributedSolver:
 
 
 def check_supported(params: Params) -> None:
-    """InputError unless the distributed solver has every term ``params`` switches on."""
-    if params.gas.fraction > 0:
-        raise InputError(f"distributed solve with [gas] fraction = {params.gas.fraction:g}: "
-                         "the gas term is not distributed; expected fraction = 0, or a "
-                         "serial solve")
-    if params.module.pneumatic:
-        raise InputError("distributed solve with [module] model = 'pneumatic': its per-module "
-                         "term is not distributed; expected model 'spring', or a serial solve")
+    """InputError unless the distributed solver has every term ``params`` switches on (it
+    has all of them)."""
+
+
+def local_module_term(sc: physics.SpringConstants, ids, nodes) -> physics.SpringConstants:
+    """Spring constants carrying only the per-module term of modules ``ids``, on local node
+    numbers ``nodes`` (m, 7) (for ``physics.module_parts`` on local positions)."""
+    if sc.pneumatic is not None:
+        t = dataclasses.replace(sc.pneumatic, nodes=nodes, n=sc.pneumatic.n[ids])
+        return physics.SpringConstants(k=sc.k[:0], l0=sc.l0[:0], pneumatic=t)
+    g = sc.gas
+    return physics.SpringConstants(k=sc.k[:0], l0=sc.l0[:0], gas=physics.GasTerm(
+        nodes=nodes[:, :6], c=g.c[ids], A_ref=g.A_ref[ids]))

@@ -75,7 +75,7 @@ def loadcell_spring(levels, params: Params, max_compression: float = 4.0, n_step
         raise InputError(f"max_compression = {max_compression}: expected 0 < delta < r_min")
     curves = [module_force_curve(v, params, max_compression, n_steps) for v in s]
     k = [float(np.polyfit(d, f, 1)[0]) for d, f in curves]
-    return {"model": "spring", "levels": s.tolist(), "k_module": k,
+    return {"model": params.module.model, "levels": s.tolist(), "k_module": k,
             "compression": [c[0].tolist() for c in curves],
             "force": [c[1].tolist() for c in curves],
             "k_membrane": params.module.k_membrane}

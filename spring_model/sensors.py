@@ -154,6 +154,35 @@ def normal_squeeze(x: np.ndarray, network: Network, f: np.ndarray,
     return -np.einsum("mjk,mjk->mj", F_other, n)
 
 
+def interior_load(x: np.ndarray, network: Network, sc, f: np.ndarray | None = None):
+    """(M, 6, 2) [N] each module interior's load at its sensor nodes, dE_interior/dP_j: the
+    internal spring's k_i (l - r) lhat (spring model) or the air's and the core's
+    (pneumatic model). The force on the node is minus this. ``f``: the spring tensions, if
+    at hand."""
+    if sc.pneumatic is not None:
+        return pneumatic_parts(x, sc.pneumatic, hessian=False).grad[:, :6]
+    f = spring_forces(x, network, sc) if f is None else f
+    lhat = _unit(x[network.perimeter] - x[network.centre][:, None, :])
+    return f[network.internal][..., None] * lhat
+
+
+def attached_sensors(network: Network) -> np.ndarray:
+    """(M, 6) bool: a neighbour or the sleeve is attached at the sensor."""
+    return (network.neighbour >= 0) | network.on_sleeve
+
+
+def squeeze_force(x: np.ndarray, network: Network, sc, f: np.ndarray | None = None,
+                  f_int: np.ndarray | None = None) -> np.ndarray:
+    """The normal squeeze q (M, 6) [N] (``normal_squeeze`` with the modules' interiors),
+    0 at free sensors. ``f``, ``f_int``: the spring tensions and ``interior_load``, if at
+    hand."""
+    f = spring_forces(x, network, sc) if f is None else f
+    interior = None
+    if sc.pneumatic is not None:
+        interior = -(interior_load(x, network, sc) if f_int is None else f_int)
+    return normal_squeeze(x, network, f, interior) * attached_sensors(network)
+
+
 @dataclass(frozen=True)
 class _Terms:
     """Everything Eq. (1) needs at one state, before a weighting or a reading is chosen."""
@@ -175,21 +204,12 @@ def _terms(x, network: Network, levels, params: Params, squeeze: bool = True) ->
     f = spring_forces(x, network, sc)                        # tension [N]
     _, l = spring_geometry(x, network)
     P = x[network.perimeter]                                  # (M, 6, 2)
-    C = x[network.centre]                                     # (M, 2)
     ext = l[network.membrane] - sc.l0[network.membrane]       # (M, 6) edge j: node j -> j+1
 
-    interior = None
     pressure = np.full(network.n_modules, np.nan)
     if sc.pneumatic is not None:
         pressure = 1e3 * pneumatic_state(x, sc.pneumatic)[0]     # MPa -> kPa
-        # the air's and the core's load: dE_interior/dP_j (the internal spring's k (l - r)
-        # lhat, which stands for the air in the spring model)
-        f_int = pneumatic_parts(x, sc.pneumatic, hessian=False).grad[:, :6]
-        interior = -f_int
-    else:
-        # Internal-spring force vectors k_i (l - r) lhat at each sensor, per module.
-        lhat = _unit(P - C[:, None, :])
-        f_int = f[network.internal][..., None] * lhat             # (M, 6, 2)
+    f_int = interior_load(x, network, sc, f)                    # (M, 6, 2)
     nb = network.neighbour
     has_nb = nb >= 0
     jj = np.broadcast_to((np.arange(6) + 3) % 6, nb.shape)
@@ -205,7 +225,7 @@ def _terms(x, network: Network, levels, params: Params, squeeze: bool = True) ->
     attached = has_nb | network.on_sleeve
     strain_e = l[network.membrane] / sc.l0[network.membrane] - 1.0
     return _Terms(edge_tension=km * ext, P=P, f_int=f_int, f_beta=f_beta, attached=attached,
-                  squeeze=(normal_squeeze(x, network, f, interior) * attached if squeeze
+                  squeeze=(squeeze_force(x, network, sc, f, f_int) if squeeze
                            else np.full(attached.shape, np.nan)),
                   membrane_strain=0.5 * (strain_e + _ahead(strain_e, -1)),
                   pressure=pressure)

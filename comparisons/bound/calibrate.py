@@ -1,15 +1,19 @@
-"""Calibrate the spring model's free parameters to a reference on calibration configs only.
+"""Calibrate the reduced model's free parameters to a reference on calibration configs only.
 
-Equilibrium depends only on stiffness ratios, so k_membrane stays fixed (from the virtual
-membrane pull); fitted: k_internal_min and k_internal_max, spring-model parameters only, with
-k_membrane <= k_internal_min <= k_internal_max (paper Fig. 2e), by Nelder-Mead on cold
+Spring model: equilibrium depends only on stiffness ratios, so k_membrane stays fixed (from
+the virtual membrane pull); fitted: k_internal_min and k_internal_max, with k_membrane <=
+k_internal_min <= k_internal_max (paper Fig. 2e). Pneumatic model: the air sets an absolute
+force scale, so the membrane's k_membrane and membrane_rest_length are fitted (the air
+amount follows the hardware radius; ``params.air_amount``). Both by Nelder-Mead on cold
 solves. A and the sensor reading are never fitted (A would enter both sides' Eq. (1) and a
 fit removes the compression term; issue 11): the Eq. (1) output is compared as a function of
 A instead (``compare.output_error_by_A``). Residuals: each quantity's error divided by that
 quantity's RMS over the reference, so strains and forces weigh alike; radius and sensor
 positions (x, y relative to the centre) by the RMS of the radius growth r - r_min, so that
-geometry counts by how far the modules inflate, not by their size. ``contact_force`` and
-``internal_force`` are not fitted (see QUANTITIES_FITTED).
+geometry counts by how far the modules inflate, not by their size. Eq. (1)'s two force
+terms are fitted too: the stretch vector and the normal squeeze [N], each by its reference
+RMS, every quantity with weight 1 (``FIT_WEIGHTS``). ``contact_force`` and
+``internal_force`` are compared, not fitted.
 """
 from __future__ import annotations
 
@@ -30,13 +34,15 @@ from spring_model.equilibrium import lattice_guess, solve_equilibrium
 from .configs import Config
 from .quantities import fitted_quantities, spring_quantities
 
-FITTED = ("k_internal_min", "k_internal_max")
-# Contact forces are compared, not fitted: the spring model's are 3-8x the FEM's wherever
-# neighbours differ (one stiff internal spring sets both the free radius and the squeeze
-# stiffness), and fitting them traded the geometry away (withheld radius RMS 3.2 mm instead
-# of 0.05 mm with the defaults; `foamsim compare` at commit be92faf). What users read
-# (geometry, strain, membrane force, Eq. 1 output) is what the calibration serves.
-QUANTITIES_FITTED = ("radius", "rel_position", "membrane_strain", "hoop_force")
+FITTED = ("k_internal_min", "k_internal_max")              # the spring model's
+FITTED_BY_MODEL = {"spring": FITTED,
+                   "pneumatic": ("k_membrane", "membrane_rest_length")}
+# Geometry, membrane strain and force, and the two force terms of Eq. (1) that the sensor
+# reads (stretch vector, normal squeeze); the radial contact and internal forces are compared
+# only (the spring model has no counterpart of the FEM's contact patch pressure).
+QUANTITIES_FITTED = ("radius", "rel_position", "membrane_strain", "hoop_force",
+                     "stretch_force", "squeeze_force")
+FIT_WEIGHTS = {q: 1.0 for q in QUANTITIES_FITTED}   # on top of each quantity's RMS
 GEOMETRIC = ("radius", "rel_position")   # normalised by the RMS inflation r - r_min
 # Solves to EVAL_GTOL, far tighter than the parameter file's gtol (1e-5 N): the fit's
 # derivatives are taken at these equilibria (implicitly). Clear of float64's floor: a stiff
@@ -60,9 +66,15 @@ PROBE_SHIFT_MM = 6.0
 DISTINCT_MM = 0.1
 
 
+def fitted_names(params: Params) -> tuple:
+    """The parameters the calibration fits for the parameters' model."""
+    return FITTED_BY_MODEL[params.module.model]
+
+
 def with_theta(params: Params, theta) -> Params:
-    kmin, kmax = theta
-    return params.replace(module={"k_internal_min": float(kmin), "k_internal_max": float(kmax)})
+    """``params`` with the model's fitted parameters (``fitted_names`` order) set to theta."""
+    names = fitted_names(params)
+    return params.replace(module={n: float(v) for n, v in zip(names, theta)})
 
 
 class SpringEvaluator:
@@ -292,7 +304,7 @@ K_INTERNAL_CAP = 1e3     # [N/mm]
 
 def calibrate(configs: list[Config], reference, params: Params, theta0=None,
               extra=(), method: str = "nelder-mead") -> Calibration:
-    """Fit of (k_internal_min, k_internal_max) in log space, minimising 1/2 |r|^2.
+    """Fit of the model's parameters (``fitted_names``) in log space, minimising 1/2 |r|^2.
 
     ``reference``: a list of per-config quantity dicts (QUANTITIES_FITTED). Bounds:
     k_internal_max >= k_internal_min >= k_membrane (the floor; paper Fig. 2e measured the
@@ -319,15 +331,19 @@ def calibrate(configs: list[Config], reference, params: Params, theta0=None,
     grow = np.concatenate([np.ravel(r["radius"]) - params.module.r_min for r in ref0])
     for q in GEOMETRIC:
         norms[q] = float(np.sqrt(np.mean(grow ** 2))) or 1.0
-    names = FITTED + tuple(e[0] for e in extra)
+    pneu = params.module.pneumatic
+    base = fitted_names(params)
+    names = base + tuple(e[0] for e in extra)
     t0 = np.array(list(theta0 if theta0 is not None else
-                       [params.module.k_internal_min, params.module.k_internal_max])
+                       [getattr(params.module, n) for n in base])
                   + [e[2] for e in extra], dtype=float)
-    # unknowns: log k_internal_min >= log k_membrane, log(k_internal_max / k_internal_min)
-    # >= 0 (k_i rises with the level, paper Fig. 2e; the parameter file refuses the reverse),
-    # log of each extra
+    # unknowns: spring model: log k_internal_min >= log k_membrane, log(k_internal_max /
+    # k_internal_min) >= 0 (k_i rises with the level, paper Fig. 2e; the parameter file
+    # refuses the reverse); pneumatic: log k_membrane, log membrane_rest_length; log of each
+    # extra
     def full(z):
-        return np.concatenate([[np.exp(z[0]), np.exp(z[0] + z[1])], np.exp(z[2:])])
+        head = np.exp(z[:2]) if pneu else [np.exp(z[0]), np.exp(z[0] + z[1])]
+        return np.concatenate([head, np.exp(z[2:])])
 
     def params_of(th):
         p = with_theta(params, th[:2])
@@ -339,7 +355,7 @@ def calibrate(configs: list[Config], reference, params: Params, theta0=None,
 
     def resid(z):
         th = full(z)
-        if th[1] > K_INTERNAL_CAP * (1 + 1e-12) and n_res:
+        if th[0 if pneu else 1] > K_INTERNAL_CAP * (1 + 1e-12) and n_res:
             return np.full(n_res[0], 1e3)        # infeasible (K_INTERNAL_CAP)
         try:
             qs = ev.quantities(params_of(th), fitted_only=True)
@@ -350,7 +366,8 @@ def calibrate(configs: list[Config], reference, params: Params, theta0=None,
             if not n_res:
                 raise
             return np.full(n_res[0], 1e3)
-        out = np.concatenate([((np.ravel(m[q]) - np.ravel(r[q])) / norms[q])[mk[q]]
+        out = np.concatenate([(FIT_WEIGHTS[q] * (np.ravel(m[q]) - np.ravel(r[q])) / norms[q])
+                              [mk[q]]
                               for m, r, mk in zip(qs, ref0, masks) for q in QUANTITIES_FITTED])
         n_res[:] = [len(out)]
         return out
@@ -361,17 +378,20 @@ def calibrate(configs: list[Config], reference, params: Params, theta0=None,
         eye = np.eye(len(z))
         curves = [lambda t, j=j: params_of(full(z + t * eye[j])) for j in range(len(z))]
         # z[1] = log(k_max / k_min) >= 0: one-sided at its bound
-        _, d = ev.jacobian(curves, forward={1} if z[1] < IMPLICIT_EPS else ())
-        cols = [np.concatenate([(np.ravel(per[j][q]) / norms[q])[mk[q]]
+        _, d = ev.jacobian(curves, forward={1} if not pneu and z[1] < IMPLICIT_EPS else ())
+        cols = [np.concatenate([(FIT_WEIGHTS[q] * np.ravel(per[j][q]) / norms[q])[mk[q]]
                                 for per, mk in zip(d, masks) for q in QUANTITIES_FITTED])
                 for j in range(len(z))]
         return np.column_stack(cols)
 
-    floor = np.log(params.module.k_membrane)
-    z0 = np.concatenate([[max(np.log(t0[0]), floor), max(np.log(t0[1] / t0[0]), 1e-6)],
-                         np.log(t0[2:])])
-    lo = np.full(len(z0), -np.inf)
-    lo[0], lo[1] = floor, 0.0
+    lo = np.full(len(t0), -np.inf)
+    if pneu:
+        z0 = np.log(t0)
+    else:
+        floor = np.log(params.module.k_membrane)
+        z0 = np.concatenate([[max(np.log(t0[0]), floor), max(np.log(t0[1] / t0[0]), 1e-6)],
+                             np.log(t0[2:])])
+        lo[0], lo[1] = floor, 0.0
     for k, e in enumerate(extra):
         if len(e) > 3:
             lo[2 + k] = np.log(e[3])
@@ -398,7 +418,7 @@ def calibrate(configs: list[Config], reference, params: Params, theta0=None,
     # (one-sided where k_internal_max = k_internal_min: the parameter file refuses the reverse)
     cols = []
     for j, e in enumerate(np.eye(len(z))):
-        if j == 1 and z[1] < PROFILE_STEP:
+        if j == 1 and not pneu and z[1] < PROFILE_STEP:
             cols.append((resid(z + PROFILE_STEP * e) - r) / PROFILE_STEP)
         else:
             cols.append((resid(z + PROFILE_STEP * e) - resid(z - PROFILE_STEP * e))
@@ -406,12 +426,13 @@ def calibrate(configs: list[Config], reference, params: Params, theta0=None,
     J = np.column_stack(cols)
     # the profile in (log k_min, log k_max, log extras): z -> that basis is linear
     T = np.eye(len(z0))
-    T[1, 0] = 1.0                                    # log k_max = z0 + z1
+    if not pneu:
+        T[1, 0] = 1.0                                # log k_max = z0 + z1
     pf = profile_factors(J @ np.linalg.inv(T), 0.5 * float(r @ r))
     at_floor = tuple(n for n, zi, b in zip(names, z, lo) if zi - b < AT_FLOOR_TOL)
     # z1 at 0 means k_max = k_min, not a floor of k_max
     at_floor = tuple(n for n in at_floor if n != "k_internal_max")
-    at_cap = th[1] > K_INTERNAL_CAP * (1 - 1e-3)
+    at_cap = th[0 if pneu else 1] > K_INTERNAL_CAP * (1 - 1e-3)
     return Calibration(theta=dict(zip(names, map(float, th))), cost=cost, nfev=nfev,
                        success=ok, message=msg, perturbed=tuple(sorted(ev.perturbed)),
                        profile_factor={k: float(f) if np.isfinite(f) else None

@@ -36,8 +36,8 @@ from spring_model.records import to_json
 from . import extension as ext
 from spring_model.params import COMPRESSIONS
 
-from .calibrate import (FITTED, PROFILE_RISE, QUANTITIES_FITTED, UNDETERMINED_FACTOR,
-                        Calibration, SpringEvaluator, calibrate, with_theta)
+from .calibrate import (FIT_WEIGHTS, PROFILE_RISE, QUANTITIES_FITTED, UNDETERMINED_FACTOR,
+                        Calibration, SpringEvaluator, calibrate, fitted_names, with_theta)
 from .configs import Config, envelope, folds, nearest_calibration
 from .fem_sweep import default_cache_dir, raise_failures
 from .metrics import entry_errors, error_stats, stats_by_class
@@ -303,12 +303,14 @@ class ComparisonResult:
         return to_json(self.record)
 
 
-def fits_key(fold, keys: dict, params_text: str) -> str:
+def fits_key(fold, keys: dict, params_text: str, model: str = "spring") -> str:
     """Cache key of one fold's fits: its calibration configurations' FEM cache keys (which
     hold the configuration, mesh, FEM code), the load cell's (k_membrane), the whole
-    parameter file and the spring-side code (spring_model, comparisons/bound)."""
+    parameter file, the module model fitted and the spring-side code (spring_model,
+    comparisons/bound)."""
     h = hashlib.sha256(json.dumps({"cal": [keys[i] for i in fold.calibration],
-                                   "loadcell": keys["loadcell"], "params": params_text},
+                                   "loadcell": keys["loadcell"], "params": params_text,
+                                   **({"model": model} if model != "spring" else {})},
                                   sort_keys=True).encode())
     root = Path(__file__).resolve().parents[2]
     for d in ("spring_model", "comparisons/bound"):
@@ -333,14 +335,14 @@ def run_fold(fold, by_id, fem_q, ctx, p_km: Params, fits: dict | None = None
         warnings.simplefilter("ignore", RuntimeWarning)
         cal = (Calibration.from_dict(fits["base"]) if fits else
                calibrate(cal_cfgs, ref_cal, p_km))
-        p_cal = with_theta(p_km, [cal.theta[k] for k in FITTED])
+        p_cal = with_theta(p_km, [cal.theta[k] for k in fitted_names(p_km)])
         ev_cal, ev_held = SpringEvaluator(cal_cfgs, p_cal), SpringEvaluator(held_cfgs, p_cal)
         cal_q = ev_cal.quantities(p_cal)
         held_q = ev_held.quantities(p_cal)
         multistable = {**ev_cal.other_states(p_cal), **ev_held.other_states(p_cal)}
     qs = list(QUANTITIES)
     sources = largest_sources(cal_q, ref_cal, [(i, ctx[i]) for i in fold.calibration])
-    cands = ext.candidates_for(sources)
+    cands = ext.candidates_for(sources, p_km.module.model)
     top = next((s_["name"] for s_ in sources if s_["name"] in cands[0].targets), "none")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
@@ -444,7 +446,7 @@ def run(subset="full", *, h=1.0, workers=2, scheduler=None, cache_dir=None, para
         note("compare", f"fold {fds[k].withheld_family} withheld done (calibrated on "
                         f"{len(fds[k].calibration)})", n_done[0], len(fds))
     fit_dir = Path(cache_dir or default_cache_dir()) / "fits"
-    fkeys = [fits_key(fd, sw["keys"], params_text) for fd in fds]
+    fkeys = [fits_key(fd, sw["keys"], params_text, params.module.model) for fd in fds]
     old = []
     for k in fkeys:
         try:
@@ -483,11 +485,15 @@ def run(subset="full", *, h=1.0, workers=2, scheduler=None, cache_dir=None, para
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         dq = SpringEvaluator(cfgs, params).quantities(params)
-        p_lc, lc_theta = loadcell_params(params, lc)
-        lq = SpringEvaluator(cfgs, p_lc).quantities(p_lc)
+        # the load cell's k(s) sets the spring model's internal springs; the pneumatic
+        # model has none (its squeeze stiffness follows from the air)
+        p_lc, lc_theta = (loadcell_params(params, lc) if not params.module.pneumatic
+                          else (None, None))
+        lq = SpringEvaluator(cfgs, p_lc).quantities(p_lc) if p_lc is not None else None
     all_ref = [fem_q[c.id] for c in cfgs]
     uncal = relative_rms(summary(stats_by_class(dq, all_ref, qs)), all_ref)
-    uncal_lc = relative_rms(summary(stats_by_class(lq, all_ref, qs)), all_ref)
+    uncal_lc = (relative_rms(summary(stats_by_class(lq, all_ref, qs)), all_ref)
+                if lq is not None else None)
 
     hctx = [(i, ctx[i]) for i in held_ids]
     by_level, by_diff = {}, {}
@@ -536,8 +542,10 @@ def run(subset="full", *, h=1.0, workers=2, scheduler=None, cache_dir=None, para
                         for q in qs}
     # the extension, pooled over folds (each fold chose and fitted its own on its calibration)
     chosen = sorted({f["extension"]["name"] for f in fold_recs})
+    fitted = fitted_names(params)
     res = {
         "subset": subset,
+        "model": params.module.model,
         "families": {f: [c.id for c in cfgs if c.family == f]
                      for f in dict.fromkeys(c.family for c in cfgs)},
         "configs": {c.id: asdict(c) for c in cfgs},
@@ -557,15 +565,24 @@ def run(subset="full", *, h=1.0, workers=2, scheduler=None, cache_dir=None, para
         "reference_uncertainty": unc,
         "plane_strain_check": embedded_plane_strain(),
         "calibrated_parameters": {
-            "k_membrane": km_fem, "k_membrane_source": "FEM membrane pull (fixed, not fitted)",
-            "fitted": list(FITTED), "fitted_quantities": list(QUANTITIES_FITTED),
+            "k_membrane": km_fem,
+            "k_membrane_source": ("FEM membrane pull (the start of the fit)"
+                                  if params.module.pneumatic else
+                                  "FEM membrane pull (fixed, not fitted)"),
+            "fitted": list(fitted), "fitted_quantities": list(QUANTITIES_FITTED),
+            "fit_weights": dict(FIT_WEIGHTS),
+            "fit_weights_note": "each quantity's error divided by its reference RMS over the "
+                                "calibration set (geometry by the RMS inflation r - r_min), "
+                                "then multiplied by its weight",
             "fitted_on": "each fold's calibration configurations only",
-            "method": "Nelder-Mead on cold solves, k_membrane <= k_internal_min <= "
-                      "k_internal_max (calibrate.calibrate)",
+            "method": ("Nelder-Mead on cold solves in log k_membrane, log "
+                       "membrane_rest_length (calibrate.calibrate)" if params.module.pneumatic
+                       else "Nelder-Mead on cold solves, k_membrane <= k_internal_min <= "
+                            "k_internal_max (calibrate.calibrate)"),
             "at_floor": {f["withheld_family"]: f["calibrated_parameters"]["at_floor"]
                          for f in fold_recs},
             "per_fold": {f["withheld_family"]: {k: f["calibrated_parameters"][k]
-                                                for k in FITTED} for f in fold_recs},
+                                                for k in fitted} for f in fold_recs},
             # how far each parameter can move, the others re-fitted, within 1 % of the cost
             "profile_factor": {f["withheld_family"]: f["calibrated_parameters"]["profile_factor"]
                                for f in fold_recs},
@@ -576,8 +593,7 @@ def run(subset="full", *, h=1.0, workers=2, scheduler=None, cache_dir=None, para
                                  "(calibrate.profile_factors)"},
         "uncalibrated_parameters": {
             "defaults": {"k_membrane": params.module.k_membrane,
-                         "k_internal_min": params.module.k_internal_min,
-                         "k_internal_max": params.module.k_internal_max},
+                         **{k: getattr(params.module, k) for k in fitted}},
             "loadcell": lc_theta},
         "folds": fold_recs,
         # folds whose fits came from the fit cache (run(fit_cache)); the rest were fitted now

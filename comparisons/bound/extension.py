@@ -29,7 +29,7 @@ from typing import Callable
 
 from spring_model.params import Params
 
-from .calibrate import FITTED, Calibration, calibrate, with_theta
+from .calibrate import Calibration, calibrate, fitted_names, with_theta
 
 
 @dataclass(frozen=True)
@@ -42,6 +42,7 @@ class Candidate:
     setter: Callable
     prepare: Callable = lambda p: p
     lower: float | None = None     # the parameter's lower bound in the fit (None: > 0)
+    models: tuple = ("spring",)    # the module models it extends
 
 
 CANDIDATES = (
@@ -56,7 +57,14 @@ CANDIDATES = (
               "nodes joined by a zero-length spring of fitted stiffness k_link",
               ("stronger_neighbour", "weaker_neighbour", "similar_neighbour"),
               "k_link", 20.0, lambda p, v: p.replace(attachment={"k_link": v}),
-              lambda p: p.replace(attachment={"mode": "link"})),
+              lambda p: p.replace(attachment={"mode": "link"}), models=("spring", "pneumatic")),
+    Candidate("wall_bending",
+              "the pneumatic module's wall bending stiffness k_bend fitted (the FEM ring's wall "
+              "resists a change of its curvature at the contacts)",
+              ("stronger_neighbour", "weaker_neighbour", "similar_neighbour", "sleeve",
+               "high_inflation"),
+              "k_bend", 0.25, lambda p, v: p.replace(module={"k_bend": v}), lower=1e-3,
+              models=("pneumatic",)),
     Candidate("gas",
               "air sealed in each module: the isothermal area stiffness of a fixed gas amount "
               "(fraction of an ideal gas in a cavity of fixed height) fitted, free radius kept",
@@ -77,9 +85,10 @@ def calibrate_candidate(cand: Candidate, cal_configs, reference, params_km: Para
     p0 = cand.prepare(params_km)
     ex = (cand.parameter, cand.setter, cand.initial) + (() if cand.lower is None
                                                         else (cand.lower,))
+    names = fitted_names(p0)
     cal = cached or calibrate(cal_configs, reference, p0,
-                              theta0=[base_theta[k] for k in FITTED], extra=(ex,))
-    p = cand.setter(with_theta(p0, [cal.theta[k] for k in FITTED]), cal.theta[cand.parameter])
+                              theta0=[base_theta[k] for k in names], extra=(ex,))
+    p = cand.setter(with_theta(p0, [cal.theta[k] for k in names]), cal.theta[cand.parameter])
     return {"name": cand.name, "description": cand.description, "targets": list(cand.targets),
             "theta": {**cal.theta, "cost": cal.cost, "success": cal.success},
             "fit": {"nfev": cal.nfev, "seconds": cal.seconds, "at_floor": list(cal.at_floor),
@@ -87,14 +96,15 @@ def calibrate_candidate(cand: Candidate, cal_configs, reference, params_km: Para
             "perturbed": cal.perturbed, "calibration": cal}
 
 
-def candidates_for(sources: list) -> list:
-    """Every candidate addressing the highest-ranked source that any candidate addresses
-    (all candidates if none does), in CANDIDATES order."""
+def candidates_for(sources: list, model: str = "spring") -> list:
+    """Every candidate of ``model`` addressing the highest-ranked source that any of them
+    addresses (all of them if none does), in CANDIDATES order."""
+    mine = [c for c in CANDIDATES if model in c.models]
     for s in sources:
-        hit = [c for c in CANDIDATES if s["name"] in c.targets]
+        hit = [c for c in mine if s["name"] in c.targets]
         if hit:
             return hit
-    return list(CANDIDATES)
+    return mine
 
 
 def choose_fitted(fits: list) -> dict:

@@ -79,7 +79,13 @@ def fem_relevant(params_text: str) -> str:
     which invalidates them anyway)."""
     from spring_model.params import params_from_dict, tomllib
     p = params_from_dict(tomllib.loads(params_text), "parameters")
-    return json.dumps({"module": asdict(p.module), "sleeve": asdict(p.sleeve)}, sort_keys=True)
+    module = {k: v for k, v in asdict(p.module).items() if k not in PNEUMATIC_ONLY}
+    return json.dumps({"module": module, "sleeve": asdict(p.sleeve)}, sort_keys=True)
+
+
+# [module] keys of the pneumatic model alone, read by no FEM input (the FEM has its own
+# depth and air): left out of the key, so that they leave the cache valid
+PNEUMATIC_ONLY = ("model", "core_radius", "k_core", "k_bend", "depth", "ambient_pressure")
 
 
 def job_key(config: Config, h: float, params_text: str, version: str) -> str:

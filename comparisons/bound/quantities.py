@@ -6,8 +6,9 @@ For sensor j of module m (arrays (M, 6) unless stated):
 - ``hoop_force`` [N]: mean tension of those two membrane springs (the FEM's hoop stress x
   wall x depth over the sensor arc)
 - ``internal_force`` [N]: compression of the module's internal spring to the node (> 0
-  squeezed), at attached sensors; NaN at free ones (the FEM has no internal spring: it is
-  compared with the FEM's contact force there, as the issue pairs them)
+  squeezed; pneumatic model: the radial load of its air and core there), at attached
+  sensors; NaN at free ones (the FEM has no internal spring: it is compared with the FEM's
+  contact force there, as the issue pairs them)
 - ``contact_force`` [N]: the push the module transmits through the node to what is attached
   there (neighbour or sleeve), along the outward radial direction: the radial part of
   the sum of the module's three spring forces on the node; NaN where nothing is attached
@@ -37,7 +38,8 @@ import numpy as np
 from spring_model.network import Network
 from spring_model.params import Params
 from spring_model.physics import spring_constants, spring_forces, spring_geometry
-from spring_model.sensors import normal_squeeze, sensor_parts, sensor_readings, stretch_term
+from spring_model.sensors import (interior_load, sensor_parts, sensor_readings, squeeze_force,
+                                  stretch_term)
 
 CLASSES = ("neighbour", "free", "sleeve")
 QUANTITIES = ("rel_position", "radius", "membrane_strain", "hoop_force", "internal_force",
@@ -60,18 +62,21 @@ _BEHIND = (np.arange(6) - 1) % 6      # a[:, _BEHIND] = np.roll(a, 1, axis=1), c
 def fitted_quantities(x: np.ndarray, network: Network, levels, params: Params,
                       sc=None) -> dict:
     """The calibration's quantities only (``calibrate.QUANTITIES_FITTED``: rel_position,
-    radius, membrane_strain, hoop_force), equal to ``spring_quantities``'s, without Eq. (1)
-    (which the fit never reads and which costs ~95 % of ``spring_quantities``). ``sc``: the
-    spring constants at ``levels`` and ``params``, if already at hand."""
+    radius, membrane_strain, hoop_force, stretch_force, squeeze_force), equal to
+    ``spring_quantities``'s, without the Eq. (1) output and readings (which the fit never
+    reads). ``sc``: the spring constants at ``levels`` and ``params``, if already at hand."""
     sc = spring_constants(network, levels, params) if sc is None else sc
     f = spring_forces(x, network, sc)
     _, l = spring_geometry(x, network)
-    rel = x[network.perimeter] - x[network.centre][:, None, :]
+    P = x[network.perimeter]
+    rel = P - x[network.centre][:, None, :]
     fm = f[network.membrane]
     strain_e = l[network.membrane] / sc.l0[network.membrane] - 1.0     # edge j: j -> j+1
     return {"rel_position": rel, "radius": np.linalg.norm(rel, axis=-1).mean(axis=1),
             "membrane_strain": 0.5 * (strain_e + strain_e[:, _BEHIND]),
-            "hoop_force": 0.5 * (fm + fm[:, _BEHIND])}
+            "hoop_force": 0.5 * (fm + fm[:, _BEHIND]),
+            "stretch_force": stretch_term(fm, P, params.sensor.weighting),
+            "squeeze_force": squeeze_force(x, network, sc, f)}
 
 
 def spring_quantities(x: np.ndarray, network: Network, levels, params: Params) -> dict:
@@ -83,14 +88,15 @@ def spring_quantities(x: np.ndarray, network: Network, levels, params: Params) -
     rad_len = np.linalg.norm(rel, axis=-1)
     rhat = rel / rad_len[..., None]
     fm = f[network.membrane]                                   # edge j: node j -> j+1
-    fi = f[network.internal]
-    # Force of the module's springs on its node j: internal spring pulls it to the centre
-    # with tension fi; membrane edges j and j-1 pull it toward nodes j+1 and j-1.
+    f_int = interior_load(x, network, sc, f)                   # the internal spring's load
+    fi = np.einsum("mjk,mjk->mj", f_int, rhat)                 # its tension along rhat
+    # Force of the module on its node j: its interior (internal spring, or air and core)
+    # pushes with -f_int; membrane edges j and j-1 pull it toward nodes j+1 and j-1.
     u_next = np.roll(P, -1, axis=1) - P
     u_prev = np.roll(P, 1, axis=1) - P
     u_next /= np.linalg.norm(u_next, axis=-1, keepdims=True)
     u_prev /= np.linalg.norm(u_prev, axis=-1, keepdims=True)
-    on_node = (-fi[..., None] * rhat + fm[..., None] * u_next
+    on_node = (-f_int + fm[..., None] * u_next
                + np.roll(fm, 1, axis=1)[..., None] * u_prev)
     cls = sensor_classes(network)
     free = cls == 1
@@ -101,7 +107,7 @@ def spring_quantities(x: np.ndarray, network: Network, levels, params: Params) -
             **fit,
             "internal_force": np.where(free, np.nan, -fi), "contact_force": contact,
             "output": rd.output, "stretch_force": rd.stretch,
-            "squeeze_force": normal_squeeze(x, network, f), "sensor_class": cls}
+            "squeeze_force": rd.squeeze, "sensor_class": cls}
 
 
 def fem_arrays(rec: dict) -> dict:

@@ -15,7 +15,7 @@ import pytest
 from spring_model import layout as L
 from spring_model import petsc_linalg
 from spring_model import physics as P
-from spring_model.distributed import hessian_data, node_owner, partition
+from spring_model.distributed import local_module_term, hessian_data, node_owner, partition
 from spring_model.network import build_network, lattice_positions, network_for
 from spring_model.params import default_params
 from spring_model.solvers import FastSolver
@@ -44,8 +44,9 @@ def _foamsim(args, n=None):
     return _mpirun(n, ["-m", "foamsim.cli", *args])
 
 
-def _gtol_params(tmp_path, gtol=1e-9, gas=None, link=False):
-    text = subprocess.run([sys.executable, "-m", "foamsim.cli", "params"], cwd=ROOT,
+def _gtol_params(tmp_path, gtol=1e-9, gas=None, link=False, preset=None):
+    text = subprocess.run([sys.executable, "-m", "foamsim.cli", "params"]
+                          + (["--preset", preset] if preset else []), cwd=ROOT,
                           capture_output=True, text=True, check=True).stdout
     lines = [f"gtol = {gtol:g}" if ln.startswith("gtol =") else ln for ln in text.splitlines()]
     if gas is not None:
@@ -58,18 +59,23 @@ def _gtol_params(tmp_path, gtol=1e-9, gas=None, link=False):
     return p
 
 
-@pytest.mark.parametrize("size", [2, 3])
-def test_partition_rows_cover_the_serial_reduced_hessian(size):
+@pytest.mark.parametrize("size,model", [(2, "spring"), (3, "spring"), (2, "pneumatic"),
+                                        (3, "pneumatic")])
+def test_partition_rows_cover_the_serial_reduced_hessian(size, model):
     """The ranks' rows are disjoint, contiguous and balanced, and together they are the
-    serial reduced Hessian (same gauge) at a deformed state, entry for entry."""
+    serial reduced Hessian (same gauge) at a deformed state, entry for entry; with the
+    pneumatic model's per-module blocks (``modules=True``) too."""
     lay = L.sheet(7, 5)
     levels = np.random.default_rng(3).uniform(0.2, 0.8, lay.n_modules)
-    net = network_for(lay, PARAMS, levels, sleeve=True)        # sleeve springs cross ranks
+    params = PARAMS.replace(module={"model": model})
+    modules = model == "pneumatic"
+    net = network_for(lay, params, levels, sleeve=True)        # sleeve springs cross ranks
     ws = FastSolver(net)
     fixed = np.setdiff1d(np.arange(2 * net.n_nodes), ws.pattern.free)
-    sc = P.spring_constants(net, levels, PARAMS)
+    sc = P.spring_constants(net, levels, params)
     x = lattice_positions(net, 40.0) + np.random.default_rng(4).normal(0, 2.0, (net.n_nodes, 2))
-    H = P.hessian(x, net, sc, ws.pattern).toarray()
+    free = ws.pattern.free
+    H = P.hessian(x, net, sc, P.hessian_pattern(net, free, modules=modules)).toarray()
     K = P.spring_hessian_blocks(x, net, sc)                     # (S, 2, 2)
     F = len(ws.pattern.free)
     pos = np.full(2 * net.n_nodes, -1)
@@ -77,12 +83,16 @@ def test_partition_rows_cover_the_serial_reduced_hessian(size):
     G = np.zeros((F, F))
     starts, seen = [], np.zeros(F, dtype=int)
     for r in range(size):
-        pt = partition(net, fixed, r, size)
+        pt = partition(net, fixed, r, size, modules=modules)
         starts.append((pt.rstart, pt.n_rows))
         assert pt.n_rows < 0.6 * pt.n_free if size == 2 else pt.n_rows < 0.45 * pt.n_free
         Kl = K[pt.spring_ids]
         blocks = np.concatenate([Kl[:, 0, 0], Kl[:, 0, 1], Kl[:, 1, 1]])
         data = hessian_data(pt, blocks)
+        if modules:        # the local modules' blocks, evaluated on local positions
+            local = local_module_term(sc, pt.mod_ids, pt.mod_nodes)
+            mb = P.module_parts(x[pt.nodes], local).blocks
+            data += np.bincount(pt.mod_slot, mb.reshape(-1)[pt.mod_src], len(data))
         # global row of the reduced system -> natural free index
         nat = np.full(pt.n_free, -1)
         dofs = (2 * pt.nodes[:, None] + np.arange(2)).ravel()
@@ -139,20 +149,39 @@ def test_node_owner_blocks_and_bad_rank_count():
         node_owner(net, 13)
 
 
+# The sleeved bent pneumatic sheet is multistable and the two paths part at the first step
+# (whether CG meets the air's negative curvature depends on the preconditioner): 2 ranks end
+# in another certified minimum, 6.4 mm away and 0.022 N mm higher (1 rank agrees with the
+# serial solver to 4e-9 mm). Not yet one answer there.
+PNEUMATIC_SLEEVE_PARTS = pytest.mark.xfail(strict=True, reason="two certified minima; the "
+                                           "2-rank path finds the other one")
+
+
 @pytest.mark.parametrize("case", ["bent_sleeve_19x11", "random_30x20", "link_6x4",
-                                  "bent_100x100"])
+                                  "bent_100x100", "pneumatic_bent_19x11",
+                                  pytest.param("pneumatic_bent_sleeve_19x11",
+                                               marks=PNEUMATIC_SLEEVE_PARTS),
+                                  "pneumatic_random_30x20", "gas_random_30x20"])
 def test_two_ranks_agree_with_the_serial_solver(tmp_path, case):
     """``mpirun -n 2 foamsim solve`` and a plain ``foamsim solve`` at gtol = 1e-9 N: every
     module centre to 1e-8 mm (the bent 100 x 100 sheet has a minimum with module 0's centre
     outside its hexagon next to the one both find); each rank holds < 60 % of the rows; one
-    result written."""
-    params = _gtol_params(tmp_path, link=case == "link_6x4")
+    result written. With a per-module term (pneumatic, gas) the two may take different
+    numbers of Newton steps (whether CG meets the air's negative curvature depends on the
+    preconditioner), the answer is the same."""
+    module_term = case.startswith(("pneumatic", "gas"))
+    params = _gtol_params(tmp_path, link=case == "link_6x4",
+                          gas=0.5 if case.startswith("gas") else None,
+                          preset="pneumatic" if case.startswith("pneumatic") else None)
+    case = case.split("_", 1)[1] if module_term else case
     if case == "link_6x4":      # magnet links: zero-length springs at the start
         args = ["--layout", "sheet:6x4", "--setpoints", "bent"]
     elif case == "bent_100x100":
         args = ["--layout", "sheet:100x100", "--setpoints", "bent"]
     elif case == "bent_sleeve_19x11":
         args = ["--layout", "sheet:19x11", "--setpoints", "bent", "--sleeve"]
+    elif case == "bent_19x11":
+        args = ["--layout", "sheet:19x11", "--setpoints", "bent"]
     else:
         lv = np.random.default_rng(11).uniform(0.2, 0.8, 600)
         (tmp_path / "levels.txt").write_text("\n".join(f"{v:.17g}" for v in lv) + "\n")
@@ -167,7 +196,8 @@ def test_two_ranks_agree_with_the_serial_solver(tmp_path, case):
     b = json.loads((tmp_path / "two.json").read_text())
     assert a["solver"] == "fast" and b["solver"] == "petsc"
     assert a["gradient_norm"] <= 1e-9 and b["gradient_norm"] <= 1e-9
-    assert a["iterations"] == b["iterations"] and a["in_regime"] == b["in_regime"]
+    assert a["in_regime"] == b["in_regime"]
+    assert module_term or a["iterations"] == b["iterations"]
     ca = np.array([m["center"] for m in a["modules"]])
     cb = np.array([m["center"] for m in b["modules"]])
     d = np.abs(ca - cb).max()
@@ -180,17 +210,28 @@ def test_two_ranks_agree_with_the_serial_solver(tmp_path, case):
         "serial.json", "two.json"]
 
 
-def test_one_rank_petsc_solver_agrees_with_fast(tmp_path):
-    params = _gtol_params(tmp_path)
-    args = ["--layout", "hex7", "--setpoints", "0.6", "--params", str(params)]
+@pytest.mark.parametrize("model", ["spring", "pneumatic", "gas"])
+def test_one_rank_petsc_solver_agrees_with_fast(tmp_path, model):
+    params = _gtol_params(tmp_path, gas=0.5 if model == "gas" else None,
+                          preset="pneumatic" if model == "pneumatic" else None)
+    lv = np.array([0.6, 1.0, 0.3, 0.6, 0.6, 0.8, 0.6])
+    (tmp_path / "levels.txt").write_text("\n".join(f"{v:.17g}" for v in lv) + "\n")
+    args = ["--layout", "hex7", "--setpoints", str(tmp_path / "levels.txt"), "--sleeve",
+            "--params", str(params)]
     assert _foamsim(["solve", *args, "--out", str(tmp_path / "a.json")]).returncode == 0
     r = _foamsim(["solve", *args, "--solver", "petsc", "--out", str(tmp_path / "b.json")])
     assert r.returncode == 0, r.stderr
     a = json.loads((tmp_path / "a.json").read_text())
     b = json.loads((tmp_path / "b.json").read_text())
-    assert b["distributed"]["ranks"] == 1
+    assert b["distributed"]["ranks"] == 1 and a["model"] == b["model"]
     assert np.abs(np.array([m["center"] for m in a["modules"]])
                   - np.array([m["center"] for m in b["modules"]])).max() < 1e-8
+    pa = np.array([m["pressure"] for m in a["modules"]], dtype=float)
+    pb = np.array([m["pressure"] for m in b["modules"]], dtype=float)
+    if model == "pneumatic":
+        assert np.abs(pa - pb).max() < 1e-9 and (pa > 0).all()
+    else:
+        assert np.isnan(pa).all() and np.isnan(pb).all()      # JSON null: no air reported
 
 
 def test_large_sheets_take_the_distributed_path_on_one_rank(monkeypatch):
@@ -298,14 +339,7 @@ def test_refusals_are_one_line_with_status_2_and_no_output(tmp_path):
     lines = [ln for ln in r.stderr.splitlines() if ln.startswith("foamsim:")]
     assert lines == ["foamsim: error: --solver trf under mpirun with 2 ranks: the paper's "
                      "solver is serial; expected --solver fast or petsc (distributed)"]
-    gas = _gtol_params(tmp_path, gtol=1e-5, gas=1.0)
-    r = _foamsim(["solve", "--layout", "hex7", "--solver", "petsc", "--params", str(gas),
-                  "--out", str(out)])
-    assert r.returncode == 2
-    assert r.stderr.strip().splitlines() == [
-        "foamsim: error: distributed solve with [gas] fraction = 1: the gas term is not "
-        "distributed; expected fraction = 0, or a serial solve"]
-    assert not out.exists() and list(tmp_path.iterdir()) == [gas]
+    assert not out.exists()
     r = _foamsim(["solve", "--layout", "single", "--out", str(out)], n=2)
     assert r.returncode == 2 and "2 MPI ranks for 1 modules" in r.stderr
     assert not out.exists()
