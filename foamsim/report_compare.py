@@ -34,7 +34,9 @@ def headline_text(rec: dict) -> str:
 def markdown(res: dict) -> str:
     b = res["bound"]
     hl = res["output_headline"]
-    L = ["# Spring model vs FEM reference: error at the sensor nodes", ""]
+    model = res.get("model", "spring")
+    fitted = res["calibrated_parameters"]["fitted"]
+    L = [f"# {model.capitalize()} model vs FEM reference: error at the sensor nodes", ""]
     sq, st = b["withheld"]["squeeze_force"], b["withheld"]["stretch_force"]
     L += [f"**Bound (leave-one-family-out, max over {len(res['folds'])} folds; subset "
           f"`{res['subset']}`):** normal squeeze error max {_f(sq['max'])} N (RMS "
@@ -45,21 +47,24 @@ def markdown(res: dict) -> str:
           f"gas map is `{res['gas_map']}`.", ""]
     L += ["## Families and folds", "",
           "Families: " + ", ".join(f"`{k}` ({len(v)})" for k, v in res["families"].items()) + ".",
-          "Each fold calibrates k_internal_min/max on the other families (k_membrane from the "
-          "FEM membrane pull), ranks the error sources and picks the extension on that "
+          f"Each fold calibrates {' and '.join(fitted)} on the other families ("
+          + ("k_membrane from the FEM membrane pull as the start" if model == "pneumatic" else
+             "k_membrane from the FEM membrane pull")
+          + "), ranks the error sources and picks the extension on that "
           "calibration set, and measures on the family it left out.", "",
-          "| withheld family | configs | k_i min / max | squeeze max [N] | stretch max [N] | "
-          "membrane strain max | output rms | extension |", "|---|---|---|---|---|---|---|---|"]
+          f"| withheld family | configs | {' / '.join(fitted)} | squeeze max [N] | "
+          "stretch max [N] | membrane strain max | output rms | extension |",
+          "|---|---|---|---|---|---|---|---|"]
     for f in res["folds"]:
         p, fb = f["calibrated_parameters"], f["bound"]
         L.append(f"| {f['withheld_family']} | {len(f['withheld_configs'])} | "
-                 f"{_f(p['k_internal_min'])} / {_f(p['k_internal_max'])} | "
+                 + " / ".join(_f(p[k]) for k in fitted) + " | "
                  f"{_f(fb['squeeze_force']['max'])} | {_f(fb['stretch_force']['max'])} | "
                  f"{_f(fb['membrane_strain']['max'])} | {_f(fb['output']['rms'])} | "
                  f"`{f['extension']['name']}` |")
     cp = res["calibrated_parameters"]
     floor = sorted({k for v in cp.get("at_floor", {}).values() for k in v})
-    if floor:
+    if floor and model == "spring":
         L += ["", f"Fit: {cp['method']}. At the floor k_internal_min = k_membrane (paper Fig. "
               "2e: the membrane's spring constant is below the module's) in the folds "
               + ", ".join(f"`{k}`" for k, v in cp["at_floor"].items() if v)
@@ -76,7 +81,6 @@ def markdown(res: dict) -> str:
             L.append(f"- fold {fam}: `{cid}` {_f(m['energy'], '.1f')} / " + ", ".join(
                 ("=" if o["same_energy"] else _f(o["energy"], ".1f"))
                 + f" ({_f(o['max_spring_change_mm'], '.2g')} mm)" for o in m["others"]))
-    fitted = cp["fitted"]
     if "profile_factor" in cp:
         L += ["", "How well the calibration data determine the fitted parameters: the factor "
               "by which each can move, the others re-fitted, with the cost within 1 % "
