@@ -72,6 +72,36 @@ def test_eq3_step_drives_every_module_to_the_reference():
     assert J @ s == pytest.approx(np.full(LAY.n_modules, eps_star), abs=1e-8)
 
 
+def test_eq2_and_eq3_feedback_by_hand_with_two_and_three_neighbours():
+    """Eq. (2) g_i = sum_j (eps_j - eps_i) and Eq. (3) g_i = deg_i (eps* - eps_i) over the
+    neighbours j of i, on a hand-built contact graph: 0-1, 0-2, 1-2, 1-3 (degrees 2, 3, 2, 1),
+    eps = (0.1, 0.2, 0.3, 0.4), eps* = 0.5."""
+    nb = np.full((4, 6), -1)
+    nb[0, [1, 4]] = [1, 2]
+    nb[1, [0, 2, 5]] = [2, 0, 3]
+    nb[2, [3, 5]] = [0, 1]
+    nb[3, 2] = 1
+    eps = np.array([0.1, 0.2, 0.3, 0.4])
+    # 0: (0.2-0.1) + (0.3-0.1); 1: (0.1-0.2) + (0.3-0.2) + (0.4-0.2); 2: -0.2 - 0.1; 3: -0.2
+    assert communication_feedback(eps, nb) == pytest.approx([0.3, 0.2, -0.3, -0.2], abs=1e-15)
+    # 2 x 0.4, 3 x 0.3, 2 x 0.2, 1 x 0.1
+    assert proprioceptive_feedback(eps, nb, 0.5) == pytest.approx([0.8, 0.9, 0.4, 0.1],
+                                                                  abs=1e-15)
+
+
+def test_contact_degrees_of_the_cluster_and_a_row():
+    """hex7: the centre touches all six, each outer module the centre and its two outer
+    neighbours; a 3-module row: 1, 2, 1. L = D - Adj has those degrees on its diagonal."""
+    from spring_model.consensus import contact_graph
+    from spring_model.layout import hex7
+    for lay, deg in ((hex7(), [6, 3, 3, 3, 3, 3, 3]), (sheet(3, 1), [1, 2, 1])):
+        assert contact_graph(lay)[2].tolist() == deg
+        L = laplacian(lay)
+        assert np.diag(L).tolist() == deg and np.allclose(L.sum(axis=1), 0.0)
+        nb = np.asarray(lay.neighbour)
+        assert proprioceptive_feedback(np.zeros(len(deg)), nb, 1.0).tolist() == deg
+
+
 def test_step_clips_and_stuck_modules_keep_their_level():
     s = np.array([0.1, 0.5, 0.95])
     out = consensus_step(s, np.array([-1000.0, 1.0, 1000.0]), 0.01,
@@ -189,8 +219,18 @@ def test_consensus_command_writes_json_plots_and_renders(tmp_path, capsys):
         for k in ("iterations", "initial_disagreement", "final_disagreement", "initial_bend",
                   "final_bend", "iterations_to_half_disagreement", "seconds", "claims"):
             assert k in r[law], k
-        for c in r[law]["claims"].values():
-            assert isinstance(c["value"], bool)
+        c = r[law]["claims"]
+        # the paper's result on a bent sheet: each law straightens it (bend <= 0.1 x, the
+        # disagreement <= 0.01 x the initial); each value agrees with its own numbers
+        assert c["straightens"]["value"] is True, c
+        for k in ("straightens_bend", "reaches_consensus"):
+            assert c[k]["value"] is (c[k]["final_over_initial"] <= c[k]["threshold"]), c[k]
+        assert c["straightens_bend"]["final_over_initial"] == pytest.approx(
+            abs(r[law]["final_bend"] / r[law]["initial_bend"]), rel=1e-12)
+    # Eq. (3) acts on every module's own error at once: faster than Eq. (2)'s diffusion
+    fast = r["proprioceptive"]["claims"]["acts_faster_than_communication"]
+    assert fast["value"] is True
+    assert fast["iterations_to_half"] < fast["communication_iterations_to_half"]
     assert r["eps_star"] == pytest.approx(r["communication"]["final_mean_strain"])
     h = np.load(out / "consensus_history.npz")
     assert h["communication_strain"].shape == (r["communication"]["iterations"] + 1, 24)
@@ -201,6 +241,41 @@ def test_consensus_command_writes_json_plots_and_renders(tmp_path, capsys):
     assert main(["consensus", "--out", str(tmp_path / "d"), "--sheet", "19by11"]) == 2
     assert "--sheet '19by11'" in capsys.readouterr().err
     assert not (tmp_path / "d").exists()
+
+
+def _summary(bend, disagreement, half, change=(1.0, 0.5, 0.2)):
+    return {"initial_bend": -30.0, "final_bend": bend, "initial_disagreement": 10.0,
+            "final_disagreement": disagreement, "iterations_to_half_disagreement": half,
+            "block_change": {"mean_change": list(change)}, "stop_reason": "test",
+            "history": {"disagreement": [10.0, 4.0, disagreement]}}
+
+
+def test_claims_by_hand_on_constructed_summaries():
+    from spring_model.consensus import claims_for
+    # bend 30 -> 2.9 deg (ratio 0.097 <= 0.1), disagreement 10 -> 0.09 (<= 0.01 x): straightens
+    ok = claims_for(_summary(2.9, 0.09, 5))
+    assert ok["straightens_bend"]["value"] and ok["reaches_consensus"]["value"]
+    assert ok["straightens"]["value"] and ok["reaches_consensus"]["iterations_to_threshold"] == 2
+    assert not ok["change_in_average_strain_non_monotonic"]["value"]      # 1, 0.5, 0.2
+    # bend 30 -> 3.1 deg (ratio 0.103): not straightened although consensus is reached
+    assert not claims_for(_summary(3.1, 0.09, 5))["straightens"]["value"]
+    # disagreement 10 -> 0.11: consensus not reached although the bend is gone
+    nc = claims_for(_summary(0.0, 0.11, 5))
+    assert nc["straightens_bend"]["value"] and not nc["straightens"]["value"]
+    assert nc["reaches_consensus"]["iterations_to_threshold"] is None
+    # a sign change in the block means: non-monotonic
+    assert claims_for(_summary(0.0, 0.0, 5, (1.0, -0.5)))[
+        "change_in_average_strain_non_monotonic"]["value"]
+    # faster: fewer iterations to half the disagreement than the other law; never if it
+    # does not get there, always if only it does
+    other = _summary(0.0, 0.0, 8)
+    assert claims_for(_summary(0.0, 0.0, 5), other)["acts_faster_than_communication"]["value"]
+    assert not claims_for(_summary(0.0, 0.0, 8), other)["acts_faster_than_communication"][
+        "value"]
+    assert not claims_for(_summary(0.0, 0.0, None), other)[
+        "acts_faster_than_communication"]["value"]
+    assert claims_for(_summary(0.0, 0.0, 9), _summary(0.0, 0.0, None))[
+        "acts_faster_than_communication"]["value"]
 
 
 def test_importing_spring_model_does_not_import_pyvista():

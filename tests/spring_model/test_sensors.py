@@ -79,3 +79,40 @@ def test_sensor_output_equals_sensor_readings(mode):
     net = network_for(hex7(), p, lv, sleeve=True)
     x = solve_equilibrium(net, lv, p).x
     assert np.array_equal(sensor_output(x, net, lv, p), sensor_readings(x, net, lv, p).output)
+
+
+def _regular_hexagons():
+    """Two CCW regular hexagons, node j at 60 deg x j (radius 1, centre 0; radius 3, centre
+    (10, 5)), and Eq. (1)'s unit vectors there: u_j to node j+1 at 60 j + 120 deg, v_j to node
+    j-1 at 60 j - 120 deg (a hexagon's chord is perpendicular to its mid radius)."""
+    a = np.radians(60.0 * np.arange(6))
+    ring = np.stack([np.cos(a), np.sin(a)], axis=-1)
+    P = np.stack([ring, np.array([10.0, 5.0]) + 3.0 * ring])
+    u = np.stack([np.cos(a + 2 * np.pi / 3), np.sin(a + 2 * np.pi / 3)], axis=-1)
+    v = np.stack([np.cos(a - 2 * np.pi / 3), np.sin(a - 2 * np.pi / 3)], axis=-1)
+    return P, u, v
+
+
+def test_stretch_term_sums_the_ccw_and_cw_halves_edge_by_edge():
+    """Eq. (1)'s stretch vector at node j: sum_d sigma_d T_(j+d) u_j + sum_d sigma_d T_(j-1-d)
+    v_j, edge e from node e to e+1. With T_e = 10^e every edge has its own decimal digit, so
+    6 x (CCW, CW sums) under sigma = (5, 3, 1) / 6 read off by hand:
+    node 0: CCW 5 T0 + 3 T1 + T2 = 135, CW 5 T5 + 3 T4 + T3 = 531000; and so on."""
+    from spring_model.sensors import stretch_term
+    P, u, v = _regular_hexagons()
+    T = 10.0 ** np.arange(6)
+    ccw6 = np.array([135, 1350, 13500, 135000, 350001, 500013], dtype=float)
+    cw6 = np.array([531000, 310005, 100053, 531, 5310, 53100], dtype=float)
+    expect = (ccw6[:, None] * u + cw6[:, None] * v) / 6
+    # module 1 (another radius and centre, the same u, v): T_e = 10^(e-2), sums rolled by 2
+    T2 = np.stack([T, np.roll(T, 2)])
+    expect2 = np.stack([expect, (np.roll(ccw6, 2)[:, None] * u
+                                 + np.roll(cw6, 2)[:, None] * v) / 6])
+    np.testing.assert_allclose(stretch_term(T2, P, "linear"), expect2, rtol=1e-13, atol=1e-9)
+    # local: CCW = T_j, CW = T_(j-1); unweighted: CCW = T_j + T_(j+1) + T_(j+2), ...
+    np.testing.assert_allclose(stretch_term(T[None], P[:1], "local")[0],
+                               T[:, None] * u + np.roll(T, 1)[:, None] * v, rtol=1e-13)
+    ccw1 = np.array([111, 1110, 11100, 111000, 110001, 100011], dtype=float)
+    cw1 = np.array([111000, 110001, 100011, 111, 1110, 11100], dtype=float)
+    np.testing.assert_allclose(stretch_term(T[None], P[:1], "unweighted")[0],
+                               ccw1[:, None] * u + cw1[:, None] * v, rtol=1e-13)
