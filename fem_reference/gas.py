@@ -51,8 +51,3 @@ def gas_amount(level, material: Material | None = None, wall: float = WALL,
     t = np.array(gas_table(Material() if material is None else material, float(wall),
                            float(r_out)))
     return PchipInterpolator(t[:, 0], t[:, 3])(np.asarray(level, dtype=float))
-
-
-def gauge_pressure(n, area, area0):
-    """Isothermal gas law: p = n p_atm A0 / A - p_atm [MPa]."""
-    return n * P_ATM * area0 / area - P_ATM

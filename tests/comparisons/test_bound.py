@@ -210,3 +210,27 @@ def test_cold_solve_equals_the_quasi_static_ramp_of_the_levels():
         for t in np.linspace(0, 1, 11)[1:]:
             x = solve_equilibrium(net, t * lv, tight, x0=x, workspace=ws).x
     assert np.abs(x - ev.x[0]).max() < 1e-6
+
+
+def test_fem_stretch_takes_edge_j_from_arcs_j_and_j_plus_1():
+    """Eq. (1) on FEM forces, by hand: on a regular hexagon (node j at 60 j deg) a hoop force
+    2 N on arc 1 only gives edge tensions T0 = (h0 + h1)/2 = 1 and T1 = (h1 + h2)/2 = 1 N.
+    With sigma = (5/6, 1/2, 1/6), CCW edges j..j+2 along u_j, CW edges j-1..j-3 along v_j:
+    node 0: 4/3 u; 1: 5/6 (u + v); 2: 4/3 v; 3: (1/2 + 1/6) v; 4: 1/6 (u + v); 5: 2/3 u.
+    |u + v| = 1 at a hexagon's node (u, v 120 deg apart)."""
+    from comparisons.bound.quantities import fem_output, fem_stretch
+    a = np.radians(60.0 * np.arange(6))
+    P = 25.0 * np.stack([np.cos(a), np.sin(a)], axis=-1)[None]
+    u = np.stack([np.cos(a + 2 * np.pi / 3), np.sin(a + 2 * np.pi / 3)], axis=-1)
+    v = np.stack([np.cos(a - 2 * np.pi / 3), np.sin(a - 2 * np.pi / 3)], axis=-1)
+    hoop = np.array([[0.0, 2.0, 0.0, 0.0, 0.0, 0.0]])
+    ccw = np.array([4 / 3, 5 / 6, 0.0, 0.0, 1 / 6, 2 / 3])
+    cw = np.array([0.0, 5 / 6, 4 / 3, 2 / 3, 1 / 6, 0.0])
+    np.testing.assert_allclose(fem_stretch(hoop, P, "linear")[0],
+                               ccw[:, None] * u + cw[:, None] * v, atol=1e-13)
+    # |stretch| + A max(q, 0), A = 0.5: compression counts, a patch in tension does not
+    sp = default_params().replace(sensor={"A": 0.5, "weighting": "linear"}).sensor
+    q = np.array([[1.0, -1.0, 0.0, 2.0, 0.0, 0.0]])
+    np.testing.assert_allclose(fem_output(hoop, q, P, sp)[0],
+                               [4 / 3 + 0.5, 5 / 6, 4 / 3, 2 / 3 + 1.0, 1 / 6, 2 / 3],
+                               rtol=1e-13)

@@ -19,6 +19,18 @@ def _outer_strain(model):
     return float(np.mean(sensor_values(model)["surface_strain"][0]))
 
 
+@pytest.mark.parametrize("mu, nu, lam", [
+    (0.03, 0.45, 0.27),     # the defaults: 2 x 0.03 x 0.45 / 0.1 MPa
+    (1.0, 0.25, 1.0),       # nu = 1/4: lam = mu
+    (1.0, 0.3, 1.5),        # E = 2.6: 2.6 x 0.3 / (1.3 x 0.4)
+    (0.5, 0.4, 2.0),        # E = 1.4: 1.4 x 0.4 / (1.4 x 0.2)
+])
+def test_lame_first_parameter_by_hand(mu, nu, lam):
+    """lam = E nu / ((1 + nu)(1 - 2 nu)) with E = 2 mu (1 + nu), the 3D value that plane
+    strain keeps (hand numbers, not the material's own attributes)."""
+    assert Material(mu=mu, nu=nu).lam == pytest.approx(lam, rel=1e-12)
+
+
 def test_lame_thick_ring_small_strain():
     m = Material(k_f=0.0)      # isotropic matrix: Lame applies
     model = build_model("single", h=H, material=m)
