@@ -110,6 +110,20 @@ def test_effect_in_one_trial_only_does_not_transfer_and_is_not_accepted():
     assert not chk["improves_every_fold"]
 
 
+def test_effect_in_two_of_three_trials_improves_two_folds_and_is_not_accepted():
+    """Leave-one-trial-out folds (fold k holds trial k out): a leak in trials 0 and 1 only
+    improves the held-out fit of folds 0 and 1 (the leak is there) and worsens fold 2 (fitted
+    on two leaking trials, tested on a clean one). Some folds but not every fold improve, so
+    "improves every fold" is false and the leak is not selected."""
+    rec, _ = _run(("leak",), seed=7, effect_trials=(0, 1))
+    chk = rec["effects"]["leak"]["selection_check"]
+    assert chk["given"] == []
+    before, after = np.array(chk["heldout_mse_before"]), np.array(chk["heldout_mse_after"])
+    assert (after[:2] < 0.5 * before[:2]).all() and after[2] > 2 * before[2], (before, after)
+    assert chk["improves_every_fold"] is False
+    assert rec["selected_effects"] == []
+
+
 def _noise_data(rho, sd, white, seed, n=3, C=5, T=701, dt=0.1):
     """A Data of pure normalised AR(1) + white noise (no model needed)."""
     from comparisons.diagnose import Data

@@ -104,16 +104,23 @@ def test_overlapping_layout_file_refused(tmp_path, capsys):
 
 
 def test_console_script_help_for_every_subcommand():
+    """The README's commands are the CLI's: every `foamsim X` it names exists, every
+    subcommand is in the README, the top-level help lists each, and each has --help."""
+    import re
     exe = Path(sys.executable).with_name("foamsim")
     cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "foamsim"]
     out = subprocess.run(cmd + ["--help"], capture_output=True, text=True, check=True).stdout
-    names = tuple(foamsim_cli.subcommands())
-    assert len(names) == 13      # paper-check added in session 3
-    subs = [s for s in names if s in out]
-    assert len(subs) == len(names)
-    for s in subs:
+    names = set(foamsim_cli.subcommands())
+    readme = (ROOT / "README.md").read_text()
+    documented = set(re.findall(r"(?:`|bin/)foamsim ([a-z][a-z-]*)", readme))
+    assert documented, "no `foamsim <command>` found in README.md"
+    assert documented <= names, f"in the README, not a command: {sorted(documented - names)}"
+    assert names <= documented, f"a command the README omits: {sorted(names - documented)}"
+    listed = set(re.findall(r"^    ([a-z][a-z-]*)(?:  |$)", out, flags=re.M))
+    assert listed == names, out
+    for s in sorted(names):
         r = subprocess.run(cmd + [s, "--help"], capture_output=True, text=True)
-        assert r.returncode == 0 and "usage" in r.stdout
+        assert r.returncode == 0 and r.stdout.startswith("usage: foamsim " + s), (s, r.stderr)
 
 
 def test_loadcell_spring_k_rises_with_level(tmp_path, capsys):

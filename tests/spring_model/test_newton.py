@@ -1,6 +1,7 @@
 """The Newton core's pieces against closed forms: CG, the strain trust region's boundary,
 the certificate's margin blocks and cover test."""
 import numpy as np
+import pytest
 
 from spring_model import newton
 
@@ -92,3 +93,35 @@ def test_margin_blocks_are_psd_and_cover_only_psd_changes():
     less[3] -= 1e-3
     assert not newton.covers(bk, less, blocks)
     assert not newton.covers(bk, blocks, None)
+
+
+def test_minimise_returns_only_below_gtol_measured_independently():
+    """The stopping rule max |dE/dx| <= gtol, measured with physics.gradient over the
+    internal gauge's unknowns. The start is a minimum moved by a seeded 1e-3 mm, and gtol is
+    a quarter of the start's gradient: a rule looser by 4x or more would return the start."""
+    from spring_model import default_params, network_for, physics, solve_equilibrium
+    from spring_model.gauge import far_node, internal_fixed_dofs, to_internal
+    from spring_model.layout import hex7
+    from spring_model.solvers import FastSolver
+    p = default_params()
+    lv = np.array([0.5, 1.0, 0.3, 0.5, 0.5, 0.5, 0.2])
+    net = network_for(hex7(), p, lv, sleeve=True)
+    ws = FastSolver(net)
+    r = solve_equilibrium(net, lv, p, workspace=ws)
+    sc = physics.spring_constants(net, lv, p, boundary_active=r.boundary_active)
+    # the public answer: its reported gradient is the physics' one and meets gtol
+    g_pub = physics.gradient(r.x, net, sc).reshape(-1)[physics.free_dofs(net)]
+    assert np.abs(g_pub).max() == pytest.approx(r.gradient_norm, rel=1e-6, abs=1e-15)
+    assert r.converged and r.gradient_norm <= p.solver.gtol
+    far = far_node(net)
+    free = np.setdiff1d(np.arange(2 * net.n_nodes), internal_fixed_dofs(net, far))
+    x0 = to_internal(r.x, net, far).reshape(-1)
+    x0[free] += 1e-3 * np.random.default_rng(5).standard_normal(len(free))
+    x0 = x0.reshape(-1, 2)
+    g0 = np.abs(physics.gradient(x0, net, sc).reshape(-1)[free]).max()
+    gtol = g0 / 4
+    assert gtol > 100 * p.solver.gtol           # far above the answer's own gradient
+    x, _, iterations, _, _ = ws.minimise(x0, sc, gtol, 50)
+    g = physics.gradient(x, net, sc).reshape(-1)[free]
+    assert iterations >= 1
+    assert np.abs(g).max() <= gtol, (np.abs(g).max(), gtol)
