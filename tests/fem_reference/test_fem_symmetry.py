@@ -1,7 +1,9 @@
 """Symmetries of the 7-module cluster (coarse mesh; the mesh itself is not symmetric, so
 symmetric answers agree to the discretisation error, not to round-off)."""
 import numpy as np
+import pytest
 
+from fem_reference.results import OVERLAP_TOL
 from fem_reference.run import run_configuration
 
 H = 1.5
@@ -39,4 +41,50 @@ def test_hex7_mirror_symmetric_levels_give_mirror_symmetric_answers():
     np.testing.assert_allclose(p, p[mirror_mod], rtol=1e-4)
     c = np.array([m["center"] for m in rec["modules"]])
     np.testing.assert_allclose(c[mirror_mod] * [1, -1], c, atol=5e-3)   # [mm]
-    assert "max_overlap" in rec and rec["max_overlap"] >= 0
+    assert rec["overlap_valid"] is (rec["max_overlap"] <= OVERLAP_TOL)
+    assert rec["max_overlap"] <= OVERLAP_TOL      # no membrane contact beside the patches
+
+
+def _circle(c, r, n=720):
+    t = 2 * np.pi * np.arange(n) / n
+    return np.asarray(c, float) + r * np.stack([np.cos(t), np.sin(t)], axis=1)
+
+
+class _Comm:
+    rank = 0
+    bcast = staticmethod(lambda x, root=0: x)
+
+
+def test_overlap_depths_by_hand(monkeypatch):
+    """The overlap measure on constructed boundaries (no FEM solve). Depth inside a 4 mm
+    square = the distance to its nearest edge. Two r = 10 mm 720-gons 19 mm apart: the
+    point (10, 0) of one lies 1 mm inside the other's circle, cos(pi/720) mm inside its
+    polygon (the edge through the vertex (9, 0)); 21 mm apart they do not touch. A sleeve of
+    inner radius 27 mm about the origin: the point (29, 0) is 2 mm outside (to the vertex
+    (27, 0))."""
+    from types import SimpleNamespace
+
+    from fem_reference import results
+    sq = np.array([[0, 0], [4, 0], [4, 4], [0, 4]], float)
+    pts = np.array([[1, 2], [2, 2], [3.5, 0.5], [5, 2], [2, -1], [6, 6]], float)
+    np.testing.assert_allclose(results._inside_depth(pts, sq), [1, 2, 0.5, 0, 0, 0],
+                               atol=1e-14)
+    np.testing.assert_allclose(results._inside_depth(pts, sq, outside=True),
+                               [0, 0, 0, 1, 1, 2 * np.sqrt(2)], atol=1e-14)
+
+    def overlap(gap, sleeve):
+        centres = np.array([[0.0, 0.0], [gap, 0.0]])
+        polys = [(_circle(c, 10.0), _circle(c, 10.0)) for c in centres]
+        if sleeve:
+            polys.append((_circle((0, 0), 27.0), _circle((0, 0), 27.0)))
+        monkeypatch.setattr(results, "outer_polygons", lambda model: polys)
+        model = SimpleNamespace(M=2, comm=_Comm, spec=SimpleNamespace(
+            r_out=10.0, centres_mm=lambda: centres))
+        cs, rs, worst = results.geometry_and_overlap(model)
+        np.testing.assert_allclose(cs, centres, atol=1e-12)
+        return worst
+
+    assert overlap(19.0, False) == pytest.approx(np.cos(np.pi / 720), rel=1e-12)
+    assert overlap(21.0, False) == 0.0
+    assert overlap(19.0, True) == pytest.approx(2.0, rel=1e-12)
+    assert overlap(15.0, True) == pytest.approx(5 * np.cos(np.pi / 720), rel=1e-12)
