@@ -1,6 +1,10 @@
 #!/usr/bin/env bash
-# Set up everything (idempotent) and run the whole test suite.
+# Set up everything (idempotent) and run the whole test suite; with no arguments also the
+# mutation check (scripts/mutation_check.py: each mutant must fail its named tests).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
-exec .venv/bin/python -m pytest "$@"
+.venv/bin/python -m pytest "$@"
+if [ "$#" -eq 0 ]; then
+    .venv/bin/python scripts/mutation_check.py
+fi
