@@ -113,10 +113,23 @@ MUTANTS = (
 )
 
 
+SKIP_ANY = {".git", ".venv", "__pycache__", ".pytest_cache", ".ruff_cache"}
+SKIP_TOP = {"results", "build", "cache", ".foamsim-cache"}     # .gitignore's top-level dirs
+
+
 def _repo_files() -> list:
-    out = subprocess.run(["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"],
-                         cwd=ROOT, capture_output=True, check=True).stdout
-    return [p for p in out.decode().split("\0") if p and (ROOT / p).is_file()]
+    """git's tracked and untracked-not-ignored files; outside a git checkout every file but
+    those in .gitignore's directories."""
+    try:
+        out = subprocess.run(["git", "ls-files", "-z", "--cached", "--others",
+                              "--exclude-standard"], cwd=ROOT, capture_output=True,
+                             check=True).stdout
+        return [p for p in out.decode().split("\0") if p and (ROOT / p).is_file()]
+    except (OSError, subprocess.CalledProcessError):
+        return [str(p.relative_to(ROOT)) for p in ROOT.rglob("*") if p.is_file()
+                and not SKIP_ANY.intersection(p.relative_to(ROOT).parts)
+                and p.relative_to(ROOT).parts[0] not in SKIP_TOP
+                and not p.parent.name.endswith(".egg-info")]
 
 
 def _pytest(tmp: Path, tests, env) -> subprocess.CompletedProcess:
