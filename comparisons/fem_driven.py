@@ -1,5 +1,5 @@
 """FEM-driven sensor traces: a protocol run quasi-statically through the FEM reference
-(issue 15, test bed (b)).
+(test bed (b) of docs/diagnosis.md).
 
 The traces a Foambot would log if it were the FEM reference rather than the spring model:
 ``foamsim surrogate --fem-base`` builds its logs on them, and ``diagnose`` is then asked to

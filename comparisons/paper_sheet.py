@@ -1,5 +1,5 @@
 """The paper's sheet (or a smaller one) in both models: the states to solve and the
-comparison at the sensors (issue 14 item 4).
+comparison at the sensors.
 
 States of a ``cols`` x ``rows`` sheet (paper Sec. V): ``bent`` (``layout.bent_levels``) and the
 end state of each consensus law run from it (``consensus.run_consensus`` with the parameter

@@ -1,4 +1,5 @@
-"""Refittable simulator parameters and the structural remainder, for ``diagnose`` (issue 15).
+"""Refittable simulator parameters and the structural remainder, for ``diagnose`` when the
+simulator itself is off.
 
 Refittable parameters (``REFIT_PARAMS``), each as a factor f on its value in the parameter
 file (fit bounds FACTOR_BOUNDS), plus the compression reading of Eq. (1) as a discrete choice:

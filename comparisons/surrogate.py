@@ -26,7 +26,7 @@ Pipeline per data set (parameters shared by its trials, noise independent per tr
 6. resistance R = R0_c (1 + y / 100) with per-sensor R0_c = 1000 ohm x U(0.7, 1.3) (the same
    in every trial) times a per-trial U(0.99, 1.01).
 
-A wrong base (issue 15, test bed (a); ``draw_params``): before step 1 the simulator's
+A wrong base (test bed (a) of docs/diagnosis.md; ``draw_params``): before step 1 the simulator's
 parameters are drawn off the parameter file, from their own stream
 ``default_rng([seed, BASE_STREAM])`` (so the effects, R0 and noise of a seed are unchanged):
 k_internal_min, k_internal_max, k_membrane, A and the sleeve stiffness each x U(lo, hi)
@@ -38,7 +38,7 @@ refit). k_internal_min is capped at k_internal_max. The draws are recorded under
 drawn parameters differs from the parameter file's (best global scale, t >= 5 s): the RMS per
 sensor class and window (comparisons/refit.py) and the largest cell.
 
-An FEM base (issue 15, test bed (b); ``fem_base``): step 1's simulator output is replaced by
+An FEM base (test bed (b) of docs/diagnosis.md; ``fem_base``): step 1's simulator output is replaced by
 the FEM reference's, run quasi-statically along the protocol's level trajectory (a leak
 included; ``comparisons/fem_driven.py``, FEM results from the shared cache, computed when
 missing). ``base_mismatch`` is then where the spring model, best refitted, still misses the

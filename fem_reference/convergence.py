@@ -11,8 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 
-# Result of ``convergence_study()`` (sheet:2x1, level 0.5, h = 1, 0.5, 0.25), measured
-# 2026-12-12 on dolfinx 0.5.2; used to label every result with its expected mesh error.
+# Result of ``convergence_study()`` (sheet:2x1, level 0.5, h = 1, 0.5, 0.25) on dolfinx 0.5.2
+# (``python -m foamsim.convergence_fem`` reproduces it); it labels every result with its
+# expected mesh error.
 STUDY = {"h": 1.0, "order": 1.77, "membrane_strain_error": 9.7e-4,
          "relative_error": 2.6e-3}
 

@@ -1,6 +1,6 @@
 """The hardware facts the FEM reference stands on, and its own assumed sleeve fabric.
 
-No FEM input is derived from a spring-model output (issue 11): the level s is defined by the
+No FEM input is derived from a spring-model output: the level s is defined by the
 hardware's outer radius, the gas amount follows from it (``gas``), and the sleeve is a fabric
 band with its own stated material.
 """

@@ -1,4 +1,4 @@
-"""Plane strain checked in 3D (issue 11, item 3): the study (``run_study``, ``code_hash``).
+"""Plane strain checked in 3D: the study (``run_study``, ``code_hash``).
 
 The cached command is ``python -m foamsim.plane_strain_check --out FILE.json [--force]
 [--quick]``.

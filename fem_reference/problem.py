@@ -307,7 +307,7 @@ class Model:
             self.contact = Contact(self)
         self.setup_seconds = time.perf_counter() - t0
 
-    # -- helpers ---------------------------------------------------------------------------
+    # -- internals ---------------------------------------------------------------------------
     def _dg0(self, values):
         f = fem.Function(self.Q)
         f.x.array[self.qdof] = values

@@ -2,7 +2,7 @@
 
 Runs the FEM sweep into an empty temporary cache (so every FEM run is computed), then the
 calibration and statistics, and prints the wall time of each part, the per-configuration FEM
-times and the load average (the 2 cores may be shared). Target (issue 5): <= 30 min cold.
+times and the load average (the 2 cores may be shared). Target: <= 30 min cold.
 """
 from __future__ import annotations
 

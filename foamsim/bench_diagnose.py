@@ -13,7 +13,7 @@ table and writes bench_diagnose.json and confusion.png into --out. Not run by th
 (default 2), or ``--scheduler ADDRESS`` for a running cluster; each set is seeded on its own,
 so the result does not depend on the number of workers or the order they finish in.
 
-``--bed wrong-base`` (issue 15, test bed (a)): ``--sets`` data sets (plan ``WRONG_BASE_PLAN``
+``--bed wrong-base`` (test bed (a) of docs/diagnosis.md): ``--sets`` data sets (plan ``WRONG_BASE_PLAN``
 for 40: each single effect 4 times, 4 composites of 2-3 effects, 12 effect-free; in a fixed
 shuffled order, so a shorter run still mixes them), seed = --first-seed + set index, the
 simulator's parameters drawn off the defaults (``SurrogateSpec.draw_params``), noise sd
@@ -26,11 +26,10 @@ diagnosis's location of the base mismatch, ``gaps.base_mismatch`` (the refitted 
 the structural term when accepted, minus the parameter file's simulation at its best global
 scale: the generator's definition applied to the diagnosed base), or the structural finding
 when neither a parameter nor the structural term was accepted, equals the generator's
-``base_mismatch.where``, class and window; until 2026-12-18 it was the cell the refitted
-parameters change most); seconds per set; crashes. Writes wrong_base.json and prints the
+``base_mismatch.where``, class and window); seconds per set; crashes. Writes wrong_base.json and prints the
 table.
 
-``--bed fem-base`` (issue 15, test bed (b)): the same plan, noise and scores, on logs whose
+``--bed fem-base`` (test bed (b) of docs/diagnosis.md): the same plan, noise and scores, on logs whose
 base is the FEM reference run along the protocol (``SurrogateSpec.fem_base``,
 comparisons/fem_driven.py; its 9 FEM states from the shared result cache, computed first
 when missing, ~20-40 min). Localised: the diagnosis's structural remainder (class, window)
@@ -300,8 +299,9 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="bench_diagnose", description=__doc__.split("\n")[0])
     ap.add_argument("--bed", default="synthetic",
                     choices=["synthetic", "wrong-base", "fem-base"],
-                    help="synthetic: the issue-6 benchmark; wrong-base: issue 15 bed (a); "
-                         "fem-base: issue 15 bed (b)")
+                    help="synthetic: surrogate effects on the default simulator; wrong-base: "
+                         "test bed (a), parameters drawn off the defaults; fem-base: test "
+                         "bed (b), the FEM as the base (docs/diagnosis.md)")
     ap.add_argument("--sets", type=int, default=40, help="wrong-base: data sets")
     ap.add_argument("--only", default=None, metavar="EFFECT",
                     help="wrong-base: only the plan's sets whose truth contains EFFECT")

@@ -35,7 +35,7 @@ def _fmt(v):
 
 
 def reading_rows(rec, label=None) -> list[str]:
-    """Table rows of the paper's statements (a)-(d) (issue 12) for every compression reading
+    """Table rows of the paper's statements (a)-(d) (Sec. IV-C) for every compression reading
     of one validation record, at its weighting and A."""
     from spring_model.paper_check import PAPER_RATIO, RATIO_TOL
     w = rec["params"]["weighting"]
@@ -216,8 +216,8 @@ def consensus_section(rec, figs, prefix="consensus/") -> list[str]:
 
 # Time budget per section [s] on the 2-core machine (printed in the index beside the time taken)
 # (targets on an idle machine; the bound's child runs beside the serial sections, so the
-# sections do not sum to the total. The diagnosis was 30 s: it takes 31 s alone and 33 s
-# beside the bound's child (2026-12-17), its fits one after another)
+# sections do not sum to the total. The diagnosis takes ~31 s alone and ~33 s beside the
+# bound's child, its fits one after another; docs/performance.md, "Studies")
 BUDGET_S = {"validation": 40, "consensus": 150, "demo": 20, "diagnosis": 45, "fem": 90,
             "bound": 60, "total": 300}
 # the FEM section shows the CI subset's sleeved configuration (module 1 at 0.25, as in the
@@ -444,14 +444,15 @@ def bound_section(tmp, params, params_text, progress, full_json=None,
                         for p, r in seen)
         lines += [f"**Full envelope**: no result of the current FEM code ({why}); "
                   "`foamsim compare --out results/compare` makes one (40 FEM runs and "
-                  "one at h/2, and every fold's fits: cold 24 min on an idle 2-core machine, "
-                  "2026-12-18).", ""]
+                  "one at h/2, and every fold's fits; its cold time is in docs/performance.md, "
+                  "Studies).", ""]
     lines += ["Data: `bound/compare.json`. Method and caveats: docs/compare.md.", ""]
     return lines, summary
 
 
 def _reference_lines(frec) -> list[str]:
-    """What the full result says about its own reference and fits (issue 11 items 2, 6)."""
+    """What the full result says about its own reference and fits: the reference's
+    uncertainty and the FEM discretisation error beside the bound."""
     out = []
     u = frec.get("reference_uncertainty", {})
     if u.get("status") == "embedded":
@@ -507,7 +508,7 @@ def diagnosis_section(tmp, params, progress, render_png=True,
                       computed=None) -> tuple[list[str], dict]:
     """One sim-to-real diagnosis end to end on SYNTHETIC data with a WRONG BASE: surrogate
     logs with known effects from the simulator with its parameters drawn off the defaults
-    (issue 15, test bed (a)), then ``diagnose`` blind: where (the largest residual channel
+    (test bed (a) of docs/diagnosis.md), then ``diagnose`` blind: where (the largest residual channel
     and window; the parameters' and the structural remainder's sensor class and window),
     which parameters and effects, how far each shrinks the held-out gap.
     ``computed``: ``diagnosis_case``'s (text, truth, Diagnosis) if already at hand."""

@@ -1,5 +1,4 @@
-"""The paper's sheet in the FEM under MPI, and how the FEM's cost grows with the sheet
-(issue 14 item 4).
+"""The paper's sheet in the FEM under MPI, and how the FEM's cost grows with the sheet.
 
     python -m foamsim.paper_sheet --sheets 5x3,9x5 [--states bent,communication,proprioceptive]
         [--ranks 2] [--mesh-size 2] --out DIR [--allow-large]

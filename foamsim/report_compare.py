@@ -212,7 +212,7 @@ def markdown(res: dict) -> str:
 
 
 def uncertainty_section(u: dict) -> list:
-    """The reference's own uncertainty (issue 11 item 2) beside the bound."""
+    """The reference's own uncertainty (assumed fabric and wall) beside the bound."""
     L = ["", "## Uncertainty of the reference", ""]
     if u["status"] != "embedded":
         return L + [f"Not in this run: {u['status']} (`{u.get('command', '')}`)."]

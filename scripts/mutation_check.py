@@ -1,4 +1,4 @@
-"""Does a 2 % change in Eq. (1) fail the pinned headline tests? (issue 12 item 5)
+"""Does a 2 % change in Eq. (1) fail the pinned headline tests?
 
 Applies each mutation below to a copy of spring_model/sensors.py in a scratch tree, runs
 tests/spring_model/test_headline_numbers.py against it, and prints which mutations the tests

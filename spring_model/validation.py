@@ -124,7 +124,7 @@ def evaluate(t, out, inflate, deflate, facing: int) -> dict:
         "per_sensor": {"inflate_excess": per_inf.tolist(), "deflate_excess": per_def.tolist()},
         **crit,
         "all_criteria": all(crit.values()),
-        # Statement (a) of the paper's simulator (Sec. IV-C; issue 12): the facing sensor falls
+        # Statement (a) of the paper's simulator (Sec. IV-C): the facing sensor falls
         # after the deflation event and ends below rest (last 5 s vs first 5 s).
         "facing_sensor_falls_after_deflation": bool(face_def < -SIGN_THRESHOLD),
         "facing_sensor_ends_below_rest": bool(face_end < -SIGN_THRESHOLD),

@@ -1,4 +1,4 @@
-"""Bounding the spring model's sensor error against the FEM reference (issue 5).
+"""Bounding the spring model's sensor error against the FEM reference.
 
 configs: the operating envelope in named families, and the seeded calibration/withheld split.
 quantities: per-sensor quantities of a solved spring model, named as the FEM reports them.

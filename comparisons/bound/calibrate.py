@@ -4,7 +4,7 @@ Equilibrium depends only on stiffness ratios, so k_membrane stays fixed (from th
 membrane pull); fitted: k_internal_min and k_internal_max, spring-model parameters only, with
 k_membrane <= k_internal_min <= k_internal_max (paper Fig. 2e), by Nelder-Mead on cold
 solves. A and the sensor reading are never fitted (A would enter both sides' Eq. (1) and a
-fit removes the compression term; issue 11): the Eq. (1) output is compared as a function of
+fit removes the compression term): the Eq. (1) output is compared as a function of
 A instead (``compare.output_error_by_A``). Residuals: each quantity's error divided by that
 quantity's RMS over the reference, so strains and forces weigh alike; radius and sensor
 positions (x, y relative to the centre) by the RMS of the radius growth r - r_min, so that
@@ -39,21 +39,21 @@ FITTED = ("k_internal_min", "k_internal_max")
 QUANTITIES_FITTED = ("radius", "rel_position", "membrane_strain", "hoop_force")
 GEOMETRIC = ("radius", "rel_position")   # normalised by the RMS inflation r - r_min
 # Solves to EVAL_GTOL, far tighter than the parameter file's gtol (1e-5 N): the fit's
-# derivatives are taken at these equilibria (implicitly). Clear of float64's floor: a stiff
-# trial point in a fold stalled at 7.8e-9 N (2026-12-16; the solver aims at gtol / 2).
-# 1e-7 N: positions to ~1e-7 mm.
+# derivatives are taken at these equilibria (implicitly). Clear of float64's floor, which a
+# stiff trial point meets near 1e-8 N (the solver aims at gtol / 2). 1e-7 N: positions to
+# ~1e-7 mm.
 EVAL_GTOL = 1e-7     # [N]
 IMPLICIT_EPS = 1e-5  # step of the implicit derivatives' central differences (no solves)
 # A cold start on a symmetric lattice can land on a symmetric saddle whose negative curvature
 # is too weak for the solver's escape (unequal_centre_high at k_i 1.06 / 21.8 N/mm: the soft
-# ring buckles; 2026-12-16): then seeded starts perturbed by PERTURBATION_MM per coordinate
+# ring buckles): then seeded starts perturbed by PERTURBATION_MM per coordinate
 # are tried, and the configurations that needed one are reported.
 PERTURBED_STARTS = 3
 PERTURBATION_MM = 0.05
 # Multistability probe (``SpringEvaluator.other_states``): per configuration PROBE_SEEDS
 # seeded starts at each perturbation scale; distinct states differ by > DISTINCT_MM in some
 # spring length (near a bifurcation one state's solves scatter by ~0.03 mm along the soft
-# mode: unequal_centre_high at the floor, 2026-12-18).
+# mode: unequal_centre_high at the floor).
 PROBE_SEEDS = 4
 PROBE_SCALES_MM = (1.0, 3.0, 6.0)
 PROBE_SHIFT_MM = 6.0
@@ -69,10 +69,9 @@ class SpringEvaluator:
     """Spring-model quantities of many configurations, solved to EVAL_GTOL, each solve cold:
     from the lattice with a fresh workspace, so the state is a function of the parameters
     (a warm start, or a kept workspace's factor, changes the Newton path and, where a
-    configuration has several stable states, the state: issue 11, random7_4 alternated
-    between two minima on repeated evaluations of one point). Where a fresh cold solve was
-    compared with the FEM's own path (a 10-step ramp of the levels from the rest state) they
-    agreed to 2e-8 mm (4 multistable cases, 2026-12-17). A cold solve that fails is retried
+    configuration has several stable states, the state: random7_4 has two minima near one
+    another). On the multistable configurations a fresh cold solve agrees to ~2e-8 mm with
+    the FEM's own path (a 10-step ramp of the levels from the rest state). A cold solve that fails is retried
     from PERTURBED_STARTS seeded perturbed lattices; ``perturbed`` names the configurations
     that needed one."""
 
@@ -273,10 +272,10 @@ class Calibration:
 
 
 # Nelder-Mead in the log unknowns (``calibrate``): no derivatives, so a configuration passing
-# through a bifurcation inside the fitted range (issue 11: unequal_centre_high's smallest
+# through a bifurcation inside the fitted range (unequal_centre_high's smallest
 # reduced-Hessian eigenvalue 2.6e-9 N/mm at 4.64 / 15.64 N/mm, where its implicit derivatives
-# are 14-134x the finite differences) cannot stall the fit; TRF stopped there as "converged"
-# in the uniform fold (cost 24.03, Nelder-Mead 21.62 from 3 of 3 starts; 2026-12-17).
+# are 14-134x the finite differences) cannot stall the fit; a derivative-based fit (TRF)
+# stops there as "converged" in the uniform fold (cost 24.03 against Nelder-Mead's 21.62).
 NM_XATOL = 1e-5          # in log parameters: relative 1e-5
 NM_FATOL = 1e-7          # in the cost 1/2 |r|^2 (costs here 0-30)
 NM_STEP = 0.2            # initial simplex: +0.2 in each log unknown (x1.22)
@@ -284,7 +283,7 @@ NM_MAXFEV_PER_UNKNOWN = 200
 AT_FLOOR_TOL = 1e-4      # a log unknown within this of its lower bound is at the floor
 # k_internal_max above K_INTERNAL_CAP is an infeasible trial point: the internal springs are
 # then rigid to 0.1 % of the membrane's compliance (k_m ~1.2 N/mm), and the link_contact fits
-# crawled to 1.8e5 N/mm along a flat valley at 170 s a fit (2026-12-18). A numerical limit,
+# crawl to 1.8e5 N/mm along a flat valley (170 s a fit) without it. A numerical limit,
 # not a hardware fact: a fit that ends there is reported ``at_cap``.
 K_INTERNAL_CAP = 1e3     # [N/mm]
 
@@ -393,7 +392,7 @@ def calibrate(configs: list[Config], reference, params: Params, theta0=None,
     r = resid(z)
     # the profile's Jacobian by central differences of the (cold, so path-free) residual:
     # the implicit one is wrong next to a bifurcation (14-134x at unequal_centre_high), and
-    # at the floor it made the profile factors ~1.00002 (2026-12-18)
+    # at the floor it gives profile factors ~1.00002
     # (one-sided where k_internal_max = k_internal_min: the parameter file refuses the reverse)
     cols = []
     for j, e in enumerate(np.eye(len(z))):

@@ -48,12 +48,13 @@ LOADCELL_LEVELS = (0.0, 0.25, 0.5, 0.75, 1.0)
 CI_IDS = ("uniform_0.2", "uniform_0.7", "one_neighbour_0.25", "random7_4", "bent_sheet_bent",
           "unequal_centre_low_sleeve")
 DISC_CONFIG = "uniform_0.7"          # in both the full set and the CI subset
-# Issue 11 item 6: the worst sleeved configuration of the full envelope (largest withheld
+# The worst sleeved configuration of the full envelope (largest withheld
 # Eq. (1) output RMS among the sleeved ones in the full run), solved at h, h/2, h/4 by
 # `python -m foamsim.discretisation_check`; its committed result is embedded when current.
 DISC_WORST = "unequal_centre_low_sleeve"
 DISC_FILE = Path(__file__).resolve().parents[2] / "docs" / "data" / "discretisation_check.json"
-# Issue 11 item 2: `python -m foamsim.reference_uncertainty`; embedded when current.
+# The reference's own uncertainty: `python -m foamsim.reference_uncertainty`; embedded when
+# current.
 UNC_FILE = Path(__file__).resolve().parents[2] / "docs" / "data" / "reference_uncertainty.json"
 PSC_FILE = Path(__file__).resolve().parents[2] / "docs" / "data" / "plane_strain_check.json"
 PSC_KEYS = ("levels", "k_2d", "k_3d", "k_membrane_2d", "k_membrane_3d", "radius_2d",
@@ -193,8 +194,8 @@ def embedded_uncertainty(withheld: dict, version: str, path: Path = UNC_FILE) ->
 
 
 def embedded_plane_strain(path: Path = PSC_FILE) -> dict:
-    """The committed 3D check of plane strain (``fem_reference.plane_strain_check``, issue 11
-    item 3): its PSC_KEYS, with status "embedded" when its sources' hash is current, else
+    """The committed 3D check of plane strain (``fem_reference.plane_strain_check``): its
+    PSC_KEYS, with status "embedded" when its sources' hash is current, else
     "stale" (the values are still shown: the study takes ~12 min)."""
     from fem_reference.plane_strain_check import code_hash
     cmd = "python -m foamsim.plane_strain_check --out docs/data/plane_strain_check.json"

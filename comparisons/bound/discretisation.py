@@ -1,4 +1,4 @@
-"""The FEM's discretisation error where it is largest (issue 11 item 6).
+"""The FEM's discretisation error where it is largest.
 
 One configuration (the worst sleeved one, with contact) solved at h, h/2 and h/4 through the
 cached FEM sweep. Per compared quantity (``quantities.QUANTITIES``, at every sensor):

@@ -16,7 +16,7 @@ parameter fitted on a fold's calibration set only; A is never fitted).
   isothermal stiffness of a fixed amount of air against a change of the module's area, its
   free-state pressure carried by the springs, so the free radius stays r*(s). The FEM's
   modules are gas-filled rings; this gives the spring model the same kind of area stiffness.
-  Off in the default mechanics (issue 11 item 7: the folds' evidence decides later).
+  Off in the default mechanics; the folds' evidence decides whether to switch it on.
 
 None changes Eq. (1); all are parameter-file settings of the model. In each fold every
 candidate that addresses the top-ranked calibration source is fitted on that calibration set,
@@ -64,8 +64,8 @@ CANDIDATES = (
                "high_inflation"),
               # from its lower bound 1e-3 (an area stiffness ~0.1 % of the sealed module's;
               # at the bound means "no gas"): the fits went to 0, which log space cannot reach,
-              # and from 0.5 the unequal fold stopped at 0.49 above the base model's cost
-              # (22.84 vs 22.05; 2026-12-18); from the bound it starts at (nearly) the base fit
+              # and from 0.5 the unequal fold stops at 0.49 above the base model's cost
+              # (22.84 vs 22.05); from the bound it starts at (nearly) the base fit
               "gas_fraction", 1e-3, lambda p, v: p.replace(gas={"fraction": v}), lower=1e-3),
 )
 

@@ -72,7 +72,7 @@ def code_version() -> str:
 def fem_relevant(params_text: str) -> str:
     """The part of a parameter file hashed into the cache key: the [module] and [sleeve]
     tables as parsed values (changing e.g. [sensor] reuses the cache). The FEM sheet reads
-    no spring-model parameter since issue 11 (its inputs are in docs/fem.md); the virtual
+    no spring-model parameter (its inputs are in docs/fem.md); the virtual
     load cell reads the membrane strip's length (membrane_rest_length) and r_min as the
     limit of its squeeze. Hashing both tables is stricter than needed and kept: a narrower
     key would invalidate every cached FEM result (narrow it with the next FEM code change,

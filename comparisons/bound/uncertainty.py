@@ -1,4 +1,4 @@
-"""Uncertainty of the FEM reference itself (issue 11 item 2).
+"""Uncertainty of the FEM reference itself.
 
 The bound measures the spring model against the FEM, so every FEM input that is assumed
 rather than known (docs/fem.md) is an uncertainty of the reference. On three configurations

@@ -1,4 +1,4 @@
-"""Issue 5: the FEM side of the comparison, the sweep cache, and `foamsim compare` end to end
+"""The FEM side of the comparison, the sweep cache, and `foamsim compare` end to end
 on the CI subset (a coarse mesh; the full sweep is a benchmark, docs/compare.md)."""
 import json
 from dataclasses import asdict
@@ -240,7 +240,7 @@ def test_compare_ci_writes_the_documented_outputs(ci_run):
     assert (out / "compare_report.md").read_text().startswith("# Spring model vs FEM")
 
 
-# The CI subset's fits and bound at h = 1.5 mm (2026-12-18, Debian 12, dolfinx 0.5.2; the fits
+# The CI subset's fits and bound at h = 1.5 mm (Debian 12, dolfinx 0.5.2; the fits
 # are Nelder-Mead on cold solves, so they do not depend on the evaluation order): a 1 % change
 # in the spring model, the FEM or the fit moves one of these.
 CI_FITS = {"uniform": (2.23876, 20.89933), "one_neighbour": (1.97591, 21.79379),

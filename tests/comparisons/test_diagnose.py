@@ -12,11 +12,11 @@ from comparisons.surrogate import SurrogateSpec, make_surrogate
 from spring_model.params import load_params
 from spring_model.protocol import load_protocol
 
-# The diagnosis rules were fixed and benchmarked (docs/diagnosis.md) on the vector reading, the
-# default until 2026-12-16, and these cases are pinned there. Under the magnitude default
-# (checked 2026-12-18) two fail: the relaxation case also selects a leak, and seed 2144's gain
-# no longer passes rules 1-4 (other data, so no former false positive to test). The benchmark
-# on the magnitude default (seeds 58000-58187) is in docs/diagnosis.md.
+# These cases are pinned on the vector reading, on which the diagnosis rules were fixed and
+# benchmarked (docs/diagnosis.md). Under the magnitude default two would not hold: the
+# relaxation case also selects a leak, and seed 2144's gain does not pass rules 1-4 (other
+# data, so no false positive to test). The benchmark on the magnitude default (seeds
+# 58000-58187) is in docs/diagnosis.md.
 PARAMS = load_params(None).replace(sensor={"compression": "vector"})
 PROTOCOL = load_protocol("validation7")
 

@@ -1,4 +1,4 @@
-"""Issue 11 item 6: observed order and Richardson error from h, h/2, h/4, and how compare
+"""The FEM discretisation check: observed order and Richardson error from h, h/2, h/4, and how compare
 embeds the committed study (closed forms on constructed solutions)."""
 import json
 

@@ -1,4 +1,4 @@
-"""Issue 15, test bed (b): FEM-driven logs. The level trajectory is simulate's, the FEM states
+"""Test bed (b) of docs/diagnosis.md: FEM-driven logs. The level trajectory is simulate's, the FEM states
 share compare's cache entries, unsupported protocols are refused, the interpolation is
 exact at the FEM states, and the refit truth recovers a spring-model trace it was given.
 The FEM itself is not run here (the states take ~20 min); a synthetic path stands in."""

@@ -1,4 +1,4 @@
-"""Issue 15: a wrong base. The surrogate's seeded parameter draws; the diagnosis refits
+"""A wrong base (test bed (a) of docs/diagnosis.md). The surrogate's seeded parameter draws; the diagnosis refits
 simulator parameters in competition with the effects, keeps effect-free default sets clean,
 localises a structural remainder, and never writes a non-finite number."""
 import json

@@ -1,4 +1,4 @@
-"""Issue 11 item 2: the reference-uncertainty study's arithmetic (changes against the base, the
+"""The reference-uncertainty study's arithmetic (changes against the base, the
 incompressible extrapolation, the sensor-definition change, which inputs get named beside the
 bound), on constructed FEM records with known differences."""
 import copy

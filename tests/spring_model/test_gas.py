@@ -1,4 +1,4 @@
-"""The gas term (issue 11 item 7): sealed air per module, isothermal on the shoelace area of
+"""The gas term: sealed air per module, isothermal on the shoelace area of
 its perimeter nodes. Closed forms, finite differences, invariants, an independent minimiser,
 and what it does to a squeezed module."""
 import warnings
