@@ -1,5 +1,5 @@
 """README.md as a newcomer reads it: its Python blocks run as written, its test command is
-the one CI runs, its command table lists every `foamsim` subcommand, and it stays short."""
+the one CI runs, its command table lists every `foamsim` subcommand (its length: tests/test_docs.py)."""
 import os
 import re
 import subprocess
@@ -10,7 +10,6 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
-MAX_LINES = 200
 
 
 def readme() -> str:
@@ -19,11 +18,6 @@ def readme() -> str:
 
 def python_blocks(text: str) -> list[str]:
     return re.findall(r"^```python\n(.*?)^```$", text, flags=re.S | re.M)
-
-
-def test_readme_is_short():
-    n = len(readme().splitlines())
-    assert n <= MAX_LINES, f"README.md has {n} lines; keep it <= {MAX_LINES} (move detail to docs/)"
 
 
 def test_readme_python_blocks_run(tmp_path):

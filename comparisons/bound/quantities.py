@@ -7,7 +7,7 @@ For sensor j of module m (arrays (M, 6) unless stated):
   wall x depth over the sensor arc)
 - ``internal_force`` [N]: compression of the module's internal spring to the node (> 0
   squeezed), at attached sensors; NaN at free ones (the FEM has no internal spring: it is
-  compared with the FEM's contact force there, as the issue pairs them)
+  compared with the FEM's contact force there, its nearest counterpart)
 - ``contact_force`` [N]: the push the module transmits through the node to what is attached
   there (neighbour or sleeve), along the outward radial direction: the radial part of
   the sum of the module's three spring forces on the node; NaN where nothing is attached

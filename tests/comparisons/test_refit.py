@@ -108,8 +108,8 @@ def test_structural_remainder_is_localised_to_class_and_window():
 
 
 def test_non_finite_values_are_replaced_never_written():
-    """The issue's crash: a candidate that does not change the model has a zero-spread null,
-    so z = -inf, which to_json refuses. Records are now cleaned, the paths listed."""
+    """A crash guarded against: a candidate that does not change the model has a zero-spread null,
+    so z = -inf, which to_json refuses. Records carry None there, the paths listed."""
     bad = []
     rec = _finite({"z": -math.inf, "a": [1.0, math.nan, {"b": np.float64(np.inf)}]}, "", bad)
     assert rec == {"z": None, "a": [1.0, None, {"b": None}]}

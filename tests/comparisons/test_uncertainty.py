@@ -99,7 +99,7 @@ def test_sleeve_inputs_only_for_sleeved_configurations():
     labels = {v.input for v in un.variants_for(CFG["unequal_pair_sleeve"])}
     assert {"sleeve_modulus", "sleeve_thickness", "sleeve_rest_perimeter"} <= labels
     assert {c.id for c in envelope()} >= set(un.CONFIG_IDS)
-    # the three the issue asks for: uniform, a neighbour differing by >= 0.5, sleeved
+    # the three configurations of the study: uniform, a neighbour differing by >= 0.5, sleeved
     u, d, s = (CFG[i] for i in un.CONFIG_IDS)
     assert len(set(u.levels)) == 1
     assert max(d.levels) - min(d.levels) >= 0.5
