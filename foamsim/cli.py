@@ -134,7 +134,7 @@ def _common(p, petsc: bool = False):
 
 def _allow_large(p):
     p.add_argument("--allow-large", action="store_true",
-                   help="lift the size limits (modules, time steps, trials; README, Limits)")
+                   help="lift the size limits (modules, time steps, trials; docs/cli.md, Limits)")
 
 
 def build_parser() -> ArgumentParser:
@@ -471,7 +471,7 @@ def main(argv=None) -> int:
 
 def guarded(command) -> int:
     """``command()`` (it returns an exit status) under the command line's one mapping of
-    errors to a line on stderr and an exit status (README, "Exit status"); SIGTERM raises
+    errors to a line on stderr and an exit status (docs/cli.md, "Exit status and errors"); SIGTERM raises
     ``Terminated`` meanwhile. Used by ``main`` and by the ``python -m foamsim.X`` tools."""
     old = None
     try:

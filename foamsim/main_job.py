@@ -280,7 +280,7 @@ def fem_section(tmp, params, progress, render=True, *, h=None,
                    "source": how,
                    "membrane_strain_range": [float(ms.min()), float(ms.max())]}
 BOUND_CASE = {"subset": "ci", "h": 2.0}   # the coarsest mesh the FEM admits (the wall)
-FULL_COMPARE_JSON = "results/compare/compare.json"    # where README's full `compare` writes
+FULL_COMPARE_JSON = "results/compare/compare.json"    # where the full `compare` of docs/compare.md writes
 # the committed full-envelope run (docs/compare.md, "Results"): shown when of the current FEM
 # code and no newer local run exists
 COMMITTED_COMPARE_JSON = str(Path(__file__).resolve().parents[1] / "docs" / "data"

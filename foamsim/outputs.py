@@ -1,7 +1,7 @@
 """Where results go: output locations checked before anything is computed, files written
 whole or not at all.
 
-Rules (README, "Bad input"):
+Rules (docs/cli.md, "Output locations"):
 - an output file's parent directory must exist and be writable; an existing output that is
   a directory where a file is expected (or a file where a directory is expected) is refused;
 - only regular files are ever replaced; a symlink is written through to its target; a

@@ -1,4 +1,4 @@
-"""The package layers (README, Layout): the library packages never import the application
+"""The package layers (docs/install.md, Package layout): the library packages never import the application
 package ``foamsim``, never print, parse arguments, plot or render; no private name is used
 across packages; ``spring_model`` imports with numpy and scipy alone."""
 import ast

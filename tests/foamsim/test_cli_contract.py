@@ -1,4 +1,4 @@
-"""The command line's contract beyond bad input (README, "The command line"): exit 3 for no
+"""The command line's contract beyond bad input (docs/cli.md): exit 3 for no
 verified equilibrium (spring model, FEM, compare), 130/143 on SIGINT/SIGTERM with nothing
 left at --out, 1 on a full stdout, symlinks written through, a UTF-8 BOM accepted, dead
 workers reported, progress as plain lines when stderr is not a terminal."""
