@@ -1,4 +1,4 @@
-"""Issue 15: a wrong base. The surrogate's seeded parameter draws; the diagnosis refits
+"""A wrong base (test bed (a) of docs/diagnosis.md). The surrogate's seeded parameter draws; the diagnosis refits
 simulator parameters in competition with the effects, keeps effect-free default sets clean,
 localises a structural remainder, and never writes a non-finite number."""
 import json
@@ -108,8 +108,8 @@ def test_structural_remainder_is_localised_to_class_and_window():
 
 
 def test_non_finite_values_are_replaced_never_written():
-    """The issue's crash: a candidate that does not change the model has a zero-spread null,
-    so z = -inf, which to_json refuses. Records are now cleaned, the paths listed."""
+    """A crash guarded against: a candidate that does not change the model has a zero-spread null,
+    so z = -inf, which to_json refuses. Records carry None there, the paths listed."""
     bad = []
     rec = _finite({"z": -math.inf, "a": [1.0, math.nan, {"b": np.float64(np.inf)}]}, "", bad)
     assert rec == {"z": None, "a": [1.0, None, {"b": None}]}
