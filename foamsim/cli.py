@@ -103,6 +103,18 @@ def int_list(lo, hi, *, what="integers"):
     return _type(fn, "list")
 
 
+def _models_fn(text):
+    from spring_model.params import MODELS
+    vals = tuple(dict.fromkeys(p.strip() for p in text.split(",")))
+    if not vals or any(v not in MODELS for v in vals):
+        raise InputError(f"{text!r}: expected comma-separated module models from "
+                         f"{', '.join(MODELS)}")
+    return vals
+
+
+_models = _type(_models_fn, "list")
+
+
 def non_empty(what):
     def fn(text):
         if not text.strip():
@@ -406,6 +418,9 @@ def build_parser() -> ArgumentParser:
                         "rank if petsc4py is installed; petsc: that solver at every size; "
                         "amg: the serial solver with a PETSc GAMG preconditioner and a "
                         "MUMPS-inertia certificate)")
+    p.add_argument("--models", default=("spring", "pneumatic"), type=_models,
+                   help="comma-separated module models, a row per model (default "
+                        "spring,pneumatic)")
     p.add_argument("--out", default=None, help="also write the table as JSON here")
     p.set_defaults(func=c.cmd_bench)
     return ap

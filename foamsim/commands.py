@@ -206,8 +206,26 @@ def cmd_loadcell(a) -> int:
     return 0
 
 
+def _print_209(b: dict) -> None:
+    """``foamsim bench``'s 209-sheet table of one model (trf: spring model only)."""
+    ms = lambda v, d=1: "-" if v is None else f"{v * 1e3:.{d}f}ms"  # noqa: E731
+    rt = lambda v: "-" if v is None else f"{v:.1f}"                  # noqa: E731
+    print(f"\n209-module sheet, {b['model']} model (19x11 bent, {b['nodes']} nodes, "
+          f"{b['springs']} springs), gtol = {b['gtol']:g} N")
+    print(f"{'':12}{'fast':>12}{'trf':>12}{'trf/fast':>10}")
+    print(f"{'cold':12}{ms(b['fast_cold']):>12}{ms(b['trf_cold']):>12}{rt(b['ratio_cold']):>10}")
+    print(f"{'warm':12}{ms(b['fast_warm'], 2):>12}{ms(b['trf_warm']):>12}"
+          f"{rt(b['ratio_warm']):>10}   (fast: {b['fast_warm_iterations']:.0f} Newton steps, "
+          f"{b['fast_warm_factorisations']:.2f} factorisations, {b['fast_warm_cg']:.1f} CG "
+          f"iterations per solve; mean {b['fast_warm_mean'] * 1e3:.2f} ms)")
+    print(f"{'walk':12}{ms(b['fast_walk'], 2):>12}{'':12}{rt(b['ratio_walk']):>10}   "
+          f"(fast: {b['fast_walk_factorisations']:.2f} factorisations per solve; mean "
+          f"{b['fast_walk_mean'] * 1e3:.2f} ms)")
+    print(f"load average {b['load_average']}", flush=True)
+
+
 def cmd_bench(a) -> int:
-    from spring_model.bench import bench_209, bench_large, load_average
+    from spring_model.bench import bench_209, bench_large, load_average, model_params
     from spring_model.records import to_json
     from spring_model.solvers import HAVE_CHOLMOD
     from spring_model.equilibrium import LARGE_SHEET_MODULES
@@ -225,47 +243,41 @@ def cmd_bench(a) -> int:
     warnings.simplefilter("ignore", RuntimeWarning)
     print(f"foamsim bench: linear algebra {'CHOLMOD' if HAVE_CHOLMOD else 'SuperLU'}; "
           f"medians of whole solve calls; load average {load_average()}", flush=True)
-    pr("bench", None, None, f"209-module sheet, {a.repeats} repeats")
-    b = bench_209(a.repeats)
-    b["load_average"] = load_average()
-    print(f"\n209-module sheet (19x11 bent, {b['nodes']} nodes, {b['springs']} springs), "
-          f"gtol = {b['gtol']:g} N")
-    print(f"{'':12}{'fast':>12}{'trf':>12}{'trf/fast':>10}")
-    print(f"{'cold':12}{b['fast_cold'] * 1e3:10.1f}ms{b['trf_cold'] * 1e3:10.1f}ms"
-          f"{b['ratio_cold']:10.1f}")
-    print(f"{'warm':12}{b['fast_warm'] * 1e3:10.2f}ms{b['trf_warm'] * 1e3:10.1f}ms"
-          f"{b['ratio_warm']:10.1f}   (fast: {b['fast_warm_iterations']:.0f} Newton steps, "
-          f"{b['fast_warm_factorisations']:.2f} factorisations, {b['fast_warm_cg']:.1f} CG "
-          f"iterations per solve; mean {b['fast_warm_mean'] * 1e3:.2f} ms)")
-    print(f"{'walk':12}{b['fast_walk'] * 1e3:10.2f}ms{'':12}{b['ratio_walk']:10.1f}   "
-          f"(fast: {b['fast_walk_factorisations']:.2f} factorisations per solve; mean "
-          f"{b['fast_walk_mean'] * 1e3:.2f} ms)")
-    print(f"load average {b['load_average']}", flush=True)
+    by_model = {}
+    for model in a.models:
+        pr("bench", None, None, f"209-module sheet, {model} model, {a.repeats} repeats")
+        b = bench_209(a.repeats, model_params(model))
+        b["load_average"] = load_average()
+        by_model[model] = b
+        _print_209(b)
     large = []
     if a.sizes:
         print("\nfast solver, cold, seeded random levels in [0.2, 0.8]; linear algebra "
               + (a.backend or ("cholmod" if HAVE_CHOLMOD else "superlu") + ", from "
                  f"{LARGE_SHEET_MODULES} modules petsc (the distributed solver on one rank, "
-                 "if petsc4py is installed; factor. = its certificates)"))
-        print(f"{'modules':>9}{'layout':>16}{'dofs':>10}{'path':>9}{'solve':>10}{'steps':>7}"
-              f"{'factor.':>8}{'CG':>5}{'peak RSS':>11}{'load':>17}", flush=True)
-    for i, n in enumerate(a.sizes):
-        pr("bench large sheets", i, len(a.sizes), f"{n} modules (worker process)")
-        r = bench_large(n, timeout=a.timeout, backend=a.backend)
+                 "if petsc4py is installed; spring model only; factor. = its certificates)"))
+        print(f"{'model':>10}{'modules':>9}{'layout':>16}{'dofs':>10}{'path':>9}{'solve':>10}"
+              f"{'steps':>7}{'factor.':>8}{'CG':>5}{'peak RSS':>11}{'load':>17}", flush=True)
+    runs = [(m, n) for m in a.models for n in a.sizes]
+    for i, (model, n) in enumerate(runs):
+        pr("bench large sheets", i, len(runs), f"{n} modules, {model} (worker process)")
+        r = bench_large(n, timeout=a.timeout, backend=a.backend, model=model)
         large.append(r)
         if "error" in r:
-            print(f"{r['modules']:9d}{r['layout']:>16}  FAILED: {r['error']}", flush=True)
-        else:
-            print(f"{r['modules']:9d}{r['layout']:>16}{r['dofs']:10d}{r['backend']:>9}"
-                  f"{r['solve_cold']:9.2f}s{r['iterations']:7d}{r['factorisations']:8d}"
-                  f"{r['cg_iterations']:5d}{r['peak_rss_mb']:9.0f}MB{r['load_average']:>17}",
+            print(f"{model:>10}{r['modules']:9d}{r['layout']:>16}  FAILED: {r['error']}",
                   flush=True)
+        else:
+            print(f"{model:>10}{r['modules']:9d}{r['layout']:>16}{r['dofs']:10d}"
+                  f"{r['backend']:>9}{r['solve_cold']:9.2f}s{r['iterations']:7d}"
+                  f"{r['factorisations']:8d}{r['cg_iterations']:5d}{r['peak_rss_mb']:9.0f}MB"
+                  f"{r['load_average']:>17}", flush=True)
             if "certificate_seconds" in r:
-                print(f"{'':9}(of the solve, {r['certificate_seconds']:.2f} s certificate)")
+                print(f"{'':19}(of the solve, {r['certificate_seconds']:.2f} s certificate)")
             if r["saddle_escapes"]:
-                print(f"{'':9}(left {r['saddle_escapes']} saddles along negative curvature)")
+                print(f"{'':19}(left {r['saddle_escapes']} saddles along negative curvature)")
     if out is not None:
-        out.write(to_json({"sheet209": b, "large": large}))
+        out.write(to_json({"sheet209": by_model.get("spring"), "sheet209_by_model": by_model,
+                           "large": large}))
     return 0
 
 

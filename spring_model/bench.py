@@ -45,17 +45,26 @@ def _median_time(fn, repeats):
     return float(np.median(ts)), float(np.min(ts))
 
 
+def model_params(model: str = "spring"):
+    """The defaults with ``[module] model`` set (the benchmark's row per model)."""
+    return default_params().replace(module={"model": model})
+
+
 def bench_209(repeats: int = 5, params=None) -> dict:
+    """The 209 sheet's rows; trf's only for the spring model (the paper's solver has no
+    pneumatic model: its entries None)."""
     params = params or default_params()
+    trf = not params.module.pneumatic
     lay = sheet(19, 11)
     s0 = bent_levels(lay)
     net = network_for(lay, params, s0)
-    out = {"modules": lay.n_modules, "nodes": net.n_nodes, "springs": net.n_springs,
+    out = {"model": params.module.model, "modules": lay.n_modules, "nodes": net.n_nodes,
+           "springs": net.n_springs,
            "gtol": params.solver.gtol, "backend": "cholmod" if HAVE_CHOLMOD else "superlu"}
     out["fast_cold"], _ = _median_time(
         lambda i: solve_equilibrium(net, s0, params, workspace=FastSolver(net)), repeats)
-    out["trf_cold"], _ = _median_time(lambda i: solve_equilibrium(net, s0, params, solver="trf"),
-                                      max(1, min(repeats, 3)))
+    out["trf_cold"] = _median_time(lambda i: solve_equilibrium(net, s0, params, solver="trf"),
+                                   max(1, min(repeats, 3)))[0] if trf else None
     ws = FastSolver(net)
     base = solve_equilibrium(net, s0, params, workspace=ws)
     rng = np.random.default_rng(2024)
@@ -91,18 +100,18 @@ def bench_209(repeats: int = 5, params=None) -> dict:
     out["fast_walk"] = float(np.median(tw))
     out["fast_walk_mean"] = float(np.mean(tw))
     out["fast_walk_factorisations"] = (wsw.factorisations - f0) / len(steps)
-    out["trf_warm"], _ = _median_time(
+    out["trf_warm"] = _median_time(
         lambda i: solve_equilibrium(net, steps[i], params, x0=base.x, solver="trf"),
-        max(1, min(repeats, 7)))
-    out["ratio_cold"] = out["trf_cold"] / out["fast_cold"]
-    out["ratio_warm"] = out["trf_warm"] / out["fast_warm"]
-    out["ratio_walk"] = out["trf_warm"] / out["fast_walk"]
+        max(1, min(repeats, 7)))[0] if trf else None
+    out["ratio_cold"] = out["trf_cold"] / out["fast_cold"] if trf else None
+    out["ratio_warm"] = out["trf_warm"] / out["fast_warm"] if trf else None
+    out["ratio_walk"] = out["trf_warm"] / out["fast_walk"] if trf else None
     return out
 
 
-def _large_child(n, q, backend):
+def _large_child(n, q, backend, model="spring"):
     warnings.simplefilter("ignore", RuntimeWarning)
-    params = default_params()
+    params = model_params(model)
     lay = square_sheet(n)
     levels = np.random.default_rng(n).uniform(0.2, 0.8, lay.n_modules)
     t0 = time.perf_counter()
@@ -121,7 +130,7 @@ def _large_child(n, q, backend):
             name, factorisations, extra = ws.linalg.backend, ws.factorisations, {}
         t2 = time.perf_counter()
         q.put({"modules": lay.n_modules, "layout": lay.name, "dofs": 2 * net.n_nodes - 3,
-               "backend": name,
+               "model": model, "backend": name,
                "build_network": t1 - t0, "solve_cold": t2 - t1,
                "iterations": res.iterations, "factorisations": factorisations, **extra,
                "cg_iterations": ws.cg_iterations, "load_average": load_average(),
@@ -129,11 +138,13 @@ def _large_child(n, q, backend):
                "in_regime": res.in_regime,
                "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024})
     except Exception as e:  # reported in the table, never hidden
-        q.put({"modules": lay.n_modules, "layout": lay.name, "error": f"{type(e).__name__}: {e}",
+        q.put({"modules": lay.n_modules, "layout": lay.name, "model": model,
+               "error": f"{type(e).__name__}: {e}",
                "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024})
 
 
-def bench_large(n: int, timeout: float = 3600.0, backend: str | None = None) -> dict:
+def bench_large(n: int, timeout: float = 3600.0, backend: str | None = None,
+                model: str = "spring") -> dict:
     """The cold solve of an about-square sheet of ``n`` modules in a child process (its own
     peak RSS), with the fast solver's linear-algebra ``backend`` (default: what
     ``solve_equilibrium`` takes; "petsc": the distributed solver on one rank at any size). A child
@@ -144,7 +155,7 @@ def bench_large(n: int, timeout: float = 3600.0, backend: str | None = None) -> 
         raise ValueError(f"n = {n!r}: expected a module count >= 1")
     ctx = mp.get_context("fork")
     q = ctx.Queue()
-    p = ctx.Process(target=_large_child, args=(n, q, backend), daemon=True)
+    p = ctx.Process(target=_large_child, args=(n, q, backend, model), daemon=True)
     p.start()
     t0 = time.monotonic()
     try:
@@ -160,10 +171,10 @@ def bench_large(n: int, timeout: float = 3600.0, backend: str | None = None) -> 
                     code = p.exitcode
                     why = (f"killed by signal {-code}" if code is not None and code < 0
                            else f"exit status {code}")
-                    return {"modules": n, "layout": f"~{n} modules",
+                    return {"modules": n, "layout": f"~{n} modules", "model": model,
                             "error": f"worker died without a result ({why})"}
             if time.monotonic() - t0 > timeout:
-                return {"modules": n, "layout": f"~{n} modules",
+                return {"modules": n, "layout": f"~{n} modules", "model": model,
                         "error": f"worker stopped after {timeout:g} s (timeout)"}
     finally:
         if p.is_alive():

@@ -240,28 +240,61 @@ def test_compare_ci_writes_the_documented_outputs(ci_run):
     assert (out / "compare_report.md").read_text().startswith("# Spring model vs FEM")
 
 
-# The CI subset's fits and bound at h = 1.5 mm (Debian 12, dolfinx 0.5.2; the fits
-# are Nelder-Mead on cold solves, so they do not depend on the evaluation order): a 1 % change
-# in the spring model, the FEM or the fit moves one of these.
-CI_FITS = {"uniform": (2.23876, 20.89933), "one_neighbour": (1.97591, 21.79379),
-           "random7": (6.33937, 17.92083), "bent_sheet": (2.40796, 20.26570),
-           "unequal": (1.16232, 24.75559)}
-CI_BOUND_MAX = {"squeeze_force": 39.9853, "stretch_force": 19.7319, "membrane_strain": 0.21920,
-                "hoop_force": 6.7834, "radius": 5.3387}
+# The CI subset's fits and bound at h = 1.5 mm (Debian 12, dolfinx 0.5.2; the fits are
+# Nelder-Mead on cold solves, so they do not depend on the evaluation order): a 1 % change in
+# the model, the FEM or the fit moves one of these. With Eq. (1)'s forces fitted the spring
+# model's k_internal_min sits at its floor k_membrane in every fold: the squeeze asks for soft
+# internal springs, the radius for stiff ones.
+CI_FITS = {"uniform": (1.16232, 2.90985), "one_neighbour": (1.16232, 2.91497),
+           "random7": (1.16232, 3.10892), "bent_sheet": (1.16232, 2.82347),
+           "unequal": (1.16232, 2.77134)}
+CI_BOUND_MAX = {"squeeze_force": 4.36241, "stretch_force": 15.90951, "membrane_strain": 0.31828,
+                "hoop_force": 10.16105, "radius": 7.10074}
+# The pneumatic model (preset ``pneumatic``) on the same FEM: (k_membrane, membrane_rest_length)
+CI_FITS_PNEUMATIC = {"uniform": (1.11455, 26.83905), "one_neighbour": (1.11451, 26.78116),
+                     "random7": (1.10453, 26.72699), "bent_sheet": (1.10096, 26.74784),
+                     "unequal": (1.1471, 26.91036)}
+CI_BOUND_MAX_PNEUMATIC = {"squeeze_force": 2.58867, "stretch_force": 5.14255,
+                          "membrane_strain": 0.05192, "hoop_force": 3.49184, "radius": 0.18404}
 
 
 def test_ci_subset_fits_and_bound_are_pinned(ci_run):
     d = json.loads((ci_run[1] / "compare.json").read_text())
+    assert d["model"] == "spring"
+    assert d["calibrated_parameters"]["fitted_quantities"][-2:] == ["stretch_force",
+                                                                    "squeeze_force"]
     for f in d["folds"]:
         p = f["calibrated_parameters"]
         got = (p["k_internal_min"], p["k_internal_max"])
         assert got == pytest.approx(CI_FITS[f["withheld_family"]], rel=1e-2), f["withheld_family"]
         assert p["success"] and p["k_internal_min"] >= p["k_membrane"] * (1 - 1e-12)
-    # the unequal fold's calibration data would go below the floor k_internal_min = k_membrane
     assert [f["calibrated_parameters"]["at_floor"] for f in d["folds"]] == \
-        [[], [], [], [], ["k_internal_min"]]
+        [["k_internal_min"]] * 5
     for q, v in CI_BOUND_MAX.items():
         assert d["bound"]["withheld"][q]["max"] == pytest.approx(v, rel=1e-2), q
+
+
+def test_ci_subset_pneumatic_model_fits_and_bound_are_pinned(ci_run, tmp_path):
+    """`foamsim compare --model pneumatic` on the CI run's FEM cache: its own fitted
+    parameters, its extension candidates, the squeeze reading of the preset."""
+    from foamsim import cli as foamsim_cli
+    out = tmp_path / "pn"
+    rc = foamsim_cli.main(["compare", "--subset", "ci", "--mesh-size", "1.5", "--workers", "1",
+                           "--cache", str(ci_run[2]), "--params", "pneumatic", "--no-renders",
+                           "--out", str(out)])
+    assert rc == 0
+    d = json.loads((out / "compare.json").read_text())
+    assert d["model"] == "pneumatic"
+    assert d["calibrated_parameters"]["fitted"] == ["k_membrane", "membrane_rest_length"]
+    assert d["bound"]["uncalibrated_loadcell"] is None       # no internal springs to set
+    for f in d["folds"]:
+        p = f["calibrated_parameters"]
+        got = (p["k_membrane"], p["membrane_rest_length"])
+        assert got == pytest.approx(CI_FITS_PNEUMATIC[f["withheld_family"]], rel=1e-2)
+        assert f["extension"]["name"] in ("link_contact", "wall_bending")
+    for q, v in CI_BOUND_MAX_PNEUMATIC.items():
+        assert d["bound"]["withheld"][q]["max"] == pytest.approx(v, rel=1e-2), q
+    assert (out / "compare_report.md").read_text().startswith("# Pneumatic model vs FEM")
 
 
 def test_folds_on_a_two_worker_cluster_equal_the_serial_folds(ci_run, serial_folds):
