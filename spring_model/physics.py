@@ -261,16 +261,12 @@ def pneumatic_parts(x: np.ndarray, t: PneumaticTerm, hessian: bool = True,
         cj = np.where(act, k * (1.0 - r / np.where(l > 0, l, r)), 0.0)   # f / l, < 0
         if psd:
             cj = np.maximum(cj, 0.0)
-        uu = u[..., :, None] * u[..., None, :]              # (M, 6, 2, 2)
-        K = (np.where(act, k, 0.0)[..., None, None] - cj[..., None, None]) * uu \
-            + cj[..., None, None] * np.eye(2)
-        B = blocks.reshape(-1, 7, 2, 7, 2)
-        j = np.arange(6)
-        B[:, j, :, j, :] += K.transpose(1, 0, 2, 3)
-        B[:, 6, :, 6, :] += K.sum(axis=1)
-        B[:, j, :, 6, :] -= K.transpose(1, 0, 2, 3)
-        B[:, 6, :, j, :] -= K.transpose(1, 0, 2, 3)
         blocks = blocks + k * _TIE_HESS
+        if act.any():                 # the core's contact springs P_j - C, where touched
+            uu = u[..., :, None] * u[..., None, :]          # (M, 6, 2, 2)
+            K = (np.where(act, k, 0.0)[..., None, None] - cj[..., None, None]) * uu \
+                + cj[..., None, None] * np.eye(2)
+            blocks = blocks + (K.reshape(len(K), 24) @ _CORE_MAP).reshape(-1, 14, 14)
     if t.k_bend > 0:
         Eb, gb, Hb = _bend_parts(P, t.k_bend, hessian, psd)
         E += Eb
@@ -278,6 +274,47 @@ def pneumatic_parts(x: np.ndarray, t: PneumaticTerm, hessian: bool = True,
         if hessian:
             blocks[:, :12, :12] += Hb
     return ModuleParts(E, grad, blocks)
+
+
+def _core_map() -> np.ndarray:
+    """(24, 196): the 2 x 2 blocks K_j (6 x 4) of the springs P_j - C to the module's
+    14 x 14 block: +K_j on (j, j) and (C, C), -K_j on (j, C) and (C, j)."""
+    T = np.zeros((6, 2, 2, 7, 2, 7, 2))
+    for j in range(6):
+        for u in range(2):
+            for v in range(2):
+                T[j, u, v, j, u, j, v] += 1
+                T[j, u, v, 6, u, 6, v] += 1
+                T[j, u, v, j, u, 6, v] -= 1
+                T[j, u, v, 6, u, j, v] -= 1
+    return T.reshape(24, 196)
+
+
+def _bend_maps():
+    """theta_j's gradient over (P_0..P_5) from (ga, gb) of vertex j: (6, 4, 12), (ga, gb -
+    ga, -gb) on nodes (j-1, j, j+1); and its second-order term from (wa, wb) 2 x 2 blocks of
+    vertex j: (48, 144), +wa on (j-1, j-1), (j, j), -wa on (j-1, j), (j, j-1); -wb on (j+1,
+    j+1), (j, j), +wb on (j+1, j), (j, j+1)."""
+    TD = np.zeros((6, 2, 2, 6, 2))          # (j, which: ga | gb, comp, node, axis)
+    TH = np.zeros((6, 2, 2, 2, 6, 2, 6, 2))  # (j, which, u, v, node, u, node, v)
+    for j in range(6):
+        p, n = _PREV[j], _NEXT[j]
+        for c in range(2):
+            TD[j, 0, c, p, c] += 1
+            TD[j, 0, c, j, c] -= 1
+            TD[j, 1, c, j, c] += 1
+            TD[j, 1, c, n, c] -= 1
+        for u in range(2):
+            for v in range(2):
+                for (i, q, sg) in ((p, p, 1), (j, j, 1), (p, j, -1), (j, p, -1)):
+                    TH[j, 0, u, v, i, u, q, v] += sg
+                for (i, q, sg) in ((n, n, -1), (j, j, -1), (n, j, 1), (j, n, 1)):
+                    TH[j, 1, u, v, i, u, q, v] += sg
+    return TD.reshape(6, 4, 12), TH.reshape(48, 144)
+
+
+_CORE_MAP = _core_map()
+_BEND_D, _BEND_H = _bend_maps()
 
 
 def _phi_derivatives(a):
@@ -307,34 +344,16 @@ def _bend_parts(P, k_bend: float, hessian: bool, psd: bool):
     E = 0.5 * k_bend * float((dev * dev).sum())
     ga, ha = _phi_derivatives(a)
     gb, hb = _phi_derivatives(b)
-    # d theta_j / d P at nodes (j-1, j, j+1): (ga, gb - ga, -gb)
     M = len(P)
-    D = np.zeros((M, 6, 6, 2))                      # d theta_j / d P_i
-    j = np.arange(6)
-    D[:, j, _PREV] += ga
-    D[:, j, j] += gb - ga
-    D[:, j, _NEXT] += -gb
-    grad = k_bend * np.einsum("mj,mjik->mik", dev, D)
+    G = np.concatenate([ga, gb], axis=-1).transpose(1, 0, 2)              # (6, M, 4)
+    D = np.matmul(G, _BEND_D).transpose(1, 0, 2)                           # (M, 6, 12)
+    grad = (k_bend * np.matmul(dev[:, None, :], D)[:, 0]).reshape(M, 6, 2)
     if not hessian:
         return E, grad, None
-    Dv = D.reshape(M, 6, 12)
-    H = k_bend * np.einsum("mja,mjb->mab", Dv, Dv)
+    H = k_bend * np.matmul(D.transpose(0, 2, 1), D)
     if not psd:
-        # k_bend dev_j d2 theta_j: +h(a) on (j-1, j-1), (j, j), -h(a) on (j-1, j), (j, j-1);
-        # -h(b) on (j+1, j+1), (j, j), +h(b) on (j+1, j), (j, j+1)
-        B = np.zeros((M, 6, 2, 6, 2))
-        wa = (k_bend * dev)[..., None, None] * ha
-        wb = (k_bend * dev)[..., None, None] * hb
-        for q in range(6):
-            pq, nq = _PREV[q], _NEXT[q]
-            B[:, pq, :, pq, :] += wa[:, q]
-            B[:, q, :, q, :] += wa[:, q] - wb[:, q]
-            B[:, pq, :, q, :] -= wa[:, q]
-            B[:, q, :, pq, :] -= wa[:, q]
-            B[:, nq, :, nq, :] -= wb[:, q]
-            B[:, nq, :, q, :] += wb[:, q]
-            B[:, q, :, nq, :] += wb[:, q]
-        H = H + B.reshape(M, 12, 12)
+        w = (k_bend * dev)[..., None, None, None] * np.stack([ha, hb], axis=2)  # (M,6,2,2,2)
+        H = H + (w.reshape(M, 48) @ _BEND_H).reshape(M, 12, 12)
     return E, grad, H
 
 
@@ -709,3 +728,4 @@ def outer_perimeter(x, network: Network) -> float:
     e = network.springs[network.outer_edges]
     d = x[e[:, 1]] - x[e[:, 0]]
     return float(np.sqrt(np.einsum("ij,ij->i", d, d)).sum())
+
