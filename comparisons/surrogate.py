@@ -288,10 +288,19 @@ def check_spec(spec: SurrogateSpec, *, limits: bool = True) -> None:
 
 
 def make_surrogate(protocol, params, spec: SurrogateSpec, *, limits: bool = True,
-                   fem_options: dict | None = None):
+                   fem_options: dict | None = None, pressure: bool = False):
     """Returns (csv text, record): the data set and its truth (effects, parameters, R0).
     fem_options: keywords of ``fem_driven.fem_path`` (cache_dir, workers, scheduler,
-    progress) for an FEM base."""
+    progress) for an FEM base. ``pressure``: also every module's pressure sensor, (csv
+    text, record, pressure csv text ``trial,time_s,module,pressure_kpa``): the simulated
+    gauge pressure on the simulator's steps, no noise (the pneumatic model; refused on the
+    spring model, which has no air, and on an FEM base)."""
+    if pressure and not params.module.pneumatic:
+        raise InputError("surrogate pressure log with [module] model = 'spring': the spring "
+                         "model has no air; expected model 'pneumatic'")
+    if pressure and spec.fem_base:
+        raise InputError("surrogate pressure log with an FEM base: expected the simulator's "
+                         "base")
     from spring_model.actuation import simulate
     from spring_model.network import network_for
     from spring_model.protocol import check_protocol
@@ -313,6 +322,8 @@ def make_surrogate(protocol, params, spec: SurrogateSpec, *, limits: bool = True
         from . import fem_driven
         path = fem_driven.fem_path(protocol, params, channels, **(fem_options or {}))
 
+    pressures = {}
+
     def signal(truth):
         hook = None
         if "leak" in truth:
@@ -328,6 +339,7 @@ def make_surrogate(protocol, params, spec: SurrogateSpec, *, limits: bool = True
                 log = simulate(net, params, s0, sched, protocol.duration_s, level_hook=hook)
             t = log.time
             out = log.output[:, L, [j for _, j in channels]]
+            pressures[bool(truth)] = log.pressure
         o0 = out[t <= 5.0 + 1e-9].mean(axis=0)
         x = out - o0
         if "hysteresis" in truth:
@@ -399,4 +411,12 @@ def make_surrogate(protocol, params, spec: SurrogateSpec, *, limits: bool = True
                                                        y_bare, t)
         rec["fem_base"] = {k: (v.tolist() if isinstance(v, np.ndarray) else v)
                            for k, v in path.items()}
-    return text, rec
+    if not pressure:
+        return text, rec
+    lines = ["trial,time_s,module,pressure_kpa"]
+    for k in trials:
+        with_effects = spec.effect_trials is None or k in spec.effect_trials
+        pk = pressures[bool(truth) and with_effects]
+        for i, tt in enumerate(t):
+            lines += [f"{k},{tt:.4f},{m},{v:.10g}" for m, v in enumerate(pk[i])]
+    return text, rec, "\n".join(lines) + "\n"

@@ -361,6 +361,9 @@ def build_parser() -> ArgumentParser:
                         "scheduler")
     p.add_argument("--truth", default=None, metavar="FILE",
                    help="also write the truth as JSON here")
+    p.add_argument("--pressure-out", default=None, metavar="FILE",
+                   help="also write every module's pressure sensor (gauge kPa, the "
+                        "simulator's, no noise) as CSV here (pneumatic model)")
     p.add_argument("--out", required=True, metavar="FILE", help="output CSV")
     _allow_large(p)
     p.set_defaults(func=c.cmd_surrogate)

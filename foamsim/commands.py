@@ -579,6 +579,11 @@ def cmd_surrogate(a) -> int:
     truth = OutputFile(a.truth, "--truth") if a.truth else None
     if truth is not None and truth.path.resolve() == out.path.resolve():
         raise InputError(f"--truth {a.truth}: the same file as --out; expected another path")
+    pout = OutputFile(a.pressure_out, "--pressure-out") if a.pressure_out else None
+    if pout is not None and pout.path.resolve() in {out.path.resolve()} | (
+            {truth.path.resolve()} if truth is not None else set()):
+        raise InputError(f"--pressure-out {a.pressure_out}: the same file as another output; "
+                         "expected another path")
     from spring_model.actuation import check_steps
     params = _params(a.params)
     protocol = load_protocol(a.protocol)
@@ -606,10 +611,13 @@ def cmd_surrogate(a) -> int:
             check_scheduler(a.scheduler)
         fem_options = {"cache_dir": default_cache_dir(), "workers": a.workers,
                        "scheduler": a.scheduler, "progress": Progress()}
-    text, rec = make_surrogate(protocol, params, spec, limits=not a.allow_large,
-                               fem_options=fem_options)
+    made = make_surrogate(protocol, params, spec, limits=not a.allow_large,
+                          fem_options=fem_options, pressure=pout is not None)
+    text, rec = made[:2]
     if truth is not None:
         truth.write(to_json(rec))
+    if pout is not None:
+        pout.write(made[2])
     out.write(text)
     base = ""
     if a.fem_base:

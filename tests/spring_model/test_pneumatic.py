@@ -230,3 +230,46 @@ def test_bad_combinations_are_refused():
 def test_the_pneumatic_preset_loads():
     p = load_params("pneumatic")
     assert p.module.pneumatic and p.sensor.compression == "squeeze"
+
+
+def _cli(args):
+    from foamsim import cli as foamsim_cli
+    return foamsim_cli.main(args)
+
+
+def test_every_module_reports_its_pressure_in_solve_simulate_and_surrogate(tmp_path):
+    """The pressure sensor: `foamsim solve` JSON, `simulate`'s pressure_log.csv and npz,
+    `surrogate --pressure-out`; the inflating module's pressure rises with its level, each
+    the free-module value of its level before anything moves (hand: 2 T / (sqrt(3) R depth))."""
+    import csv
+    import json
+    out = tmp_path / "s.json"
+    assert _cli(["solve", "--params", "pneumatic", "--layout", "hex7", "--setpoints", "0.5",
+                 "--out", str(out)]) == 0
+    d = json.loads(out.read_text())
+    R, dp = _free_module_by_hand(0.5, 1.0, 27.0)
+    assert d["model"] == "pneumatic"
+    assert [m["pressure"] for m in d["modules"]] == pytest.approx([1e3 * dp] * 7, rel=1e-6)
+    sched = tmp_path / "sched.csv"
+    sched.write_text("time_s,module,target_level\n0.0,1,1.0\n")
+    sim = tmp_path / "sim"
+    assert _cli(["simulate", "--params", "pneumatic", "--layout", "hex7", "--sleeve",
+                 "--initial", "0.5", "--schedule", str(sched), "--duration", "3",
+                 "--out", str(sim)]) == 0
+    rows = list(csv.DictReader((sim / "pressure_log.csv").open()))
+    assert set(rows[0]) == {"trial", "time_s", "module", "pressure_kpa"}
+    p1 = [float(r["pressure_kpa"]) for r in rows if r["module"] == "1"]
+    assert p1[0] == pytest.approx(1e3 * dp, rel=1e-6) and p1[-1] > p1[0] + 0.5
+    npz = np.load(sim / "sensor_log.npz")
+    assert npz["pressure"].shape == npz["levels"].shape
+    assert _cli(["simulate", "--layout", "hex7", "--initial", "0.5", "--schedule", str(sched),
+                 "--duration", "1", "--out", str(tmp_path / "spring")]) == 0
+    assert not (tmp_path / "spring" / "pressure_log.csv").exists()   # no air: no sensor
+    po = tmp_path / "p.csv"
+    assert _cli(["surrogate", "--params", "pneumatic", "--effects", "leak", "--trials", "2",
+                 "--out", str(tmp_path / "d.csv"), "--pressure-out", str(po)]) == 0
+    rows = list(csv.DictReader(po.open()))
+    assert {r["trial"] for r in rows} == {"0", "1"}
+    assert _cli(["surrogate", "--trials", "2", "--out", str(tmp_path / "e.csv"),
+                 "--pressure-out", str(tmp_path / "q.csv")]) == 2
+    assert not (tmp_path / "e.csv").exists() and not (tmp_path / "q.csv").exists()
