@@ -5,8 +5,9 @@ Refittable parameters (``REFIT_PARAMS``), each as a factor f on its value in the
 file (fit bounds FACTOR_BOUNDS), plus the compression reading of Eq. (1) as a discrete choice:
 
 - ``k_internal_min``, ``k_internal_max`` ([module], N/mm), ``k_membrane`` ([module], N/mm),
-  ``sleeve_stiffness`` ([sleeve] stiffness, N/mm; only when the protocol has a sleeve):
-  mechanical, they change the trajectory. The traces are expanded to second order in
+  ``sleeve_stiffness`` ([sleeve] stiffness, N/mm; only when the protocol has a sleeve), and on
+  the pneumatic model ``k_bend`` ([module], N mm/rad) in place of the internal springs'
+  (``MECHANICAL_BY_MODEL``): mechanical, they change the trajectory. The traces are expanded to second order in
   theta = log f around the parameter file (diagonal: no cross terms), from central finite
   differences at theta = +-FD_STEP (exact at those points), i.e. 1 + 2 x 4 simulations of the protocol (cached per
   protocol, parameters and channels within a process);
@@ -35,7 +36,12 @@ import numpy as np
 
 from spring_model.params import COMPRESSIONS
 
-MECHANICAL = ("k_internal_min", "k_internal_max", "k_membrane", "sleeve_stiffness")
+MECHANICAL = ("k_internal_min", "k_internal_max", "k_membrane", "sleeve_stiffness", "k_bend")
+# per module model, the mechanical parameters that act on it (the pneumatic model has no
+# internal springs; the spring model no wall bending)
+MECHANICAL_BY_MODEL = {"spring": ("k_internal_min", "k_internal_max", "k_membrane",
+                                  "sleeve_stiffness"),
+                       "pneumatic": ("k_membrane", "sleeve_stiffness", "k_bend")}
 REFIT_PARAMS = (*MECHANICAL, "A", "compression")
 FD_STEP = 0.3                                   # theta = log f step of the finite differences
                                                 # (x1.35 / x0.74: the drawn range of bed (a))
@@ -178,7 +184,8 @@ def sensitivity(protocol, params, channels, progress=None) -> Sensitivity:
     if key in _CACHE:
         return _CACHE[key]
     t0 = time.perf_counter()
-    names = tuple(n for n in MECHANICAL if n != "sleeve_stiffness" or protocol.sleeve)
+    names = tuple(n for n in MECHANICAL_BY_MODEL[params.module.model]
+                  if n != "sleeve_stiffness" or protocol.sleeve)
     t, S0, C0, _ = parts_trace(protocol, params, channels)
     K = len(names)
     gS = np.zeros((K,) + S0.shape)

@@ -273,3 +273,19 @@ def test_every_module_reports_its_pressure_in_solve_simulate_and_surrogate(tmp_p
     assert _cli(["surrogate", "--trials", "2", "--out", str(tmp_path / "e.csv"),
                  "--pressure-out", str(tmp_path / "q.csv")]) == 2
     assert not (tmp_path / "e.csv").exists() and not (tmp_path / "q.csv").exists()
+
+
+def test_diagnose_runs_on_the_pneumatic_base(tmp_path):
+    """The diagnosis with the pneumatic model as its base, on a synthetic leak made by the
+    same model (a check of the path, not of the model): its refit candidates are the
+    pneumatic model's, and the leak is found."""
+    import json
+    data = tmp_path / "d.csv"
+    assert _cli(["surrogate", "--params", "pneumatic", "--effects", "leak", "--trials", "3",
+                 "--seed", "5", "--out", str(data)]) == 0
+    out = tmp_path / "diag"
+    assert _cli(["diagnose", "--data", str(data), "--params", "pneumatic", "--no-png",
+                 "--out", str(out)]) == 0
+    d = json.loads((out / "diagnosis.json").read_text())
+    assert "leak" in d["selected_effects"]
+    assert "k_internal_min" not in json.dumps(d)        # inert on this model: not offered
