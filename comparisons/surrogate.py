@@ -295,7 +295,7 @@ def make_surrogate(protocol, params, spec: SurrogateSpec, *, limits: bool = True
     from spring_model.actuation import simulate
     from spring_model.network import network_for
     from spring_model.protocol import check_protocol
-    from spring_model.validation import active_and_facing
+    from spring_model.listener import active_and_facing
     check_spec(spec, limits=limits)
     rng = np.random.default_rng(spec.seed)
     file_params = params

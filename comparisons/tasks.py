@@ -156,7 +156,7 @@ def map_tasks(client, fn, jobs: dict, *, on_done=None) -> dict:
 
 def dask_mapper(client):
     """A ``mapper(fn, arglist, on_done=None) -> list`` (the sweeps' contract, see
-    ``spring_model.consensus.serial_map``) that runs the calls as tasks on ``client``; the
+    ``comparisons.tasks.serial_map``) that runs the calls as tasks on ``client``; the
     list is in ``arglist`` order whatever order the tasks end in. A failed task raises
     RuntimeError naming it."""
     def mapper(fn, arglist, on_done=None):
@@ -170,3 +170,15 @@ def dask_mapper(client):
         res = map_tasks(client, fn, jobs, on_done=ended)
         return [res[str(k)][1] for k in range(len(jobs))]
     return mapper
+
+
+def serial_map(fn, arglist, on_done=None) -> list:
+    """The default ``mapper`` of the sweeps: ``[fn(*args) for args in arglist]`` in order;
+    ``on_done(k, result)`` after each. A parallel mapper (e.g. on Dask, from the application
+    layer) must return the same list."""
+    out = []
+    for k, args in enumerate(arglist):
+        out.append(fn(*args))
+        if on_done is not None:
+            on_done(k, out[-1])
+    return out

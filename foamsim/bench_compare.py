@@ -23,6 +23,7 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     from spring_model.params import default_params, default_params_text
     from comparisons.bound import compare
+    from studies.committed import committed_studies
     load0 = os.getloadavg()
     t0 = time.perf_counter()
     from .commands import sweep_mapper
@@ -30,7 +31,7 @@ def main(argv=None) -> int:
             sweep_mapper(a.workers, None) as mapper:
         res = compare.run(a.subset, h=a.mesh_size, workers=a.workers, cache_dir=cache,
                           params=default_params(), params_text=default_params_text(),
-                          mapper=mapper).record
+                          mapper=mapper, committed=committed_studies()).record
     total = time.perf_counter() - t0
     secs = np.array([r["seconds"] for r in res["fem"]["runs"].values()])
     print(f"compare benchmark ({a.subset}, h = {a.mesh_size} mm, {a.workers} workers), cold cache")

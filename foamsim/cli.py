@@ -194,7 +194,7 @@ def build_parser() -> ArgumentParser:
     _allow_large(p)
     p.set_defaults(func=c.cmd_validate)
 
-    from spring_model import paper_check as pc
+    from studies import paper_check as pc
     p = sub.add_parser(
         "paper-check", help="which reading of the paper's simulator meets its statements",
         description="Score the paper's statements on its own simulator (Sec. IV-C, V-B) over "

@@ -80,7 +80,7 @@ def cmd_solve(a) -> int:
     from spring_model import network_for, parse_setpoints, sensor_readings, solve_equilibrium
     from spring_model.equilibrium import solve_equilibrium_distributed
     from spring_model.records import to_json
-    from spring_model.report import equilibrium_record
+    from studies.report import equilibrium_record
     from .cli import mpi_ranks
     ranks = mpi_ranks()
     if ranks > 1 and a.solver == "trf":
@@ -201,7 +201,7 @@ def cmd_loadcell(a) -> int:
 
 
 def cmd_bench(a) -> int:
-    from spring_model.bench import bench_209, bench_large, load_average
+    from studies.bench import bench_209, bench_large, load_average
     from spring_model.records import to_json
     from spring_model.solvers import HAVE_CHOLMOD
     from spring_model.equilibrium import LARGE_SHEET_MODULES
@@ -267,7 +267,7 @@ def cmd_bench(a) -> int:
 def cmd_validate(a) -> int:
     from spring_model.actuation import check_steps
     from spring_model.protocol import check_protocol, load_protocol
-    from spring_model.validation import check_validation_protocol, run_validation
+    from studies.validation import check_validation_protocol, run_validation
     from .figures_validation import summary_lines, write_outputs
     check_output_dir(a.out)
     params = _params(a.params)
@@ -292,7 +292,7 @@ def _paper_check_from_json(path, params):
     """An earlier run's paper_check.json; its mechanism traces recomputed if absent."""
     import json
 
-    from spring_model.paper_check import PaperCheck, mechanisms
+    from studies.paper_check import PaperCheck, mechanisms
     from spring_model.textfile import read_text
     try:
         d = json.loads(read_text(Path(path), "paper-check record"))
@@ -306,7 +306,7 @@ def _paper_check_from_json(path, params):
 
 
 def cmd_paper_check(a) -> int:
-    from spring_model.paper_check import run_paper_check
+    from studies.paper_check import run_paper_check
     from .figures_paper_check import write_outputs
     check_output_dir(a.out)
     params = _params(a.params)
@@ -353,7 +353,7 @@ def sweep_mapper(workers: int, scheduler: str | None):
     worker, else tasks on a Dask cluster (``workers`` local processes, or ``scheduler``),
     started at the mapper's first call (none when nothing is mapped) and shut down on leaving
     the block."""
-    from spring_model.consensus import serial_map
+    from comparisons.tasks import serial_map
     if scheduler is None and workers == 1:
         yield serial_map
         return
@@ -369,7 +369,7 @@ def sweep_mapper(workers: int, scheduler: str | None):
 
 
 def cmd_consensus(a) -> int:
-    from spring_model.consensus import run_experiment
+    from studies.consensus import run_experiment
     from .figures_consensus import summary_lines, write_outputs
     check_output_dir(a.out)
     params = _params(a.params)
@@ -613,6 +613,7 @@ def cmd_surrogate(a) -> int:
 def cmd_compare(a) -> int:
     from comparisons.bound import compare
     from comparisons.bound.fem_sweep import default_cache_dir
+    from studies.committed import committed_studies
     from . import figures_compare as figures
     from .report_compare import headline_text, markdown
     check_output_dir(a.out)
@@ -630,7 +631,8 @@ def cmd_compare(a) -> int:
         with sweep_mapper(a.workers, a.scheduler) as mapper:      # the folds
             res = compare.run(a.subset, h=a.mesh_size, workers=a.workers,
                               scheduler=a.scheduler, cache_dir=cache, params=params,
-                              params_text=text, progress=Progress(), mapper=mapper)
+                              params_text=text, progress=Progress(), mapper=mapper,
+                              committed=committed_studies())
         rec, A = res.record, res.arrays
         figures.error_map(tmp / "error_map.png", A["err_map"], A["held_ids"],
                           norm=_output_norm(A))

@@ -1,4 +1,4 @@
-"""The FEM mesh-convergence study (``fem_reference.convergence``) as a command.
+"""The FEM mesh-convergence study (``studies.fem_convergence``) as a command.
 
     python -m foamsim.convergence_fem [--layout sheet:2x1] [--level 0.5] [--h 1.0]
 
@@ -12,7 +12,7 @@ import sys
 
 def main(argv=None) -> int:
     import argparse
-    from fem_reference.convergence import convergence_study
+    from studies.fem_convergence import convergence_study
     ap = argparse.ArgumentParser(prog="python -m foamsim.convergence_fem")
     ap.add_argument("--layout", default="sheet:2x1")
     ap.add_argument("--level", type=float, default=0.5)

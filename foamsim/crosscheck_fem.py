@@ -1,4 +1,4 @@
-"""The FEM cross-release check (``fem_reference.crosscheck``) as a command.
+"""The FEM cross-release check (``studies.fem_crosscheck``) as a command.
 
     python -m foamsim.crosscheck_fem --out FILE.json [--fresh] [--write-meshes DIR]
 
@@ -15,7 +15,7 @@ from pathlib import Path
 
 def main(argv=None) -> int:
     import argparse
-    from fem_reference import crosscheck
+    from studies import fem_crosscheck as crosscheck
     ap = argparse.ArgumentParser(prog="python -m foamsim.crosscheck_fem",
                                  description="FEM answers on the shipped meshes (and fresh "
                                              "ones) for the cross-release check")

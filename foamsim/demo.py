@@ -10,7 +10,7 @@ from spring_model.actuation import log_csv_text, make_schedule, simulate
 from spring_model.layout import bent_levels, hex7, sheet
 from spring_model.network import network_for
 from spring_model.records import to_json
-from spring_model.report import equilibrium_record
+from studies.report import equilibrium_record
 from spring_model.sensors import sensor_readings
 from spring_model.equilibrium import solve_equilibrium
 

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from spring_model.consensus import BLOCK, LAWS, STOP_FRACTION, ConsensusExperiment
+from spring_model.consensus import BLOCK, LAWS, STOP_FRACTION
+from studies.consensus import ConsensusExperiment
 
 from .figures import _plt
 

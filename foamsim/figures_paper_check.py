@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from spring_model.paper_check import PaperCheck
+from studies.paper_check import PaperCheck
 from spring_model.params import COMPRESSIONS
 
 from .figures import _plt

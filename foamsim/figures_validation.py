@@ -1,12 +1,12 @@
 """Figures, the render and the markdown table of the validation sequence (Fig. 4b):
-application code, fed by ``spring_model.validation`` records."""
+application code, fed by ``studies.validation`` records."""
 from __future__ import annotations
 
 import numpy as np
 
 from spring_model.params import COMPRESSIONS, WEIGHTINGS
 from spring_model.sensors import sensor_readings
-from spring_model.validation import OTHERS_FRACTION, PAPER_A, ValidationResult
+from studies.validation import OTHERS_FRACTION, PAPER_A, ValidationResult
 
 from .figures import _plt
 

@@ -37,7 +37,7 @@ def _fmt(v):
 def reading_rows(rec, label=None) -> list[str]:
     """Table rows of the paper's statements (a)-(d) (issue 12) for every compression reading
     of one validation record, at its weighting and A."""
-    from spring_model.paper_check import PAPER_RATIO, RATIO_TOL
+    from studies.paper_check import PAPER_RATIO, RATIO_TOL
     w = rec["params"]["weighting"]
     rows = []
     for key, v in [(rec["params"]["compression"], rec["variants"][w])] + [
@@ -385,13 +385,15 @@ def bound_section(tmp, params, params_text, progress, full_json=None,
     from comparisons.bound import compare
     from comparisons.bound.fem_sweep import default_cache_dir
     from spring_model.records import to_json as _to_json
+    from studies.committed import committed_studies
     from .report_compare import headline_text
     c = BOUND_CASE
     if background is not None:
         rec = background.result(progress)
     else:
         rec = compare.run(c["subset"], h=c["h"], workers=2, cache_dir=default_cache_dir(),
-                          params=params, params_text=params_text, progress=progress).record
+                          params=params, params_text=params_text, progress=progress,
+                          committed=committed_studies()).record
     (tmp / "compare.json").write_text(_to_json(rec) + "\n")
     figs = []
     if render_png:
@@ -579,7 +581,7 @@ def _budget_line(name, seconds):
 
 def run_main_job(out, params, *, params_text=None, render=True, include_demo=True,
                  include_fem=True, include_bound=True, progress=None) -> int:
-    from spring_model import consensus, validation
+    from studies import consensus, validation
     from spring_model.params import load_params, preset_names
     from . import figures_consensus, figures_validation
     from .progress import Progress
@@ -643,7 +645,7 @@ def run_main_job(out, params, *, params_text=None, render=True, include_demo=Tru
                  "Reproduces the paper's validation sequence (Fig. 4b) and strain consensus "
                  "(Fig. 5) with the spring model, and goes past them (alpha, robustness). "
                  "Every claim is printed true or false with its number; thresholds are fixed in "
-                 "code (spring_model/validation.py, spring_model/consensus.py; definitions in "
+                 "code (studies/validation.py, studies/consensus.py; definitions in "
                  "docs/experiments.md).", ""]
         lines += validation_section(vrec, vfigs, preset=preset)
         lines += consensus_section(crec, cfigs)

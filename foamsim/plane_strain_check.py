@@ -1,4 +1,4 @@
-"""The 3D plane-strain check (``fem_reference.plane_strain_check``) as a cached command.
+"""The 3D plane-strain check (``studies.plane_strain_check``) as a cached command.
 
     python -m foamsim.plane_strain_check --out FILE.json [--force] [--quick]
 
@@ -13,7 +13,7 @@ import time
 
 def main(argv=None) -> int:
     import argparse
-    from fem_reference.plane_strain_check import code_hash, run_study
+    from studies.plane_strain_check import code_hash, run_study
     from spring_model.errors import ConvergenceError
     from .outputs import cached_record, check_output_file, write_text
     ap = argparse.ArgumentParser(prog="python -m foamsim.plane_strain_check")

@@ -25,11 +25,11 @@ import warnings
 
 import numpy as np
 
-from .layout import bent_levels, sheet, square_sheet
-from .network import network_for
-from .params import default_params
-from .solvers import HAVE_CHOLMOD, FastSolver
-from .equilibrium import large_sheet_path, solve_equilibrium, solve_equilibrium_distributed
+from spring_model.layout import bent_levels, sheet, square_sheet
+from spring_model.network import network_for
+from spring_model.params import default_params
+from spring_model.solvers import HAVE_CHOLMOD, FastSolver
+from spring_model.equilibrium import large_sheet_path, solve_equilibrium, solve_equilibrium_distributed
 
 
 def load_average() -> str:

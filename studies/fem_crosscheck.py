@@ -83,9 +83,9 @@ def _summary(rec: dict) -> dict:
 def run(mesh_dir=None, *, fresh: bool = False, progress=None) -> dict:
     """Solve every case on the meshes in ``mesh_dir`` (default: the shipped ones) and, with
     ``fresh``, on meshes made by this machine's gmsh. Returns the record described above."""
-    from .loadcell import loadcell_fem
-    from .run import run_configuration
-    from .convergence import error_estimate
+    from fem_reference.loadcell import loadcell_fem
+    from fem_reference.run import run_configuration
+    from fem_reference.convergence import error_estimate
     say = progress or (lambda msg: None)
     mesh_dir = Path(mesh_dir) if mesh_dir is not None else DATA
     rec = {"h": H, "level": LEVEL, "versions": versions(), "shipped": {}, "seconds": {}}

@@ -1,4 +1,4 @@
-"""One FEM configuration in its own process: ``python -m comparisons.bound.fem_job SPEC OUT``.
+"""One FEM configuration in its own process: ``python -m studies.fem_job SPEC OUT``.
 
 SPEC: JSON {"config": Config fields, "h": mesh size, "params_text": parameter TOML}; a config
 of family ``loadcell`` runs ``loadcell_fem`` at its levels instead (no npz).

@@ -29,8 +29,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .events import event_excess
-from .params import COMPRESSIONS, WEIGHTINGS, Params
+from spring_model.events import event_excess
+from spring_model.params import COMPRESSIONS, WEIGHTINGS, Params
 
 OTHERS_FRACTION = 0.10
 PAPER_RATIO, RATIO_TOL = -33.0 / 12.7, 0.10
@@ -79,7 +79,7 @@ def point_params(base: Params, point: dict, sleeve_perimeter0: float) -> Params:
 
 def sleeve_rest_perimeter(protocol, params) -> float:
     """The default sleeve's rest perimeter [mm] (at rest on the protocol's initial lattice)."""
-    from .network import SLEEVE, network_for
+    from spring_model.network import SLEEVE, network_for
     lay = protocol.build_layout()
     net = network_for(lay, params.replace(sleeve={"rest_perimeter": 0.0}),
                       protocol.levels(lay, params), sleeve=True)
@@ -123,8 +123,8 @@ class PointResult:
 def evaluate_point(point: dict | None, base: Params, protocol, perimeter0: float) -> PointResult:
     """Simulate the protocol once at ``point`` (None: the base parameters) and score every
     reading on it."""
-    from .protocol import run_protocol
-    from .validation import active_and_facing, listener_parts
+    from spring_model.protocol import run_protocol
+    from spring_model.listener import active_and_facing, listener_parts
     t0 = time.perf_counter()
     params = base if point is None else point_params(base, point, perimeter0)
     with warnings.catch_warnings():
@@ -158,11 +158,11 @@ def consensus_statements(params: Params, *, bent: str = "ours", max_iterations: 
                          inflate_excess: float) -> dict:
     """(e) and (f) for a full parameter set on the 19 x 11 sheet. ``bent``: "ours" (row i at
     (i+1)/11) or "paper" (row i at level i/11)."""
-    from .consensus import iterations_to_fraction, run_consensus
-    from .layout import bent_levels, sheet
-    from .network import network_for
-    from .solvers import FastSolver
-    from .equilibrium import solve_equilibrium
+    from spring_model.consensus import iterations_to_fraction, run_consensus
+    from spring_model.layout import bent_levels, sheet
+    from spring_model.network import network_for
+    from spring_model.solvers import FastSolver
+    from spring_model.equilibrium import solve_equilibrium
     lay = sheet(19, 11)
     s0 = bent_levels(lay) if bent == "ours" else lay.rows / lay.n_rows
     net = network_for(lay, params, s0)
@@ -194,8 +194,8 @@ def mechanism(base: Params, point: dict | None, protocol, perimeter0: float) -> 
     into Eq. (1)'s parts: |stretch| (linear weighting) and the compression part at A = 1 of
     every reading, for the facing sensor and as the mean of the other five. Shows why a
     statement fails (e.g. the stretch part ending above rest after the neighbour deflates)."""
-    from .protocol import run_protocol
-    from .validation import active_and_facing, listener_parts
+    from spring_model.protocol import run_protocol
+    from spring_model.listener import active_and_facing, listener_parts
     params = base if point is None else point_params(base, point, perimeter0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
@@ -211,7 +211,7 @@ def mechanism(base: Params, point: dict | None, protocol, perimeter0: float) -> 
 
 def mechanisms(base: Params, best: dict) -> dict:
     """``mechanism`` at the base parameters and at each reading's best point."""
-    from .protocol import load_protocol
+    from spring_model.protocol import load_protocol
     protocol = load_protocol("validation7")
     perimeter0 = sleeve_rest_perimeter(protocol, base)
     out = {"default": mechanism(base, None, protocol, perimeter0)}
@@ -340,7 +340,7 @@ def run_paper_check(base: Params, *, n_points: int = 300, n_refine: int = 20, se
     """The study: ``n_points`` seeded Latin-hypercube points, local refinement of the best point
     of every compression mode, consensus statements (e), (f) for those bests under both bent
     conventions. ``progress``: optional callback ``progress(stage, done, total, note)``."""
-    from .protocol import load_protocol
+    from spring_model.protocol import load_protocol
     t0 = time.perf_counter()
     protocol = load_protocol("validation7")
     perimeter0 = sleeve_rest_perimeter(protocol, base)

@@ -40,7 +40,7 @@ SENSITIVITY = {"rim_spacing": (74.0,), "rim_radius": (24.0, 26.0), "core_radius"
                "axial_fabric": (1.0,)}   # the last: a model option, not a dimension
 
 SOURCES = ("meshes/module3d.py", "fem_reference/solid3d.py",
-           "fem_reference/plane_strain_check.py", "fem_reference/material.py",
+           "studies/plane_strain_check.py", "fem_reference/material.py",
            "fem_reference/problem.py", "fem_reference/loadcell.py", "fem_reference/axisym.py",
            "fem_reference/compat.py", "fem_reference/results.py")
 
@@ -57,8 +57,8 @@ def code_hash() -> str:
 
 def _gas_for_radius_2d(r, a=25.0, b=27.0):
     """n = (p + p_atm) A / (p_atm A0) of the plane-strain ring with outer radius r (ODE)."""
-    from .axisym import inflate_to_radius
-    from .material import P_ATM
+    from fem_reference.axisym import inflate_to_radius
+    from fem_reference.material import P_ATM
     with np.errstate(invalid="ignore"):   # trial BVP iterates may reach J <= 0 (log)
         p, ra = inflate_to_radius(a, b, float(r))
     return (p + P_ATM) * ra ** 2 / (P_ATM * a ** 2), p
@@ -72,11 +72,11 @@ def loadcell_2d_hardware(levels, radii, *, h=H_2D, progress=None) -> dict:
     from dolfinx import fem
     from spring_model.errors import ConvergenceError
     from spring_model.layout import single
-    from . import compat
-    from .material import DEPTH, P_ATM
-    from .results import outer_polygons
-    from .run import build_model
-    from .solid3d import slope_through_origin_fit
+    from fem_reference import compat
+    from fem_reference.material import DEPTH, P_ATM
+    from fem_reference.results import outer_polygons
+    from fem_reference.run import build_model
+    from fem_reference.solid3d import slope_through_origin_fit
     t0 = time.perf_counter()
     model = build_model(single(), h=h, plates=True)
     comm = MPI.COMM_WORLD
@@ -160,9 +160,9 @@ def loadcell_2d_hardware(levels, radii, *, h=H_2D, progress=None) -> dict:
 def run_study(*, quick=False, progress=None) -> dict:
     """The whole study; returns the JSON record (see module docstring)."""
     from meshes.module3d import TubeMesh
-    from .loadcell import membrane_strip
-    from .hardware import hardware_radius
-    from .solid3d import Geometry3D, loadcell_3d, strip_3d
+    from fem_reference.loadcell import membrane_strip
+    from fem_reference.hardware import hardware_radius
+    from fem_reference.solid3d import Geometry3D, loadcell_3d, strip_3d
     t0 = time.perf_counter()
     h0 = code_hash()          # of the sources as they were when the study started
     levels = list(SENS_LEVELS if quick else LEVELS)

@@ -3,9 +3,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .network import Network
-from .sensors import SensorReadings
-from .equilibrium import EquilibriumResult
+from spring_model.network import Network
+from spring_model.sensors import SensorReadings
+from spring_model.equilibrium import EquilibriumResult
 
 
 def module_radii(x: np.ndarray, network: Network) -> np.ndarray:

@@ -1,5 +1,5 @@
 """One solve of the reference-uncertainty study (``uncertainty``) in its own process:
-``python -m comparisons.bound.uncertainty_job SPEC OUT``.
+``python -m studies.uncertainty_job SPEC OUT``.
 
 SPEC: JSON {"config": Config fields, "variant": Variant fields}; writes OUT.json (the fem.json
 record plus "variant") through a temporary file. Exit 3 (no verified equilibrium), 2 (bad
@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from .fem_job import run_job, write_json
-from .uncertainty import H, Variant
+from comparisons.bound.uncertainty import H, Variant
 
 
 def solve_variant(config: dict, variant: Variant) -> dict:

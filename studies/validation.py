@@ -22,14 +22,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import InputError
-from .events import event_excess
-from .params import COMPRESSIONS, WEIGHTINGS
-from .network import Network
-from .params import Params
-from .protocol import load_protocol, run_protocol
-from .records import to_json
-from .sensors import sensor_parts
+from spring_model.errors import InputError
+from spring_model.events import event_excess
+from spring_model.listener import active_and_facing, listener_parts
+from spring_model.params import COMPRESSIONS, WEIGHTINGS
+from spring_model.network import Network
+from spring_model.params import Params
+from spring_model.protocol import load_protocol, run_protocol
+from spring_model.records import to_json
 
 OTHERS_FRACTION = 0.10       # "flat or falling": inflation excess < 10 % of the facing sensor's
 SIGN_THRESHOLD = 0.0         # "up" means excess > 0, "down" excess < 0 (simulator units)
@@ -53,34 +53,6 @@ def protocol_event(protocol, name):
 def check_validation_protocol(protocol):
     """The (inflate, deflate) events a validation protocol needs (InputError without)."""
     return protocol_event(protocol, "inflate"), protocol_event(protocol, "deflate")
-
-
-def active_and_facing(protocol, net):
-    """The active module (that of the first command) and the listener's sensor facing it."""
-    if not protocol.commands:
-        raise InputError(f"protocol {protocol.name}: no commands; expected an active module")
-    active = int(protocol.commands[0][1])
-    nb = net.neighbour[protocol.listener]
-    hit = np.flatnonzero(nb == active)
-    if active < 0 or not len(hit):
-        raise InputError(f"protocol {protocol.name}: active module {active} does not touch the "
-                         f"listener {protocol.listener}; expected a neighbour")
-    return active, int(hit[0])
-
-
-def listener_parts(net, log, params, listener):
-    """Eq. (1)'s two parts of the listener's sensors over the run, every reading in one pass:
-    ({weighting: |stretch| (T, 6)}, {compression: compression part at A = 1 (T, 6)});
-    output = |stretch| + A x part (sensors.sensor_parts)."""
-    st = {w: [] for w in WEIGHTINGS}
-    cp = {c: [] for c in COMPRESSIONS}
-    for x, lv in zip(log.x, log.levels):
-        s_, c_ = sensor_parts(x, net, lv, params)
-        for w in WEIGHTINGS:
-            st[w].append(s_[w][listener])
-        for c in COMPRESSIONS:
-            cp[c].append(c_[c][listener])
-    return ({w: np.array(v) for w, v in st.items()}, {c: np.array(v) for c, v in cp.items()})
 
 
 def percent_of_r0(t, out):

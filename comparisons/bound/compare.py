@@ -28,18 +28,18 @@ from pathlib import Path
 import numpy as np
 
 from spring_model.layout import parse_layout
-from spring_model.consensus import serial_map
 from spring_model.network import network_for
 from spring_model.params import Params
 from spring_model.records import to_json
 
+from ..tasks import serial_map
 from . import extension as ext
 from spring_model.params import COMPRESSIONS
 
 from .calibrate import (FITTED, PROFILE_RISE, QUANTITIES_FITTED, UNDETERMINED_FACTOR,
                         Calibration, SpringEvaluator, calibrate, with_theta)
 from .configs import Config, envelope, folds, nearest_calibration
-from .fem_sweep import default_cache_dir, raise_failures
+from .fem_sweep import package_dir, default_cache_dir, raise_failures
 from .metrics import entry_errors, error_stats, stats_by_class
 from .quantities import CLASSES, QUANTITIES, UNITS, fem_quantities, sensor_classes
 
@@ -52,10 +52,6 @@ DISC_CONFIG = "uniform_0.7"          # in both the full set and the CI subset
 # Eq. (1) output RMS among the sleeved ones in the full run), solved at h, h/2, h/4 by
 # `python -m foamsim.discretisation_check`; its committed result is embedded when current.
 DISC_WORST = "unequal_centre_low_sleeve"
-DISC_FILE = Path(__file__).resolve().parents[2] / "docs" / "data" / "discretisation_check.json"
-# Issue 11 item 2: `python -m foamsim.reference_uncertainty`; embedded when current.
-UNC_FILE = Path(__file__).resolve().parents[2] / "docs" / "data" / "reference_uncertainty.json"
-PSC_FILE = Path(__file__).resolve().parents[2] / "docs" / "data" / "plane_strain_check.json"
 PSC_KEYS = ("levels", "k_2d", "k_3d", "k_membrane_2d", "k_membrane_3d", "radius_2d",
             "radius_3d", "assumptions", "k_3d_over_k_2d", "k_m_lt_k_i")
 A_GRID = tuple(round(0.1 * k, 10) for k in range(31))      # 0, 0.1, ..., 3.0
@@ -184,38 +180,52 @@ def loadcell_params(params: Params, lc: dict) -> tuple[Params, dict]:
                "source": "FEM virtual load cell (fem_reference.loadcell) at the sweep's mesh"}
 
 
-def embedded_uncertainty(withheld: dict, version: str, path: Path = UNC_FILE) -> dict:
-    """The committed reference-uncertainty study (``uncertainty``) beside this run's bound,
-    if it is of the current FEM code; else why not."""
+@dataclass(frozen=True)
+class CommittedStudies:
+    """The committed results of the slow studies that ``run`` embeds when they are current:
+    their JSON files (None: not run) and the current hash of the plane-strain study's sources
+    (``studies.plane_strain_check.code_hash``). Built by the caller (``studies.committed``)."""
+    discretisation: Path | None = None      # python -m foamsim.discretisation_check
+    uncertainty: Path | None = None         # python -m foamsim.reference_uncertainty
+    plane_strain: Path | None = None        # python -m foamsim.plane_strain_check
+    plane_strain_hash: str | None = None
+
+
+def _read(path: Path | None) -> dict | None:
+    return json.loads(Path(path).read_text()) if path is not None and Path(path).is_file() else None
+
+
+def embedded_uncertainty(withheld: dict, version: str, path: Path | None) -> dict:
+    """The committed reference-uncertainty study (``uncertainty``, file ``path``) beside this
+    run's bound, if it is of the current FEM code; else why not."""
     from . import uncertainty
-    rec = json.loads(path.read_text()) if path.is_file() else None
+    rec = _read(path)
     return uncertainty.embed(rec, withheld, version, "python -m foamsim.reference_uncertainty")
 
 
-def embedded_plane_strain(path: Path = PSC_FILE) -> dict:
-    """The committed 3D check of plane strain (``fem_reference.plane_strain_check``, issue 11
-    item 3): its PSC_KEYS, with status "embedded" when its sources' hash is current, else
+def embedded_plane_strain(path: Path | None, current_hash: str | None) -> dict:
+    """The committed 3D check of plane strain (``studies.plane_strain_check``, file ``path``):
+    its PSC_KEYS, with status "embedded" when its sources' hash is ``current_hash``, else
     "stale" (the values are still shown: the study takes ~12 min)."""
-    from fem_reference.plane_strain_check import code_hash
     cmd = "python -m foamsim.plane_strain_check --out docs/data/plane_strain_check.json"
-    if not path.is_file():
+    rec = _read(path)
+    if rec is None:
         return {"status": "not run", "command": cmd}
-    rec = json.loads(path.read_text())
     out = {k: rec.get(k) for k in PSC_KEYS}
-    out["status"] = ("embedded" if rec.get("code_hash") == code_hash() else
+    out["status"] = ("embedded" if current_hash is not None and rec.get("code_hash") == current_hash else
                      "stale: its FEM sources changed since it ran")
     out["command"] = cmd
     return out
 
 
-def embedded_discretisation(h: float, withheld: dict, path: Path = DISC_FILE) -> dict:
-    """The committed h / h/2 / h/4 study (``discretisation.study``) beside this run's bound,
-    if it is of the current FEM code and this h; else why not."""
+def embedded_discretisation(h: float, withheld: dict, path: Path | None) -> dict:
+    """The committed h / h/2 / h/4 study (``discretisation.study``, file ``path``) beside this
+    run's bound, if it is of the current FEM code and this h; else why not."""
     from .fem_sweep import code_version
     cmd = "python -m foamsim.discretisation_check"
-    if not path.is_file():
+    rec = _read(path)
+    if rec is None:
         return {"status": "not run", "command": cmd}
-    rec = json.loads(path.read_text())
     if rec.get("code_version") != code_version():
         return {"status": "stale: the FEM code changed since it ran", "command": cmd}
     # the study's coarsest mesh is h (error at h) or 2 h (error at its middle mesh, h)
@@ -310,9 +320,8 @@ def fits_key(fold, keys: dict, params_text: str) -> str:
     h = hashlib.sha256(json.dumps({"cal": [keys[i] for i in fold.calibration],
                                    "loadcell": keys["loadcell"], "params": params_text},
                                   sort_keys=True).encode())
-    root = Path(__file__).resolve().parents[2]
-    for d in ("spring_model", "comparisons/bound"):
-        for f in sorted((root / d).glob("*.py")):
+    for d in ("spring_model", "comparisons.bound"):
+        for f in sorted(package_dir(d).glob("*.py")):
             h.update(f.name.encode())
             h.update(f.read_bytes())
     return h.hexdigest()[:20]
@@ -393,24 +402,27 @@ def run_fold(fold, by_id, fem_q, ctx, p_km: Params, fits: dict | None = None
 
 def run(subset="full", *, h=1.0, workers=2, scheduler=None, cache_dir=None, params: Params,
         params_text: str, progress=None, renders=True, mapper=None,
-        fit_cache: bool = True) -> ComparisonResult:
+        fit_cache: bool = True, committed: CommittedStudies | None = None) -> ComparisonResult:
     """The comparison: FEM sweep (cached), leave-one-family-out folds, uncalibrated models.
 
     workers, scheduler : the FEM sweep's Dask cluster (``fem_sweep.run_sweep``): ``workers``
         local process workers, or the running scheduler at address ``scheduler``.
     mapper : runs the folds (``run_fold``, independent tasks; default in this process,
-        ``spring_model.consensus.serial_map``; a parallel one gives the same record).
+        ``comparisons.tasks.serial_map``; a parallel one gives the same record).
     progress : optional callback ``progress(stage, done, total, note)`` (the FEM sweep's
         runs, then one call per fold as it ends).
     fit_cache : reuse each fold's fits from ``<cache_dir>/fits/<fits_key>.json`` when its
         inputs and the spring-side code are unchanged (written here, as the FEM cache); the
         folds' statistics, probes and figures are recomputed either way.
+    committed : the committed slow studies embedded when current (default: none, each
+        reported "not run").
     Raises ConvergenceError when an FEM run found no verified equilibrium, RuntimeError
     when one failed otherwise (the failing configurations named)."""
     def note(stage, text, done=None, total=None):
         if progress is not None:
             progress(stage, done, total, text)
     from .fem_sweep import run_sweep
+    committed = committed or CommittedStudies()
     t0 = time.perf_counter()
     cfgs = select_configs(subset)
     fds = folds(cfgs)
@@ -517,8 +529,8 @@ def run(subset="full", *, h=1.0, workers=2, scheduler=None, cache_dir=None, para
             est[q]["below_fifth"] = bool(b and est[q]["max"] < b / 5)
         disc["quantities"] = est
         disc["all_below_fifth"] = all(est[q]["below_fifth"] for q in qs)
-    disc["worst_sleeved"] = embedded_discretisation(h, withheld)
-    unc = embedded_uncertainty(withheld, sw["code_version"])
+    disc["worst_sleeved"] = embedded_discretisation(h, withheld, committed.discretisation)
+    unc = embedded_uncertainty(withheld, sw["code_version"], committed.uncertainty)
 
     err_map = {i: entry_errors(m["output"], r["output"]) for i, m, r in
                zip(held_ids, held_q, ref_held)}
@@ -555,7 +567,8 @@ def run(subset="full", *, h=1.0, workers=2, scheduler=None, cache_dir=None, para
                                             "k_membrane_initial")},
         "fem_discretisation_error": disc,
         "reference_uncertainty": unc,
-        "plane_strain_check": embedded_plane_strain(),
+        "plane_strain_check": embedded_plane_strain(committed.plane_strain,
+                                                    committed.plane_strain_hash),
         "calibrated_parameters": {
             "k_membrane": km_fem, "k_membrane_source": "FEM membrane pull (fixed, not fitted)",
             "fitted": list(FITTED), "fitted_quantities": list(QUANTITIES_FITTED),

@@ -2,7 +2,7 @@
 
 Each FEM run is a task on dask.distributed (``comparisons.tasks``: a LocalCluster of
 ``workers`` single-threaded process workers, or a running scheduler named by ``scheduler``).
-Inside its worker a task runs ``python -m comparisons.bound.fem_job`` in a fresh subprocess
+Inside its worker a task runs ``python -m studies.fem_job`` in a fresh subprocess
 (dolfinx 0.5.2 and VTK must not share a process in the wrong import order; the parent never
 imports dolfinx) in a private temporary directory, and returns the record and the field file
 as bytes; only this process writes the cache, so workers on other machines need no shared
@@ -22,6 +22,7 @@ FEM process runs to its end in its worker and the result is discarded.
 from __future__ import annotations
 
 import hashlib
+import importlib.util
 import json
 import os
 import subprocess
@@ -36,8 +37,9 @@ from spring_model.records import to_json
 
 from .configs import Config
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[2]      # holds the packages: the FEM job's PYTHONPATH
 CODE_DIRS = ("fem_reference", "meshes")
+JOB = "studies.fem_job"      # the FEM process's entry point (the module run with -m)
 JOB_VERSION = 1   # bump when fem_job's output changes
 EXIT_NO_EQUILIBRIUM = 3   # fem_job's exit status when Newton found no verified equilibrium
 
@@ -58,14 +60,19 @@ def default_cache_dir() -> Path:
     return Path(env) if env else Path.home() / ".cache" / "foamsim" / "fem_results"
 
 
+def package_dir(name: str) -> Path:
+    """The directory of the installed package ``name`` (found, not imported)."""
+    return Path(importlib.util.find_spec(name).origin).parent
+
+
 def code_version() -> str:
     """Hash of every source file the FEM result depends on."""
     h = hashlib.sha256(f"job{JOB_VERSION}".encode())
     for d in CODE_DIRS:
-        for p in sorted((ROOT / d).glob("*.py")):
+        for p in sorted(package_dir(d).glob("*.py")):
             h.update(p.name.encode())
             h.update(p.read_bytes())
-    h.update((ROOT / "comparisons" / "bound" / "fem_job.py").read_bytes())
+    h.update(Path(importlib.util.find_spec(JOB).origin).read_bytes())
     return h.hexdigest()[:16]
 
 
@@ -97,10 +104,10 @@ LAUNCH_DYING_WITH_PARENT = ("import ctypes, os, sys; ctypes.CDLL(None).prctl(1, 
 
 def fem_task(spec: dict, timeout: float, command=None) -> dict:
     """One FEM run, in a Dask worker: ``command`` (default: this interpreter running
-    comparisons.bound.fem_job) on a spec file in a private temporary directory.
+    studies.fem_job) on a spec file in a private temporary directory.
     Returns {"rc", "error" (last stderr line or why it died, None on success), "json" (record
     text or None), "npz" (bytes or None), "seconds"}."""
-    cmd = list(command) if command else [sys.executable, "-m", "comparisons.bound.fem_job"]
+    cmd = list(command) if command else [sys.executable, "-m", JOB]
     env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1",
                PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     t0 = time.perf_counter()
@@ -153,7 +160,7 @@ def run_sweep(configs: list[Config], *, h: float, params_text: str, cache_dir=No
     as Dask tasks (``workers`` local process workers, or the running ``scheduler``).
 
     progress : optional callback ``progress(stage, done, total, note)``, once per finished run.
-    command : the FEM job command for tests (default: python -m comparisons.bound.fem_job).
+    command : the FEM job command for tests (default: python -m studies.fem_job).
     Returns {"records": {id: rec}, "fields": {id: npz path}, "computed": [ids],
     "cached": [ids], "failed": {id: message}, "no_equilibrium": [ids of failures that were
     solves without a verified equilibrium], "seconds": wall time}.

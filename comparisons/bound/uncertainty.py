@@ -22,7 +22,7 @@ wall (the level stays the hardware radius), so a changed input changes the gas, 
 - The wall variants are meshed at h = 1.5 mm (the mesh size may not exceed the wall) and
   compared with a base at the same h.
 
-Each solve is a fresh process (``python -m comparisons.bound.uncertainty_job SPEC OUT``, the
+Each solve is a fresh process (``python -m studies.uncertainty_job SPEC OUT``, the
 FEM sweep's ``fem_task``) run as a Dask task; results are cached by (configuration, variant,
 h, FEM code version, the job's source).
 
@@ -34,6 +34,7 @@ much less discretisation error than either solve.
 from __future__ import annotations
 
 import hashlib
+import importlib.util
 import json
 import sys
 import time
@@ -48,6 +49,7 @@ from .quantities import QUANTITIES, fem_quantities
 CONFIG_IDS = ("uniform_0.5", "unequal_centre_high", "unequal_pair_sleeve")
 H = 2.0           # [mm] mesh size of the study
 H_WALL = 1.5      # [mm] mesh size of the wall variants and their base (h <= wall)
+JOB = "studies.uncertainty_job"   # one solve's process entry point (the module run with -m)
 
 
 @dataclass(frozen=True)
@@ -118,10 +120,9 @@ def variants_for(config) -> list[Variant]:
 
 
 def source_hash() -> str:
-    """Of the job that makes one solve (uncertainty_job.py): a cached solve is reused as
-    long as the FEM code and the job are unchanged; this file's analysis can change."""
-    return hashlib.sha256((Path(__file__).parent / "uncertainty_job.py").read_bytes()
-                          ).hexdigest()[:16]
+    """Of the job that makes one solve (``JOB``): a cached solve is reused as long as the FEM
+    code and the job are unchanged; this file's analysis can change."""
+    return hashlib.sha256(Path(importlib.util.find_spec(JOB).origin).read_bytes()).hexdigest()[:16]
 
 
 def job_key(config, variant: Variant, version: str) -> str:
@@ -151,7 +152,7 @@ def run_study(configs, *, cache_dir: Path, workers: int = 2, scheduler=None, pro
                 recs[c.id][v.label] = json.loads(f.read_text())
             else:
                 jobs[name] = ({"config": asdict(c), "variant": asdict(v)}, timeout,
-                              [sys.executable, "-m", "comparisons.bound.uncertainty_job"])
+                              [sys.executable, "-m", JOB])
     t0, done = time.perf_counter(), [0]
 
     def store(name, ok, res):

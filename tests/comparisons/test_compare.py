@@ -462,16 +462,19 @@ def test_evaluator_tries_seeded_perturbed_starts_after_a_symmetric_saddle(monkey
 def test_plane_strain_check_is_embedded_with_its_status(tmp_path):
     """compare.json carries the committed 3D check's fields; a record whose sources' hash is
     not the current one is marked stale, a missing one "not run"."""
-    from fem_reference.plane_strain_check import code_hash
-    rec = json.loads(cmp.PSC_FILE.read_text())
+    from studies.committed import committed_studies
+    committed = committed_studies()
+    rec = json.loads(committed.plane_strain.read_text())
     f = tmp_path / "psc.json"
-    f.write_text(json.dumps({**rec, "code_hash": code_hash()}))
-    e = cmp.embedded_plane_strain(f)
+    f.write_text(json.dumps({**rec, "code_hash": committed.plane_strain_hash}))
+    e = cmp.embedded_plane_strain(f, committed.plane_strain_hash)
     assert e["status"] == "embedded" and set(cmp.PSC_KEYS) <= set(e)
     assert len(e["k_2d"]) == len(e["k_3d"]) == len(e["levels"]) >= 4
     f.write_text(json.dumps({**rec, "code_hash": "0" * 64}))
-    assert cmp.embedded_plane_strain(f)["status"].startswith("stale")
-    assert cmp.embedded_plane_strain(tmp_path / "none.json")["status"] == "not run"
+    assert cmp.embedded_plane_strain(f, committed.plane_strain_hash)["status"].startswith("stale")
+    assert cmp.embedded_plane_strain(f, None)["status"].startswith("stale")
+    assert cmp.embedded_plane_strain(tmp_path / "none.json", "0")["status"] == "not run"
+    assert cmp.embedded_plane_strain(None, "0")["status"] == "not run"
     from foamsim.report_compare import plane_strain_section
     text = "\n".join(plane_strain_section(e))
     assert "| 1 | 0.936 | 0.151 | 0.16 |" in text

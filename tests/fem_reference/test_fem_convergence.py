@@ -1,5 +1,5 @@
 """Observed convergence order of the sensor strains under h, h/2, h/4 (two bonded modules)."""
-from fem_reference.convergence import convergence_study
+from studies.fem_convergence import convergence_study
 
 # Expected order 2: the sector strain is an average of the P1 gradient over a patch, a linear
 # functional of the solution, whose error goes as h^2 (duality) while the pointwise gradient

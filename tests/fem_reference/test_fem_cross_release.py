@@ -12,7 +12,8 @@ import json
 import numpy as np
 import pytest
 
-from fem_reference import compat, crosscheck
+from fem_reference import compat
+from studies import fem_crosscheck as crosscheck
 
 REF = json.loads((crosscheck.DATA / "cross_release_debian12.json").read_text())
 

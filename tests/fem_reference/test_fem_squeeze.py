@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from mpi4py import MPI
 
-from fem_reference.crosscheck import DATA
+from studies.fem_crosscheck import DATA
 from fem_reference.gas import gas_amount
 from fem_reference.material import DEPTH, P_ATM
 from fem_reference.results import outer_polygons, sensor_values

@@ -121,7 +121,7 @@ def test_large_sheet_within_the_limit_is_admitted():
 
 
 def test_dead_bench_worker_is_reported(monkeypatch):
-    import spring_model.bench as bench
+    import studies.bench as bench
 
     def die(n, q, backend):
         os._exit(9)

@@ -55,7 +55,7 @@ def test_fem_section_renders_the_sensors_measure(tmp_path, monkeypatch):
 
 def test_validation_section_shows_every_reading_with_its_verdicts():
     from foamsim.main_job import validation_section
-    from spring_model.validation import run_validation
+    from studies.validation import run_validation
     rec = run_validation(default_params()).record
     lines = validation_section(rec, ["a.png", "b.png", "c.png"])
     rows = {ln.split("|")[1].strip(): [c.strip() for c in ln.split("|")[2:-1]]

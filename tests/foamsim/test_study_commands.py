@@ -24,7 +24,7 @@ def test_bad_out_is_one_line_and_status_2(mod, tmp_path, capsys):
 def _current(mod):
     from comparisons.bound import compare, uncertainty
     from comparisons.bound.fem_sweep import code_version
-    from fem_reference.plane_strain_check import code_hash
+    from studies.plane_strain_check import code_hash
     if mod is reference_uncertainty:
         return {"code_version": code_version(), "study_version": uncertainty.source_hash()}
     if mod is discretisation_check:
@@ -48,7 +48,7 @@ def test_an_up_to_date_record_is_reused(mod, tmp_path, capsys, monkeypatch):
         raise Stop
     targets = {reference_uncertainty: "comparisons.bound.uncertainty.run_study",
                discretisation_check: "comparisons.bound.discretisation.study",
-               plane_strain_check: "fem_reference.plane_strain_check.run_study"}
+               plane_strain_check: "studies.plane_strain_check.run_study"}
     monkeypatch.setattr(targets[mod], stop)
     with pytest.raises(Stop):
         mod.main(["--out", str(out)])

@@ -10,7 +10,8 @@ import pytest
 from spring_model import FastSolver, default_params, network_for, solve_equilibrium
 from spring_model.consensus import (bend_metrics, communication_feedback, consensus_step,
                                     iteration_spectrum, laplacian, proprioceptive_feedback,
-                                    run_consensus, spectral_radius, step_rate, strain_jacobian)
+                                    run_consensus, spectral_radius, strain_jacobian)
+from studies.consensus import step_rate
 from spring_model.errors import InputError
 from spring_model.layout import bent_levels, sheet
 
@@ -206,8 +207,8 @@ def test_consensus_command_writes_json_plots_and_renders(tmp_path, capsys):
 def test_importing_spring_model_does_not_import_pyvista():
     import subprocess
     import sys
-    code = ("import sys, spring_model, spring_model.consensus, spring_model.validation, "
-            "spring_model.actuation, spring_model.bench; "
+    code = ("import sys, spring_model, spring_model.consensus, studies.validation, "
+            "spring_model.actuation, studies.bench, studies.consensus; "
             "sys.exit('pyvista' in sys.modules or 'matplotlib' in sys.modules)")
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
 
@@ -235,8 +236,8 @@ def _strip_seconds(o):
 def test_sweeps_on_a_dask_cluster_equal_the_serial_sweeps():
     """The alpha sweep and the robustness runs through a 2-worker Dask cluster give the serial
     records (each task has its own workspace and seed), but for the wall times."""
-    from spring_model.consensus import alpha_sweep, robustness_runs, serial_map
-    from comparisons.tasks import cluster, dask_mapper
+    from studies.consensus import alpha_sweep, robustness_runs
+    from comparisons.tasks import cluster, dask_mapper, serial_map
     lay = sheet(5, 4)
     s0 = bent_levels(lay)
     net = network_for(lay, P, s0)

@@ -198,7 +198,7 @@ def test_large_sheets_take_the_distributed_path_on_one_rank(monkeypatch):
     distributed solver on this process alone (the threshold lowered here to a 7x5 sheet):
     the serial fast solver's minimum; with a workspace or the gas term, the serial solver;
     ``foamsim bench``'s large rows take the same path."""
-    from spring_model import bench
+    from studies import bench
     from spring_model import equilibrium as S
     from spring_model.solvers import FastSolver
     lay = L.sheet(7, 5)

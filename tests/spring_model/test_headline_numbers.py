@@ -7,9 +7,9 @@ fails here (scripts/mutation_check.py applies such changes to sensors.py and run
 import numpy as np
 import pytest
 
-from spring_model.consensus import run_experiment
+from studies.consensus import run_experiment
 from spring_model.params import default_params
-from spring_model.validation import run_validation
+from studies.validation import run_validation
 
 P = default_params()
 
@@ -48,7 +48,7 @@ def test_per_sensor_excesses_in_every_reading():
     """One protocol run; every reading evaluated on the same trajectory (the mechanics does
     not depend on the [sensor] table)."""
     from spring_model.events import event_excess
-    from spring_model.validation import listener_parts
+    from spring_model.listener import listener_parts
     from spring_model.protocol import load_protocol, run_protocol
     protocol = load_protocol("validation7")
     net, _, log = run_protocol(protocol, P)

@@ -10,7 +10,7 @@ from spring_model import newton, physics as P
 from spring_model.errors import ConvergenceError, InputError
 from spring_model.network import build_network, lattice_positions, network_for
 from spring_model.params import default_params, free_radius, k_internal_of_level, radius_of_level
-from spring_model.report import module_radii
+from studies.report import module_radii
 from spring_model.sensors import sensor_readings
 from spring_model.solvers import FastSolver, LinearAlgebra, HAVE_CHOLMOD
 from spring_model.equilibrium import solve_equilibrium

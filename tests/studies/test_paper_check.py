@@ -5,7 +5,7 @@ import pytest
 
 from spring_model import load_params, parse_layout, solve_equilibrium
 from spring_model.network import network_for
-from spring_model.paper_check import A_GRID, sample_space, score_traces
+from studies.paper_check import A_GRID, sample_space, score_traces
 from spring_model.params import COMPRESSIONS, WEIGHTINGS
 from spring_model.protocol import load_protocol
 from spring_model.sensors import sensor_parts, sensor_readings

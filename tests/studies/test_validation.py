@@ -9,7 +9,7 @@ from spring_model import default_params, sensor_readings
 from spring_model.errors import InputError
 from spring_model.events import event_excess
 from spring_model.protocol import Protocol, protocol_to_toml, run_protocol, validation7
-from spring_model import validation
+from studies import validation
 
 P = default_params()
 
@@ -95,7 +95,7 @@ def test_claims_on_constructed_traces():
     the inflation event and -6 at deflation (ending 2 below rest), the others +0.2 then -0.5."""
     from types import SimpleNamespace as NS
 
-    from spring_model.validation import evaluate
+    from studies.validation import evaluate
     t = np.arange(0, 70.01, 0.1)
     inf, dfl = NS(time_s=34.0, window_end_s=48.0), NS(time_s=48.0, window_end_s=62.0)
     out = np.full((len(t), 6), 10.0)
