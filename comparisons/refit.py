@@ -34,6 +34,8 @@ import numpy as np
 
 from spring_model.params import COMPRESSIONS
 
+from .windows import windows_for
+
 MECHANICAL = ("k_internal_min", "k_internal_max", "k_membrane", "sleeve_stiffness")
 REFIT_PARAMS = (*MECHANICAL, "A", "compression")
 FD_STEP = 0.3                                   # theta = log f step of the finite differences
@@ -242,7 +244,6 @@ def cell_ms(t, ch, r, classes_of_channel, windows) -> dict:
 def mismatch_cells(protocol, params, channels, t_scored, r) -> dict:
     """Where a residual r (T', C) [% of R0] at times t_scored (T',) lies: its RMS per sensor
     class and window, the largest cell (``where``), the overall RMS and the classes."""
-    from .diagnose import windows_for
     cls = sensor_classes(protocol, params, channels)
     C = len(channels)
     cells = cell_ms(np.repeat(t_scored, C), np.tile(np.arange(C), len(t_scored)),

@@ -26,7 +26,7 @@ def main(argv=None) -> int:
     from studies.committed import committed_studies
     load0 = os.getloadavg()
     t0 = time.perf_counter()
-    from .commands import sweep_mapper
+    from .runtime import sweep_mapper
     with tempfile.TemporaryDirectory(prefix="foamsim-bench-cache-") as cache, \
             sweep_mapper(a.workers, None) as mapper:
         res = compare.run(a.subset, h=a.mesh_size, workers=a.workers, cache_dir=cache,

@@ -26,6 +26,8 @@ import time
 from spring_model.errors import ConvergenceError, InputError
 from spring_model.equilibrium import LARGE_SHEET_MODULES
 
+from .runtime import is_rank0, mpi_ranks
+
 EXIT_FAILURE, EXIT_INPUT, EXIT_CONVERGENCE = 1, 2, 3
 EXIT_SIGINT, EXIT_SIGTERM = 130, 143
 RANK_EXIT_DELAY = 1.0   # [s] a failing rank other than 0 waits this long before it exits
@@ -418,32 +420,8 @@ def subcommands(parser: argparse.ArgumentParser | None = None) -> dict:
 
 
 # --------------------------------------------------------------------------- errors -> exit
-def _rank0() -> bool:
-    """Rank 0 of an MPI job, or not in one: mpi4py's rank once imported, else the
-    launcher's (an error before mpi4py is imported is printed once, not once per rank)."""
-    mpi = sys.modules.get("mpi4py.MPI")
-    if mpi is not None:
-        return mpi.COMM_WORLD.rank == 0
-    return _launcher("OMPI_COMM_WORLD_RANK", "PMI_RANK", default=0) == 0
-
-
-def mpi_ranks() -> int:
-    """The size of the MPI job this process was launched in (1 outside one), from the
-    launcher's environment, so that mpi4py is imported only under mpirun."""
-    return _launcher("OMPI_COMM_WORLD_SIZE", "PMI_SIZE", default=1)
-
-
-def _launcher(*names, default: int) -> int:
-    """The first of the MPI launcher's variables ``names`` (Open MPI, MPICH/Hydra) set."""
-    for var in names:
-        v = os.environ.get(var, "")
-        if v.isdigit():
-            return int(v)
-    return default
-
-
 def _fail(message: str, status: int) -> int:
-    if _rank0():
+    if is_rank0():
         line = " ".join(str(message).split()) or "(no message)"
         try:
             sys.stderr.write(f"foamsim: error: {line}\n")

@@ -3,7 +3,6 @@ computing anything; then calls the library, and writes files and prints. Errors 
 to ``foamsim.cli.main``, which turns them into one line and an exit status."""
 from __future__ import annotations
 
-import contextlib
 
 import sys
 import time
@@ -17,6 +16,7 @@ from spring_model.errors import InputError
 
 from .outputs import OutputFile, check_output_dir, staged_dir
 from .progress import Progress
+from .runtime import mpi_ranks, sweep_mapper
 
 FEM_MAX_MODULES = 64           # FEM layouts (hex7: 72,790 dofs ~6 s; 5x3 sheets ~25 s)
 CONSENSUS_MAX_MODULES = 2000   # consensus sheets (its Jacobian is dense M x M)
@@ -81,7 +81,6 @@ def cmd_solve(a) -> int:
     from spring_model.equilibrium import solve_equilibrium_distributed
     from spring_model.records import to_json
     from studies.report import equilibrium_record
-    from .cli import mpi_ranks
     ranks = mpi_ranks()
     if ranks > 1 and a.solver == "trf":
         raise InputError(f"--solver trf under mpirun with {ranks} ranks: the paper's solver "
@@ -345,27 +344,6 @@ def parse_sheet(spec: str, allow_large: bool = False):
         raise InputError(f"--sheet {spec!r}: {c * r} modules; expected at most "
                          f"{CONSENSUS_MAX_MODULES} (--allow-large lifts it)")
     return c, r
-
-
-@contextlib.contextmanager
-def sweep_mapper(workers: int, scheduler: str | None):
-    """The mapper for a command's independent tasks: serial in this process for one local
-    worker, else tasks on a Dask cluster (``workers`` local processes, or ``scheduler``),
-    started at the mapper's first call (none when nothing is mapped) and shut down on leaving
-    the block."""
-    from comparisons.tasks import serial_map
-    if scheduler is None and workers == 1:
-        yield serial_map
-        return
-    from comparisons.tasks import cluster, dask_mapper
-    with contextlib.ExitStack() as stack:
-        live = []
-
-        def mapper(fn, arglist, on_done=None):
-            if not live:
-                live.append(dask_mapper(stack.enter_context(cluster(workers, scheduler))))
-            return live[0](fn, arglist, on_done=on_done)
-        yield mapper
 
 
 def cmd_consensus(a) -> int:

@@ -611,7 +611,7 @@ def run_main_job(out, params, *, params_text=None, render=True, include_demo=Tru
         t_val = time.perf_counter() - t0
         progress("main job", None, None, f"validation {t_val:.1f} s; 2/6 consensus")
         t0 = time.perf_counter()
-        from .commands import sweep_mapper
+        from .runtime import sweep_mapper
         with sweep_mapper(2, None) as mapper:      # the sweeps on a 2-worker Dask cluster
             cexp = consensus.run_experiment(params, progress=progress, mapper=mapper,
                                             **DEMO_SWEEP)

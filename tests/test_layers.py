@@ -1,29 +1,53 @@
-"""The package layers (README, Layout): the library packages never import the application
-package ``foamsim``, never print, parse arguments, plot or render; no private name is used
-across packages; ``spring_model`` imports with numpy and scipy alone."""
+"""The package layers (README, Layout), one way from the top:
+foamsim -> studies -> comparisons -> fem_reference -> meshes -> spring_model. A package
+imports only itself and the packages below it; no package has an import cycle among its own
+modules; the library packages (all below ``studies``) never print, read argv, parse arguments,
+plot or render, nor does ``studies`` import the display code (its FEM worker jobs are process
+entry points: they read argv and report on stderr); no private name is used across packages;
+``spring_model`` imports with numpy and scipy alone."""
 import ast
 import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
-LIBRARY = ("spring_model", "meshes", "fem_reference", "comparisons")
+LAYERS = ("spring_model", "meshes", "fem_reference", "comparisons", "studies", "foamsim")
+LIBRARY = LAYERS[:4]
 APP_ONLY = {"foamsim", "argparse", "matplotlib", "pyvista", "vtk"}
 
-# Known exceptions, each with its reason; the test fails on any other.
-TRANSITIONAL = set()
-PRIVATE_ACROSS = set()
-# the FEM worker processes' entry points (one-line error for the parent task, argv)
-JOBS = {"comparisons/bound/fem_job.py", "comparisons/bound/uncertainty_job.py"}
-PRINTS = set(JOBS)
-ARGV = set(JOBS)
+
+def _module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
-def _modules():
-    for pkg in LIBRARY:
+def _modules(packages=LIBRARY):
+    for pkg in packages:
         for p in sorted((ROOT / pkg).rglob("*.py")):
             rel = str(p.relative_to(ROOT))
             yield rel, pkg, ast.parse(p.read_text(), rel)
+
+
+def _resolved_imports(path: Path, tree):
+    """(absolute module, imported name or None) of every import in ``tree`` (relative ones
+    resolved against ``path``'s package), lazy imports inside functions included."""
+    name = _module_name(path)
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                yield a.name, None
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")
+                base = base[:len(base) - (node.level - 1)]
+                mod = ".".join(base + ([node.module] if node.module else []))
+            else:
+                mod = node.module
+            for a in node.names:
+                yield mod, a.name
 
 
 def _imports(tree):
@@ -36,28 +60,23 @@ def _imports(tree):
                 yield node.module, a.name
 
 
-def test_library_never_imports_the_application_layer_or_display_code():
+def test_library_and_studies_never_import_the_application_layer_or_display_code():
     bad = []
-    for rel, pkg, tree in _modules():
+    for rel, pkg, tree in _modules(LIBRARY + ("studies",)):
         for mod, _ in _imports(tree):
             top = mod.split(".")[0]
-            if top in APP_ONLY and (rel, top) not in TRANSITIONAL:
+            if top in APP_ONLY:
                 bad.append(f"{rel}: imports {mod}")
     assert not bad, bad
 
 
 def test_no_private_name_is_used_across_packages():
     bad = []
-    for rel, pkg, tree in _modules():
+    for rel, pkg, tree in _modules(LAYERS):
         for mod, name in _imports(tree):
             top = mod.split(".")[0]
-            if top in LIBRARY + ("foamsim",) and top != pkg and name and name.startswith("_") \
-                    and (rel, mod, name) not in PRIVATE_ACROSS:
+            if top in LAYERS and top != pkg and name and name.startswith("_"):
                 bad.append(f"{rel}: from {mod} import {name}")
-    for p in sorted((ROOT / "foamsim").glob("*.py")):
-        for mod, name in _imports(ast.parse(p.read_text())):
-            if mod.split(".")[0] in LIBRARY and name and name.startswith("_"):
-                bad.append(f"foamsim/{p.name}: from {mod} import {name}")
     assert not bad, bad
 
 
@@ -66,11 +85,10 @@ def test_library_never_prints_or_reads_argv():
     for rel, pkg, tree in _modules():
         for node in ast.walk(tree):
             if (isinstance(node, ast.Call) and isinstance(node.func, ast.Name)
-                    and node.func.id == "print" and rel not in PRINTS):
+                    and node.func.id == "print"):
                 bad.append(f"{rel}:{node.lineno}: print()")
             if (isinstance(node, ast.Attribute) and node.attr in ("stdout", "stderr", "argv")
-                    and isinstance(node.value, ast.Name) and node.value.id == "sys"
-                    and rel not in PRINTS | ARGV):
+                    and isinstance(node.value, ast.Name) and node.value.id == "sys"):
                 bad.append(f"{rel}:{node.lineno}: sys.{node.attr}")
     assert not bad, bad
 
@@ -99,24 +117,19 @@ print("ok", len(list(pkgutil.iter_modules(spring_model.__path__))))
 
 
 def _package_graph(pkg: str) -> dict:
-    """Module -> the modules of ``pkg`` it imports (at any depth of its code, lazy imports
-    inside functions included)."""
+    """Module -> the modules of ``pkg`` (subpackages included) it imports, lazy imports inside
+    functions included. ``from P import x`` with ``P.x`` a module is an import of ``P.x``."""
+    files = sorted((ROOT / pkg).rglob("*.py"))
+    names = {_module_name(p) for p in files}
     graph = {}
-    for p in sorted((ROOT / pkg).glob("*.py")):
-        name = p.stem
+    for p in files:
+        me = _module_name(p)
         deps = set()
-        for node in ast.walk(ast.parse(p.read_text())):
-            if isinstance(node, ast.ImportFrom):
-                if node.level == 1 and node.module:
-                    deps.add(node.module.split(".")[0])
-                elif node.level == 1:
-                    deps.update(a.name for a in node.names)
-                elif node.level == 0 and node.module and node.module.startswith(pkg + "."):
-                    deps.add(node.module.split(".")[1])
-            elif isinstance(node, ast.Import):
-                deps.update(a.name.split(".")[1] for a in node.names
-                            if a.name.startswith(pkg + "."))
-        graph[name] = deps - {name, "__init__"}
+        for mod, name in _resolved_imports(p, ast.parse(p.read_text())):
+            if mod.split(".")[0] != pkg:
+                continue
+            deps.add(f"{mod}.{name}" if f"{mod}.{name}" in names else mod)
+        graph[me] = {d for d in deps if d in names} - {me}
     return graph
 
 
@@ -148,6 +161,24 @@ def test_cycle_finder_sees_a_cycle():
     assert _cycle({"a": {"b"}, "b": set(), "c": {"a", "b"}}) is None
 
 
-def test_spring_model_modules_import_without_a_cycle():
-    c = _cycle(_package_graph("spring_model"))
+def test_package_graph_resolves_relative_and_submodule_imports():
+    g = _package_graph("comparisons")
+    assert "comparisons.bound.configs" in g["comparisons.bound.compare"]      # from .configs
+    assert "comparisons.tasks" in g["comparisons.bound.compare"]              # from ..tasks
+    assert "comparisons.bound.extension" in g["comparisons.bound.compare"]    # from . import
+
+
+@pytest.mark.parametrize("pkg", LAYERS)
+def test_package_modules_import_without_a_cycle(pkg):
+    c = _cycle(_package_graph(pkg))
     assert c is None, " -> ".join(c)
+
+
+def test_packages_import_only_themselves_and_the_layers_below():
+    bad = []
+    for rel, pkg, tree in _modules(LAYERS):
+        for mod, _ in _resolved_imports(ROOT / rel, tree):
+            top = mod.split(".")[0]
+            if top in LAYERS and LAYERS.index(top) > LAYERS.index(pkg):
+                bad.append(f"{rel}: imports {mod} (above {pkg})")
+    assert not bad, bad

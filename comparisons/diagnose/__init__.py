@@ -40,8 +40,8 @@ protocol that would separate each), ``records`` (diagnosis.json's parts), ``pipe
 (``diagnose``).
 """
 from ..logs import normalise
-from .data import (RAMP_WINDOW_S, VALIDATION7_WINDOWS, Data, _at_grid, at_data, build_data,
-                   windows_for)
+from ..windows import RAMP_WINDOW_S, VALIDATION7_WINDOWS, windows_for
+from .data import Data, _at_grid, at_data, build_data
 from .localisation import localisation, paper_scale
 from .model import (ORDER, STRUCT_DEGREE, STRUCTURE, Fit, Model, Setup, level_basis,
                     mirror_groups, simulate_base)

@@ -11,7 +11,8 @@ from spring_model.errors import InputError
 from .. import effects as fx
 from .. import refit as rf
 from ..logs import SensorLogs, normalise
-from .data import build_data, windows_for
+from ..windows import windows_for
+from .data import build_data
 from .identifiability import identifiability
 from .localisation import (base_mismatch, grid_cells, localisation, paper_scale,
                            structural_remainder, top_cell)
