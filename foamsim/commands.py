@@ -3,7 +3,6 @@ computing anything; then calls the library, and writes files and prints. Errors 
 to ``foamsim.cli.main``, which turns them into one line and an exit status."""
 from __future__ import annotations
 
-
 import sys
 import time
 import warnings

@@ -10,13 +10,18 @@ Rules (README, "Bad input"):
   output is staged in a hidden directory beside it, created when the command starts, and
   its files are moved in only when everything was written. The staging directory is removed
   on every exit path (errors, SIGINT and SIGTERM turn into exceptions in ``foamsim.cli``),
-  so an interrupted run leaves nothing at ``--out``, not even an empty directory.
+  so an interrupted run leaves nothing at ``--out``, not even an empty directory;
+- a staging path is named ``.<name>.stage-<pid>@<host>.<random>.tmp`` after the process that
+  made it. A run killed by SIGKILL cannot remove its own; the next run on the same output
+  removes every one of this host whose process is gone (``os.kill(pid, 0)``). Those of a live
+  process (another run on the same output) or of another host are kept.
 """
 from __future__ import annotations
 
 import contextlib
 import json
 import os
+import socket
 import sys
 import shutil
 import stat
@@ -24,6 +29,64 @@ import tempfile
 from pathlib import Path
 
 from spring_model.errors import InputError
+
+
+STAGE_MARK = ".stage-"
+
+
+def _host() -> str:
+    return socket.gethostname().replace(os.sep, "_").replace("@", "_") or "localhost"
+
+
+def stage_prefix(name: str) -> str:
+    """Prefix of this process's staging paths for the output called ``name``."""
+    return f".{name}{STAGE_MARK}{os.getpid()}@{_host()}."
+
+
+def process_alive(pid: int) -> bool:
+    """Whether process ``pid`` exists on this host (signal 0 probes without signalling; a
+    process of another user exists too)."""
+    if pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def stale_staging(parent: Path, name: str) -> list[Path]:
+    """The staging paths beside output ``name`` in ``parent`` left by processes of this host
+    that are gone."""
+    head, host, out = f".{name}{STAGE_MARK}", _host(), []
+    try:
+        entries = list(Path(parent).iterdir())
+    except OSError:
+        return out
+    for q in entries:
+        n = q.name
+        if not (n.startswith(head) and n.endswith(".tmp")):
+            continue
+        pid, _, rest = n[len(head):-len(".tmp")].partition("@")
+        if not pid.isdigit() or rest.rpartition(".")[0] != host:
+            continue
+        if int(pid) != os.getpid() and not process_alive(int(pid)):
+            out.append(q)
+    return out
+
+
+def remove_stale_staging(parent: Path, name: str) -> list[Path]:
+    """Remove ``stale_staging(parent, name)``; returns what was removed."""
+    gone = stale_staging(parent, name)
+    for q in gone:
+        if q.is_dir() and not q.is_symlink():
+            shutil.rmtree(q, ignore_errors=True)
+        else:
+            with contextlib.suppress(FileNotFoundError):
+                q.unlink()
+    return gone
 
 
 def _writable_dir(d: Path, what: str) -> None:
@@ -118,7 +181,8 @@ def write_text(path, text: str, what: str = "--out") -> Path:
     """Write ``text`` to ``path`` atomically (temporary file beside the target, then rename);
     a symlink is written through to its target, only a regular file is replaced."""
     p = check_output_file(path, what)
-    fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=".tmp")
+    remove_stale_staging(p.parent, p.name)
+    fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=stage_prefix(p.name), suffix=".tmp")
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write(text)
@@ -164,7 +228,8 @@ def staged_dir(out, what: str = "--out"):
     included, the staging directory is removed and ``out`` is left as it was."""
     out = check_output_dir(out, what)
     parent = out.resolve().parent
-    tmp = Path(tempfile.mkdtemp(dir=parent, prefix=f".{out.name}.", suffix=".tmp"))
+    remove_stale_staging(parent, out.name)
+    tmp = Path(tempfile.mkdtemp(dir=parent, prefix=stage_prefix(out.name), suffix=".tmp"))
     created = False
     try:
         yield tmp

@@ -82,6 +82,72 @@ def test_signal_leaves_nothing_at_out(tmp_path, sig, status):
     assert list(tmp_path.iterdir()) == [], list(tmp_path.iterdir())
 
 
+def _dead_pid() -> int:
+    """The pid of a child that has exited and been reaped (gone, unless reused at once)."""
+    p = subprocess.Popen([sys.executable, "-c", "pass"])
+    p.wait()
+    return p.pid
+
+
+def test_stale_staging_of_a_dead_process_is_removed_and_a_live_one_kept(tmp_path):
+    from foamsim import outputs
+    host = outputs._host()
+    dead = _dead_pid()
+    assert not outputs.process_alive(dead)
+    sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        assert outputs.process_alive(sleeper.pid)
+        made = {
+            "dead": tmp_path / f".results.stage-{dead}@{host}.abc123.tmp",
+            "dead_file": tmp_path / f".results.stage-{dead}@{host}.def456.tmp",
+            "live": tmp_path / f".results.stage-{sleeper.pid}@{host}.ghi789.tmp",
+            "other_host": tmp_path / f".results.stage-{dead}@{host}x.jkl012.tmp",
+            "other_output": tmp_path / f".other.stage-{dead}@{host}.mno345.tmp",
+            "no_pid": tmp_path / ".results.pqr678.tmp",
+        }
+        for k, q in made.items():
+            if k == "dead_file":
+                q.write_text("partial")
+            else:
+                q.mkdir()
+                (q / "part.json").write_text("{}")
+        assert sorted(outputs.stale_staging(tmp_path, "results")) == sorted(
+            [made["dead"], made["dead_file"]])
+        with outputs.staged_dir(tmp_path / "results") as st:
+            assert st.name.startswith(f".results.stage-{os.getpid()}@{host}.")
+            (st / "a.txt").write_text("done")
+        left = {q.name for q in tmp_path.iterdir()}
+        assert left == {"results"} | {made[k].name for k in
+                                      ("live", "other_host", "other_output", "no_pid")}
+        assert (tmp_path / "results" / "a.txt").read_text() == "done"
+    finally:
+        sleeper.kill()
+        sleeper.wait()
+
+
+def test_sigkill_leaves_staging_that_the_next_run_removes(tmp_path):
+    """kill -9 mid-run leaves the staging directory (nothing can remove it then); the next
+    run on the same --out removes it, and leaves only its own output."""
+    sched = tmp_path / "s.csv"
+    sched.write_text("time_s,module,target_level\n1,0,0.9\n")
+    out = tmp_path / "results"
+    cmd = ["simulate", "--layout", "hex7", "--schedule", str(sched), "--out", str(out)]
+    p = subprocess.Popen([sys.executable, "-m", "foamsim", *cmd, "--duration", "600"],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=tmp_path)
+    deadline = time.time() + 60
+    while time.time() < deadline and not any(tmp_path.glob(".results.*")):
+        time.sleep(0.1)
+    p.send_signal(signal.SIGKILL)
+    p.wait(timeout=60)
+    left = list(tmp_path.glob(".results.*"))
+    assert len(left) == 1 and f".stage-{p.pid}@" in left[0].name, left
+    assert main(["solve", "--layout", "single", "--out", str(tmp_path / "results.json")]) == 0
+    assert left[0].exists()                    # another output's staging: not touched
+    assert main([*cmd, "--duration", "2"]) == 0
+    assert not left[0].exists()
+    assert sorted(q.name for q in tmp_path.iterdir()) == ["results", "results.json", "s.csv"]
+
+
 def test_full_stdout_exits_1_with_one_line():
     with open("/dev/full", "w") as full:
         r = subprocess.run([sys.executable, "-m", "foamsim", "params"], stdout=full,
