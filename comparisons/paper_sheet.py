@@ -42,8 +42,8 @@ def sheet_states(cols: int, rows: int, params: Params, states=STATES, progress=N
     if "bent" in states:
         out["bent"] = {"levels": s0, "iterations": None, "stop_reason": None}
     if "communication" in states or "proprioceptive" in states:
-        # as consensus.run_experiment: the proprioceptive law's reference strain eps* is the
-        # final mean strain of the communication run
+        # as studies.consensus.run_experiment: the proprioceptive law's reference strain
+        # eps* is the final mean strain of the communication run
         net = network_for(lay, params, s0)
         ws = FastSolver(net)
         kw = dict(alpha=params.consensus.alpha, workspace=ws, stop_fraction=LAW_STOP_FRACTION)

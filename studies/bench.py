@@ -110,7 +110,7 @@ def _large_child(n, q, backend):
     t1 = time.perf_counter()
     try:
         if backend == "petsc" or (backend is None and large_sheet_path(net, params)):
-            from .distributed import DistributedSolver, self_comm
+            from spring_model.distributed import DistributedSolver, self_comm
             ws = DistributedSolver(net, self_comm())
             res = solve_equilibrium_distributed(net, levels, params, workspace=ws)
             name, factorisations = "petsc", ws.certificates    # MUMPS inertias

@@ -93,6 +93,38 @@ def test_library_never_prints_or_reads_argv():
     assert not bad, bad
 
 
+def _prints_or_reads_argv(tree):
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) \
+                and node.func.id == "print":
+            yield node.lineno, "print()"
+        if (isinstance(node, ast.Attribute) and node.attr in ("stdout", "stderr", "argv")
+                and isinstance(node.value, ast.Name) and node.value.id == "sys"):
+            yield node.lineno, f"sys.{node.attr}"
+
+
+def _is_process_entry_point(tree) -> bool:
+    """The module ends in ``if __name__ == "__main__":`` (it is run with ``python -m``)."""
+    return any(isinstance(n, ast.If) and isinstance(n.test, ast.Compare)
+               and isinstance(n.test.left, ast.Name) and n.test.left.id == "__name__"
+               for n in tree.body)
+
+
+def test_studies_print_only_in_process_entry_points():
+    bad = [f"{rel}:{line}: {what}" for rel, pkg, tree in _modules(("studies",))
+           if not _is_process_entry_point(tree) for line, what in _prints_or_reads_argv(tree)]
+    assert not bad, bad
+
+
+def test_entry_point_and_print_finders_on_constructed_modules():
+    job = ast.parse("import sys\ndef main():\n    print(sys.argv)\nif __name__ == '__main__':\n"
+                    "    main()\n")
+    lib = ast.parse("import sys\ndef f():\n    sys.stderr.write('x')\n")
+    assert _is_process_entry_point(job) and not _is_process_entry_point(lib)
+    assert [w for _, w in _prints_or_reads_argv(job)] == ["print()", "sys.argv"]
+    assert [w for _, w in _prints_or_reads_argv(lib)] == ["sys.stderr"]
+
+
 def test_spring_model_imports_with_numpy_and_scipy_only():
     blocked = ["dolfinx", "gmsh", "pyvista", "vtk", "petsc4py", "pyamg", "mpi4py",
                "matplotlib", "meshio", "dask", "distributed", "foamsim"]
