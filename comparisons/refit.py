@@ -36,6 +36,8 @@ import numpy as np
 
 from spring_model.params import COMPRESSIONS
 
+from .windows import windows_for
+
 MECHANICAL = ("k_internal_min", "k_internal_max", "k_membrane", "sleeve_stiffness", "k_bend")
 # per module model, the mechanical parameters that act on it (the pneumatic model has no
 # internal springs; the spring model no wall bending)
@@ -250,7 +252,6 @@ def cell_ms(t, ch, r, classes_of_channel, windows) -> dict:
 def mismatch_cells(protocol, params, channels, t_scored, r) -> dict:
     """Where a residual r (T', C) [% of R0] at times t_scored (T',) lies: its RMS per sensor
     class and window, the largest cell (``where``), the overall RMS and the classes."""
-    from .diagnose import windows_for
     cls = sensor_classes(protocol, params, channels)
     C = len(channels)
     cells = cell_ms(np.repeat(t_scored, C), np.tile(np.arange(C), len(t_scored)),

@@ -3,8 +3,6 @@ computing anything; then calls the library, and writes files and prints. Errors 
 to ``foamsim.cli.main``, which turns them into one line and an exit status."""
 from __future__ import annotations
 
-import contextlib
-
 import sys
 import time
 import warnings
@@ -17,6 +15,7 @@ from spring_model.errors import InputError
 
 from .outputs import OutputFile, check_output_dir, staged_dir
 from .progress import Progress
+from .runtime import mpi_ranks, sweep_mapper
 
 FEM_MAX_MODULES = 64           # FEM layouts (hex7: 72,790 dofs ~6 s; 5x3 sheets ~25 s)
 CONSENSUS_MAX_MODULES = 2000   # consensus sheets (its Jacobian is dense M x M)
@@ -80,8 +79,7 @@ def cmd_solve(a) -> int:
     from spring_model import network_for, parse_setpoints, sensor_readings, solve_equilibrium
     from spring_model.equilibrium import solve_equilibrium_distributed
     from spring_model.records import to_json
-    from spring_model.report import equilibrium_record
-    from .cli import mpi_ranks
+    from studies.report import equilibrium_record
     ranks = mpi_ranks()
     if ranks > 1 and a.solver == "trf":
         raise InputError(f"--solver trf under mpirun with {ranks} ranks: the paper's solver "
@@ -225,7 +223,7 @@ def _print_209(b: dict) -> None:
 
 
 def cmd_bench(a) -> int:
-    from spring_model.bench import bench_209, bench_large, load_average, model_params
+    from studies.bench import bench_209, bench_large, load_average, model_params
     from spring_model.records import to_json
     from spring_model.solvers import HAVE_CHOLMOD
     from spring_model.equilibrium import LARGE_SHEET_MODULES
@@ -285,7 +283,7 @@ def cmd_bench(a) -> int:
 def cmd_validate(a) -> int:
     from spring_model.actuation import check_steps
     from spring_model.protocol import check_protocol, load_protocol
-    from spring_model.validation import check_validation_protocol, run_validation
+    from studies.validation import check_validation_protocol, run_validation
     from .figures_validation import summary_lines, write_outputs
     check_output_dir(a.out)
     params = _params(a.params)
@@ -310,7 +308,7 @@ def _paper_check_from_json(path, params):
     """An earlier run's paper_check.json; its mechanism traces recomputed if absent."""
     import json
 
-    from spring_model.paper_check import PaperCheck, mechanisms
+    from studies.paper_check import PaperCheck, mechanisms
     from spring_model.textfile import read_text
     try:
         d = json.loads(read_text(Path(path), "paper-check record"))
@@ -324,7 +322,7 @@ def _paper_check_from_json(path, params):
 
 
 def cmd_paper_check(a) -> int:
-    from spring_model.paper_check import run_paper_check
+    from studies.paper_check import run_paper_check
     from .figures_paper_check import write_outputs
     check_output_dir(a.out)
     params = _params(a.params)
@@ -365,29 +363,8 @@ def parse_sheet(spec: str, allow_large: bool = False):
     return c, r
 
 
-@contextlib.contextmanager
-def sweep_mapper(workers: int, scheduler: str | None):
-    """The mapper for a command's independent tasks: serial in this process for one local
-    worker, else tasks on a Dask cluster (``workers`` local processes, or ``scheduler``),
-    started at the mapper's first call (none when nothing is mapped) and shut down on leaving
-    the block."""
-    from spring_model.consensus import serial_map
-    if scheduler is None and workers == 1:
-        yield serial_map
-        return
-    from comparisons.tasks import cluster, dask_mapper
-    with contextlib.ExitStack() as stack:
-        live = []
-
-        def mapper(fn, arglist, on_done=None):
-            if not live:
-                live.append(dask_mapper(stack.enter_context(cluster(workers, scheduler))))
-            return live[0](fn, arglist, on_done=on_done)
-        yield mapper
-
-
 def cmd_consensus(a) -> int:
-    from spring_model.consensus import run_experiment
+    from studies.consensus import run_experiment
     from .figures_consensus import summary_lines, write_outputs
     check_output_dir(a.out)
     params = _params(a.params)
@@ -639,6 +616,7 @@ def cmd_surrogate(a) -> int:
 def cmd_compare(a) -> int:
     from comparisons.bound import compare
     from comparisons.bound.fem_sweep import default_cache_dir
+    from studies.committed import committed_studies
     from . import figures_compare as figures
     from .report_compare import headline_text, markdown
     check_output_dir(a.out)
@@ -658,7 +636,8 @@ def cmd_compare(a) -> int:
         with sweep_mapper(a.workers, a.scheduler) as mapper:      # the folds
             res = compare.run(a.subset, h=a.mesh_size, workers=a.workers,
                               scheduler=a.scheduler, cache_dir=cache, params=params,
-                              params_text=text, progress=Progress(), mapper=mapper)
+                              params_text=text, progress=Progress(), mapper=mapper,
+                              committed=committed_studies())
         rec, A = res.record, res.arrays
         figures.error_map(tmp / "error_map.png", A["err_map"], A["held_ids"],
                           norm=_output_norm(A))
