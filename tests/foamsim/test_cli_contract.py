@@ -189,7 +189,7 @@ def test_large_sheet_within_the_limit_is_admitted():
 def test_dead_bench_worker_is_reported(monkeypatch):
     import studies.bench as bench
 
-    def die(n, q, backend):
+    def die(n, q, backend, model):
         os._exit(9)
     monkeypatch.setattr(bench, "_large_child", die)
     t0 = time.perf_counter()
