@@ -67,7 +67,10 @@ READINGS_HEADER = [
     "|---|---|---|---|---|---|---|---|---|"]
 
 
-def validation_section(rec, figs, prefix="validation/", preset=None) -> list[str]:
+def validation_section(rec, figs, prefix="validation/", preset=None,
+                       presets=()) -> list[str]:
+    """``preset`` / ``presets``: (name, validation record, Fig. 4b file) of shipped parameter
+    sets shown beside the defaults (the paper-check's ``paper``, the ``pneumatic`` model)."""
     from .figures_validation import summary_lines
     c = rec["paper_ratio_comparison"]
     o = c["ours_default_variant"]
@@ -102,11 +105,12 @@ def validation_section(rec, figs, prefix="validation/", preset=None) -> list[str
               "(b) listener average up, then down; (c) every other sensor's inflation excess "
               "< 10 % of the facing one's; (d) ratio = -2.6 +- 10 %.", "", *READINGS_HEADER,
               *reading_rows(rec)]
-    if preset is not None:
-        name, prec, pfig = preset
-        lines += [*reading_rows(prec, label=f"preset `{name}`"), "",
-                  f"Fig. 4b with the preset `{name}` (`--params {name}`): "
-                  f"![Fig. 4b, preset]({prefix}{pfig})"]
+    shown = ([preset] if preset is not None else []) + list(presets)
+    for name, prec, _ in shown:            # one table: the defaults' rows, then each preset's
+        lines += reading_rows(prec, label=f"preset `{name}`")
+    for name, _, pfig in shown:
+        lines += ["", f"Fig. 4b with the preset `{name}` (`--params {name}`): "
+                      f"![Fig. 4b, preset {name}]({prefix}{pfig})"]
     lines += [""]
     sw = rec["A_sweep"]
     for comp in [k for k in sw if k not in ("A", "default_compression")]:
@@ -285,6 +289,26 @@ FULL_COMPARE_JSON = "results/compare/compare.json"    # where the full `compare`
 # code and no newer local run exists
 COMMITTED_COMPARE_JSON = str(Path(__file__).resolve().parents[1] / "docs" / "data"
                              / "compare_full" / "compare.json")
+# the same run for the pneumatic module model (`foamsim compare --params pneumatic`)
+COMMITTED_PNEUMATIC_JSON = str(Path(__file__).resolve().parents[1] / "docs" / "data"
+                               / "compare_full_pneumatic" / "compare.json")
+SIDE_BY_SIDE = ("radius", "membrane_strain", "hoop_force", "stretch_force", "squeeze_force")
+
+
+def models_side_by_side(spring: dict, pneumatic: dict) -> list[str]:
+    """Both models' full-envelope bounds in one table (withheld max and RMS / FEM RMS, and
+    each model's Eq. (1) output error at its parameter file's reading and A)."""
+    rows = ["| quantity | spring: max | spring: RMS / FEM RMS | pneumatic: max | "
+            "pneumatic: RMS / FEM RMS |", "|---|---|---|---|---|"]
+    for q in SIDE_BY_SIDE:
+        a, b = spring["bound"]["withheld"][q], pneumatic["bound"]["withheld"][q]
+        rows.append(f"| {q} | {_fmt(a['max'])} | {_fmt(a['rms_relative'])} | "
+                    f"{_fmt(b['max'])} | {_fmt(b['rms_relative'])} |")
+    ha, hb = spring["output_headline"], pneumatic["output_headline"]
+    rows.append(f"| Eq. (1) output ({ha['compression']} / {hb['compression']}, A = "
+                f"{ha['A']:g}) | {_fmt(ha['max'])} | {_fmt(ha['rms_relative'])} | "
+                f"{_fmt(hb['max'])} | {_fmt(hb['rms_relative'])} |")
+    return rows
 
 
 def _fold_rows(rec) -> list[str]:
@@ -439,6 +463,17 @@ def bound_section(tmp, params, params_text, progress, full_json=None,
                       *_reference_lines(frec)]
             summary["full"] = {"path": str(path), "headline": frec["output_headline"],
                                "label": what}
+            try:
+                prec = json.loads(Path(COMMITTED_PNEUMATIC_JSON).read_text())
+            except (OSError, ValueError):
+                prec = None
+            if prec and prec.get("fem", {}).get("code_version") == fem["code_version"] \
+                    and prec.get("model") == "pneumatic":
+                lines += ["**Both module models, full envelope** (committed results, the same "
+                          "FEM, folds and rules; `docs/data/compare_full_pneumatic/` for the "
+                          "pneumatic model, `foamsim compare --params pneumatic`):", "",
+                          *models_side_by_side(frec, prec), ""]
+                summary["full_pneumatic"] = {"headline": prec["output_headline"]}
             break
     else:
         why = "; ".join(f"`{p}`: " + ("none found" if r is None else
@@ -609,6 +644,13 @@ def run_main_job(out, params, *, params_text=None, render=True, include_demo=Tru
             figures_validation.plot_fig4b(tmp / "validation" / "fig4b_preset_paper.png", pres)
             (tmp / "validation" / "validation_preset_paper.json").write_text(pres.to_json())
             preset = ("paper", pres.record, "fig4b_preset_paper.png")
+        others = []
+        if "pneumatic" in preset_names():  # the pneumatic module model beside the spring model
+            nres = validation.run_validation(load_params("pneumatic"), progress=progress)
+            figures_validation.plot_fig4b(tmp / "validation" / "fig4b_preset_pneumatic.png",
+                                          nres)
+            (tmp / "validation" / "validation_preset_pneumatic.json").write_text(nres.to_json())
+            others.append(("pneumatic", nres.record, "fig4b_preset_pneumatic.png"))
         t_val = time.perf_counter() - t0
         progress("main job", None, None, f"validation {t_val:.1f} s; 2/6 consensus")
         t0 = time.perf_counter()
@@ -648,7 +690,7 @@ def run_main_job(out, params, *, params_text=None, render=True, include_demo=Tru
                  "Every claim is printed true or false with its number; thresholds are fixed in "
                  "code (studies/validation.py, studies/consensus.py; definitions in "
                  "docs/experiments.md).", ""]
-        lines += validation_section(vrec, vfigs, preset=preset)
+        lines += validation_section(vrec, vfigs, preset=preset, presets=others)
         lines += consensus_section(crec, cfigs)
         lines += flines
         lines += blines

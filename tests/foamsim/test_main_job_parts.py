@@ -114,3 +114,32 @@ def test_bound_section_states_the_references_own_uncertainty():
     assert "at most 0.020 x the bound" in text and "h = 2, 1, 0.5 mm" in text
     assert "k_internal_min" in text
     assert _reference_lines({}) == []
+
+
+def test_validation_section_shows_the_pneumatic_preset_beside_the_defaults():
+    from foamsim.main_job import validation_section
+    from spring_model.params import load_params
+    from studies.validation import run_validation
+    rec = run_validation(default_params()).record
+    prec = run_validation(load_params("pneumatic")).record
+    lines = validation_section(rec, ["a.png", "b.png", "c.png"],
+                               presets=[("pneumatic", prec, "p.png")])
+    rows = [ln for ln in lines if ln.startswith("| preset `pneumatic`: ")]
+    assert len(rows) == 3                         # every reading of the pneumatic preset
+    # the table is one block: no line between its first row and the preset's last
+    first = next(i for i, ln in enumerate(lines) if ln.startswith("| reading"))
+    last = max(i for i, ln in enumerate(lines) if ln.startswith("| preset"))
+    assert all(ln.startswith("|") for ln in lines[first:last + 1])
+    assert any("(validation/p.png)" in ln for ln in lines)
+
+
+def test_models_side_by_side_reads_both_records():
+    from foamsim.main_job import SIDE_BY_SIDE, models_side_by_side
+    def rec(scale, mode):
+        return {"bound": {"withheld": {q: {"max": scale * (i + 1), "rms_relative": scale / 10}
+                                       for i, q in enumerate(SIDE_BY_SIDE)}},
+                "output_headline": {"compression": mode, "A": 1.3, "max": 2.0 * scale,
+                                    "rms_relative": 0.5 * scale}}
+    rows = models_side_by_side(rec(1.0, "magnitude"), rec(0.25, "squeeze"))
+    assert rows[2] == "| radius | 1 | 0.1 | 0.25 | 0.025 |"
+    assert rows[-1] == "| Eq. (1) output (magnitude / squeeze, A = 1.3) | 2 | 0.5 | 0.5 | 0.125 |"
