@@ -9,7 +9,9 @@ SciPy backend (``fast``), the PETSc backend on one rank (``--solver petsc``) and
 the largest difference of any module centre from the ``fast`` answer [mm] (public gauge:
 module 0's centre fixed, its edge to sensor 0 at 0 deg). Cases: ``bent100`` (the bent
 100 x 100 sheet), ``bent_sleeve_19x11``, ``random_30x20`` (600 levels seeded uniform in
-[0.2, 0.8]), ``link_6x4`` (magnet links).
+[0.2, 0.8]), ``link_6x4`` (magnet links); on the pneumatic model (preset ``pneumatic``, not in
+the default list): ``pneumatic_bent_19x11``, ``pneumatic_bent_40x30``,
+``pneumatic_bent_sleeve_19x11``.
 """
 from __future__ import annotations
 
@@ -29,10 +31,18 @@ CASES = {
     "random_30x20": (["--layout", "sheet:30x20"], False),
     "link_6x4": (["--layout", "sheet:6x4", "--setpoints", "bent"], True),
 }
+DEFAULT_CASES = tuple(CASES)
+CASES.update({
+    "pneumatic_bent_19x11": (["--layout", "sheet:19x11", "--setpoints", "bent"], False),
+    "pneumatic_bent_40x30": (["--layout", "sheet:40x30", "--setpoints", "bent"], False),
+    "pneumatic_bent_sleeve_19x11": (["--layout", "sheet:19x11", "--setpoints", "bent",
+                                     "--sleeve"], False),
+})
 
 
-def _params(path: str, gtol: float, link: bool) -> None:
-    text = subprocess.run([sys.executable, "-m", "foamsim.cli", "params"], check=True,
+def _params(path: str, gtol: float, link: bool, preset: str | None = None) -> None:
+    text = subprocess.run([sys.executable, "-m", "foamsim.cli", "params"]
+                          + (["--preset", preset] if preset else []), check=True,
                           capture_output=True, text=True).stdout
     lines = [f"gtol = {gtol:g}" if ln.startswith("gtol =") else ln for ln in text.splitlines()]
     if link:
@@ -49,7 +59,7 @@ def _run(cmd, timeout: float):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m foamsim.bench_agreement")
-    ap.add_argument("--cases", default=",".join(CASES))
+    ap.add_argument("--cases", default=",".join(DEFAULT_CASES))
     ap.add_argument("--gtol", type=float, default=1e-9)
     ap.add_argument("--ranks", type=int, default=2)
     ap.add_argument("--timeout", type=float, default=1800)
@@ -82,7 +92,8 @@ def _rows(names, a, mpirun):
         for name in names:
             args, link = CASES[name]
             prm = os.path.join(d, f"{name}.toml")
-            _params(prm, a.gtol, link)
+            _params(prm, a.gtol, link,
+                    preset="pneumatic" if name.startswith("pneumatic") else None)
             args = list(args) + ["--params", prm]
             if name == "random_30x20":
                 lv = np.random.default_rng(11).uniform(0.2, 0.8, 600)
