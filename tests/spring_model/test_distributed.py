@@ -151,8 +151,8 @@ def test_node_owner_blocks_and_bad_rank_count():
 
 # The sleeved bent pneumatic sheet is multistable and the two paths part at the first step
 # (whether CG meets the air's negative curvature depends on the preconditioner): 2 ranks end
-# in another certified minimum, 6.4 mm away and 0.022 N mm higher (1 rank agrees with the
-# serial solver to 4e-9 mm). Not yet one answer there.
+# in another certified minimum, centres up to 0.77 mm away (nodes 6.4 mm) and 0.022 N mm
+# higher (1 rank agrees with the serial solver to 4e-9 mm). Not yet one answer there.
 PNEUMATIC_SLEEVE_PARTS = pytest.mark.xfail(strict=True, reason="two certified minima; the "
                                            "2-rank path finds the other one")
 
