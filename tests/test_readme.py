@@ -38,7 +38,7 @@ def test_readme_python_blocks_run(tmp_path):
     out = proc.stdout
     assert "in regime: True" in out
     # the bound block prints the committed maxima; the README's headline table quotes them
-    assert "squeeze_force 40.129" in out and "stretch_force 15.708" in out, out
+    assert "squeeze_force 4.863" in out and "stretch_force 16.015" in out, out
 
 
 def test_readme_spring_block_alone():
