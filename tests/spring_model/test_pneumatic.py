@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from spring_model import physics as P
+from tests.spring_model.fd import central_differences
 from spring_model.equilibrium import solve_equilibrium
 from spring_model.errors import InputError
 from spring_model.layout import hex7, single
@@ -101,21 +102,7 @@ def _fd_check(net, lv, params, x):
     g = P.gradient(x, net, sc).reshape(-1)
     H = P.hessian(x, net, sc, pat).toarray()
     free = pat.free
-    h = 1e-6
-    fd_g = np.zeros_like(g)
-    fd_H = np.zeros((len(free), len(free)))
-    for i in range(len(g)):
-        xp, xm = x.reshape(-1).copy(), x.reshape(-1).copy()
-        xp[i] += h
-        xm[i] -= h
-        fd_g[i] = (P.energy(xp.reshape(-1, 2), net, sc)
-                   - P.energy(xm.reshape(-1, 2), net, sc)) / (2 * h)
-    for c, i in enumerate(free):
-        xp, xm = x.reshape(-1).copy(), x.reshape(-1).copy()
-        xp[i] += h
-        xm[i] -= h
-        fd_H[:, c] = (P.gradient(xp.reshape(-1, 2), net, sc).reshape(-1)[free]
-                      - P.gradient(xm.reshape(-1, 2), net, sc).reshape(-1)[free]) / (2 * h)
+    fd_g, fd_H = central_differences(x, net, sc, free)
     assert np.abs(g - fd_g).max() < 1e-6 * np.abs(g).max()
     assert np.abs(H - fd_H).max() < 1e-5 * np.abs(H).max()
     assert np.abs(H - H.T).max() < 1e-12 * np.abs(H).max()
