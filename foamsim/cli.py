@@ -256,7 +256,9 @@ def build_parser() -> ArgumentParser:
                        description="Press a module between a wall and a load-cell plate at "
                                    "several levels (k per level) and pull a membrane (k_m), "
                                    "in the spring model or the FEM reference.")
-    p.add_argument("--model", choices=["spring", "fem"], default="spring")
+    p.add_argument("--model", choices=["spring", "fem"], default="spring",
+                   help="spring: the reduced model of the parameter file (its [module] model, "
+                        "spring or pneumatic); fem: the FEM reference")
     p.add_argument("--levels", default="0,0.25,0.5,0.75,1", help="comma-separated levels")
     p.add_argument("--max-compression", type=finite_float(0, lo_open=True, what="a travel [mm]"),
                    default=4.0, help="plate travel [mm]")

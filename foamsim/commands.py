@@ -196,7 +196,7 @@ def cmd_loadcell(a) -> int:
                    **loadcell_fem(levels, params, max_compression=a.max_compression)}
         (tmp / "loadcell.json").write_text(to_json(rec))
         plot_loadcell(tmp / "loadcell.png", rec)
-    print(f"load cell ({a.model} model): module spring constant k against level")
+    print(f"load cell ({rec['model']} model): module spring constant k against level")
     print(f"{'level':>8}{'k [N/mm]':>12}")
     for s, k in zip(rec["levels"], rec["k_module"]):
         print(f"{s:8.2f}{k:12.4f}")
