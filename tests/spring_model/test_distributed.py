@@ -149,18 +149,8 @@ def test_node_owner_blocks_and_bad_rank_count():
         node_owner(net, 13)
 
 
-# The sleeved bent pneumatic sheet is multistable and the two paths part at the first step
-# (whether CG meets the air's negative curvature depends on the preconditioner): 2 ranks end
-# in another certified minimum, centres up to 0.77 mm away (nodes 6.4 mm) and 0.022 N mm
-# higher (1 rank agrees with the serial solver to 4e-9 mm). Not yet one answer there.
-PNEUMATIC_SLEEVE_PARTS = pytest.mark.xfail(strict=True, reason="two certified minima; the "
-                                           "2-rank path finds the other one")
-
-
 @pytest.mark.parametrize("case", ["bent_sleeve_19x11", "random_30x20", "link_6x4",
                                   "bent_100x100", "pneumatic_bent_19x11",
-                                  pytest.param("pneumatic_bent_sleeve_19x11",
-                                               marks=PNEUMATIC_SLEEVE_PARTS),
                                   "pneumatic_random_30x20", "gas_random_30x20"])
 def test_two_ranks_agree_with_the_serial_solver(tmp_path, case):
     """``mpirun -n 2 foamsim solve`` and a plain ``foamsim solve`` at gtol = 1e-9 N: every
@@ -168,7 +158,9 @@ def test_two_ranks_agree_with_the_serial_solver(tmp_path, case):
     outside its hexagon next to the one both find); each rank holds < 60 % of the rows; one
     result written. With a per-module term (pneumatic, gas) the two may take different
     numbers of Newton steps (whether CG meets the air's negative curvature depends on the
-    preconditioner), the answer is the same."""
+    preconditioner), the answer is the same here; not on every layout: the sleeved bent
+    pneumatic 19x11 sheet is multistable, and on Debian 12's PETSc the 2-rank path ends in
+    another certified minimum (docs/performance.md, "The pneumatic module model")."""
     module_term = case.startswith(("pneumatic", "gas"))
     params = _gtol_params(tmp_path, link=case == "link_6x4",
                           gas=0.5 if case.startswith("gas") else None,
