@@ -578,6 +578,10 @@ class DistributedSolver:
         """One GAMG V-cycle of the PSD model at st shifted by ``shift`` I (a
         preconditioner)."""
         PETSc = self.PETSc
+        # the Hessian's matrix is freed during the setup, whose temporaries are the solve's
+        # peak memory (refilled on its next use)
+        self.release("H")
+        self._mat_of.pop("H", None)
         A = self.matrix(self._psd_blocks(st), role="P", mblocks=self._module_psd(st))
         A.shift(shift)
         A.setNearNullSpace(PETSc.NullSpace().create(vectors=self._near_null, comm=self.comm))
@@ -587,6 +591,7 @@ class DistributedSolver:
         pc.setType("gamg")
         pc.setFromOptions()
         pc.setUp()
+        _release_free_memory()           # the setup's temporaries (~ the hierarchy's size)
         self.pc_setups += 1
         return pc
 

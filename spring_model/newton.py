@@ -386,15 +386,18 @@ def descend_along(bk, st, nc):
     lmin = bk.all_min(float(st.l.min()) if len(st.l) else math.inf)
     noise = 1e3 * np.finfo(float).eps * abs(st.E)
     for _ in range(60):
-        best = None
+        best = None                       # (E, sign[, state]) of the better acceptable trial
         for sgn in (1.0, -1.0):
+            if best is not None:          # one trial's arrays beside st's, not two
+                best = best[:2]
             pred = -(sgn * tau * gv + 0.5 * q * tau * tau)
             sy = bk.evaluate(bk.moved(st, sgn * tau * v))
             if sy.E < st.E - noise and st.E - sy.E >= 1e-4 * pred and (
-                    best is None or sy.E < best.E):
-                best = sy
+                    best is None or sy.E < best[0]):
+                best = (sy.E, sgn, sy)
+            sy = None
         if best is not None:
-            return best
+            return best[2] if len(best) == 3 else bk.evaluate(bk.moved(st, best[1] * tau * v))
         tau *= 0.5
         if tau * vmax < 1e-12 * lmin:
             break
@@ -426,6 +429,8 @@ def minimise(bk, X0, gtol: float, max_iterations: int, certificate: Certificate,
     indefinite = 0         # PSD-model steps in a row taken where the Newton step was not
     stalled = []           # max|g| before each of them
     prev_blocks = None
+    # the previous state's blocks, for a targeted certificate margin only (3 S floats)
+    keep_prev = certificate.gamma0 > 0
     for it in range(max_iterations + 1):
         gnorm = bk.max_abs(st.g)
         # at gtol after an LM step, one Newton step polishes the answer (if admitted and
@@ -447,8 +452,8 @@ def minimise(bk, X0, gtol: float, max_iterations: int, certificate: Certificate,
                     "saddle, or a floppy mechanism such as a module held by a single shared "
                     "node)" + more)
             escapes += 1
-            prev_blocks = st.blocks
-            st = esc
+            prev_blocks = st.blocks if keep_prev else None
+            st, esc = esc, None
             history.append(st.E)
             mu_rho, newton_ok, last = MU_FIRST, False, "C"
             continue
@@ -462,8 +467,8 @@ def minimise(bk, X0, gtol: float, max_iterations: int, certificate: Certificate,
             nc = bk.negative_curvature(st)
             esc = None if nc is None else descend_along(bk, st, nc)
             if esc is not None:
-                prev_blocks = st.blocks
-                st = esc
+                prev_blocks = st.blocks if keep_prev else None
+                st, esc = esc, None
                 history.append(st.E)
                 mu_rho, newton_ok, last = 0.0, True, "C"
                 continue
@@ -472,6 +477,7 @@ def minimise(bk, X0, gtol: float, max_iterations: int, certificate: Certificate,
             newton_ok = False
             continue
         sy, kind, mu, rho = step
+        del step
         indefinite = indefinite + 1 if kind == "C" and newton_ok else 0
         stalled = stalled[-NC_AFTER:] + [gnorm] if indefinite else []
         if kind == "C":
@@ -485,8 +491,8 @@ def minimise(bk, X0, gtol: float, max_iterations: int, certificate: Certificate,
         else:
             newton_ok = rho > RHO_POOR
         last = kind
-        prev_blocks = st.blocks
-        st = sy
+        prev_blocks = st.blocks if keep_prev else None
+        st, sy = sy, None        # no second reference: a later step frees the old state
         history.append(st.E)
     raise ConvergenceError(f"no convergence in {max_iterations} Newton steps "
                            f"(max |dE/dx| = {gnorm:.2e} N > gtol = {gtol:g} N)")
@@ -518,6 +524,8 @@ def _step(bk, st, gnorm: float, newton_ok: bool, mu: float, polish: bool, it: in
             p = to_boundary(bk, st, np.zeros_like(p), p, bk.max_strain) * p
         Hp = bk.hess_matvec(st, p)
         pred = -(bk.dot(st.g, p) + 0.5 * bk.dot(p, Hp))
+        del Hp
+        sy = None                         # a rejected trial's arrays, before the next's
         sy = bk.evaluate(bk.moved(st, p))
         noise = 1e3 * eps * abs(st.E)     # summation round-off of E over many springs
         if pred <= noise or abs(st.E - sy.E) <= noise:

@@ -125,3 +125,48 @@ def test_minimise_returns_only_below_gtol_measured_independently():
     g = physics.gradient(x, net, sc).reshape(-1)[free]
     assert iterations >= 1
     assert np.abs(g).max() <= gtol, (np.abs(g).max(), gtol)
+
+
+@pytest.mark.filterwarnings("ignore:equilibrium outside the model's regime")
+@pytest.mark.parametrize("backend", ["fast", "petsc"])
+def test_one_state_alive_when_the_next_is_evaluated(backend, monkeypatch):
+    """Peak memory: when the core evaluates a trial point (a Newton or PSD-model step, a
+    step along negative curvature of either sign), no state but the current one is alive
+    (a state holds ~10 spring-sized arrays: at 1e6 modules ~1 GB each). The sheet (500
+    modules, seeded levels in [0, 1], out of the model's regime) takes rejected trials and
+    curvature steps."""
+    import gc
+    from spring_model import default_params, network_for, solve_equilibrium
+    from spring_model.layout import square_sheet
+    if backend == "petsc":
+        pytest.importorskip("petsc4py")
+        from spring_model import distributed as mod
+    else:
+        from spring_model import solvers as mod
+    p = default_params()
+    lay = square_sheet(500)
+    lv = np.random.default_rng(0).uniform(0.0, 1.0, lay.n_modules)
+    net = network_for(lay, p, lv)
+    live, curvature = [], [0]
+    evaluate, descend = mod.DistributedSolver.evaluate if backend == "petsc" else \
+        mod.FastSolver.evaluate, newton.descend_along
+
+    def counted(self, X):
+        live.append(sum(type(o) is mod._State for o in gc.get_objects()))
+        return evaluate(self, X)
+
+    def counted_descend(*a, **k):
+        curvature[0] += 1
+        return descend(*a, **k)
+    cls = mod.DistributedSolver if backend == "petsc" else mod.FastSolver
+    monkeypatch.setattr(cls, "evaluate", counted)
+    monkeypatch.setattr(newton, "descend_along", counted_descend)
+    if backend == "petsc":
+        ws = mod.DistributedSolver(net, mod.self_comm())
+        from spring_model.equilibrium import solve_equilibrium_distributed
+        r = solve_equilibrium_distributed(net, lv, p, workspace=ws)
+    else:
+        r = solve_equilibrium(net, lv, p, workspace=mod.FastSolver(net))
+    assert r.converged
+    assert curvature[0] >= 1 and len(live) > r.iterations + 1   # curvature steps, rejections
+    assert max(live) == 1, max(live)
