@@ -430,12 +430,12 @@ def test_interrupted_sweep_shuts_the_cluster_down_and_leaves_nothing(tmp_path):
 
 def test_main_job_bound_section_labels_the_ci_run_and_the_cached_full_run(ci_run, tmp_path,
                                                                          monkeypatch):
-    from foamsim import main_job
+    from foamsim.sections import bound
     rc, out, seen = ci_run
     d = json.loads((out / "compare.json").read_text())
     monkeypatch.setattr(cmp, "run", lambda *a, **k: cmp.ComparisonResult(record=d, arrays={}))
-    lines, summ = main_job.bound_section(tmp_path, PARAMS, default_params_text(), None,
-                                         full_json=tmp_path / "none.json", render_png=False)
+    lines, summ = bound.bound_section(tmp_path, PARAMS, default_params_text(), None,
+                                      full_json=tmp_path / "none.json", render_png=False)
     text = "\n".join(lines)
     assert "**CI subset, run now**" in text and "no result of the current FEM code" in text
     assert sum(ln.startswith("| uniform |") or ln.startswith("| unequal |") for ln in lines) == 2
@@ -444,19 +444,19 @@ def test_main_job_bound_section_labels_the_ci_run_and_the_cached_full_run(ci_run
     # a full run of the current FEM code is shown, labelled as cached
     full = dict(d, subset="full")
     (tmp_path / "full.json").write_text(json.dumps(full))
-    lines, summ = main_job.bound_section(tmp_path, PARAMS, default_params_text(), None,
-                                         full_json=tmp_path / "full.json", render_png=False)
+    lines, summ = bound.bound_section(tmp_path, PARAMS, default_params_text(), None,
+                                      full_json=tmp_path / "full.json", render_png=False)
     assert "**Full envelope, cached result**" in "\n".join(lines)
     # ... one of another FEM code version is not
     (tmp_path / "old.json").write_text(json.dumps(dict(full, fem=dict(d["fem"], code_version="x"))))
-    lines, _ = main_job.bound_section(tmp_path, PARAMS, default_params_text(), None,
-                                      full_json=tmp_path / "old.json", render_png=False)
+    lines, _ = bound.bound_section(tmp_path, PARAMS, default_params_text(), None,
+                                   full_json=tmp_path / "old.json", render_png=False)
     assert "another FEM code version" in "\n".join(lines)
     # by default: a local results/compare run first, else the committed one, labelled so
-    monkeypatch.setattr(main_job, "FULL_COMPARE_JSON", str(tmp_path / "none.json"))
-    monkeypatch.setattr(main_job, "COMMITTED_COMPARE_JSON", str(tmp_path / "full.json"))
-    lines, summ = main_job.bound_section(tmp_path, PARAMS, default_params_text(), None,
-                                         render_png=False)
+    monkeypatch.setattr(bound, "FULL_COMPARE_JSON", str(tmp_path / "none.json"))
+    monkeypatch.setattr(bound, "COMMITTED_COMPARE_JSON", str(tmp_path / "full.json"))
+    lines, summ = bound.bound_section(tmp_path, PARAMS, default_params_text(), None,
+                                      render_png=False)
     assert "**Full envelope, committed result**" in "\n".join(lines)
     assert summ["full"]["label"] == "committed result"
 

@@ -3,7 +3,7 @@ data diagnosed blind: where, which effect, how far)."""
 import re
 
 from foamsim.html import markdown_to_html
-from foamsim.main_job import diagnosis_section
+from foamsim.sections.diagnosis import diagnosis_section
 from spring_model.params import default_params
 
 
@@ -33,16 +33,15 @@ def test_fem_section_renders_the_sensors_measure(tmp_path, monkeypatch):
     import json
 
     from comparisons.bound.configs import Config
-    from foamsim import main_job
+    from foamsim.sections import fem
     cfg = Config("test_pair", "test", "sheet:2x1", (0.5, 0.5), False)
-    monkeypatch.setattr(main_job, "_fem_config", lambda: cfg)
+    monkeypatch.setattr(fem, "_fem_config", lambda: cfg)
     monkeypatch.setenv("FOAMSIM_FEM_CACHE", str(tmp_path / "cache"))
     (tmp_path / "out").mkdir()
-    lines, summary = main_job.fem_section(tmp_path / "out", default_params(), None, h=1.5)
+    lines, summary = fem.fem_section(tmp_path / "out", default_params(), None, h=1.5)
     assert summary["source"] == "computed now" and summary["config"] == "test_pair"
     # a second call reads the shared result cache (what the bound run fills in the main job)
-    _, again = main_job.fem_section(tmp_path / "out", default_params(), None, h=1.5,
-                                    render=False)
+    _, again = fem.fem_section(tmp_path / "out", default_params(), None, h=1.5, render=False)
     assert again["source"] == "from the result cache"
     tmp_path = tmp_path / "out"
     rec = json.loads((tmp_path / "fem.json").read_text())
@@ -54,7 +53,7 @@ def test_fem_section_renders_the_sensors_measure(tmp_path, monkeypatch):
 
 
 def test_validation_section_shows_every_reading_with_its_verdicts():
-    from foamsim.main_job import validation_section
+    from foamsim.sections.validation import validation_section
     from studies.validation import run_validation
     rec = run_validation(default_params()).record
     lines = validation_section(rec, ["a.png", "b.png", "c.png"])
@@ -76,7 +75,7 @@ def test_background_bound_run_reports_its_failure_and_leaves_nothing(tmp_path):
 
     import pytest
 
-    from foamsim.main_job import BackgroundCompare
+    from foamsim.sections.bound import BackgroundCompare
     from spring_model.errors import ConvergenceError
     bg = BackgroundCompare("", command=[sys.executable, "-c",
                                         "import sys; print('FEM: no equilibrium at x'); "
@@ -96,7 +95,7 @@ def test_background_bound_run_reports_its_failure_and_leaves_nothing(tmp_path):
 def test_bound_section_states_the_references_own_uncertainty():
     """The full result's reference uncertainty, worst-sleeved discretisation error and
     undetermined parameters reach the main job's bound section (from a constructed record)."""
-    from foamsim.main_job import _reference_lines
+    from foamsim.sections.bound import _reference_lines
     rec = {"reference_uncertainty": {"status": "embedded", "quantities": {
                "hoop_force": {"largest": 9.9, "ratio_to_bound": 1.7,
                               "uncertain_inputs": [{"input": "fabric_k_f"}, {"input": "wall"}]},
@@ -117,7 +116,7 @@ def test_bound_section_states_the_references_own_uncertainty():
 
 
 def test_validation_section_shows_the_pneumatic_preset_beside_the_defaults():
-    from foamsim.main_job import validation_section
+    from foamsim.sections.validation import validation_section
     from spring_model.params import load_params
     from studies.validation import run_validation
     rec = run_validation(default_params()).record
@@ -134,7 +133,7 @@ def test_validation_section_shows_the_pneumatic_preset_beside_the_defaults():
 
 
 def test_models_side_by_side_reads_both_records():
-    from foamsim.main_job import SIDE_BY_SIDE, models_side_by_side
+    from foamsim.sections.bound import SIDE_BY_SIDE, models_side_by_side
     def rec(scale, mode):
         return {"bound": {"withheld": {q: {"max": scale * (i + 1), "rms_relative": scale / 10}
                                        for i, q in enumerate(SIDE_BY_SIDE)}},
