@@ -26,6 +26,7 @@ import time
 from spring_model.errors import ConvergenceError, InputError
 from spring_model.equilibrium import LARGE_SHEET_MODULES
 
+from .options import parent
 from .runtime import is_rank0, mpi_ranks
 
 EXIT_FAILURE, EXIT_INPUT, EXIT_CONVERGENCE = 1, 2, 3
@@ -125,32 +126,41 @@ def non_empty(what):
     return _type(fn, "text")
 
 
-# --------------------------------------------------------------------------- the parser
+# --------------------------------------------------------------------------- shared options
 SEED_TYPE = bounded_int(0, 2 ** 63 - 1, what="a seed (integer >= 0)")
+MESH_SIZE_TYPE = finite_float(0.05, 2.0, what="a mesh size [mm]")
+WORKERS_TYPE = bounded_int(1, 64, what="a number of processes")
+
+# Options of several subcommands, each defined once as a parent parser; a subcommand's --help
+# lists its parents' options first. A required option stays a subcommand's own where another
+# required one comes before it (the missing-arguments message names them in that order).
+LAYOUT = parent("--layout", default="single", type=non_empty("a layout"),
+                help="single | hex7 | sheet:CxR | CSV file of centres (x,y in lattice units)")
+LAYOUT.add_argument("--params", default=None, help="parameter TOML (default: built-in defaults)")
+SOLVER = parent("--solver", default="fast", choices=["fast", "trf"],
+                help="fast: our Newton solver (default); trf: the paper's least_squares TRF")
+SOLVER_PETSC = parent("--solver", default="fast", choices=["fast", "trf", "petsc"],
+                      help="fast: our Newton solver (default); trf: the paper's "
+                           "least_squares TRF; petsc: the fast solver's logic on distributed "
+                           "PETSc objects (used by default under mpirun -n N > 1)")
+SLEEVE = parent("--sleeve", action="store_true", help="add the compliant sleeve")
+ALLOW_LARGE = parent("--allow-large", action="store_true",
+                     help="lift the size limits (modules, time steps, trials; docs/cli.md, Limits)")
+PARAMS = parent("--params", default=None, help="parameter TOML (default: built-in)")
+PARAMS_FILE = parent("--params", default=None, metavar="FILE", help="parameter TOML")
+PROTOCOL = parent("--protocol", default="validation7", help="validation7 | protocol TOML")
+OUT_DIR = parent("--out", required=True, help="output directory")
+NO_RENDER = parent("--no-render", action="store_true", help="skip the pyvista renders")
 
 
-def _common(p, petsc: bool = False):
-    p.add_argument("--layout", default="single", type=non_empty("a layout"),
-                   help="single | hex7 | sheet:CxR | CSV file of centres (x,y in lattice units)")
-    p.add_argument("--params", default=None, help="parameter TOML (default: built-in defaults)")
-    if petsc:
-        p.add_argument("--solver", default="fast", choices=["fast", "trf", "petsc"],
-                       help="fast: our Newton solver (default); trf: the paper's "
-                            "least_squares TRF; petsc: the fast solver's logic on distributed "
-                            "PETSc objects (used by default under mpirun -n N > 1)")
-    else:
-        p.add_argument("--solver", default="fast", choices=["fast", "trf"],
-                       help="fast: our Newton solver (default); trf: the paper's "
-                            "least_squares TRF")
-    p.add_argument("--sleeve", action="store_true", help="add the compliant sleeve")
-    _allow_large(p)
+def _dask(workers_help: str, scheduler_help: str) -> argparse.ArgumentParser:
+    """--workers and --scheduler of a Dask sweep, with the subcommand's help texts."""
+    p = parent("--workers", type=WORKERS_TYPE, default=2, help=workers_help)
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS", help=scheduler_help)
+    return p
 
 
-def _allow_large(p):
-    p.add_argument("--allow-large", action="store_true",
-                   help="lift the size limits (modules, time steps, trials; docs/cli.md, Limits)")
-
-
+# --------------------------------------------------------------------------- the parser
 def build_parser() -> ArgumentParser:
     from . import commands as c
     ap = ArgumentParser(prog="foamsim", description=__doc__.splitlines()[0])
@@ -160,8 +170,8 @@ def build_parser() -> ArgumentParser:
                        description="Solve one equilibrium and write its JSON record. "
                                    "Under mpirun -n N (N > 1) the network is partitioned "
                                    "over the ranks and solved on distributed PETSc objects; "
-                                   "rank 0 writes the one result.")
-    _common(p, petsc=True)
+                                   "rank 0 writes the one result.",
+                       parents=[LAYOUT, SOLVER_PETSC, SLEEVE, ALLOW_LARGE])
     p.add_argument("--setpoints", default="0.5",
                    help="LEVEL in [0, 1] | bent | file with one level per module id")
     p.add_argument("--out", required=True, help="result JSON path")
@@ -169,8 +179,8 @@ def build_parser() -> ArgumentParser:
 
     p = sub.add_parser("simulate", help="actuation over time, sensor log",
                        description="Run a schedule of timed level commands from the "
-                                   "equilibrium at --initial; writes sensor_log.csv/.npz.")
-    _common(p)
+                                   "equilibrium at --initial; writes sensor_log.csv/.npz.",
+                       parents=[LAYOUT, SOLVER, SLEEVE, ALLOW_LARGE])
     p.add_argument("--schedule", required=True,
                    help="CSV time_s,module,target_level (module * = all)")
     p.add_argument("--initial", default="0.0", help="initial levels: LEVEL | bent | file")
@@ -185,10 +195,9 @@ def build_parser() -> ArgumentParser:
                     "sheet (Fig. 5) with the alpha sweep and robustness runs, the FEM of the "
                     "sleeved hex7, the bound (compare, CI subset), one diagnosis of synthetic "
                     "logs and the spring-model demo; "
-                    "write figures, data, index.md and index.html into --out.")
-    p.add_argument("--params", default=None, help="parameter TOML (default: built-in)")
+                    "write figures, data, index.md and index.html into --out.",
+        parents=[PARAMS, NO_RENDER])
     p.add_argument("--out", default="results", help="output directory (default: results)")
-    p.add_argument("--no-render", action="store_true", help="skip the pyvista renders")
     p.add_argument("--no-fem", action="store_true",
                    help="skip the FEM and bound sections (dolfinx)")
     p.add_argument("--no-bound", action="store_true",
@@ -199,13 +208,11 @@ def build_parser() -> ArgumentParser:
         "validate", help="the paper's 7-module validation sequence (Fig. 4b) and criteria",
         description="Simulate the validation protocol, evaluate the event metric for every "
                     "sensor variant and an A sweep; writes validation.json, "
-                    "listener_traces.csv and figures into --out.")
-    p.add_argument("--out", required=True, help="output directory")
-    p.add_argument("--params", default=None, help="parameter TOML (default: built-in)")
+                    "listener_traces.csv and figures into --out.",
+        parents=[OUT_DIR, PARAMS, ALLOW_LARGE])
     p.add_argument("--no-render", action="store_true", help="skip the pyvista render")
     p.add_argument("--protocol", default="validation7",
                    help="validation7 (built in) or a protocol TOML file (see docs/experiments.md)")
-    _allow_large(p)
     p.set_defaults(func=c.cmd_validate)
 
     from studies import paper_check as pc
@@ -213,8 +220,8 @@ def build_parser() -> ArgumentParser:
         "paper-check", help="which reading of the paper's simulator meets its statements",
         description="Score the paper's statements on its own simulator (Sec. IV-C, V-B) over "
                     "a seeded design of the mechanical parameters, every compression reading, "
-                    "weighting and A in [0, 3]; writes paper_check.json and figures into --out.")
-    p.add_argument("--out", required=True, help="output directory")
+                    "weighting and A in [0, 3]; writes paper_check.json and figures into --out.",
+        parents=[OUT_DIR])
     p.add_argument("--params", default=None, help="base parameter TOML (default: built-in)")
     p.add_argument("--points", type=bounded_int(1, 5000, what="a number of design points"),
                    default=300, help="Latin-hypercube design points (default 300)")
@@ -233,9 +240,12 @@ def build_parser() -> ArgumentParser:
         "consensus", help="strain consensus on the bent sheet (Fig. 5), alpha sweep, robustness",
         description="Run the communication (Eq. 2) and proprioceptive (Eq. 3) laws on the bent "
                     "sheet; writes consensus.json, Fig. 5b/5c plots, pyvista renders, and the "
-                    "alpha sweep and robustness results into --out.")
-    p.add_argument("--out", required=True, help="output directory")
-    p.add_argument("--params", default=None, help="parameter TOML (default: built-in)")
+                    "alpha sweep and robustness results into --out.",
+        parents=[OUT_DIR, PARAMS, NO_RENDER,
+                 _dask("alpha sweep and robustness runs: process workers of a local Dask "
+                       "cluster (default 2; 1 runs them in-process)",
+                       "run the sweeps on this running Dask scheduler instead"),
+                 ALLOW_LARGE])
     p.add_argument("--sheet", default="19x11", help="CxR sheet size (default 19x11)")
     p.add_argument("--max-iterations", type=bounded_int(1, what="an iteration cap"),
                    default=MAX_ITERATIONS,
@@ -243,55 +253,44 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--seed", type=SEED_TYPE, default=SEED, help=f"RNG seed (default {SEED})")
     p.add_argument("--no-sweep", action="store_true", help="skip the alpha sweep")
     p.add_argument("--no-robustness", action="store_true", help="skip the robustness runs")
-    p.add_argument("--no-render", action="store_true", help="skip the pyvista renders")
-    p.add_argument("--workers", type=bounded_int(1, 64, what="a number of processes"),
-                   default=2, help="alpha sweep and robustness runs: process workers of a "
-                                   "local Dask cluster (default 2; 1 runs them in-process)")
-    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                   help="run the sweeps on this running Dask scheduler instead")
-    _allow_large(p)
     p.set_defaults(func=c.cmd_consensus)
 
     p = sub.add_parser("loadcell", help="virtual load-cell test (paper Fig. 2e): k per level",
                        description="Press a module between a wall and a load-cell plate at "
                                    "several levels (k per level) and pull a membrane (k_m), "
-                                   "in the spring model or the FEM reference.")
+                                   "in the spring model or the FEM reference.",
+                       parents=[PARAMS, ALLOW_LARGE])
     p.add_argument("--model", choices=["spring", "fem"], default="spring",
                    help="spring: the reduced model of the parameter file (its [module] model, "
                         "spring or pneumatic); fem: the FEM reference")
     p.add_argument("--levels", default="0,0.25,0.5,0.75,1", help="comma-separated levels")
     p.add_argument("--max-compression", type=finite_float(0, lo_open=True, what="a travel [mm]"),
                    default=4.0, help="plate travel [mm]")
-    p.add_argument("--params", default=None, help="parameter TOML (default: built-in)")
     p.add_argument("--out", default="loadcell", help="output directory")
-    _allow_large(p)
     p.set_defaults(func=c.cmd_loadcell)
 
     p = sub.add_parser(
         "fem", help="2D hyperelastic FEM reference (dolfinx)",
         description="Inflate a collective in the plane-strain FEM reference and write "
-                    "fem.json, fem.xdmf/.h5 and fem_strain.png into --out.")
+                    "fem.json, fem.xdmf/.h5 and fem_strain.png into --out.",
+        parents=[SLEEVE, ALLOW_LARGE])
     p.add_argument("--layout", required=True, type=non_empty("a layout"),
                    help="single | hex7 | sheet:CxR | FILE")
     p.add_argument("--setpoints", required=True, help="LEVEL | bent | FILE")
-    p.add_argument("--sleeve", action="store_true", help="add the compliant sleeve")
-    p.add_argument("--mesh-size", type=finite_float(0.05, 2.0, what="a mesh size [mm]"),
-                   default=None, metavar="H",
+    p.add_argument("--mesh-size", type=MESH_SIZE_TYPE, default=None, metavar="H",
                    help="mesh size [mm] in [0.05, 2] (default 1.0; 0.35 H at the contact patches)")
     p.add_argument("--no-png", action="store_true", help="skip the PNG")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
-    _allow_large(p)
     p.set_defaults(func=c.cmd_fem)
 
     p = sub.add_parser(
         "diagnose", help="diagnose the sim-to-real gap in sensor logs",
         description="Localise the gap between measured sensor logs and the simulated "
                     "protocol, attribute it to catalogued effects by leave-one-trial-out "
-                    "forward selection, and write diagnosis.json and PNGs into --out.")
+                    "forward selection, and write diagnosis.json and PNGs into --out.",
+        parents=[PROTOCOL, PARAMS_FILE])
     p.add_argument("--data", required=True, metavar="FILE",
                    help="CSV trial,time_s,module,sensor,resistance (>= 2 trials)")
-    p.add_argument("--protocol", default="validation7", help="validation7 | protocol TOML")
-    p.add_argument("--params", default=None, metavar="FILE", help="parameter TOML")
     p.add_argument("--effects", default="all",
                    help="candidate effects: all (default) or a comma-separated subset")
     p.add_argument("--refit", default="all",
@@ -312,9 +311,12 @@ def build_parser() -> ArgumentParser:
         "surrogate", help="SYNTHETIC hardware-like sensor logs (simulator + effects + noise)",
         description="Write a synthetic data set in the measured-log CSV format: the "
                     "simulator plus chosen effects (seeded-random or --set parameters), "
-                    "per-sensor R0 offsets, white and AR(1) noise; sensor 4 left out.")
-    p.add_argument("--protocol", default="validation7", help="validation7 | protocol TOML")
-    p.add_argument("--params", default=None, metavar="FILE", help="parameter TOML")
+                    "per-sensor R0 offsets, white and AR(1) noise; sensor 4 left out.",
+        parents=[PROTOCOL, PARAMS_FILE,
+                 _dask("with --fem-base: local Dask workers for missing FEM states",
+                       "with --fem-base: compute missing FEM states on this running Dask "
+                       "scheduler"),
+                 ALLOW_LARGE])
     p.add_argument("--effects", default="none",
                    help="none | comma-separated: drift,leak,transient,relaxation,"
                         "hysteresis,gain")
@@ -357,37 +359,28 @@ def build_parser() -> ArgumentParser:
                         "protocol run quasi-statically through the FEM (docs/diagnosis.md, "
                         "test bed (b); 9 FEM states, from the result cache or computed, "
                         "~20-40 min cold)")
-    p.add_argument("--workers", type=bounded_int(1, 64, what="a number of processes"),
-                   default=2,
-                   help="with --fem-base: local Dask workers for missing FEM states")
-    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                   help="with --fem-base: compute missing FEM states on this running Dask "
-                        "scheduler")
     p.add_argument("--truth", default=None, metavar="FILE",
                    help="also write the truth as JSON here")
     p.add_argument("--pressure-out", default=None, metavar="FILE",
                    help="also write every module's pressure sensor (gauge kPa, the "
                         "simulator's, no noise) as CSV here (pneumatic model)")
     p.add_argument("--out", required=True, metavar="FILE", help="output CSV")
-    _allow_large(p)
     p.set_defaults(func=c.cmd_surrogate)
 
     p = sub.add_parser("compare", help="bound the spring model's sensor error against the FEM",
                        description="Run the FEM sweep over the envelope (cached); for each "
                                    "family withheld in turn, calibrate the spring model on the "
-                                   "other families and report its error on the withheld one.")
+                                   "other families and report its error on the withheld one.",
+                       parents=[_dask("FEM runs at once: process workers of the local Dask "
+                                      "cluster (default 2)",
+                                      "run the FEM sweep on this running Dask scheduler (e.g. "
+                                      "tcp://host:8786) instead of a local cluster")])
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
     p.add_argument("--subset", default="full", choices=["full", "ci"],
                    help="full: the 39-configuration envelope in 5 families (default); "
                         "ci: 6 small ones, at least one per family")
-    p.add_argument("--mesh-size", type=finite_float(0.05, 2.0, what="a mesh size [mm]"),
-                   default=1.0, metavar="H", help="FEM mesh size [mm] in [0.05, 2] (default 1.0)")
-    p.add_argument("--workers", type=bounded_int(1, 64, what="a number of processes"),
-                   default=2, help="FEM runs at once: process workers of the local Dask "
-                                   "cluster (default 2)")
-    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                   help="run the FEM sweep on this running Dask scheduler (e.g. "
-                        "tcp://host:8786) instead of a local cluster")
+    p.add_argument("--mesh-size", type=MESH_SIZE_TYPE, default=1.0, metavar="H",
+                   help="FEM mesh size [mm] in [0.05, 2] (default 1.0)")
     p.add_argument("--cache", default=None, metavar="DIR",
                    help="FEM result cache (default $FOAMSIM_FEM_CACHE or "
                         "~/.cache/foamsim/fem_results)")
