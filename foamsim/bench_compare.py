@@ -16,10 +16,9 @@ import numpy as np
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--workers", type=int, default=2)
+    from .options import MESH_SIZE, WORKERS
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0], parents=[WORKERS, MESH_SIZE])
     ap.add_argument("--subset", default="full", choices=["full", "ci"])
-    ap.add_argument("--mesh-size", type=float, default=1.0)
     a = ap.parse_args(argv)
     from spring_model.params import default_params, default_params_text
     from comparisons.bound import compare

@@ -132,12 +132,11 @@ def main_rows(profile: bool, compare: bool) -> int:
 
 def main(argv=None) -> int:
     import argparse
-    ap = argparse.ArgumentParser(prog="python -m foamsim.bench_fem")
+    from .options import LEVEL, MESH_SIZE
+    ap = argparse.ArgumentParser(prog="python -m foamsim.bench_fem", parents=[LEVEL, MESH_SIZE])
     ap.add_argument("--profile", action="store_true", help="per-phase and per-step detail")
     ap.add_argument("--compare", action="store_true", help="also time a cold foamsim compare")
     ap.add_argument("--mpi", action="store_true", help="1 vs 2 MPI ranks at --level")
-    ap.add_argument("--level", type=float, default=0.5)
-    ap.add_argument("--mesh-size", type=float, default=1.0)
     ap.add_argument("--sleeve", action="store_true")
     ap.add_argument("--child", default=None, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)

@@ -13,9 +13,9 @@ import sys
 def main(argv=None) -> int:
     import argparse
     from studies.fem_convergence import convergence_study
-    ap = argparse.ArgumentParser(prog="python -m foamsim.convergence_fem")
+    from .options import LEVEL
+    ap = argparse.ArgumentParser(prog="python -m foamsim.convergence_fem", parents=[LEVEL])
     ap.add_argument("--layout", default="sheet:2x1")
-    ap.add_argument("--level", type=float, default=0.5)
     ap.add_argument("--h", type=float, default=1.0)
     a = ap.parse_args(argv)
     r = convergence_study(a.layout, a.level, a.h)

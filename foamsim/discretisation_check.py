@@ -27,11 +27,11 @@ def main(argv=None) -> int:
     from spring_model.params import default_params, default_params_text
     from .outputs import cached_record, check_output_file, write_text
     from .progress import Progress
-    ap = argparse.ArgumentParser(prog="python -m foamsim.discretisation_check")
+    from .options import FORCE
+    ap = argparse.ArgumentParser(prog="python -m foamsim.discretisation_check", parents=[FORCE])
     ap.add_argument("--config", default=compare.DISC_WORST)
     ap.add_argument("--h", type=float, default=1.0, help="coarsest mesh size [mm] (default 1)")
     ap.add_argument("--out", default=str(DEFAULT_OUT))
-    ap.add_argument("--force", action="store_true", help="recompute even if cached")
     a = ap.parse_args(argv)
     cfgs = {c.id: c for c in envelope()}
     if a.config not in cfgs:

@@ -157,12 +157,12 @@ def compare(old: dict, new: dict, floors: dict) -> dict:
 
 def main(argv=None) -> int:
     import argparse
+    from .options import WORKERS
     ap = argparse.ArgumentParser(prog="python -m foamsim.fem_equivalence")
     sub = ap.add_subparsers(dest="cmd", required=True)
-    p = sub.add_parser("sweep")
+    p = sub.add_parser("sweep", parents=[WORKERS])
     p.add_argument("--code-root", default=str(ROOT))
     p.add_argument("--cache", required=True)
-    p.add_argument("--workers", type=int, default=2)
     p = sub.add_parser("check")
     p.add_argument("old")
     p.add_argument("new")

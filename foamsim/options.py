@@ -1,6 +1,7 @@
 """Options that several commands take, each defined once as an argparse parent parser
 (``parents=[...]``; a parser lists its parents' options before its own). ``parent`` makes
-one; the subcommands' parents are in ``cli`` beside their argument types."""
+one; the parents here are the developer tools' (``python -m foamsim.X``, docs/cli.md), the
+subcommands' are in ``cli`` beside their argument types."""
 from __future__ import annotations
 
 import argparse
@@ -11,3 +12,9 @@ def parent(*flags, **kw) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(add_help=False)
     p.add_argument(*flags, **kw)
     return p
+
+
+FORCE = parent("--force", action="store_true", help="recompute even if cached")
+WORKERS = parent("--workers", type=int, default=2)
+MESH_SIZE = parent("--mesh-size", type=float, default=1.0)
+LEVEL = parent("--level", type=float, default=0.5)

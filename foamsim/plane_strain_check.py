@@ -16,9 +16,9 @@ def main(argv=None) -> int:
     from studies.plane_strain_check import code_hash, run_study
     from spring_model.errors import ConvergenceError
     from .outputs import cached_record, check_output_file, write_text
-    ap = argparse.ArgumentParser(prog="python -m foamsim.plane_strain_check")
+    from .options import FORCE
+    ap = argparse.ArgumentParser(prog="python -m foamsim.plane_strain_check", parents=[FORCE])
     ap.add_argument("--out", required=True)
-    ap.add_argument("--force", action="store_true", help="recompute even if cached")
     ap.add_argument("--quick", action="store_true", help="3 levels, coarse mesh only")
     a = ap.parse_args(argv)
     out = check_output_file(a.out)

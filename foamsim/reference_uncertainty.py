@@ -25,10 +25,10 @@ def main(argv=None) -> int:
     from spring_model.params import default_params
     from .outputs import cached_record, check_output_file, write_text
     from .progress import Progress
-    ap = argparse.ArgumentParser(prog="python -m foamsim.reference_uncertainty")
+    from .options import FORCE, WORKERS
+    ap = argparse.ArgumentParser(prog="python -m foamsim.reference_uncertainty",
+                                 parents=[WORKERS, FORCE])
     ap.add_argument("--out", default=str(DEFAULT_OUT))
-    ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--force", action="store_true", help="recompute even if cached")
     a = ap.parse_args(argv)
     if not 1 <= a.workers <= 64:
         ap.error(f"--workers {a.workers}: expected 1 .. 64")
