@@ -297,10 +297,10 @@ def cmd_validate(a) -> int:
         write_outputs(tmp, res, render=not a.no_render)
     rec = res.record
     print("\n".join(summary_lines(rec)))
-    c = rec["paper_ratio_comparison"]
-    print(f"validate: ratio deflate/inflate ours {c['ours_default_variant']['ratio']:+.3f}, "
-          f"paper simulator {c['paper_simulator']['ratio']:+.3f}, hardware "
-          f"{c['paper_hardware']['ratio']:+.3f} -> {a.out}/validation.json", file=sys.stderr)
+    c = rec.paper_ratio_comparison
+    print(f"validate: ratio deflate/inflate ours {c.ours_default_variant.ratio:+.3f}, "
+          f"paper simulator {c.paper_simulator.ratio:+.3f}, hardware "
+          f"{c.paper_hardware.ratio:+.3f} -> {a.out}/validation.json", file=sys.stderr)
     return 0
 
 

@@ -144,11 +144,11 @@ def run_main_job(out, params, *, params_text=None, render=True, include_demo=Tru
                   _budget_line("fem", t_fem) + " (from the cache the bound run filled)",
                   _budget_line("demo", t_demo), _budget_line("total", total), ""]
         summary = {
-            "validation": {w: {k: vrec["variants"][w][k] for k in (
+            "validation": {w: {k: getattr(vrec.variants.by_weighting[w], k) for k in (
                 "inflate_excess", "deflate_excess", "average_up_during_inflation",
                 "average_down_after_deflation", "facing_sensor_rises", "others_flat_or_fall")}
                 for w in ("linear", "unweighted", "local")},
-            "paper_ratio_comparison": vrec["paper_ratio_comparison"],
+            "paper_ratio_comparison": vrec.paper_ratio_comparison.to_dict(),
             "consensus_claims": crec["claims"],
             "consensus": {law: {k: crec[law][k] for k in (
                 "iterations", "seconds", "initial_disagreement", "final_disagreement",

@@ -16,19 +16,19 @@ P = default_params()
 
 def test_validation_headline():
     rec = run_validation(P).record
-    o = rec["paper_ratio_comparison"]["ours_default_variant"]
+    o = rec.paper_ratio_comparison.ours_default_variant
     assert P.sensor.compression == "magnitude"
-    assert round(o["inflate_excess"], 2) == -1.14
-    assert round(o["deflate_excess"], 2) == 2.24
-    v = rec["variants"]["linear"]
+    assert round(o.inflate_excess, 2) == -1.14
+    assert round(o.deflate_excess, 2) == 2.24
+    v = rec.variants.by_weighting["linear"]
     m = P.sensor.compression
-    assert v["per_sensor"]["inflate_excess"] == pytest.approx(PER_SENSOR[m][0], rel=2e-3)
-    assert v["per_sensor"]["deflate_excess"] == pytest.approx(PER_SENSOR[m][1], rel=2e-3)
-    assert v["average_at_rest"] == pytest.approx(REST[m], rel=2e-3)
-    assert v["facing_sensor_up_then_down"] and v["others_flat_or_fall"]      # (a), (c)
-    assert not v["average_up_during_inflation"]                             # (b) fails
-    vec = rec["variants"]["compression_vector"]["linear"]
-    assert round(vec["inflate_excess"], 2) == 2.48 and round(vec["deflate_excess"], 2) == -1.02
+    assert v.per_sensor.inflate_excess == pytest.approx(PER_SENSOR[m][0], rel=2e-3)
+    assert v.per_sensor.deflate_excess == pytest.approx(PER_SENSOR[m][1], rel=2e-3)
+    assert v.average_at_rest == pytest.approx(REST[m], rel=2e-3)
+    assert v.facing_sensor_up_then_down and v.others_flat_or_fall          # (a), (c)
+    assert not v.average_up_during_inflation                              # (b) fails
+    vec = rec.variants.get("linear", "vector")
+    assert round(vec.inflate_excess, 2) == 2.48 and round(vec.deflate_excess, 2) == -1.02
 
 
 # Listener (module 0, facing sensor 0) per-sensor excesses, linear weighting, A = 1.3:
