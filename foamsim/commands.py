@@ -385,7 +385,7 @@ def cmd_consensus(a) -> int:
                                  mapper=mapper)
         write_outputs(tmp, exp, render=not a.no_render)
     print("\n".join(summary_lines(exp.record)))
-    print(f"consensus: both laws {exp.record['seconds_both_laws']:.2f} s -> "
+    print(f"consensus: both laws {exp.record.seconds_both_laws:.2f} s -> "
           f"{a.out}/consensus.json", file=sys.stderr)
     return 0
 

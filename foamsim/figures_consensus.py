@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from spring_model.consensus import BLOCK, LAWS, STOP_FRACTION
-from studies.consensus import ConsensusExperiment
+from studies.consensus import ConsensusExperiment, ConsensusRecord
 
 from .figures import _plt
 
@@ -39,9 +39,9 @@ def plot_fig5c(path, exp: ConsensusExperiment):
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(12, 4), dpi=120)
     for law, c in zip(LAWS, ("C0", "C1")):
-        bc = rec[law]["block_change"]
-        axes[0].plot(bc["iteration"], bc["mean_change"], c, marker=".", ms=3, lw=1, label=law)
-        axes[1].semilogy(bc["iteration"], bc["mean_abs_change"], c, lw=1, label=law)
+        bc = rec.laws[law].block_change
+        axes[0].plot(bc.iteration, bc.mean_change, c, marker=".", ms=3, lw=1, label=law)
+        axes[1].semilogy(bc.iteration, bc.mean_abs_change, c, lw=1, label=law)
     axes[0].axhline(0, color="k", lw=0.5)
     axes[0].set_ylabel(f"mean change of eps over {BLOCK} iterations")
     axes[1].set_ylabel(f"mean |change of eps_i| over {BLOCK} iterations")
@@ -60,10 +60,10 @@ def plot_convergence(path, exp: ConsensusExperiment):
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(12, 4), dpi=120)
     for law, c in zip(LAWS, ("C0", "C1")):
-        h = rec[law]["history"]
-        d = np.array(h["disagreement"])
+        h = rec.laws[law].history
+        d = np.array(h.disagreement)
         axes[0].semilogy(d / d[0], c, label=law)
-        axes[1].plot(h["bend_angle_deg"], c, label=law)
+        axes[1].plot(h.bend_angle_deg, c, label=law)
     axes[0].axhline(STOP_FRACTION, color="k", ls=":", lw=1, label="stop (1 %)")
     axes[0].axhline(0.5, color="grey", ls=":", lw=1, label="half")
     axes[0].set_ylabel("disagreement / initial")
@@ -80,34 +80,34 @@ def plot_convergence(path, exp: ConsensusExperiment):
 def plot_alpha_sweep(path, exp: ConsensusExperiment):
     rec = exp.record
     plt = _plt()
-    sw = rec["alpha_sweep"]
+    sw = rec.alpha_sweep
     fig, axes = plt.subplots(2, 2, figsize=(12, 7.5), dpi=120)
     for i, law in enumerate(LAWS):
-        d = sw[law]
-        a = np.array([r["alpha"] for r in d["runs"]])
-        obs = np.array([np.nan if r["observed_local_rate"] is None else r["observed_local_rate"]
-                        for r in d["runs"]])
-        conv = np.array([r["converged_from_bent"] for r in d["runs"]])
+        d = sw.laws[law]
+        a = np.array([r.alpha for r in d.runs])
+        obs = np.array([np.nan if r.observed_local_rate is None else r.observed_local_rate
+                        for r in d.runs])
+        conv = np.array([r.converged_from_bent for r in d.runs])
         ag = np.linspace(0, a.max() * 1.05, 300)
         rho = [float(np.abs(1 - x * exp.spectra[law]).max()) for x in ag]
         ax = axes[0, i]
         ax.plot(ag, rho, "k-", lw=1, label="predicted spectral radius rho(T)")
         ax.plot(a, obs, "ro", ms=4, label="observed local growth per iteration")
-        ax.axvline(d["alpha_crit_predicted"], color="b", ls=":",
-                   label=f"predicted alpha_crit = {d['alpha_crit_predicted']:.4g}")
-        oc = d["alpha_crit_observed"]
+        ax.axvline(d.alpha_crit_predicted, color="b", ls=":",
+                   label=f"predicted alpha_crit = {d.alpha_crit_predicted:.4g}")
+        oc = d.alpha_crit_observed
         if oc:
-            ax.axvline(oc["alpha"], color="r", ls=":", label=f"observed = {oc['alpha']:.4g}")
+            ax.axvline(oc.alpha, color="r", ls=":", label=f"observed = {oc.alpha:.4g}")
         ax.axhline(1, color="grey", lw=0.5)
         ax.set_ylim(0.8, 1.5)
         ax.set_ylabel("growth factor per iteration")
         ax.set_title(law, fontsize=10)
         ax.legend(fontsize=7)
         ax = axes[1, i]
-        its = np.array([r["iterations"] for r in d["runs"]])
+        its = np.array([r.iterations for r in d.runs])
         ax.semilogy(a[conv], its[conv], "go", label="reached 1 % from bent")
         ax.semilogy(a[~conv], its[~conv], "rx", label="did not (cap / diverged / solver)")
-        ax.axvline(d["alpha_crit_predicted"], color="b", ls=":")
+        ax.axvline(d.alpha_crit_predicted, color="b", ls=":")
         ax.set_xlabel("alpha [level / sensor unit]")
         ax.set_ylabel("iterations")
         ax.legend(fontsize=7)
@@ -119,14 +119,14 @@ def plot_alpha_sweep(path, exp: ConsensusExperiment):
 def plot_robustness(path, exp: ConsensusExperiment):
     rec = exp.record
     plt = _plt()
-    rb = rec["robustness"]
+    rb = rec.robustness
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.2), dpi=120)
     for ax, law in zip(axes, LAWS):
-        for k, r in enumerate(rb[law]["runs"]):
+        for k, r in enumerate(rb.laws[law].runs):
             d = exp.robustness_disagreement[law][k]
-            ls = "-" if r["kind"] == "noise" else "--"
+            ls = "-" if r.kind == "noise" else "--"
             ax.semilogy(d / d[0], ls, color=f"C{k}", lw=1,
-                        label=f"{r['kind']} {r['value']}: bend {r['final_bend']:+.2f} deg")
+                        label=f"{r.kind} {r.value}: bend {r.final_bend:+.2f} deg")
         clean = exp.runs[law].disagreement
         ax.semilogy(clean / clean[0], "k-", lw=2, label="clean")
         ax.axhline(STOP_FRACTION, color="k", ls=":", lw=1)
@@ -154,10 +154,10 @@ def write_outputs(tmp, exp: ConsensusExperiment, *, render=True) -> list[str]:
     plot_fig5b(tmp / figs[0], exp)
     plot_fig5c(tmp / figs[1], exp)
     plot_convergence(tmp / figs[2], exp)
-    if "alpha_sweep" in rec:
+    if rec.alpha_sweep is not None:
         plot_alpha_sweep(tmp / "alpha_sweep.png", exp)
         figs.append("alpha_sweep.png")
-    if "robustness" in rec:
+    if rec.robustness is not None:
         plot_robustness(tmp / "robustness.png", exp)
         figs.append("robustness.png")
     if render:
@@ -181,19 +181,19 @@ def write_outputs(tmp, exp: ConsensusExperiment, *, render=True) -> list[str]:
     return figs
 
 
-def summary_lines(rec: dict) -> list[str]:
+def summary_lines(rec: ConsensusRecord) -> list[str]:
     """The per-law table (markdown) of a consensus.json record."""
     lines = ["| law | iterations | seconds | disagreement initial -> final | bend [deg] "
              "initial -> final | iterations to half | straightens | non-monotonic change |",
              "|---|---|---|---|---|---|---|---|"]
     for law in LAWS:
-        s = rec[law]
-        c = s["claims"]
+        s = rec.laws[law]
+        c = s.claims
         lines.append(
-            f"| {law} | {s['iterations']} | {s['seconds']:.2f} | "
-            f"{s['initial_disagreement']:.3f} -> {s['final_disagreement']:.4f} | "
-            f"{s['initial_bend']:+.2f} -> {s['final_bend']:+.3f} | "
-            f"{s['iterations_to_half_disagreement']} | {c['straightens']['value']} "
-            f"(bend ratio {c['straightens_bend']['final_over_initial']:.3g}) | "
-            f"{c['change_in_average_strain_non_monotonic']['value']} |")
+            f"| {law} | {s.iterations} | {s.seconds:.2f} | "
+            f"{s.initial_disagreement:.3f} -> {s.final_disagreement:.4f} | "
+            f"{s.initial_bend:+.2f} -> {s.final_bend:+.3f} | "
+            f"{s.iterations_to_half_disagreement} | {c.straightens.value} "
+            f"(bend ratio {c.straightens_bend.final_over_initial:.3g}) | "
+            f"{c.change_in_average_strain_non_monotonic.value} |")
     return lines

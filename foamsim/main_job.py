@@ -19,7 +19,7 @@ from __future__ import annotations
 import contextlib
 import time
 
-from spring_model.records import to_json
+from spring_model.records import plain, to_json
 
 from .outputs import staged_dir
 from .sections.bound import BackgroundCompare, bound_section
@@ -134,7 +134,7 @@ def run_main_job(out, params, *, params_text=None, render=True, include_demo=Tru
         lines += ["## Timing (time taken and budget per section)", "",
                   _budget_line("validation", t_val),
                   _budget_line("consensus", t_con) + f"; both laws "
-                  f"{crec['seconds_both_laws']:.1f} s, the rest alpha sweep, robustness, "
+                  f"{crec.seconds_both_laws:.1f} s, the rest alpha sweep, robustness, "
                   "figures, renders",
                   _budget_line("diagnosis", t_dia),
                   _budget_line("bound", t_bnd) + " (waited for after the diagnosis; the "
@@ -149,14 +149,15 @@ def run_main_job(out, params, *, params_text=None, render=True, include_demo=Tru
                 "average_down_after_deflation", "facing_sensor_rises", "others_flat_or_fall")}
                 for w in ("linear", "unweighted", "local")},
             "paper_ratio_comparison": vrec.paper_ratio_comparison.to_dict(),
-            "consensus_claims": crec["claims"],
-            "consensus": {law: {k: crec[law][k] for k in (
+            "consensus_claims": crec.claims.to_dict(),
+            "consensus": {law: {k: getattr(crec.laws[law], k) for k in (
                 "iterations", "seconds", "initial_disagreement", "final_disagreement",
                 "initial_bend", "final_bend", "iterations_to_half_disagreement")}
                 for law in consensus.LAWS},
-            "alpha_crit": {law: {"predicted": crec["alpha_sweep"][law]["alpha_crit_predicted"],
-                                 "observed": crec["alpha_sweep"][law]["alpha_crit_observed"]}
-                           for law in consensus.LAWS} if "alpha_sweep" in crec else None,
+            "alpha_crit": {law: {"predicted": crec.alpha_sweep.laws[law].alpha_crit_predicted,
+                                 "observed": plain(crec.alpha_sweep.laws[law]
+                                                   .alpha_crit_observed)}
+                           for law in consensus.LAWS} if crec.alpha_sweep is not None else None,
             "diagnosis": dsum,
             "fem": fsum,
             "bound": bsum,

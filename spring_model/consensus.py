@@ -39,6 +39,7 @@ import numpy as np
 
 from .errors import ConvergenceError, InputError
 from .layout import check_levels
+from .records import Record
 from .sensors import sensor_output
 from .solvers import FastSolver
 from .equilibrium import solve_equilibrium
@@ -365,67 +366,180 @@ def iterations_to_fraction(disagreement, fraction: float) -> int | None:
     return int(hit[0]) if len(hit) else None
 
 
-def run_summary(run: ConsensusRun) -> dict:
-    """The per-law record of consensus.json (claims added by ``claims_for``)."""
+@dataclass(frozen=True)
+class BlockChange(Record):
+    """Fig. 5c's series: the change in average strain every ``block`` iterations."""
+    block: int
+    iteration: list
+    mean_change: list
+    mean_abs_change: list
+
+
+@dataclass(frozen=True)
+class History(Record):
+    """Per-iteration series of one run."""
+    disagreement: list
+    bend_angle_deg: list
+    mean_curvature: list
+    mean_strain: list
+
+
+@dataclass(frozen=True)
+class BendClaim(Record):
+    value: bool
+    final_over_initial: float | None
+    threshold: float
+
+
+@dataclass(frozen=True)
+class ConsensusClaim(Record):
+    value: bool
+    final_over_initial: float | None
+    threshold: float
+    iterations_to_threshold: int | None
+    stop_reason: str
+
+
+@dataclass(frozen=True)
+class NonMonotonicClaim(Record):
+    value: bool
+    non_monotonic: bool
+    sign_change: bool
+    largest_peak: float
+    largest_trough: float
+    noise: float
+
+
+@dataclass(frozen=True)
+class StraightensClaim(Record):
+    value: bool
+    meaning: str
+
+
+@dataclass(frozen=True)
+class FasterClaim(Record):
+    value: bool
+    iterations_to_half: int | None
+    communication_iterations_to_half: int | None
+
+
+@dataclass(frozen=True)
+class LawClaims(Record):
+    """The paper's claims of one law; ``acts_faster_than_communication`` is None (absent from
+    the JSON) for the communication law itself."""
+    straightens_bend: BendClaim
+    reaches_consensus: ConsensusClaim
+    change_in_average_strain_non_monotonic: NonMonotonicClaim
+    straightens: StraightensClaim
+    acts_faster_than_communication: FasterClaim | None = None
+
+    def to_dict(self) -> dict:
+        d = super().to_dict()
+        if self.acts_faster_than_communication is None:
+            del d["acts_faster_than_communication"]
+        return d
+
+
+@dataclass(frozen=True)
+class LawSummary(Record):
+    """The per-law record of consensus.json (``claims`` set by the caller, see ``claims_for``;
+    None: absent from the JSON)."""
+    alpha: float
+    eps_star: float | None
+    iterations: int
+    stop_reason: str
+    seconds: float
+    seconds_per_iteration: float
+    initial_disagreement: float
+    final_disagreement: float
+    initial_bend: float
+    final_bend: float
+    bend_unit: str
+    initial_mean_curvature: float
+    final_mean_curvature: float
+    initial_row_chord_angle_deg: float
+    final_row_chord_angle_deg: float
+    iterations_to_half_disagreement: int | None
+    initial_mean_strain: float
+    final_mean_strain: float
+    initial_mean_level: float
+    final_mean_level: float
+    final_level_range: list
+    modules_at_clip_bounds: int
+    steps_out_of_regime: int
+    solver_retries: int
+    block_change: BlockChange
+    history: History
+    claims: LawClaims | None = None
+
+    def to_dict(self) -> dict:
+        d = super().to_dict()
+        if self.claims is None:
+            del d["claims"]
+        return d
+
+
+def run_summary(run: ConsensusRun) -> LawSummary:
+    """The per-law record of consensus.json (claims added with ``claims_for``)."""
     idx, dmean, dabs = block_changes(run)
-    return {
-        "alpha": run.alpha, "eps_star": run.eps_star, "iterations": run.iterations,
-        "stop_reason": run.stop_reason, "seconds": run.seconds,
-        "seconds_per_iteration": run.seconds / max(run.iterations, 1),
-        "initial_disagreement": float(run.disagreement[0]),
-        "final_disagreement": float(run.disagreement[-1]),
-        "initial_bend": float(run.bend_angle_deg[0]), "final_bend": float(run.bend_angle_deg[-1]),
-        "bend_unit": "deg (mean total turning of the row centre lines)",
-        "initial_mean_curvature": float(run.mean_curvature[0]),
-        "final_mean_curvature": float(run.mean_curvature[-1]),
-        "initial_row_chord_angle_deg": float(run.row_chord_angle_deg[0]),
-        "final_row_chord_angle_deg": float(run.row_chord_angle_deg[-1]),
-        "iterations_to_half_disagreement": iterations_to_fraction(run.disagreement, 0.5),
-        "initial_mean_strain": float(run.mean_strain[0]),
-        "final_mean_strain": float(run.mean_strain[-1]),
-        "initial_mean_level": float(run.levels[0].mean()),
-        "final_mean_level": float(run.levels[-1].mean()),
-        "final_level_range": [float(run.levels[-1].min()), float(run.levels[-1].max())],
-        "modules_at_clip_bounds": int(((run.levels[-1] <= 0) | (run.levels[-1] >= 1)).sum()),
-        "steps_out_of_regime": run.steps_out_of_regime,
-        "solver_retries": run.solver_retries,
-        "block_change": {"block": BLOCK, "iteration": idx.tolist(),
-                         "mean_change": dmean.tolist(), "mean_abs_change": dabs.tolist()},
-        "history": {"disagreement": run.disagreement.tolist(),
-                    "bend_angle_deg": run.bend_angle_deg.tolist(),
-                    "mean_curvature": run.mean_curvature.tolist(),
-                    "mean_strain": run.mean_strain.tolist()},
-    }
+    return LawSummary(
+        alpha=run.alpha, eps_star=run.eps_star, iterations=run.iterations,
+        stop_reason=run.stop_reason, seconds=run.seconds,
+        seconds_per_iteration=run.seconds / max(run.iterations, 1),
+        initial_disagreement=float(run.disagreement[0]),
+        final_disagreement=float(run.disagreement[-1]),
+        initial_bend=float(run.bend_angle_deg[0]), final_bend=float(run.bend_angle_deg[-1]),
+        bend_unit="deg (mean total turning of the row centre lines)",
+        initial_mean_curvature=float(run.mean_curvature[0]),
+        final_mean_curvature=float(run.mean_curvature[-1]),
+        initial_row_chord_angle_deg=float(run.row_chord_angle_deg[0]),
+        final_row_chord_angle_deg=float(run.row_chord_angle_deg[-1]),
+        iterations_to_half_disagreement=iterations_to_fraction(run.disagreement, 0.5),
+        initial_mean_strain=float(run.mean_strain[0]),
+        final_mean_strain=float(run.mean_strain[-1]),
+        initial_mean_level=float(run.levels[0].mean()),
+        final_mean_level=float(run.levels[-1].mean()),
+        final_level_range=[float(run.levels[-1].min()), float(run.levels[-1].max())],
+        modules_at_clip_bounds=int(((run.levels[-1] <= 0) | (run.levels[-1] >= 1)).sum()),
+        steps_out_of_regime=run.steps_out_of_regime,
+        solver_retries=run.solver_retries,
+        block_change=BlockChange(block=BLOCK, iteration=idx.tolist(),
+                                 mean_change=dmean.tolist(), mean_abs_change=dabs.tolist()),
+        history=History(disagreement=run.disagreement.tolist(),
+                        bend_angle_deg=run.bend_angle_deg.tolist(),
+                        mean_curvature=run.mean_curvature.tolist(),
+                        mean_strain=run.mean_strain.tolist()),
+    )
 
 
-def claims_for(summary: dict, other: dict | None = None, *, noise: float = 0.0) -> dict:
+def claims_for(summary: LawSummary, other: LawSummary | None = None, *,
+               noise: float = 0.0) -> LawClaims:
     """The paper's claims, each a boolean with its numbers and fixed threshold (``noise``:
     the block-change series' numerical noise, see ``series_noise``)."""
-    ib, fb = abs(summary["initial_bend"]), abs(summary["final_bend"])
-    idg, fdg = summary["initial_disagreement"], summary["final_disagreement"]
-    nm = non_monotonic(summary["block_change"]["mean_change"], noise)
-    c = {
-        "straightens_bend": {"value": fb <= BEND_CLAIM_FRACTION * ib,
-                             "final_over_initial": fb / ib if ib else None,
-                             "threshold": BEND_CLAIM_FRACTION},
-        "reaches_consensus": {"value": fdg <= DISAGREEMENT_CLAIM_FRACTION * idg,
-                              "final_over_initial": fdg / idg if idg else None,
-                              "threshold": DISAGREEMENT_CLAIM_FRACTION,
-                              "iterations_to_threshold": iterations_to_fraction(
-                                  summary["history"]["disagreement"],
-                                  DISAGREEMENT_CLAIM_FRACTION),
-                              "stop_reason": summary["stop_reason"]},
-        "change_in_average_strain_non_monotonic": {"value": nm["non_monotonic"], **nm},
-    }
-    c["straightens"] = {"value": c["straightens_bend"]["value"] and
-                        c["reaches_consensus"]["value"],
-                        "meaning": "straightens_bend and reaches_consensus"}
+    ib, fb = abs(summary.initial_bend), abs(summary.final_bend)
+    idg, fdg = summary.initial_disagreement, summary.final_disagreement
+    nm = non_monotonic(summary.block_change.mean_change, noise)
+    bend = BendClaim(value=fb <= BEND_CLAIM_FRACTION * ib,
+                     final_over_initial=fb / ib if ib else None,
+                     threshold=BEND_CLAIM_FRACTION)
+    reach = ConsensusClaim(value=fdg <= DISAGREEMENT_CLAIM_FRACTION * idg,
+                           final_over_initial=fdg / idg if idg else None,
+                           threshold=DISAGREEMENT_CLAIM_FRACTION,
+                           iterations_to_threshold=iterations_to_fraction(
+                               summary.history.disagreement, DISAGREEMENT_CLAIM_FRACTION),
+                           stop_reason=summary.stop_reason)
+    faster = None
     if other is not None:
-        a, b = summary["iterations_to_half_disagreement"], other["iterations_to_half_disagreement"]
-        c["acts_faster_than_communication"] = {
-            "value": a is not None and (b is None or a < b),
-            "iterations_to_half": a, "communication_iterations_to_half": b}
-    return c
+        a, b = summary.iterations_to_half_disagreement, other.iterations_to_half_disagreement
+        faster = FasterClaim(value=a is not None and (b is None or a < b),
+                             iterations_to_half=a, communication_iterations_to_half=b)
+    return LawClaims(
+        straightens_bend=bend, reaches_consensus=reach,
+        change_in_average_strain_non_monotonic=NonMonotonicClaim(value=nm["non_monotonic"],
+                                                                 **nm),
+        straightens=StraightensClaim(value=bend.value and reach.value,
+                                     meaning="straightens_bend and reaches_consensus"),
+        acts_faster_than_communication=faster)
 
 
 # --------------------------------------------------------------------------- linear analysis

@@ -7,19 +7,20 @@ from __future__ import annotations
 
 import time
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from comparisons.tasks import serial_map
 from spring_model.consensus import (BEND_CLAIM_FRACTION, BLOCK, DISAGREEMENT_CLAIM_FRACTION, LAWS,
                                     LAW_STOP_FRACTION, MAX_ITERATIONS, NOISE_GTOL_FACTOR, SEED,
-                                    block_changes, claims_for, iteration_spectrum, run_consensus,
-                                    run_summary, series_noise, spectral_radius, strain_jacobian)
+                                    LawSummary, block_changes, claims_for, iteration_spectrum,
+                                    run_consensus, run_summary, series_noise, spectral_radius,
+                                    strain_jacobian)
 from spring_model.equilibrium import solve_equilibrium
 from spring_model.layout import bent_levels
 from spring_model.network import Network
-from spring_model.records import to_json
+from spring_model.records import Record, to_json
 from spring_model.solvers import FastSolver
 
 DIVERGE_FACTOR = 1.0          # sweep runs stop as diverged when disagreement > initial
@@ -30,20 +31,247 @@ STUCK_COUNTS = (1, 5, 20)
 SWEEP_MAX_ITERATIONS = 600   # the alpha sweep's runs from the bent start
 
 
+def _drop_none(d: dict, *keys) -> dict:
+    """``d`` without those of ``keys`` whose value is None (parts not run: absent keys)."""
+    for k in keys:
+        if d[k] is None:
+            del d[k]
+    return d
+
+
+@dataclass(frozen=True)
+class Spectrum(Record):
+    """Summary numbers of ``iteration_spectrum`` (its eigenvalues ``nu`` left out)."""
+    law: str
+    alpha_crit: float
+    nu_min_real: float
+    nu_max_abs: float
+    nu_max_imag: float
+    trivial_eigenvalue: float | None
+    J_asymmetry: float
+    J_diag_mean: float
+
+    @classmethod
+    def of(cls, spec: dict) -> "Spectrum":
+        return cls(**{k: v for k, v in spec.items() if k != "nu"})
+
+
+@dataclass(frozen=True)
+class RunRow(Record):
+    """One consensus run of the alpha sweep (``_run_row``)."""
+    stop_reason: str
+    iterations: int
+    final_disagreement_over_initial: float
+    min_disagreement_over_initial: float
+    final_bend: float
+    seconds: float
+    solver_retries: int
+    steps_out_of_regime: int
+
+
+@dataclass(frozen=True)
+class SweepRun(Record):
+    """One alpha of one law's sweep: the run from bent and the local-stability run."""
+    alpha: float
+    converged_from_bent: bool
+    stop_reason: str
+    iterations: int
+    final_disagreement_over_initial: float
+    min_disagreement_over_initial: float
+    final_bend: float
+    predicted_spectral_radius: float
+    observed_local_rate: float | None
+    local_stop_reason: str
+    locally_stable_observed: bool
+    locally_stable_predicted: bool
+    seconds: float
+    solver_retries: int
+    steps_out_of_regime: int
+
+
+@dataclass(frozen=True)
+class Crossing(Record):
+    """Where the observed local rate crosses 1 (``_crossing``)."""
+    alpha: float
+    bracket: list
+    interpolated: bool
+
+
+@dataclass(frozen=True)
+class LawSweep(Record):
+    alpha_crit_predicted: float
+    alpha_crit_observed: Crossing | None
+    spectrum: Spectrum
+    jacobian_seconds: float
+    linearised_at: str
+    largest_alpha_converging_from_bent: float | None
+    smallest_alpha_failing_from_bent: float | None
+    runs: list                                   # [SweepRun]
+
+
+@dataclass(frozen=True)
+class BoundRun(Record):
+    factor: float
+    alpha: float
+    predicted_spectral_radius: float
+    observed_local_rate: float | None
+    stop_reason: str
+    agrees: bool
+
+
+@dataclass(frozen=True)
+class BoundCheck(Record):
+    """``bound_check``: the linear-stability test in another compression mode."""
+    compression: str
+    law: str
+    eps_star: float
+    communication_iterations: int
+    law_iterations: int
+    alpha_crit_predicted: float
+    spectrum: Spectrum
+    runs: list                                   # [BoundRun]
+    all_agree: bool
+
+
+@dataclass(frozen=True)
+class AlphaSweep(Record):
+    """The ``alpha_sweep`` record; ``magnitude_mode_check`` None (absent from the JSON) until
+    ``run_experiment`` adds it."""
+    alphas: list
+    max_iterations: int
+    local_iterations: int
+    perturbation: float
+    diverge_factor: float
+    observed_rate: str
+    workspace: str
+    newton_cap: int
+    communication: LawSweep
+    proprioceptive: LawSweep
+    magnitude_mode_check: BoundCheck | None = None
+
+    @property
+    def laws(self) -> dict:
+        return {law: getattr(self, law) for law in LAWS}
+
+    def to_dict(self) -> dict:
+        return _drop_none(super().to_dict(), "magnitude_mode_check")
+
+
+@dataclass(frozen=True)
+class RobustnessRun(Record):
+    kind: str
+    value: float
+    seed: int
+    iterations: int
+    stop_reason: str
+    final_disagreement_over_initial: float
+    tail_mean_disagreement_over_initial: float
+    min_disagreement_over_initial: float
+    final_bend: float
+    final_bend_over_initial: float
+    final_mean_strain: float
+    solver_retries: int
+    steps_out_of_regime: int
+    seconds: float
+
+
+@dataclass(frozen=True)
+class CleanRun(Record):
+    final_disagreement_over_initial: float
+    final_bend: float
+    iterations: int
+
+
+@dataclass(frozen=True)
+class LawRobustness(Record):
+    max_iterations: int
+    clean: CleanRun
+    runs: list                                   # [RobustnessRun]
+
+
+@dataclass(frozen=True)
+class Robustness(Record):
+    """The ``robustness`` record. stuck_modules: {str(count): [module ids]}."""
+    seed: int
+    noise_unit: str
+    stuck_modules: dict
+    stuck_note: str
+    workspace: str
+    communication: LawRobustness
+    proprioceptive: LawRobustness
+
+    @property
+    def laws(self) -> dict:
+        return {law: getattr(self, law) for law in LAWS}
+
+
+@dataclass(frozen=True)
+class StopRule(Record):
+    stop_fraction: float
+    max_iterations: int
+
+
+@dataclass(frozen=True)
+class Thresholds(Record):
+    """Claim thresholds. nonmonotonic_noise: {law: noise of its block-change series}."""
+    bend_fraction: float
+    disagreement_fraction: float
+    nonmonotonic_noise: dict
+    nonmonotonic_noise_gtol_factor: float
+    block: int
+
+
+@dataclass(frozen=True)
+class HeadlineClaims(Record):
+    communication_straightens: bool
+    proprioceptive_straightens: bool
+    proprioceptive_acts_faster: bool
+    communication_change_non_monotonic: bool
+    proprioceptive_change_non_monotonic: bool
+
+
+@dataclass(frozen=True)
+class ConsensusRecord(Record):
+    """The content of consensus.json; ``alpha_sweep`` / ``robustness`` None (absent from the
+    JSON) when not run."""
+    layout: str
+    initial: str
+    alpha: float
+    eps_star: float
+    eps_star_note: str
+    stop_rule: StopRule
+    thresholds: Thresholds
+    seconds_both_laws: float
+    communication: LawSummary
+    proprioceptive: LawSummary
+    claims: HeadlineClaims
+    alpha_sweep: AlphaSweep | None = None
+    robustness: Robustness | None = None
+
+    @property
+    def laws(self) -> dict:
+        """{law: LawSummary}."""
+        return {law: getattr(self, law) for law in LAWS}
+
+    def to_dict(self) -> dict:
+        return _drop_none(super().to_dict(), "alpha_sweep", "robustness")
+
+
 @dataclass(frozen=True)
 class ConsensusExperiment:
-    """The consensus experiment: ``record`` is the content of consensus.json; beside it the
+    """The consensus experiment: ``record`` (a ``ConsensusRecord``) is the content of
+    consensus.json; beside it the
     runs and arrays behind the figures. runs: {law: ConsensusRun}; network: the sheet;
     spectra: {law: (M-1 or M,) complex eigenvalues nu of K J} (alpha sweep only);
     robustness_disagreement: {law: [(K+1,) disagreement per robustness case]}."""
-    record: dict
+    record: ConsensusRecord
     runs: dict
     network: Network
     spectra: dict
     robustness_disagreement: dict
 
     def to_json(self) -> str:
-        return to_json(self.record)
+        return to_json(self.record.to_dict())
 
 
 def run_experiment(params, *, cols=19, rows=11, max_iterations=MAX_ITERATIONS,
@@ -88,48 +316,45 @@ def run_experiment(params, *, cols=19, rows=11, max_iterations=MAX_ITERATIONS,
         warnings.simplefilter("ignore", RuntimeWarning)
         x_fine = solve_equilibrium(net, s0, p_fine, workspace=ws_fine).x
     fine = both_laws(p_fine, x_fine, ws_fine, f" (gtol x {NOISE_GTOL_FACTOR:g})")
-    laws = {"communication": run_summary(comm), "proprioceptive": run_summary(prop)}
     noise = {law: series_noise(block_changes(r)[1], block_changes(f)[1])
              for law, r, f in zip(LAWS, (comm, prop), fine)}
-    laws["communication"]["claims"] = claims_for(laws["communication"],
-                                                 noise=noise["communication"])
-    laws["proprioceptive"]["claims"] = claims_for(laws["proprioceptive"], laws["communication"],
-                                                  noise=noise["proprioceptive"])
+    sc, sp = run_summary(comm), run_summary(prop)
+    cc = claims_for(sc, noise=noise["communication"])
+    pc = claims_for(sp, sc, noise=noise["proprioceptive"])
+    sc, sp = replace(sc, claims=cc), replace(sp, claims=pc)
     runs = {"communication": comm, "proprioceptive": prop}
-    rec = {"layout": lay.name, "initial": "bent (row i at level (i+1)/R)",
-           "alpha": alpha, "eps_star": eps_star,
-           "eps_star_note": "final mean strain of the communication run (paper: 7.8 in its units)",
-           "stop_rule": {"stop_fraction": LAW_STOP_FRACTION, "max_iterations": max_iterations},
-           "thresholds": {"bend_fraction": BEND_CLAIM_FRACTION,
-                          "disagreement_fraction": DISAGREEMENT_CLAIM_FRACTION,
-                          "nonmonotonic_noise": noise,
-                          "nonmonotonic_noise_gtol_factor": NOISE_GTOL_FACTOR, "block": BLOCK},
-           "seconds_both_laws": comm.seconds + prop.seconds,
-           **laws}
-    rec["claims"] = {
-        "communication_straightens": laws["communication"]["claims"]["straightens"]["value"],
-        "proprioceptive_straightens": laws["proprioceptive"]["claims"]["straightens"]["value"],
-        "proprioceptive_acts_faster":
-            laws["proprioceptive"]["claims"]["acts_faster_than_communication"]["value"],
-        "communication_change_non_monotonic": laws["communication"]["claims"][
-            "change_in_average_strain_non_monotonic"]["value"],
-        "proprioceptive_change_non_monotonic": laws["proprioceptive"]["claims"][
-            "change_in_average_strain_non_monotonic"]["value"],
-    }
     spectra, rob_d = {}, {}
+    sweep_rec = rob_rec = None
     if sweep:
-        rec["alpha_sweep"], spectra = alpha_sweep(net, params, s0, x_bent, ws, runs, eps_star,
-                                                  alphas, seed=seed, progress=progress,
-                                                  mapper=mapper,
-                                                  max_iterations=sweep_max_iterations)
+        sweep_rec, spectra = alpha_sweep(net, params, s0, x_bent, ws, runs, eps_star,
+                                         alphas, seed=seed, progress=progress,
+                                         mapper=mapper, max_iterations=sweep_max_iterations)
         if progress is not None:
             progress("alpha bound check", None, None, "magnitude compression mode")
-        rec["alpha_sweep"]["magnitude_mode_check"] = bound_check(net, params, s0, x_bent, ws,
-                                                                 seed=seed)
+        sweep_rec = replace(sweep_rec, magnitude_mode_check=bound_check(net, params, s0, x_bent,
+                                                                        ws, seed=seed))
     if robustness:
-        rec["robustness"], rob_d = robustness_runs(net, params, s0, x_bent, ws, runs, eps_star,
-                                                   noise_levels, stuck_counts, seed,
-                                                   progress=progress, mapper=mapper)
+        rob_rec, rob_d = robustness_runs(net, params, s0, x_bent, ws, runs, eps_star,
+                                         noise_levels, stuck_counts, seed,
+                                         progress=progress, mapper=mapper)
+    rec = ConsensusRecord(
+        layout=lay.name, initial="bent (row i at level (i+1)/R)",
+        alpha=alpha, eps_star=eps_star,
+        eps_star_note="final mean strain of the communication run (paper: 7.8 in its units)",
+        stop_rule=StopRule(stop_fraction=LAW_STOP_FRACTION, max_iterations=max_iterations),
+        thresholds=Thresholds(bend_fraction=BEND_CLAIM_FRACTION,
+                              disagreement_fraction=DISAGREEMENT_CLAIM_FRACTION,
+                              nonmonotonic_noise=noise,
+                              nonmonotonic_noise_gtol_factor=NOISE_GTOL_FACTOR, block=BLOCK),
+        seconds_both_laws=comm.seconds + prop.seconds,
+        communication=sc, proprioceptive=sp,
+        claims=HeadlineClaims(
+            communication_straightens=cc.straightens.value,
+            proprioceptive_straightens=pc.straightens.value,
+            proprioceptive_acts_faster=pc.acts_faster_than_communication.value,
+            communication_change_non_monotonic=cc.change_in_average_strain_non_monotonic.value,
+            proprioceptive_change_non_monotonic=pc.change_in_average_strain_non_monotonic.value),
+        alpha_sweep=sweep_rec, robustness=rob_rec)
     return ConsensusExperiment(record=rec, runs=runs, network=net, spectra=spectra,
                                robustness_disagreement=rob_d)
 
@@ -150,12 +375,12 @@ def step_rate(levels, window: int = 10) -> float | None:
     return float((b / a) ** (1.0 / (len(st) - window)))
 
 
-def _run_row(r) -> dict:
-    return {"stop_reason": r.stop_reason, "iterations": r.iterations,
-            "final_disagreement_over_initial": float(r.disagreement[-1] / r.disagreement[0]),
-            "min_disagreement_over_initial": float(r.disagreement.min() / r.disagreement[0]),
-            "final_bend": float(r.bend_angle_deg[-1]), "seconds": r.seconds,
-            "solver_retries": r.solver_retries, "steps_out_of_regime": r.steps_out_of_regime}
+def _run_row(r) -> RunRow:
+    return RunRow(stop_reason=r.stop_reason, iterations=r.iterations,
+                  final_disagreement_over_initial=float(r.disagreement[-1] / r.disagreement[0]),
+                  min_disagreement_over_initial=float(r.disagreement.min() / r.disagreement[0]),
+                  final_bend=float(r.bend_angle_deg[-1]), seconds=r.seconds,
+                  solver_retries=r.solver_retries, steps_out_of_regime=r.steps_out_of_regime)
 
 
 def alpha_task(net, params, s0, x_bent, law, alpha, eps_star, s_local, x_local, from_bent,
@@ -181,7 +406,7 @@ def alpha_task(net, params, s0, x_bent, law, alpha, eps_star, s_local, x_local, 
 def alpha_sweep(net, params, s0, x_bent, ws, runs, eps_star, alphas, *,
                 max_iterations=SWEEP_MAX_ITERATIONS,
                 local_iterations=100, perturbation=1e-4, seed=SEED,
-                progress=None, mapper=serial_map) -> tuple[dict, dict]:
+                progress=None, mapper=serial_map) -> tuple[AlphaSweep, dict]:
     """For each law and alpha: (a) a run from the bent start to the stopping rule (cap
     ``max_iterations``); (b) a local-stability run: from that law's alpha = 0.001 end state
     with seeded level perturbations of sd ``perturbation``, ``local_iterations`` steps with no
@@ -190,15 +415,8 @@ def alpha_sweep(net, params, s0, x_bent, ws, runs, eps_star, alphas, *,
     Each alpha is one ``alpha_task`` (a fresh workspace), run through ``mapper`` (default
     ``serial_map``; a parallel one gives the same record). ``ws`` serves the Jacobians.
     Returns (the ``alpha_sweep`` record, {law: eigenvalues nu})."""
-    out = {"alphas": list(alphas), "max_iterations": max_iterations,
-           "local_iterations": local_iterations, "perturbation": perturbation,
-           "diverge_factor": DIVERGE_FACTOR,
-           "observed_rate": "growth of |s_{k+1} - s_k| per iteration, mean of the last 10 "
-                            "local steps over the first 10 (step_rate)",
-           "workspace": "a fresh solver workspace per alpha"}
     rng = np.random.default_rng(seed)
     nus, specs, jac_s, jobs = {}, {}, {}, []
-    out["newton_cap"] = params.solver.max_iterations
     for law in LAWS:
         base = runs[law]
         t0 = time.perf_counter()
@@ -222,6 +440,7 @@ def alpha_sweep(net, params, s0, x_bent, ws, runs, eps_star, alphas, *,
             progress("alpha sweep", n_done[0], len(jobs),
                      f"{law} alpha {a:g}: local rate {'-' if obs is None else f'{obs:.4f}'}")
     results = mapper(alpha_task, [j[2] for j in jobs], on_done=done)
+    per_law = {}
     for law in LAWS:
         base, spec = runs[law], specs[law]
         rows = []
@@ -229,33 +448,41 @@ def alpha_sweep(net, params, s0, x_bent, ws, runs, eps_star, alphas, *,
             if lw != law:
                 continue
             r = r if r is not None else _run_row(base)
-            conv = r["stop_reason"] == "disagreement below stop fraction"
-            rows.append({"alpha": a, "converged_from_bent": conv,
-                         "stop_reason": r["stop_reason"], "iterations": r["iterations"],
-                         "final_disagreement_over_initial": r["final_disagreement_over_initial"],
-                         "min_disagreement_over_initial": r["min_disagreement_over_initial"],
-                         "final_bend": r["final_bend"],
-                         "predicted_spectral_radius": spectral_radius(spec, a),
-                         "observed_local_rate": obs,
-                         "local_stop_reason": local_reason,
-                         "locally_stable_observed": obs is not None and obs < 1.0,
-                         "locally_stable_predicted": spectral_radius(spec, a) < 1.0,
-                         "seconds": r["seconds"] + local_s,
-                         "solver_retries": r["solver_retries"] + local_retries,
-                         "steps_out_of_regime": r["steps_out_of_regime"]})
+            conv = r.stop_reason == "disagreement below stop fraction"
+            rows.append(SweepRun(
+                alpha=a, converged_from_bent=conv,
+                stop_reason=r.stop_reason, iterations=r.iterations,
+                final_disagreement_over_initial=r.final_disagreement_over_initial,
+                min_disagreement_over_initial=r.min_disagreement_over_initial,
+                final_bend=r.final_bend,
+                predicted_spectral_radius=spectral_radius(spec, a),
+                observed_local_rate=obs,
+                local_stop_reason=local_reason,
+                locally_stable_observed=obs is not None and obs < 1.0,
+                locally_stable_predicted=spectral_radius(spec, a) < 1.0,
+                seconds=r.seconds + local_s,
+                solver_retries=r.solver_retries + local_retries,
+                steps_out_of_regime=r.steps_out_of_regime))
         nus[law] = spec["nu"]
-        out[law] = {
-            "alpha_crit_predicted": spec["alpha_crit"],
-            "alpha_crit_observed": _crossing(rows),
-            "spectrum": {k: v for k, v in spec.items() if k != "nu"},
-            "jacobian_seconds": jac_s[law],
-            "linearised_at": "final state of the alpha = 0.001 run",
-            "largest_alpha_converging_from_bent": max(
-                (r["alpha"] for r in rows if r["converged_from_bent"]), default=None),
-            "smallest_alpha_failing_from_bent": min(
-                (r["alpha"] for r in rows if not r["converged_from_bent"]), default=None),
-            "runs": rows,
-        }
+        per_law[law] = LawSweep(
+            alpha_crit_predicted=spec["alpha_crit"],
+            alpha_crit_observed=_crossing(rows),
+            spectrum=Spectrum.of(spec),
+            jacobian_seconds=jac_s[law],
+            linearised_at="final state of the alpha = 0.001 run",
+            largest_alpha_converging_from_bent=max(
+                (r.alpha for r in rows if r.converged_from_bent), default=None),
+            smallest_alpha_failing_from_bent=min(
+                (r.alpha for r in rows if not r.converged_from_bent), default=None),
+            runs=rows)
+    out = AlphaSweep(
+        alphas=list(alphas), max_iterations=max_iterations,
+        local_iterations=local_iterations, perturbation=perturbation,
+        diverge_factor=DIVERGE_FACTOR,
+        observed_rate="growth of |s_{k+1} - s_k| per iteration, mean of the last 10 "
+                      "local steps over the first 10 (step_rate)",
+        workspace="a fresh solver workspace per alpha",
+        newton_cap=params.solver.max_iterations, **per_law)
     return out, nus
 
 
@@ -264,7 +491,7 @@ BOUND_CHECK_FACTORS = (0.8, 0.95, 1.05, 1.25)
 
 def bound_check(net, params, s0, x_bent, ws, *, compression="magnitude",
                 law="proprioceptive", factors=BOUND_CHECK_FACTORS, local_iterations=100,
-                perturbation=1e-4, seed=SEED) -> dict:
+                perturbation=1e-4, seed=SEED) -> BoundCheck:
     """The same linear-stability test with another compression mode: eps* from that mode's
     communication run, J at the law's end state (stop rule 1e-4), local runs at
     ``factors`` x alpha_crit. In ``magnitude`` mode Eq. (1) has no |vector sum| kink at
@@ -286,26 +513,27 @@ def bound_check(net, params, s0, x_bent, ws, *, compression="magnitude",
                           max_iterations=local_iterations, stop_fraction=0.0, diverge_factor=1e3,
                           catch_failures=True, retry=False)
         obs = step_rate(r.levels)
-        rows.append({"factor": f, "alpha": a, "predicted_spectral_radius": spectral_radius(spec, a),
-                     "observed_local_rate": obs, "stop_reason": r.stop_reason,
-                     "agrees": obs is not None and (obs < 1) == (spectral_radius(spec, a) < 1)})
-    return {"compression": compression, "law": law, "eps_star": es,
-            "communication_iterations": comm.iterations, "law_iterations": base.iterations,
-            "alpha_crit_predicted": spec["alpha_crit"],
-            "spectrum": {k: v for k, v in spec.items() if k != "nu"},
-            "runs": rows, "all_agree": all(r["agrees"] for r in rows)}
+        rows.append(BoundRun(factor=f, alpha=a,
+                             predicted_spectral_radius=spectral_radius(spec, a),
+                             observed_local_rate=obs, stop_reason=r.stop_reason,
+                             agrees=obs is not None and
+                             (obs < 1) == (spectral_radius(spec, a) < 1)))
+    return BoundCheck(compression=compression, law=law, eps_star=es,
+                      communication_iterations=comm.iterations, law_iterations=base.iterations,
+                      alpha_crit_predicted=spec["alpha_crit"], spectrum=Spectrum.of(spec),
+                      runs=rows, all_agree=all(r.agrees for r in rows))
 
 
-def _crossing(rows):
+def _crossing(rows) -> Crossing | None:
     """alpha where the observed local rate crosses 1 (linear interpolation between the grid
     points around the first crossing; a failed local run counts as diverging)."""
-    pts = [(r["alpha"], r["observed_local_rate"]) for r in rows]
+    pts = [(r.alpha, r.observed_local_rate) for r in rows]
     for (a0, r0), (a1, r1) in zip(pts, pts[1:]):
         if r0 is not None and r0 < 1 and (r1 is None or r1 >= 1):
             if r1 is None:
-                return {"alpha": a1, "bracket": [a0, a1], "interpolated": False}
-            return {"alpha": a0 + (1 - r0) * (a1 - a0) / (r1 - r0), "bracket": [a0, a1],
-                    "interpolated": True}
+                return Crossing(alpha=a1, bracket=[a0, a1], interpolated=False)
+            return Crossing(alpha=a0 + (1 - r0) * (a1 - a0) / (r1 - r0), bracket=[a0, a1],
+                            interpolated=True)
     return None
 
 
@@ -317,23 +545,23 @@ def robustness_task(net, params, s0, x_bent, law, alpha, eps_star, cap, kind, va
                       noise=value if kind == "noise" else 0.0, stuck=stuck, seed=seed,
                       catch_failures=True)
     tail = r.disagreement[-max(1, len(r.disagreement) // 10):]
-    row = {"kind": kind, "value": value, "seed": seed, "iterations": r.iterations,
-           "stop_reason": r.stop_reason,
-           "final_disagreement_over_initial": float(r.disagreement[-1] / r.disagreement[0]),
-           "tail_mean_disagreement_over_initial": float(tail.mean() / r.disagreement[0]),
-           "min_disagreement_over_initial": float(r.disagreement.min() / r.disagreement[0]),
-           "final_bend": float(r.bend_angle_deg[-1]),
-           "final_bend_over_initial": float(abs(r.bend_angle_deg[-1]) /
-                                            abs(r.bend_angle_deg[0])),
-           "final_mean_strain": float(r.mean_strain[-1]),
-           "solver_retries": r.solver_retries,
-           "steps_out_of_regime": r.steps_out_of_regime,
-           "seconds": r.seconds}
+    row = RobustnessRun(
+        kind=kind, value=value, seed=seed, iterations=r.iterations,
+        stop_reason=r.stop_reason,
+        final_disagreement_over_initial=float(r.disagreement[-1] / r.disagreement[0]),
+        tail_mean_disagreement_over_initial=float(tail.mean() / r.disagreement[0]),
+        min_disagreement_over_initial=float(r.disagreement.min() / r.disagreement[0]),
+        final_bend=float(r.bend_angle_deg[-1]),
+        final_bend_over_initial=float(abs(r.bend_angle_deg[-1]) / abs(r.bend_angle_deg[0])),
+        final_mean_strain=float(r.mean_strain[-1]),
+        solver_retries=r.solver_retries,
+        steps_out_of_regime=r.steps_out_of_regime,
+        seconds=r.seconds)
     return row, r.disagreement
 
 
 def robustness_runs(net, params, s0, x_bent, ws, runs, eps_star, noise_levels, stuck_counts,
-                    seed, *, progress=None, mapper=serial_map) -> tuple[dict, dict]:
+                    seed, *, progress=None, mapper=serial_map) -> tuple[Robustness, dict]:
     """White sensor noise and stuck modules; each capped at 1.5x the clean run's iterations,
     each case a ``robustness_task`` (a fresh workspace) run through ``mapper``.
     Returns (the ``robustness`` record, {law: [disagreement array per case]})."""
@@ -341,10 +569,6 @@ def robustness_runs(net, params, s0, x_bent, ws, runs, eps_star, noise_levels, s
     m = net.n_modules
     stuck_sets = {n: tuple(sorted(int(i) for i in rng.choice(m, size=n, replace=False)))
                   for n in stuck_counts}
-    out = {"seed": seed, "noise_unit": "per-sensor sd [sensor units], white, each iteration",
-           "stuck_modules": {str(n): list(v) for n, v in stuck_sets.items()},
-           "stuck_note": "stuck modules keep their initial (bent) level",
-           "workspace": "a fresh solver workspace per case"}
     cases = [("noise", v) for v in noise_levels] + [("stuck", n) for n in stuck_counts]
     caps = {law: max(200, int(1.5 * runs[law].iterations)) for law in LAWS}
     jobs = [(law, (net, params, s0, x_bent, law, runs[law].alpha, eps_star, caps[law], kind,
@@ -357,16 +581,20 @@ def robustness_runs(net, params, s0, x_bent, ws, runs, eps_star, noise_levels, s
         n_done[0] += 1
         if progress is not None:
             progress("robustness", n_done[0], len(jobs),
-                     f"{jobs[k][0]} {res[0]['kind']} {res[0]['value']}")
+                     f"{jobs[k][0]} {res[0].kind} {res[0].value}")
     results = mapper(robustness_task, [j[1] for j in jobs], on_done=done)
-    curves = {}
+    curves, per_law = {}, {}
     for law in LAWS:
         base = runs[law]
-        rows = {"max_iterations": caps[law], "clean": {
-            "final_disagreement_over_initial": float(base.disagreement[-1] / base.disagreement[0]),
-            "final_bend": float(base.bend_angle_deg[-1]), "iterations": base.iterations}}
+        clean = CleanRun(
+            final_disagreement_over_initial=float(base.disagreement[-1] / base.disagreement[0]),
+            final_bend=float(base.bend_angle_deg[-1]), iterations=base.iterations)
         res = [row for (lw, _), (row, _) in zip(jobs, results) if lw == law]
         curves[law] = [d for (lw, _), (_, d) in zip(jobs, results) if lw == law]
-        rows["runs"] = res
-        out[law] = rows
+        per_law[law] = LawRobustness(max_iterations=caps[law], clean=clean, runs=res)
+    out = Robustness(seed=seed,
+                     noise_unit="per-sensor sd [sensor units], white, each iteration",
+                     stuck_modules={str(n): list(v) for n, v in stuck_sets.items()},
+                     stuck_note="stuck modules keep their initial (bent) level",
+                     workspace="a fresh solver workspace per case", **per_law)
     return out, curves

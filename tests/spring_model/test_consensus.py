@@ -245,38 +245,38 @@ def test_consensus_command_writes_json_plots_and_renders(tmp_path, capsys):
 
 
 def _summary(bend, disagreement, half, change=(1.0, 0.5, 0.2)):
-    return {"initial_bend": -30.0, "final_bend": bend, "initial_disagreement": 10.0,
-            "final_disagreement": disagreement, "iterations_to_half_disagreement": half,
-            "block_change": {"mean_change": list(change)}, "stop_reason": "test",
-            "history": {"disagreement": [10.0, 4.0, disagreement]}}
+    from types import SimpleNamespace as NS
+    return NS(initial_bend=-30.0, final_bend=bend, initial_disagreement=10.0,
+              final_disagreement=disagreement, iterations_to_half_disagreement=half,
+              block_change=NS(mean_change=list(change)), stop_reason="test",
+              history=NS(disagreement=[10.0, 4.0, disagreement]))
 
 
 def test_claims_by_hand_on_constructed_summaries():
     from spring_model.consensus import claims_for
     # bend 30 -> 2.9 deg (ratio 0.097 <= 0.1), disagreement 10 -> 0.09 (<= 0.01 x): straightens
     ok = claims_for(_summary(2.9, 0.09, 5))
-    assert ok["straightens_bend"]["value"] and ok["reaches_consensus"]["value"]
-    assert ok["straightens"]["value"] and ok["reaches_consensus"]["iterations_to_threshold"] == 2
-    assert not ok["change_in_average_strain_non_monotonic"]["value"]      # 1, 0.5, 0.2
+    assert ok.straightens_bend.value and ok.reaches_consensus.value
+    assert ok.straightens.value and ok.reaches_consensus.iterations_to_threshold == 2
+    assert not ok.change_in_average_strain_non_monotonic.value      # 1, 0.5, 0.2
+    assert ok.acts_faster_than_communication is None
+    assert "acts_faster_than_communication" not in ok.to_dict()
     # bend 30 -> 3.1 deg (ratio 0.103): not straightened although consensus is reached
-    assert not claims_for(_summary(3.1, 0.09, 5))["straightens"]["value"]
+    assert not claims_for(_summary(3.1, 0.09, 5)).straightens.value
     # disagreement 10 -> 0.11: consensus not reached although the bend is gone
     nc = claims_for(_summary(0.0, 0.11, 5))
-    assert nc["straightens_bend"]["value"] and not nc["straightens"]["value"]
-    assert nc["reaches_consensus"]["iterations_to_threshold"] is None
+    assert nc.straightens_bend.value and not nc.straightens.value
+    assert nc.reaches_consensus.iterations_to_threshold is None
     # a sign change in the block means: non-monotonic
-    assert claims_for(_summary(0.0, 0.0, 5, (1.0, -0.5)))[
-        "change_in_average_strain_non_monotonic"]["value"]
+    assert claims_for(_summary(0.0, 0.0, 5, (1.0, -0.5))).change_in_average_strain_non_monotonic.value
     # faster: fewer iterations to half the disagreement than the other law; never if it
     # does not get there, always if only it does
     other = _summary(0.0, 0.0, 8)
-    assert claims_for(_summary(0.0, 0.0, 5), other)["acts_faster_than_communication"]["value"]
-    assert not claims_for(_summary(0.0, 0.0, 8), other)["acts_faster_than_communication"][
-        "value"]
-    assert not claims_for(_summary(0.0, 0.0, None), other)[
-        "acts_faster_than_communication"]["value"]
-    assert claims_for(_summary(0.0, 0.0, 9), _summary(0.0, 0.0, None))[
-        "acts_faster_than_communication"]["value"]
+    assert claims_for(_summary(0.0, 0.0, 5), other).acts_faster_than_communication.value
+    assert not claims_for(_summary(0.0, 0.0, 8), other).acts_faster_than_communication.value
+    assert not claims_for(_summary(0.0, 0.0, None), other).acts_faster_than_communication.value
+    assert claims_for(_summary(0.0, 0.0, 9),
+                      _summary(0.0, 0.0, None)).acts_faster_than_communication.value
 
 
 def test_importing_spring_model_does_not_import_pyvista():
@@ -335,10 +335,10 @@ def test_sweeps_on_a_dask_cluster_equal_the_serial_sweeps():
                                     mapper=m, **kw)
         r_par, c_par = robustness_runs(net, P, s0, x_bent, ws, runs, eps, (0.3,), (2,), 11,
                                        mapper=m)
-    assert _strip_seconds(a_par) == _strip_seconds(a_ser)
-    assert _strip_seconds(r_par) == _strip_seconds(r_ser)
+    assert _strip_seconds(a_par.to_dict()) == _strip_seconds(a_ser.to_dict())
+    assert _strip_seconds(r_par.to_dict()) == _strip_seconds(r_ser.to_dict())
     for law in c_ser:
         assert all(np.array_equal(x, y) for x, y in zip(c_ser[law], c_par[law]))
     # the sweep saw a stable and an unstable alpha, so the comparison covers both outcomes
-    rows = a_ser["proprioceptive"]["runs"]
-    assert rows[0]["locally_stable_observed"] and not rows[-1]["locally_stable_observed"]
+    rows = a_ser.proprioceptive.runs
+    assert rows[0].locally_stable_observed and not rows[-1].locally_stable_observed

@@ -66,16 +66,16 @@ def test_per_sensor_excesses_in_every_reading():
 
 def test_consensus_headline():
     r = run_experiment(P, sweep=False, robustness=False).record
-    c, p = r["communication"], r["proprioceptive"]
-    assert (c["iterations"], p["iterations"]) == (1151, 56)
-    to1 = [law["claims"]["reaches_consensus"]["iterations_to_threshold"] for law in (c, p)]
+    c, p = r.communication, r.proprioceptive
+    assert (c.iterations, p.iterations) == (1151, 56)
+    to1 = [law.claims.reaches_consensus.iterations_to_threshold for law in (c, p)]
     assert to1 == [442, 29]
-    assert c["final_bend"] == pytest.approx(-0.0001, abs=0.0005)
-    assert p["final_bend"] == pytest.approx(0.0086, abs=0.0005)
-    assert r["eps_star"] == pytest.approx(38.575, abs=0.01)
-    nm = [law["claims"]["change_in_average_strain_non_monotonic"] for law in (c, p)]
-    assert nm[0]["value"] is False and nm[1]["value"] is True
-    assert nm[1]["sign_change"] and nm[1]["largest_peak"] > 1e4 * nm[1]["noise"]
-    assert c["initial_bend"] == pytest.approx(-54.3, abs=0.05)
-    assert (c["iterations_to_half_disagreement"], p["iterations_to_half_disagreement"]) == (54, 2)
-    assert c["steps_out_of_regime"] == 0 and p["steps_out_of_regime"] == 0
+    assert c.final_bend == pytest.approx(-0.0001, abs=0.0005)
+    assert p.final_bend == pytest.approx(0.0086, abs=0.0005)
+    assert r.eps_star == pytest.approx(38.575, abs=0.01)
+    nm = [law.claims.change_in_average_strain_non_monotonic for law in (c, p)]
+    assert nm[0].value is False and nm[1].value is True
+    assert nm[1].sign_change and nm[1].largest_peak > 1e4 * nm[1].noise
+    assert c.initial_bend == pytest.approx(-54.3, abs=0.05)
+    assert (c.iterations_to_half_disagreement, p.iterations_to_half_disagreement) == (54, 2)
+    assert c.steps_out_of_regime == 0 and p.steps_out_of_regime == 0
