@@ -75,11 +75,11 @@ def run_one(protocol, params, effects, seed, cond, **kw):
         effects=effects, seed=seed, noise=w, ar_noise=ar, ar_rho=rho, **kw))
     t0 = time.perf_counter()
     rec = diagnose(parse_logs(text, 7), protocol, params).record
-    return {"truth": _label(effects), "predicted": _label(rec["selected_effects"]),
+    return {"truth": _label(effects), "predicted": _label(rec.selected_effects),
             "seed": seed, "condition": cond[0], "seconds": time.perf_counter() - t0,
-            "shapley": {e: rec["effects"][e]["shapley"] for e in rec["selected_effects"]},
-            "heldout_rms": [rec["heldout"]["base_rms"], rec["heldout"]["final_rms"]],
-            "noise_floor": rec["noise_floor"]["rms_pct_of_R0"], "extra": kw}
+            "shapley": {e: rec.effects[e].shapley for e in rec.selected_effects},
+            "heldout_rms": [rec.heldout.base_rms, rec.heldout.final_rms],
+            "noise_floor": rec.noise_floor.rms_pct_of_R0, "extra": kw}
 
 
 WRONG_BASE_COMPOSITES = (("transient", "leak"), ("drift", "gain"),
@@ -129,41 +129,40 @@ def run_wrong_base_one(protocol, params, i, seed, effects, white, ar, fem_base=F
         row.update({"crash": f"{type(e).__name__}: {e}"})
         return row
     b, bm = truth["base_params"], truth["base_mismatch"]
-    rp, st, gp = rec["refitted_parameters"], rec["structural"], rec["gaps"]
+    rp, st, gp = rec.refitted_parameters, rec.structural, rec.gaps
     if fem_base:                       # the truth is the remainder after the best refit
         b = {"factors": None, "compression": None, "compression_changed": True,
              "membrane_rest_length_factor": None}
         loc = (st["class"], st["window"], "structural")
-    elif gp["base_mismatch"]["changed"]:
-        where = gp["base_mismatch"]
+    elif gp.base_mismatch["changed"]:
+        where = gp.base_mismatch
         loc = (where["class"], where["window"], "base_mismatch")
     else:
         loc = (st["class"], st["window"], "structural")
     row.update({
-        "crash": None, "predicted": _label(rec["selected_effects"]),
-        "exact": _label(rec["selected_effects"]) == _label(effects),
-        "exact_or_class": class_right(tuple(effects), tuple(rec["selected_effects"]),
-                                      rec.get("identifiability", {}).get("classes", [])),
-        "not_separable": rec.get("not_separable", []),
-        "refitted": rp["selected"], "refit_summary": rp["summary"],
+        "crash": None, "predicted": _label(rec.selected_effects),
+        "exact": _label(rec.selected_effects) == _label(effects),
+        "exact_or_class": class_right(tuple(effects), tuple(rec.selected_effects),
+                                      rec.identifiability.get("classes", [])),
+        "not_separable": rec.not_separable,
+        "refitted": rp.selected, "refit_summary": rp.summary,
         "true_factors": b["factors"], "true_compression": b["compression"],
         "compression_changed": b["compression_changed"],
         "true_rest_length_factor": b["membrane_rest_length_factor"],
-        "chosen_compression": rec["final_fit"]["compression"],
+        "chosen_compression": rec.final_fit.compression,
         "structural": {k: st[k] for k in ("finding", "present", "class", "window",
                                           "unexplained_rms_pct_of_R0", "present_by")},
-        "structure_accepted": gp["structural"]["term_accepted"],
-        "parameters_where": ([gp["parameters"]["where"]["class"],
-                              gp["parameters"]["where"]["window"]]
-                             if gp["parameters"]["where"] else None),
+        "structure_accepted": gp.structural.term_accepted,
+        "parameters_where": ([gp.parameters.where["class"], gp.parameters.where["window"]]
+                             if gp.parameters.where else None),
         "truth_where": [bm["where"]["class"], bm["where"]["window"]],
         "truth_mismatch_rms": bm["overall_rms_pct_of_R0"],
         "diagnosed_where": list(loc),
         "localised": [loc[0], loc[1]] == [bm["where"]["class"], bm["where"]["window"]],
-        "heldout_rms": [rec["heldout"]["base_rms"], rec["heldout"]["final_rms"]],
-        "noise_floor": rec["noise_floor"]["rms_pct_of_R0"],
-        "linearisation_rms": rp["linearisation_check"]["rms_pct_of_R0"],
-        "non_finite_replaced": len(rec["non_finite_replaced"]),
+        "heldout_rms": [rec.heldout.base_rms, rec.heldout.final_rms],
+        "noise_floor": rec.noise_floor.rms_pct_of_R0,
+        "linearisation_rms": rp.linearisation_check["rms_pct_of_R0"],
+        "non_finite_replaced": len(rec.non_finite_replaced),
         "selection": _selection_steps(rec)})
     if fem_base:
         row.update({"fem_refit": bm["refit"], "true_compression": bm["refit"]["compression"]})
@@ -200,7 +199,7 @@ def _selection_steps(rec) -> list:
              "candidates": {e: {"reduction": c["mean_reduction"], "z": c["z"],
                                 "failed": [k for k in RULES if not c[k]]}
                             for e, c in st["candidates"].items()}}
-            for st in rec["forward_selection"]]
+            for st in rec.forward_selection]
 
 
 def summarise_wrong_base(rows) -> dict:

@@ -515,16 +515,16 @@ def cmd_diagnose(a) -> int:
             plot_localisation(tmp / "localisation.png", dg.record)
         (tmp / "diagnosis.json").write_text(dg.to_json())
     rec = dg.record
-    if rec["samples_outside_protocol"]:
-        _warn(f"{rec['samples_outside_protocol']} samples outside the protocol were dropped")
-    h = rec["heldout"]
-    print(f"diagnose: {len(rec['trials'])} trials, {len(rec['channels'])} channels, noise "
-          f"floor {rec['noise_floor']['rms_pct_of_R0']:.3g} % of R0; selected: "
-          f"{rec['verdict']}; refitted: {rec['verdict_parameters']}; held-out RMS "
-          f"{h['base_rms']:.3g} -> {h['final_rms']:.3g} % of R0; structural: "
-          f"{rec['structural']['finding']}; {rec['seconds']:.1f} s -> {a.out}/diagnosis.json")
-    if rec["not_separable"]:
-        print(f"diagnose: not separable: {rec['identifiability']['summary']}")
+    if rec.samples_outside_protocol:
+        _warn(f"{rec.samples_outside_protocol} samples outside the protocol were dropped")
+    h = rec.heldout
+    print(f"diagnose: {len(rec.trials)} trials, {len(rec.channels)} channels, noise "
+          f"floor {rec.noise_floor.rms_pct_of_R0:.3g} % of R0; selected: "
+          f"{rec.verdict}; refitted: {rec.verdict_parameters}; held-out RMS "
+          f"{h.base_rms:.3g} -> {h.final_rms:.3g} % of R0; structural: "
+          f"{rec.structural['finding']}; {rec.seconds:.1f} s -> {a.out}/diagnosis.json")
+    if rec.not_separable:
+        print(f"diagnose: not separable: {rec.identifiability['summary']}")
     return 0
 
 

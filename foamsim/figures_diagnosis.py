@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from comparisons.diagnose import Diagnosis
+from comparisons.diagnose import Diagnosis, DiagnosisRecord
 
 from .figures import _plt
 
@@ -17,7 +17,7 @@ def plot_channels(path, dg: Diagnosis):
     C = len(data.channels)
     fig, axes = plt.subplots(C, 1, figsize=(9, 2.0 * C + 0.6), dpi=110, sharex=True,
                              squeeze=False)
-    sel = rec["selected_effects"]
+    sel = rec.selected_effects
     for c, (m, s) in enumerate(data.channels):
         ax = axes[c, 0]
         Ys = []
@@ -28,25 +28,25 @@ def plot_channels(path, dg: Diagnosis):
         ax.plot(base.t, np.mean(Ys, axis=0), color="k", lw=1.0, label="real (mean of trials)")
         ax.plot(base.t, dg.scale * base.d[:, c], color="tab:blue", ls="--", lw=1.0,
                 label="simulated (paper scale)")
-        par = rec.get("verdict_parameters", "none")
+        par = rec.verdict_parameters
         ax.plot(base.t, dg.final[:, c], color="tab:red", lw=1.0,
                 label="simulated + " + ("+".join(sel) if sel else "none")
                 + ("" if par == "none" else f"; refitted: {par}"))
         ax.set_ylabel(f"m{m} s{s}\n% of R0")
     axes[0, 0].legend(fontsize=7, loc="upper left")
     axes[-1, 0].set_xlabel("time [s]")
-    st = rec.get("structural", {}).get("finding")
-    fig.suptitle(f"diagnosis: {rec['verdict']} (module, sensor = ours; paper sensor = ours + 1)"
+    st = rec.structural.get("finding")
+    fig.suptitle(f"diagnosis: {rec.verdict} (module, sensor = ours; paper sensor = ours + 1)"
                  + (f"\nstructural: {st}" if st else ""), fontsize=9)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
 
 
-def plot_localisation(path, rec: dict):
+def plot_localisation(path, rec: DiagnosisRecord):
     """Heatmap of the residual RMS (real - scaled simulation) per channel and window."""
     plt = _plt()
-    loc = rec["localisation"]
+    loc = rec.localisation
     wins = list(loc["windows"])
     chans = list(loc["residual_rms"])
     A = np.array([[np.nan if loc["residual_rms"][c][w] is None else loc["residual_rms"][c][w]

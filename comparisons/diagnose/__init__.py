@@ -47,7 +47,7 @@ from .model import (ORDER, STRUCT_DEGREE, STRUCTURE, Fit, Model, Setup, level_ba
                     mirror_groups, simulate_base)
 from .noise import NullNoise, noise_floor, null_noise, significance
 from .pipeline import diagnose, prepare
-from .records import Diagnosis, _finite
+from .records import Diagnosis, DiagnosisRecord, _finite
 from .rules import (BLOCK_CORR_TIMES, BOOT_FAMILY_ALPHA, BOOT_REPLICATES, BOOT_SEED,
                     FOLD_VARIANCE_FACTOR, MAX_BLOCK_FRACTION, MAX_SHAPLEY_EFFECTS,
                     MIN_BLOCK_SAMPLES, MIN_GAP_FRACTION, MIN_NOISE_FRACTION, MIN_PRIOR_NOISE,
@@ -57,7 +57,7 @@ from .selection import PARAM_GROUP, Selection, forward_selection, shapley
 
 __all__ = [
     "BLOCK_CORR_TIMES", "BOOT_FAMILY_ALPHA", "BOOT_REPLICATES", "BOOT_SEED", "Data",
-    "Diagnosis", "FOLD_VARIANCE_FACTOR", "Fit", "MAX_BLOCK_FRACTION", "MAX_SHAPLEY_EFFECTS",
+    "Diagnosis", "DiagnosisRecord", "FOLD_VARIANCE_FACTOR", "Fit", "MAX_BLOCK_FRACTION", "MAX_SHAPLEY_EFFECTS",
     "MIN_BLOCK_SAMPLES", "MIN_GAP_FRACTION", "MIN_NOISE_FRACTION", "MIN_PRIOR_NOISE",
     "MIN_REDUCTION_ABS", "Model", "NullNoise", "ORDER", "PARAM_GROUP", "RAMP_WINDOW_S",
     "RULES", "SCORE_FROM_S", "SELECTION_RULES", "STRUCTURE", "STRUCT_DEGREE",

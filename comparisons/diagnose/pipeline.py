@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -19,8 +20,10 @@ from .localisation import (base_mismatch, grid_cells, localisation, paper_scale,
 from .model import (STRUCTURE, Model, Setup, cv, loo_folds, mirror_groups, simulate_base,
                     verify_expansion)
 from .noise import noise_floor, null_noise
-from .records import (Diagnosis, _finite, effect_records, heldout_path, name_of,
-                      parameter_records, compare)
+from .records import (Diagnosis, DiagnosisRecord, EffectsGap, FinalFit, Gaps, Heldout,
+                      NoiseFloor, ParametersGap, RefittedParameters, StructuralGap, _finite,
+                      _plain, compare, effect_records, heldout_path, name_of,
+                      parameter_records)
 from .rules import SELECTION_RULES
 from .selection import PARAM_GROUP, forward_selection, shapley_shares
 
@@ -91,19 +94,19 @@ def diagnose(logs: SensorLogs, protocol, params, *, candidates=fx.NAMES,
                                         *candidates], rules)
 
     eff_rec = effect_records(st, candidates, selected, final, sel.checks, shap)
-    struct_rec = None
-    if use_struct:
-        r, _, _ = compare(st, STRUCTURE, selected, final)
-        struct_rec = {**r, "shapley": float(shap.get(STRUCTURE, 0.0)),
+    struct_rec = struct_cmp = None
+    if use_struct:        # the structural term's record is a dict of localisation's
+        struct_cmp, _, _ = compare(st, STRUCTURE, selected, final)
+        struct_rec = {**_plain(struct_cmp), "shapley": float(shap.get(STRUCTURE, 0.0)),
                       "selection_check": sel.checks.get(STRUCTURE)}
     par_rec, comp_rec = parameter_records(st, params, selected, final, sel.checks)
     path = heldout_path(st, selected, sel.base_mse)
     shrink = []
     for e in selected:
-        r = (eff_rec[e] if e in eff_rec else struct_rec if e == STRUCTURE else
+        r = (eff_rec[e] if e in eff_rec else struct_cmp if e == STRUCTURE else
              comp_rec if e == "compression" else par_rec[e])
-        shrink.append(f"held-out residual RMS falls from {r['heldout_rms_before']:.3g} to "
-                      f"{r['heldout_rms_after']:.3g} % of R0 with {name_of(e, final)}")
+        shrink.append(f"held-out residual RMS falls from {r.heldout_rms_before:.3g} to "
+                      f"{r.heldout_rms_after:.3g} % of R0 with {name_of(e, final)}")
 
     # one re-simulation at the refitted parameters verifies the expansion; the structural
     # remainder is taken on the re-simulated model
@@ -128,78 +131,78 @@ def diagnose(logs: SensorLogs, protocol, params, *, candidates=fx.NAMES,
                        for c, (m, j) in enumerate(st.data.channels)}}
     _, mse_no_par = cv(model, tuple(sel_eff), folds)
     _, mse_no_eff = cv(model, tuple(sel_par), folds)
-    gaps = {
-        "parameters": {"selected": [name_of(n, final) for n in sel_par],
-                       "heldout_rms_without": float(np.sqrt(mse_no_par.mean())),
-                       "heldout_rms_with": float(np.sqrt(final_mse.mean())),
-                       "where": par_where if sel_par else None,
-                       "shapley": float(shap.get(PARAM_GROUP, 0.0))},
-        "effects": {"selected": sel_eff,
-                    "heldout_rms_without": float(np.sqrt(mse_no_eff.mean())),
-                    "heldout_rms_with": float(np.sqrt(final_mse.mean())),
-                    "where": eff_where if sel_eff else None},
-        "structural": {"finding": structural["finding"], "present": structural["present"],
-                       "term_accepted": sel_struct,
-                       "heldout_rms_without": (struct_rec["heldout_rms_before"]
-                                               if sel_struct else None),
-                       "heldout_rms_final": float(np.sqrt(final_mse.mean())),
-                       "where": str_where if sel_struct else None,
-                       "shapley": float(shap.get(STRUCTURE, 0.0)),
-                       "noise_floor": sigma},
-        "base_mismatch": base_where,
-        "note": "heldout_rms_without: the selected set minus the group (refitted, leave one "
-                "trial out); where: the sensor class and window the group changes most; "
-                "base_mismatch: where the refitted base differs from the parameter file's"}
+    gaps = Gaps(
+        parameters=ParametersGap(selected=[name_of(n, final) for n in sel_par],
+                                 heldout_rms_without=float(np.sqrt(mse_no_par.mean())),
+                                 heldout_rms_with=float(np.sqrt(final_mse.mean())),
+                                 where=par_where if sel_par else None,
+                                 shapley=float(shap.get(PARAM_GROUP, 0.0))),
+        effects=EffectsGap(selected=sel_eff,
+                           heldout_rms_without=float(np.sqrt(mse_no_eff.mean())),
+                           heldout_rms_with=float(np.sqrt(final_mse.mean())),
+                           where=eff_where if sel_eff else None),
+        structural=StructuralGap(finding=structural["finding"],
+                                 present=structural["present"], term_accepted=sel_struct,
+                                 heldout_rms_without=(struct_cmp.heldout_rms_before
+                                                      if sel_struct else None),
+                                 heldout_rms_final=float(np.sqrt(final_mse.mean())),
+                                 where=str_where if sel_struct else None,
+                                 shapley=float(shap.get(STRUCTURE, 0.0)), noise_floor=sigma),
+        base_mismatch=base_where,
+        note="heldout_rms_without: the selected set minus the group (refitted, leave one "
+             "trial out); where: the sensor class and window the group changes most; "
+             "base_mismatch: where the refitted base differs from the parameter file's")
     sens = st.sens
-    refitted = {
-        "candidates": list(st.pnames), "selected": sel_par,
-        "summary": ", ".join(name_of(n, final) for n in sel_par) or "none",
-        "parameters": par_rec, "compression": comp_rec,
-        "shapley_group": float(shap.get(PARAM_GROUP, 0.0)),
-        "linearisation_check": lin_check,
-        "sensitivity_seconds": sens.seconds if sens is not None else 0.0,
-        "method": ("each parameter a factor f in FACTOR_BOUNDS on the parameter file; the "
-                   "traces expanded to second order in log f from central differences at "
-                   f"log f = +-{rf.FD_STEP} (mechanical parameters), A exact, the compression "
-                   "reading a discrete choice re-evaluated on the same trajectories; "
-                   "competing with the effects in the same forward selection")}
+    refitted = RefittedParameters(
+        candidates=list(st.pnames), selected=sel_par,
+        summary=", ".join(name_of(n, final) for n in sel_par) or "none",
+        parameters=par_rec, compression=comp_rec,
+        shapley_group=float(shap.get(PARAM_GROUP, 0.0)),
+        linearisation_check=lin_check,
+        sensitivity_seconds=sens.seconds if sens is not None else 0.0,
+        method=("each parameter a factor f in FACTOR_BOUNDS on the parameter file; the "
+                "traces expanded to second order in log f from central differences at "
+                f"log f = +-{rf.FD_STEP} (mechanical parameters), A exact, the compression "
+                "reading a discrete choice re-evaluated on the same trajectories; "
+                "competing with the effects in the same forward selection"))
     base_mse = sel.base_mse
-    rec = {
-        "selected_effects": sel_eff,
-        "verdict": ", ".join(sel_eff) if sel_eff else "none",
-        "verdict_parameters": refitted["summary"],
-        "not_separable": [c["members"] for c in ident["classes"]],
-        "not_separable_absorbed": [c["absorbed_fraction"] for c in ident["classes"]],
-        "identifiability": ident,
-        "refitted_parameters": refitted,
-        "structural": structural,
-        "gaps": gaps,
-        "effects": eff_rec,
-        "localisation": loc,
-        "noise_floor": {"rms_pct_of_R0": sigma, "method": "trial-to-trial RMS about the "
-                        "mean of the trials on the simulation grid, t >= 5 s, (n - 1) dof"},
-        "heldout": {"base_rms": float(np.sqrt(base_mse.mean())),
-                    "final_rms": float(np.sqrt(final_mse.mean())),
-                    "base_rms_per_fold": np.sqrt(base_mse).tolist(),
-                    "final_rms_per_fold": np.sqrt(final_mse).tolist(),
-                    "shrinkage": shrink, "path": path,
-                    "shrinkage_note": "each accepted effect or parameter: the selected set "
-                                      "without it vs with it; path: in the order of selection"},
-        "shapley_unit": "(% of R0)^2 of mean held-out MSE reduction from the bare simulator",
-        "forward_selection": sel.steps,
-        "final_fit": {"scale_pct_per_sim_unit": final.scale,
-                      "params": {e: v.tolist() for e, v in final.params.items()
-                                 if e in fx.NAMES},
-                      "parameter_factors": {n: math.exp(v) for n, v in th_final.items()},
-                      "compression": final.mode or (sens.mode0 if sens else
-                                                    params.sensor.compression)},
-        "rules": rules.record(st.null.corr_time_s, st.null.block_s, structural["rules"]),
-        "protocol": protocol.name, "trials": list(st.data.trials),
-        "channels": [list(c) for c in st.data.channels],
-        "samples_outside_protocol": st.data.n_outside,
-        "seconds": time.perf_counter() - t_start,
-    }
+    rec = DiagnosisRecord(
+        selected_effects=sel_eff,
+        verdict=", ".join(sel_eff) if sel_eff else "none",
+        verdict_parameters=refitted.summary,
+        not_separable=[c["members"] for c in ident["classes"]],
+        not_separable_absorbed=[c["absorbed_fraction"] for c in ident["classes"]],
+        identifiability=ident,
+        refitted_parameters=refitted,
+        structural=structural,
+        gaps=gaps,
+        effects=eff_rec,
+        localisation=loc,
+        noise_floor=NoiseFloor(rms_pct_of_R0=sigma, method="trial-to-trial RMS about the "
+                               "mean of the trials on the simulation grid, t >= 5 s, "
+                               "(n - 1) dof"),
+        heldout=Heldout(base_rms=float(np.sqrt(base_mse.mean())),
+                        final_rms=float(np.sqrt(final_mse.mean())),
+                        base_rms_per_fold=np.sqrt(base_mse).tolist(),
+                        final_rms_per_fold=np.sqrt(final_mse).tolist(),
+                        shrinkage=shrink, path=path,
+                        shrinkage_note="each accepted effect or parameter: the selected set "
+                                       "without it vs with it; path: in the order of "
+                                       "selection"),
+        shapley_unit="(% of R0)^2 of mean held-out MSE reduction from the bare simulator",
+        forward_selection=sel.steps,
+        final_fit=FinalFit(scale_pct_per_sim_unit=final.scale,
+                           params={e: v.tolist() for e, v in final.params.items()
+                                   if e in fx.NAMES},
+                           parameter_factors={n: math.exp(v) for n, v in th_final.items()},
+                           compression=final.mode or (sens.mode0 if sens else
+                                                      params.sensor.compression)),
+        rules=rules.record(st.null.corr_time_s, st.null.block_s, structural["rules"]),
+        protocol=protocol.name, trials=list(st.data.trials),
+        channels=[list(c) for c in st.data.channels],
+        samples_outside_protocol=st.data.n_outside,
+        seconds=time.perf_counter() - t_start)
     bad = []
     rec = _finite(rec, "", bad)
-    rec["non_finite_replaced"] = bad
+    rec = replace(rec, non_finite_replaced=bad)
     return Diagnosis(record=rec, base=st.base, data=st.data, scale=st.scale, final=final_pred)

@@ -45,13 +45,13 @@ def diagnosis_section(tmp, params, progress, render_png=True,
         plot_channels(tmp / "diagnosis_channels.png", dg)
         plot_localisation(tmp / "localisation.png", rec)
         figs = ["diagnosis_channels.png", "localisation.png"]
-    rms = rec["localisation"]["residual_rms"]
+    rms = rec.localisation["residual_rms"]
     where = max(((ch, w, v) for ch, row in rms.items() for w, v in row.items() if v is not None),
                 key=lambda r: r[2])
-    h, g, b = rec["heldout"], rec["gaps"], truth["base_params"]
-    rp = rec["refitted_parameters"]
+    h, g, b = rec.heldout, rec.gaps, truth["base_params"]
+    rp = rec.refitted_parameters
     true_base = ", ".join(f"{n} x{f:.3g}" for n, f in b["factors"].items())
-    pw, bm, gs = g["parameters"]["where"], g["base_mismatch"], g["structural"]
+    pw, bm, gs = g.parameters.where, g.base_mismatch, g.structural
     lines = ["## Sim-to-real diagnosis (synthetic data, wrong base)", "",
              f"SYNTHETIC logs from `foamsim surrogate --draw-params` (protocol `validation7`, "
              f"true effects {' + '.join(truth['effects'])}, seed {case['seed']}, "
@@ -67,28 +67,28 @@ def diagnosis_section(tmp, params, progress, render_png=True,
                 f"`{pw['window']}`" if pw else "")
              + (f"; the refitted base differs from the parameter file's most at the "
                 f"{bm['class']} sensors in `{bm['window']}`" if bm["changed"] else ""),
-             f"- **which parameters**: {rp['summary']} (truth: {true_base}, compression "
+             f"- **which parameters**: {rp.summary} (truth: {true_base}, compression "
              f"{b['compression']})",
-             f"- **which effect**: {rec['verdict']} (truth: {', '.join(truth['effects'])})",
-             f"- **how far**: held-out residual RMS {h['base_rms']:.3g} -> {h['final_rms']:.3g} "
-             f"% of R0 (noise floor {rec['noise_floor']['rms_pct_of_R0']:.3g} % of R0); "
-             f"without the refitted parameters {g['parameters']['heldout_rms_without']:.3g}, "
-             f"without the effects {g['effects']['heldout_rms_without']:.3g}",
+             f"- **which effect**: {rec.verdict} (truth: {', '.join(truth['effects'])})",
+             f"- **how far**: held-out residual RMS {h.base_rms:.3g} -> {h.final_rms:.3g} "
+             f"% of R0 (noise floor {rec.noise_floor.rms_pct_of_R0:.3g} % of R0); "
+             f"without the refitted parameters {g.parameters.heldout_rms_without:.3g}, "
+             f"without the effects {g.effects.heldout_rms_without:.3g}",
              "- **quasi-static structural term** (a per-channel function of the active "
-             "level): " + (f"accepted, held-out RMS {gs['heldout_rms_without']:.3g} -> "
-                           f"{gs['heldout_rms_final']:.3g} % of R0 with it"
-                           if gs["term_accepted"] else "not accepted"),
-             f"- **structural remainder**: {rec['structural']['finding']}"]
-    lines += [f"- step {i + 1}: {x}" for i, x in enumerate(h["shrinkage"])]
+             "level): " + (f"accepted, held-out RMS {gs.heldout_rms_without:.3g} -> "
+                           f"{gs.heldout_rms_final:.3g} % of R0 with it"
+                           if gs.term_accepted else "not accepted"),
+             f"- **structural remainder**: {rec.structural['finding']}"]
+    lines += [f"- step {i + 1}: {x}" for i, x in enumerate(h.shrinkage)]
     lines += [""]
     for f in figs:
         lines += [f"![{f}](diagnosis/{f})", ""]
     lines += ["Data: `diagnosis/diagnosis.json`, `diagnosis/data_synthetic.csv`, "
               "`diagnosis/truth.json`.", ""]
-    summary = {"truth": list(truth["effects"]), "verdict": rec["verdict"],
-               "selected_effects": rec["selected_effects"],
-               "refitted_parameters": rp["selected"], "true_base": b,
-               "structural": rec["structural"]["finding"],
+    summary = {"truth": list(truth["effects"]), "verdict": rec.verdict,
+               "selected_effects": rec.selected_effects,
+               "refitted_parameters": rp.selected, "true_base": b,
+               "structural": rec.structural["finding"],
                "where": {"channel": where[0], "window": where[1], "rms_pct_of_R0": where[2]},
-               "heldout_rms": [h["base_rms"], h["final_rms"]]}
+               "heldout_rms": [h.base_rms, h.final_rms]}
     return lines, summary

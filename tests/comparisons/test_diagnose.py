@@ -45,33 +45,33 @@ def test_surrogate_is_deterministic_per_seed_and_leaves_out_sensor_4():
 def test_noise_free_bare_simulator_fits_exactly():
     text, _ = make_surrogate(PROTOCOL, PARAMS, SurrogateSpec(effects=(), seed=0, noise=0.0))
     rec = diagnose(parse_logs(text, 7), PROTOCOL, PARAMS, refit=()).record
-    assert rec["selected_effects"] == [] and rec["verdict"] == "none"
-    assert rec["noise_floor"]["rms_pct_of_R0"] < 1e-6
-    assert rec["heldout"]["base_rms"] < 1e-5, rec["heldout"]
+    assert rec.selected_effects == [] and rec.verdict == "none"
+    assert rec.noise_floor.rms_pct_of_R0 < 1e-6
+    assert rec.heldout.base_rms < 1e-5, rec.heldout
 
 
 @pytest.mark.parametrize("effect", ["drift", "leak", "transient", "relaxation", "hysteresis",
                                     "gain"])
 def test_single_effect_recovered_at_low_noise(effect):
     rec, truth = _run((effect,), seed=11)
-    assert rec["selected_effects"] == [effect], (rec["selected_effects"], truth["truth"])
-    e = rec["effects"][effect]
-    assert e["heldout_rms_after"] < e["heldout_rms_before"]
-    assert e["shapley"] > 0 and e["gap_closed"] > 0.5
+    assert rec.selected_effects == [effect], (rec.selected_effects, truth["truth"])
+    e = rec.effects[effect]
+    assert e.heldout_rms_after < e.heldout_rms_before
+    assert e.shapley > 0 and e.gap_closed > 0.5
     if effect == "leak":
         lam = truth["truth"]["leak"]["lambda_per_s"]
-        assert abs(e["params"]["lambda_per_s"]["value"] / lam - 1) < 0.15
+        assert abs(e.params["lambda_per_s"].value / lam - 1) < 0.15
 
 
 @pytest.mark.parametrize("seed, ar", [(21, 0.0), (22, 1.0)])
 def test_effect_free_sets_give_none(seed, ar):
     rec, _ = _run((), seed=seed, noise=0.5, ar_noise=ar)
-    assert rec["selected_effects"] == [], rec["forward_selection"]
+    assert rec.selected_effects == [], rec.forward_selection
 
 
 def test_misspecified_linear_drift_named_drift():
     rec, _ = _run(("drift",), seed=5, drift_form="linear")
-    assert rec["selected_effects"] == ["drift"]
+    assert rec.selected_effects == ["drift"]
 
 
 def test_cli_writes_json_and_pngs(tmp_path):
@@ -105,8 +105,8 @@ def test_cli_writes_json_and_pngs(tmp_path):
 
 def test_effect_in_one_trial_only_does_not_transfer_and_is_not_accepted():
     rec, _ = _run(("leak",), seed=7, effect_trials=(0,))
-    assert rec["selected_effects"] == []
-    chk = rec["effects"]["leak"]["selection_check"]
+    assert rec.selected_effects == []
+    chk = rec.effects["leak"].selection_check
     assert not chk["improves_every_fold"]
 
 
@@ -116,12 +116,12 @@ def test_effect_in_two_of_three_trials_improves_two_folds_and_is_not_accepted():
     on two leaking trials, tested on a clean one). Some folds but not every fold improve, so
     "improves every fold" is false and the leak is not selected."""
     rec, _ = _run(("leak",), seed=7, effect_trials=(0, 1))
-    chk = rec["effects"]["leak"]["selection_check"]
+    chk = rec.effects["leak"].selection_check
     assert chk["given"] == []
     before, after = np.array(chk["heldout_mse_before"]), np.array(chk["heldout_mse_after"])
     assert (after[:2] < 0.5 * before[:2]).all() and after[2] > 2 * before[2], (before, after)
     assert chk["improves_every_fold"] is False
-    assert rec["selected_effects"] == []
+    assert rec.selected_effects == []
 
 
 def _noise_data(rho, sd, white, seed, n=3, C=5, T=701, dt=0.1):
@@ -178,7 +178,8 @@ def test_former_false_positive_under_ar1_noise_is_not_significant():
     """Seed 2144 (AR(1) rho 0.9 sd 1 + white 0.2) was diagnosed as `gain` before the
     significance rule: gain passed rules 1-4 by chance. Now it fails `significant` only."""
     rec, _ = _run((), seed=2144, noise=0.2, ar_noise=1.0)
-    assert rec["selected_effects"] == []
-    g = rec["forward_selection"][0]["candidates"]["gain"]
+    assert rec.selected_effects == []
+    g = rec.forward_selection[0]["candidates"]["gain"]
     assert g["improves_every_fold"] and g["closes_gap"] and g["transfers"]
-    assert not g["significant"] and g["p_value"] > rec["forward_selection"][0]["alpha"]
+    assert not g["significant"] and g["p_value"] > rec.forward_selection[0]["alpha"]
+

@@ -42,5 +42,5 @@ def test_each_effect_is_named_from_hardware_shaped_logs(effect):
     effects = () if effect == "none" else (effect,)
     logs, _ = _logs(effects, 3200 + i)
     rec = diagnose(logs, PROTOCOL, PARAMS, refit=()).record
-    assert rec["selected_effects"] == list(effects), (rec["verdict"], rec["not_separable"])
-    assert rec["samples_outside_protocol"] == 0
+    assert rec.selected_effects == list(effects), (rec.verdict, rec.not_separable)
+    assert rec.samples_outside_protocol == 0

@@ -60,25 +60,25 @@ def gain_under_the_term():
 
 def test_a_gain_with_the_structural_term_is_reported_in_a_class_with_it(gain_under_the_term):
     rec = gain_under_the_term
-    assert rec["gaps"]["structural"]["term_accepted"]
-    assert ["structure", "gain"] in rec["not_separable"], rec["not_separable"]
-    cls = next(c for c in rec["identifiability"]["classes"] if c["candidate"] == "gain")
+    assert rec.gaps.structural.term_accepted
+    assert ["structure", "gain"] in rec.not_separable, rec.not_separable
+    cls = next(c for c in rec.identifiability["classes"] if c["candidate"] == "gain")
     assert cls["absorbers"] == ["structure"]
     assert cls["separable_without"] == {"structure": True}      # no larger than needed
     assert cls["fraction_without"]["structure"] < CLASS_ABSORBED
-    i = rec["not_separable"].index(["structure", "gain"])
-    assert rec["not_separable_absorbed"][i] == cls["absorbed_fraction"]
-    assert "gain cannot be told from the structural term" in rec["identifiability"]["summary"]
+    i = rec.not_separable.index(["structure", "gain"])
+    assert rec.not_separable_absorbed[i] == cls["absorbed_fraction"]
+    assert "gain cannot be told from the structural term" in rec.identifiability["summary"]
     # driving the other ring modules moves the channels in ways module 1's level does not
     sep = cls["separating"]
     assert sep["protocol"] == "rotate7", sep
     assert sep["per_protocol"]["rotate7"]["separable"]
     assert sep["expected_absorbed_fraction"] < CLASS_ABSORBED
-    assert "rotate7 would separate it" in rec["identifiability"]["summary"]
+    assert "rotate7 would separate it" in rec.identifiability["summary"]
     # the class-aware score credits the unnamed gain through the reported class
-    assert "gain" not in rec["selected_effects"]
-    assert class_right(("gain",), tuple(rec["selected_effects"]),
-                       rec["identifiability"]["classes"])
+    assert "gain" not in rec.selected_effects
+    assert class_right(("gain",), tuple(rec.selected_effects),
+                       rec.identifiability["classes"])
 
 
 def test_effects_outside_the_span_are_not_in_a_class(gain_under_the_term):
@@ -95,9 +95,9 @@ def test_a_gain_on_the_right_base_is_named_and_in_no_class():
     text, _ = make_surrogate(PROTOCOL, PARAMS, SurrogateSpec(effects=("gain",), seed=29,
                                                              noise=0.5, trials=3))
     rec = diagnose(parse_logs(text, 7), PROTOCOL, PARAMS, refit=()).record
-    assert rec["selected_effects"] == ["gain"], rec["verdict"]
-    assert not any("gain" in c for c in rec["not_separable"]), rec["not_separable"]
-    assert rec["identifiability"]["signatures"]["gain"]["separable"]
+    assert rec.selected_effects == ["gain"], rec.verdict
+    assert not any("gain" in c for c in rec.not_separable), rec.not_separable
+    assert rec.identifiability["signatures"]["gain"]["separable"]
 
 
 def _cls(members, candidate, absorbers, separable=True):

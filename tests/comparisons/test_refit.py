@@ -63,27 +63,27 @@ def _diag(params_true, effects=(), seed=3, noise=0.5, trials=3, edit=None):
     if edit is not None:
         text = edit(text)
     rec = diagnose(parse_logs(text, 7), PROTOCOL, PARAMS).record
-    json.loads(to_json(rec))                      # allow_nan=False: finite everywhere
+    json.loads(to_json(rec.to_dict()))            # allow_nan=False: finite everywhere
     return rec, truth
 
 
 def test_wrong_k_membrane_is_refitted_not_explained_by_an_effect():
     rec, _ = _diag(rf.with_params(PARAMS, {"k_membrane": 1.3}), trials=2)
-    rp = rec["refitted_parameters"]
-    assert rp["selected"] == ["k_membrane"], (rp["selected"], rec["selected_effects"])
-    assert rec["selected_effects"] == []
-    assert abs(rp["parameters"]["k_membrane"]["factor"] - 1.3) < 0.05
-    assert rp["parameters"]["k_membrane"]["heldout_rms_after"] < \
-        rp["parameters"]["k_membrane"]["heldout_rms_before"]
-    assert rp["linearisation_check"]["resimulated"]
-    assert rp["linearisation_check"]["rms_pct_of_R0"] < 0.1
-    assert not rec["structural"]["present"], rec["structural"]["finding"]
+    rp = rec.refitted_parameters
+    assert rp.selected == ["k_membrane"], (rp.selected, rec.selected_effects)
+    assert rec.selected_effects == []
+    assert abs(rp.parameters["k_membrane"].factor - 1.3) < 0.05
+    assert rp.parameters["k_membrane"].heldout_rms_after < \
+        rp.parameters["k_membrane"].heldout_rms_before
+    assert rp.linearisation_check["resimulated"]
+    assert rp.linearisation_check["rms_pct_of_R0"] < 0.1
+    assert not rec.structural["present"], rec.structural["finding"]
 
 
 def test_effect_free_default_set_stays_clean():
     rec, _ = _diag(PARAMS, seed=21, trials=2)
-    assert rec["selected_effects"] == [] and rec["refitted_parameters"]["selected"] == []
-    st = rec["structural"]
+    assert rec.selected_effects == [] and rec.refitted_parameters.selected == []
+    st = rec.structural
     assert not st["present"] and st["finding"].startswith("no structural remainder")
 
 
@@ -99,7 +99,7 @@ def test_structural_remainder_is_localised_to_class_and_window():
             out.append(",".join(f))
         return "\n".join(out) + "\n"
     rec, _ = _diag(PARAMS, seed=23, trials=2, edit=edit)
-    st = rec["structural"]
+    st = rec.structural
     assert st["present"], st["finding"]
     assert (st["class"], st["window"]) == ("facing", "late"), st["finding"]
     assert st["finding"].startswith("facing sensor after deflation: ")
@@ -171,15 +171,15 @@ def test_quasi_static_mismatch_is_structural_not_an_effect():
             out.append(",".join(f))
         return "\n".join(out) + "\n"
     rec, _ = _diag(PARAMS, seed=29, trials=3, edit=edit)
-    st = rec["structural"]
-    assert rec["selected_effects"] == [], rec["forward_selection"][0]["candidates"]
+    st = rec.structural
+    assert rec.selected_effects == [], rec.forward_selection[0]["candidates"]
     assert st["present"] and st["present_by"] == "structural term", st["finding"]
     assert st["class"] == "facing", st["finding"]
     assert 0.5 < st["unexplained_rms_pct_of_R0"] < 6.0, st["finding"]
     assert st["term"]["where"]["class"] == "facing", st["term"]["cells"]
     assert st["term"]["accepted"] and st["term"]["heldout_rms_after"] < \
         0.5 * st["term"]["heldout_rms_before"]
-    assert rec["gaps"]["structural"]["term_accepted"]
+    assert rec.gaps.structural.term_accepted
 
 
 def test_on_validation7_a_gain_is_mostly_a_level_function_and_a_hysteresis_is_not():
