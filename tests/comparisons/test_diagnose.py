@@ -183,3 +183,34 @@ def test_former_false_positive_under_ar1_noise_is_not_significant():
     assert g["improves_every_fold"] and g["closes_gap"] and g["transfers"]
     assert not g["significant"] and g["p_value"] > rec.forward_selection[0]["alpha"]
 
+
+def test_typed_record_reads_as_the_json_and_non_finite_floats_become_none():
+    """Attributes of the typed record equal diagnosis.json's values; a NaN put into a typed
+    field is None after ``_finite``, its path listed, as the records module states."""
+    import dataclasses
+    import math
+
+    from comparisons.diagnose import Diagnosis, _finite
+    text, _ = make_surrogate(PROTOCOL, PARAMS, SurrogateSpec(effects=("leak",), seed=11))
+    dg = diagnose(parse_logs(text, 7), PROTOCOL, PARAMS, refit=())
+    rec, js = dg.record, json.loads(dg.to_json())
+    assert rec.verdict == js["verdict"] == "leak"
+    assert rec.heldout.final_rms == js["heldout"]["final_rms"]
+    assert rec.heldout.path[1].added == js["heldout"]["path"][1]["added"] == "leak"
+    assert "added" not in js["heldout"]["path"][0]
+    lam = rec.effects["leak"].params["lambda_per_s"]
+    assert lam.value == js["effects"]["leak"]["params"]["lambda_per_s"]["value"]
+    assert rec.effects["leak"].compared.after == js["effects"]["leak"]["compared"]["after"]
+    assert rec.gaps.structural.noise_floor == js["gaps"]["structural"]["noise_floor"]
+    assert rec.noise_floor.rms_pct_of_R0 == js["noise_floor"]["rms_pct_of_R0"]
+    bad_eff = dataclasses.replace(rec.effects["leak"], gap_closed=math.nan)
+    bad = dataclasses.replace(rec, effects={**rec.effects, "leak": bad_eff})
+    with pytest.raises(ValueError):
+        dataclasses.replace(dg, record=bad).to_json()
+    paths = []
+    fixed = _finite(bad, "", paths)
+    assert fixed.effects["leak"].gap_closed is None
+    assert paths == ["/effects/leak/gap_closed"]
+    out = json.loads(Diagnosis(fixed, dg.base, dg.data, dg.scale, dg.final).to_json())
+    assert out["effects"]["leak"]["gap_closed"] is None
+    assert out["effects"]["leak"]["shapley"] == js["effects"]["leak"]["shapley"]
