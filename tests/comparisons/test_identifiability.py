@@ -82,8 +82,8 @@ def test_a_gain_with_the_structural_term_is_reported_in_a_class_with_it(gain_und
 
 
 def test_effects_outside_the_span_are_not_in_a_class(gain_under_the_term):
-    sig = gain_under_the_term["identifiability"]["signatures"]
-    members = {m for c in gain_under_the_term["not_separable"] for m in c}
+    sig = gain_under_the_term.identifiability["signatures"]
+    members = {m for c in gain_under_the_term.not_separable for m in c}
     for e in OUTSIDE:
         assert sig[e]["separable"] and sig[e]["absorbed_fraction"] < CLASS_ABSORBED, sig[e]
         assert e not in members
