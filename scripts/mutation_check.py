@@ -81,12 +81,12 @@ MUTANTS = (
            _t("tests/spring_model/test_consensus.py",
               "test_eq2_and_eq3_feedback_by_hand_with_two_and_three_neighbours")),
     Mutant("claims: faster at equal iterations", CONSENSUS,
-           '"value": a is not None and (b is None or a < b)',
-           '"value": a is not None and (b is None or a <= b)',
+           "value=a is not None and (b is None or a < b)",
+           "value=a is not None and (b is None or a <= b)",
            _t("tests/spring_model/test_consensus.py",
               "test_claims_by_hand_on_constructed_summaries")),
     Mutant("claims: straightens = bend or consensus", CONSENSUS,
-           'c["straightens_bend"]["value"] and', 'c["straightens_bend"]["value"] or',
+           "StraightensClaim(value=bend.value and", "StraightensClaim(value=bend.value or",
            _t("tests/spring_model/test_consensus.py",
               "test_claims_by_hand_on_constructed_summaries")),
     Mutant("FEM stretch: edge j from arcs j-1 and j", "comparisons/bound/quantities.py",
@@ -124,6 +124,10 @@ MUTANTS = (
            "if gnorm <= gtol and not polish:", "if gnorm <= 10 * gtol and not polish:",
            _t("tests/spring_model/test_newton.py",
               "test_minimise_returns_only_below_gtol_measured_independently")),
+    Mutant("Newton: a rejected Newton step goes to the PSD model undamped",
+           "spring_model/newton.py", "if mu_d > MU_DAMP_MAX:", "if True:",
+           _t("tests/spring_model/test_newton.py",
+              "test_a_rejected_newton_step_is_damped_on_h_before_the_psd_model")),
 )
 
 
