@@ -124,10 +124,6 @@ MUTANTS = (
            "if gnorm <= gtol and not polish:", "if gnorm <= 10 * gtol and not polish:",
            _t("tests/spring_model/test_newton.py",
               "test_minimise_returns_only_below_gtol_measured_independently")),
-    Mutant("Newton: a rejected Newton step goes to the PSD model undamped",
-           "spring_model/newton.py", "if mu_d > MU_DAMP_MAX:", "if True:",
-           _t("tests/spring_model/test_newton.py",
-              "test_a_rejected_newton_step_is_damped_on_h_before_the_psd_model")),
 )
 
 

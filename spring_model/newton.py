@@ -24,9 +24,7 @@ backend, its preconditioner or the rank count, to the linear solves' tolerance:
 - the Newton step is tried at the first step of a solve, after a good step at mu = 0 and
   after a taken Newton step that was not poor; it is admitted if its CG meets no negative
   curvature (a proof that H is not positive definite) and taken under the same test as an
-  LM step; an admitted Newton step that is not taken is damped on H itself, (H + mu_d s I) p
-  = -g with mu_d from MU_DAMP_FIRST, x4 per rejection up to MU_DAMP_MAX, before the PSD
-  model (whose steps converge only linearly where compressed springs make H softer than C);
+  LM step;
 - a step is taken when the energy falls by at least RHO_ACCEPT of the model's prediction
   (or, where energy differences are round-off, when E does not rise and max|g| falls);
 - the solve ends at max|g| <= gtol, reached by a Newton step, at the start, or after an LM
@@ -61,8 +59,6 @@ RHO_POOR = 0.25
 MU_FIRST = 1e-6          # mu after a rejected Newton step or a collapse
 MU_MIN = 1e-8            # mu_rho below this is 0
 MU_MAX = 1e12
-MU_DAMP_FIRST = 1e-3     # damped Newton on H after a rejected Newton step (x s) ...
-MU_DAMP_MAX = 1e2        # ... raised x4 per rejection up to this, then the PSD model
 MAX_TRIALS = 80          # step trials per Newton iteration
 NC_AFTER = 3             # PSD-model steps in a row on an indefinite H before a curvature step,
 NC_PROGRESS = 0.5        # ... if max|g| fell by less than this factor over them
@@ -180,20 +176,21 @@ def cg_rtol(gnorm: float) -> float:
 
 
 def _solve(bk, st, kind: str, mu: float, scale: float, b, rtol: float):
-    """(kind "H") (H + mu s I) p = b, or (kind "C") (C + mu s I) p = b, to rtol; None
-    where CG meets negative curvature (the matrix is not positive definite) or does not
-    converge (C singular or nearly so: a mechanism of the PSD model). The backend's
-    preconditioner (of H itself for kind "H") is refreshed once when the first attempt does
-    not converge."""
+    """(kind "H") H p = b, or (kind "C") (C + mu s I) p = b, to rtol; None where
+    CG meets negative curvature (H is not positive definite) or does not converge (C
+    singular or nearly so: a mechanism of the PSD model). The backend's preconditioner is
+    refreshed once when the first attempt does not converge."""
     shift = mu * scale
 
     def matvec(v):
-        out = bk.hess_matvec(st, v) if kind == "H" else bk.model_matvec(st, v)
+        if kind == "H":
+            return bk.hess_matvec(st, v)
+        out = bk.model_matvec(st, v)
         if shift:
             out += shift * v
         return out
     for fresh in (False, True):
-        M = bk.preconditioner(st, kind, mu if kind == "C" else 0.0, fresh)
+        M = bk.preconditioner(st, kind, mu, fresh)
         if M is None:
             continue
         p, status, its = pcg(matvec, M, b, bk.dot, rtol, CG_MAXITER)
@@ -510,13 +507,12 @@ def _step(bk, st, gnorm: float, newton_ok: bool, mu: float, polish: bool, it: in
     b = -st.g
     eps = np.finfo(float).eps
     kind = "H" if newton_ok else "C"
-    mu_d = 0.0                            # the damping of a Newton step on H
     for _ in range(MAX_TRIALS):
-        p = _solve(bk, st, kind, mu_d if kind == "H" else mu, scale, b, cg_rtol(gnorm))
+        p = _solve(bk, st, kind, 0.0 if kind == "H" else mu, scale, b, cg_rtol(gnorm))
         if p is None:
             if polish:
                 return None
-            if kind == "H":               # H (+ mu_d s I) not positive definite: PSD model
+            if kind == "H":               # H is not positive definite: the PSD model
                 kind = "C"
             else:                         # C (nearly) singular: damped
                 mu = max(4 * mu, MU_FIRST)
@@ -542,10 +538,8 @@ def _step(bk, st, gnorm: float, newton_ok: bool, mu: float, polish: bool, it: in
             return sy, kind, mu, rho
         if polish:
             return None
-        if kind == "H":                   # damped on H, then the PSD model
-            mu_d = max(4 * mu_d, MU_DAMP_FIRST)
-            if mu_d > MU_DAMP_MAX:
-                kind = "C"
+        if kind == "H":
+            kind = "C"
         else:
             mu = max(4 * mu, MU_FIRST)
             if mu > MU_MAX:

@@ -170,21 +170,3 @@ def test_one_state_alive_when_the_next_is_evaluated(backend, monkeypatch):
     assert r.converged
     assert curvature[0] >= 1 and len(live) > r.iterations + 1   # curvature steps, rejections
     assert max(live) == 1, max(live)
-
-
-@pytest.mark.filterwarnings("ignore:equilibrium outside the model's regime")
-def test_a_rejected_newton_step_is_damped_on_h_before_the_psd_model():
-    """On a sheet whose compressed springs make H softer than the PSD model C (1,000
-    modules, seeded levels in [0, 1]), an admitted Newton step that is not taken is damped
-    on H: 39 Newton iterations to the certified minimum, where stepping on C after every
-    rejected Newton step takes 117 (C's steps converge linearly there)."""
-    from spring_model import default_params, network_for, solve_equilibrium
-    from spring_model.layout import square_sheet
-    from spring_model.solvers import FastSolver
-    p = default_params()
-    lay = square_sheet(1000)
-    lv = np.random.default_rng(0).uniform(0.0, 1.0, lay.n_modules)
-    net = network_for(lay, p, lv)
-    r = solve_equilibrium(net, lv, p, workspace=FastSolver(net))
-    assert r.converged and r.gradient_norm <= p.solver.gtol
-    assert r.iterations <= 60, r.iterations
