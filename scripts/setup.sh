@@ -47,7 +47,7 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ scripts/setup.sh -n
     echo "setup: WARNING: scikit-sparse failed to build; the fast solver will use SuperLU" >&2
   fi
   .venv/bin/pip install -q --disable-pip-version-check -c .venv/constraints.txt -e .
-  .venv/bin/pip install -q --disable-pip-version-check "ruff==0.17.7"   # .ci/run's lint, pinned
+  .venv/bin/pip install -q --disable-pip-version-check "ruff==0.17.7"   # scripts/test.sh's lint, pinned
   .venv/bin/python -c "import numpy, scipy, pyvista, gmsh, meshio, matplotlib, dolfinx, distributed" \
     || { echo "setup: a required package does not import" >&2; exit 1; }
   touch "$stamp"
